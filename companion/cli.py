@@ -1,0 +1,168 @@
+"""The ``companion`` command line. Each subcommand is documented in README.md."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from companion.errors import ConfigError, LinkError, SwarmError
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+
+
+def _add_sim(sub: Any) -> None:
+    p = sub.add_parser("sim", help="batch simulation of N double-integrator agents (no network)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="swarm TOML (default configs/sitl.toml)")
+    p.add_argument("--agents", type=int, help="number of agents (paper: 10)")
+    p.add_argument("--duration", type=float, help="seconds to simulate (paper: 40)")
+    p.add_argument("--curve", help="circle | dumbbell | bernoulli | gerono")
+    p.add_argument("--radius", type=float, help="curve radius r_d, m")
+    p.add_argument("--feedforward", help="exact | paper")
+    p.add_argument("--seed", type=int, help="random seed of the start positions and noise")
+    p.add_argument("--accel-max", type=float, help="acceleration limit, m/s²")
+    p.add_argument("--speed-max", type=float, help="speed limit, m/s")
+    p.add_argument("--noise", type=float, help="position noise (1 σ), m")
+    p.add_argument("--delay", type=float, help="neighbour message delay, s")
+    p.add_argument("--spread", type=float, help="start offset from the curve (1 σ), m")
+    p.add_argument("--log-rate-hz", type=float, help="log rows per agent per second")
+    p.add_argument("--out", type=Path, default=Path("runs/sim"), help="flight log folder")
+    p.add_argument("--no-log", action="store_true", help="write no flight log")
+    p.add_argument("--plots", action="store_true", help="also write the PNG figures to --out")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_sim)
+
+
+_SIM_FLAGS = {
+    "agents": "sim.agents", "duration": "sim.duration_s", "curve": "curve.type",
+    "radius": "curve.radius_m", "feedforward": "control.feedforward", "seed": "sim.seed",
+    "accel_max": "limits.accel_max_m_s2", "speed_max": "limits.speed_max_m_s",
+    "noise": "sim.position_noise_m", "delay": "sim.neighbour_delay_s",
+    "spread": "sim.start_spread_m", "log_rate_hz": "sim.log_rate_hz",
+}
+
+
+def _overrides(args: argparse.Namespace, flags: dict[str, str]) -> dict[str, Any]:
+    from companion.config import set_path
+
+    out: dict[str, Any] = {}
+    for attr, key in flags.items():
+        value = getattr(args, attr, None)
+        if value is not None:
+            set_path(out, key, value)
+    return out
+
+
+def _progress() -> tuple[Callable[[int, int], None] | None, Callable[[], None]]:
+    if not sys.stderr.isatty():
+        return None, lambda: None
+    from rich.progress import Progress
+
+    bar = Progress(transient=True)
+    task = bar.add_task("simulating", total=None)
+    bar.start()
+
+    def update(done: int, total: int) -> None:
+        if done % 25 == 0 or done == total:
+            bar.update(task, completed=done, total=total)
+
+    return update, bar.stop
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from companion.analysis import format_summary, summarize
+    from companion.config import load_config
+    from companion.sim import simulate, write_sim_log
+
+    cfg = load_config(args.config, overrides=_overrides(args, _SIM_FLAGS))
+    update, stop = _progress()
+    try:
+        log = simulate(cfg, record=not args.no_log, progress=update)
+    finally:
+        stop()
+    if log is None:
+        print(f"simulated {cfg.sim.agents} agents for {cfg.sim.duration_s:g} s (no log written)")
+        return EXIT_OK
+    write_sim_log(log, args.out)
+    summary = summarize(log)
+    if args.json:
+        print(json.dumps(summary.as_dict(), indent=2))
+    else:
+        print(f"flight log: {args.out}/ ({cfg.sim.agents} files, format flight-log/1)")
+        print(format_summary(summary))
+    if args.plots:
+        from companion.plots import write_plots
+
+        for path in write_plots(log, args.out):
+            print(f"figure: {path}", file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+def _add_analyze(sub: Any) -> None:
+    p = sub.add_parser("analyze", help="summarise a flight from its logs (sim or real)")
+    p.add_argument("log", type=Path, help="a flight-log .csv file or a folder of them")
+    p.add_argument("--plots", action="store_true", help="write PNG figures beside the logs")
+    p.add_argument("--plots-dir", type=Path, help="where to write the figures")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_analyze)
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from companion.analysis import format_summary, summarize
+    from companion.flightlog import read_flight_logs
+
+    log = read_flight_logs(args.log)
+    summary = summarize(log)
+    if args.json:
+        print(json.dumps(summary.as_dict(), indent=2))
+    else:
+        print(format_summary(summary))
+    if args.plots:
+        from companion.plots import write_plots
+
+        out = args.plots_dir or (args.log if args.log.is_dir() else args.log.parent)
+        for path in write_plots(log, out):
+            print(f"figure: {path}", file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+PARSERS: list[Callable[[Any], None]] = [_add_sim, _add_analyze]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="Flight companion for self-organising drone swarms (see README.md).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in PARSERS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.func(args)
+        return code
+    except ConfigError as exc:
+        for line in str(exc).splitlines():
+            print(f"config error: {line}", file=sys.stderr)
+        return EXIT_CONFIG
+    except LinkError as exc:
+        print(f"link error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except SwarmError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,184 @@
+"""Ring consensus on phase, the reference on the curve and the PD law: one ``step``.
+
+For agent i at ``x`` (curve frame) with velocity ``v``, own phase ``φᵢ = phase(x)`` and its
+leading / lagging neighbours' phases ``φₖ`` / ``φⱼ``:
+
+    ahead  = wrap(φₖ − φᵢ),  behind = wrap(φᵢ − φⱼ)                    (wrap into [0, 2π))
+    φ̇ᵢ     = φ̇_d + (k_φ/3)·(ahead − behind)         paper eq. 14 with the *stable* sign
+    x_d    = C(φᵢ)
+    exact:  v_d = C′(φᵢ)·φ̇ᵢ,   a_d = C″(φᵢ)·φ̇ᵢ²
+    paper:  v_d = (q [0,0,φ̇ᵢ] q⁻¹) × x,  a_d = 0      (paper eq. 18 as printed)
+    u      = a_d + k_x (x_d − x) + k_v (v_d − v)
+
+An agent with no neighbour (N = 1) passes NaN for both neighbour phases: its gaps are both 2π
+and the correction is zero. The law is written as a velocity loop,
+``v_cmd = v_d + (k_x/k_v)(x_d − x)``, ``u = a_d + k_v (v_cmd − v)``, which is the same ``u``
+and lets the speed limit act on ``v_cmd``. Both ``|v_cmd|`` and ``|u|`` saturate *smoothly*:
+the identity below ``SAT_KNEE`` of the limit, a tanh knee above it (C¹, never past the
+limit); ``saturation`` reports which one was active (bit 1 acceleration, bit 2 speed).
+
+Everything is component-wise, so ``step`` runs on floats (one drone, :data:`SCALAR`) or on
+numpy arrays of N agents (:data:`ARRAY`) — the same code for the companion and the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from companion.core.curves import Curve
+from companion.core.frame import CurveFrame
+from companion.core.ops import Num, Ops, ops_for, wrap_2pi
+
+Feedforward = Literal["exact", "paper"]
+SAT_KNEE = 0.8
+SAT_ACCEL = 1
+SAT_SPEED = 2
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Controller gains. ``k_x`` in 1/s², ``k_v`` in 1/s, ``k_phi`` in 1/s, rate in rad/s."""
+
+    k_x: float = 4.0
+    k_v: float = 5.0
+    k_phi: float = 2.0
+    phase_rate_rad_s: float = 0.2
+    feedforward: Feedforward = "exact"
+    consensus_sign: Literal[1, -1] = 1
+    """+1: the corrected, stable law. −1: paper eq. 14 as printed (agents bunch; for the record)."""
+
+    def __post_init__(self) -> None:
+        validate_gains(self.k_x, self.k_v, self.k_phi)
+        if self.feedforward not in ("exact", "paper"):
+            raise ValueError(f"feedforward must be 'exact' or 'paper', got {self.feedforward!r}")
+        if self.consensus_sign not in (1, -1):
+            raise ValueError(f"consensus_sign must be +1 or -1, got {self.consensus_sign!r}")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What the vehicle can do: acceleration (m/s², norm) and speed (m/s, norm)."""
+
+    accel_max_m_s2: float = 4.0
+    speed_max_m_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("accel_max_m_s2", "speed_max_m_s"):
+            value = getattr(self, name)
+            if not (value > 0.0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+
+
+def validate_gains(k_x: float, k_v: float, k_phi: float) -> None:
+    """Raise ``ValueError`` unless ``k_x > 0``, ``k_v² > 4 k_x`` (overdamped) and ``k_phi ≥ 0``."""
+    if not (math.isfinite(k_x) and k_x > 0.0):
+        raise ValueError(f"k_x must be > 0 (paper's stability condition), got {k_x}")
+    if not (math.isfinite(k_v) and k_v > 0.0 and k_v * k_v > 4.0 * k_x):
+        raise ValueError(
+            f"k_v = {k_v} breaks the overdamped condition k_v² > 4·k_x "
+            f"({k_v * k_v:g} ≤ {4.0 * k_x:g}); raise k_v above {2.0 * math.sqrt(k_x):.4g}"
+        )
+    if not (math.isfinite(k_phi) and k_phi >= 0.0):
+        raise ValueError(f"k_phi must be ≥ 0, got {k_phi}")
+
+
+def consensus_rate(
+    phase_rad: Num, lead_phase_rad: Num, lag_phase_rad: Num, gains: Gains, xp: Ops
+) -> Num:
+    """φ̇ᵢ of the corrected ring law; NaN neighbour phases mean "alone" (no correction)."""
+    ahead = wrap_2pi(lead_phase_rad - phase_rad)
+    behind = wrap_2pi(phase_rad - lag_phase_rad)
+    delta = ahead - behind
+    delta = xp.where(xp.isnan(delta), 0.0, delta)
+    return gains.phase_rate_rad_s + gains.consensus_sign * (gains.k_phi / 3.0) * delta
+
+
+def soft_limit(x: Num, y: Num, z: Num, limit: float, xp: Ops) -> tuple[Num, Num, Num, Num]:
+    """Scale the vector ``(x, y, z)`` so its norm stays under ``limit``; smooth (C¹).
+
+    The identity up to the knee ``SAT_KNEE·limit``; above it the excess is squashed by a tanh
+    that never reaches ``limit``. Returns the scaled vector and whether the knee was passed.
+    """
+    n = xp.sqrt(x * x + y * y + z * z)
+    knee = SAT_KNEE * limit
+    span = limit - knee
+    excess = xp.maximum(n - knee, 0.0)
+    scale = (n - excess + span * xp.tanh(excess / span)) / xp.maximum(n, 1e-12)
+    return x * scale, y * scale, z * scale, excess > 0.0
+
+
+@dataclass(frozen=True)
+class StepOut:
+    """One control tick's outputs, in local NED (floats for one agent, arrays for N)."""
+
+    phase_rad: Num
+    phase_rate_rad_s: Num
+    pos_ref_ned_m: tuple[Num, Num, Num]
+    vel_ref_ned_m_s: tuple[Num, Num, Num]
+    acc_ref_ned_m_s2: tuple[Num, Num, Num]
+    vel_cmd_ned_m_s: tuple[Num, Num, Num]
+    acc_cmd_ned_m_s2: tuple[Num, Num, Num]
+    saturation: Num  # bit 1: acceleration limited, bit 2: speed limited
+
+
+@dataclass(frozen=True)
+class Controller:
+    """The embedding controller for one curve placement, gains and limits."""
+
+    curve: Curve
+    frame: CurveFrame
+    gains: Gains
+    limits: Limits
+
+    def phase(self, n: Num, e: Num, d: Num, xp: Ops | None = None) -> Num:
+        """Phase (rad, (−π, π]) of the virtual agent of a local NED position."""
+        xp = xp or ops_for(n)
+        return self.curve.phase(*self.frame.to_curve(n, e, d), xp=xp)
+
+    def step(
+        self,
+        pos_ned_m: tuple[Num, Num, Num],
+        vel_ned_m_s: tuple[Num, Num, Num],
+        lead_phase_rad: Num,
+        lag_phase_rad: Num,
+        xp: Ops | None = None,
+    ) -> StepOut:
+        """One tick for one agent (floats) or N agents (arrays of shape ``(N,)``)."""
+        xp = xp or ops_for(pos_ned_m[0])
+        g, fr = self.gains, self.frame
+        x, y, z = fr.to_curve(*pos_ned_m)
+        vx, vy, vz = fr.rotate_to_curve(*vel_ned_m_s)
+        phi = self.curve.phase(x, y, z, xp)
+        rate = consensus_rate(phi, lead_phase_rad, lag_phase_rad, g, xp)
+
+        jx, jy, jz, a, b = self.curve.jets(phi, xp)
+        if g.feedforward == "exact":
+            rate2 = rate * rate
+            vdx, vdy, vdz = jx[1] * rate, jy[1] * rate, jz[1] * rate
+            adx, ady, adz = jx[2] * rate2, jy[2] * rate2, jz[2] * rate2
+        else:  # ω = q [0,0,φ̇] q⁻¹ = φ̇ (0, −B, A);  v_d = ω × x
+            vdx, vdy, vdz = -rate * (b * z + a * y), rate * a * x, rate * b * x
+            adx = ady = adz = 0.0 * x
+
+        kp = g.k_x / g.k_v
+        cx, cy, cz, speed_sat = soft_limit(
+            vdx + kp * (jx[0] - x), vdy + kp * (jy[0] - y), vdz + kp * (jz[0] - z),
+            self.limits.speed_max_m_s, xp,
+        )
+        ux, uy, uz, acc_sat = soft_limit(
+            adx + g.k_v * (cx - vx), ady + g.k_v * (cy - vy), adz + g.k_v * (cz - vz),
+            self.limits.accel_max_m_s2, xp,
+        )
+        sat = SAT_ACCEL * acc_sat + SAT_SPEED * speed_sat
+        return StepOut(
+            phase_rad=phi,
+            phase_rate_rad_s=rate,
+            pos_ref_ned_m=fr.to_ned(jx[0], jy[0], jz[0]),
+            vel_ref_ned_m_s=fr.rotate_to_ned(vdx, vdy, vdz),
+            acc_ref_ned_m_s2=fr.rotate_to_ned(adx, ady, adz),
+            vel_cmd_ned_m_s=fr.rotate_to_ned(cx, cy, cz),
+            acc_cmd_ned_m_s2=fr.rotate_to_ned(ux, uy, uz),
+            saturation=sat,
+        )

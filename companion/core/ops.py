@@ -1,0 +1,78 @@
+"""One set of math written once, run on Python floats (one drone) or numpy arrays (a swarm).
+
+The controller is written component-wise (``x, y, z`` as separate values, never ``(N, 3)``
+arrays), so every expression works on floats and on arrays alike. The few calls that differ
+between the two go through an ``Ops`` namespace: ``SCALAR`` uses :mod:`math` (fast on floats:
+one agent's step costs a few µs), ``ARRAY`` uses numpy ufuncs (fast on long arrays).
+``ops_for(x)`` picks the namespace from a value.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, TypeAlias
+
+import numpy as np
+
+Num: TypeAlias = Any
+"""A float or a float64 numpy array; every function here accepts and returns either."""
+
+TWO_PI = 2.0 * math.pi
+
+
+class Ops:
+    """The functions whose float and array versions differ. See :data:`SCALAR`, :data:`ARRAY`."""
+
+    def __init__(self, **fns: Any) -> None:
+        self.__dict__.update(fns)
+
+    cos: Any
+    sin: Any
+    sqrt: Any
+    atan2: Any
+    hypot: Any
+    tanh: Any
+    fabs: Any
+    sign: Any  # +1 for x >= 0, -1 for x < 0 (never 0)
+    where: Any  # where(cond, a, b)
+    isnan: Any
+    maximum: Any
+
+
+SCALAR = Ops(
+    cos=math.cos,
+    sin=math.sin,
+    sqrt=math.sqrt,
+    atan2=math.atan2,
+    hypot=math.hypot,
+    tanh=math.tanh,
+    fabs=math.fabs,
+    sign=lambda x: -1.0 if x < 0.0 else 1.0,
+    where=lambda c, a, b: a if c else b,
+    isnan=math.isnan,
+    maximum=max,
+)
+
+ARRAY = Ops(
+    cos=np.cos,
+    sin=np.sin,
+    sqrt=np.sqrt,
+    atan2=np.arctan2,
+    hypot=np.hypot,
+    tanh=np.tanh,
+    fabs=np.abs,
+    sign=lambda x: np.copysign(1.0, x),
+    where=np.where,
+    isnan=np.isnan,
+    maximum=np.maximum,
+)
+
+
+def ops_for(x: Num) -> Ops:
+    """``ARRAY`` for numpy arrays, ``SCALAR`` for anything else."""
+    return ARRAY if isinstance(x, np.ndarray) else SCALAR
+
+
+def wrap_2pi(angle_rad: Num) -> Num:
+    """Wrap an angle into ``[0, 2π)`` (floor modulo; works on floats and arrays)."""
+    return angle_rad % TWO_PI

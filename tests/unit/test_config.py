@@ -1,0 +1,73 @@
+import pytest
+
+from companion.config import DEFAULT_CONFIG, load_config, parse_config
+from companion.errors import ConfigError
+
+
+def problems(data, **kw):
+    with pytest.raises(ConfigError) as info:
+        parse_config(data, **kw)
+    lines = str(info.value).splitlines()
+    assert len(lines) == len(info.value.problems)
+    return lines
+
+
+def test_default_file_is_the_paper_setup():
+    cfg = load_config(DEFAULT_CONFIG)
+    assert (cfg.curve.type, cfg.curve.radius_m) == ("dumbbell", 1.5)
+    assert (cfg.control.phase_rate_rad_s, cfg.control.k_phi) == (0.2, 2.0)
+    assert cfg.sim.agents == 10 and cfg.sim.duration_s == 40.0
+
+
+@pytest.mark.parametrize(
+    ("data", "key", "words"),
+    [
+        ({"curve": {"radius": 2.0}}, "curve.radius", "unknown key"),
+        ({"controll": {}}, "controll", "unknown key"),
+        ({"control": {"k_x": "four"}}, "control.k_x", "valid number"),
+        ({"sim": {"agents": 2.5}}, "sim.agents", "valid integer"),
+        ({"curve": {"type": "spiral"}}, "curve.type", "'dumbbell'"),
+        ({"curve": {"centre_ned_m": [0, 0]}}, "curve.centre_ned_m", "3 numbers"),
+        ({"curve": {"centre_ned_m": [0, 0, 0, 1]}}, "curve.centre_ned_m", "3 numbers"),
+        ({"curve": {"centre_ned_m": [0, "a", -5]}}, "curve.centre_ned_m", "item 2"),
+        ({"control": {"k_v": 3.0}}, "control.k_v", "k_v² > 4·k_x"),
+        ({"control": {"k_x": -1.0}}, "control.k_x", "greater than 0"),
+        ({"curve": {"radius_m": 0.4}}, "curve.radius_m", "comes within"),
+        ({"curve": {"centre_ned_m": [0, 0, -2.0]}}, "curve.centre_ned_m", "lowest point"),
+        ({"limits": {"speed_max_m_s": float("inf")}}, "limits.speed_max_m_s", "finite"),
+        ({"drone": {"x": {}}}, "drone.x", "id"),
+    ],
+)
+def test_each_bad_value_is_one_line_naming_the_key(data, key, words):
+    lines = problems(data)
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"{key}: "), lines
+    assert words in lines[0]
+
+
+def test_all_problems_are_reported_at_once():
+    lines = problems({"curve": {"typo": 1}, "control": {"k_v": "x"}})
+    assert [ln.split(":")[0] for ln in lines] == ["curve.typo", "control.k_v"]
+
+
+def test_per_drone_override_and_command_line_override():
+    data = {"mavlink": {"url": "udpin://0.0.0.0:{port}"},
+            "drone": {"2": {"mavlink": {"url": "serial:///dev/ttyAMA0:921600"}}}}
+    assert parse_config(data, drone_id=1).mavlink.url == "udpin://0.0.0.0:{port}"
+    assert parse_config(data, drone_id=2).mavlink.url == "serial:///dev/ttyAMA0:921600"
+    assert parse_config(data, overrides={"sim": {"agents": 3}}).sim.agents == 3
+
+
+def test_config_objects_are_frozen():
+    cfg = parse_config({})
+    with pytest.raises(Exception, match="frozen"):
+        cfg.curve.radius_m = 3.0  # type: ignore[misc]
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[curve\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
