@@ -1,0 +1,179 @@
+"""Fault injection: parsing, scheduling and the per-vehicle active fault set (pure).
+
+Syntax (CLI ``--fault``, repeatable; TOML ``[[fault]]`` tables use the same keys)::
+
+    vehicle=2 at=20 for=3 link=cut
+
+* ``vehicle`` — the system id (1-based), or ``all``.
+* ``at`` — seconds after the fleet became ready (default 0 = at once).
+* ``for`` — duration in seconds; omitted = until the end of the run.
+* exactly one effect:
+  ``drop=F`` (drop a fraction F in [0, 1] of packets in both directions),
+  ``latency=MS`` (delay every packet in both directions by MS milliseconds),
+  ``link=cut`` (drop everything both ways), ``link=freeze`` (hold everything both ways and
+  deliver it in a burst when the fault ends), ``telemetry=stop`` (no telemetry streams; the
+  HEARTBEAT, command acks and parameter replies continue),
+  ``jump=N,E,D`` (the position estimate jumps by N,E,D metres; the vehicle's own controller
+  flies on the estimate, so a holding vehicle physically moves by -N,-E,-D).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+EFFECTS = ("drop", "latency", "link", "telemetry", "jump")
+
+
+class FaultSyntaxError(ValueError):
+    """A fault specification that cannot be parsed (the user's fault)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scheduled fault. ``vehicle`` 0 means all vehicles; ``duration_s`` None = forever."""
+
+    vehicle: int
+    at_s: float
+    effect: str
+    value: Any
+    duration_s: float | None = None
+
+    def active(self, t_s: float) -> bool:
+        """Whether the fault applies at time ``t_s`` (seconds since ready)."""
+        if t_s < self.at_s:
+            return False
+        return self.duration_s is None or t_s < self.at_s + self.duration_s
+
+    def applies_to(self, sysid: int) -> bool:
+        return self.vehicle in (0, sysid)
+
+
+def _num(key: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise FaultSyntaxError(f"{key}={text!r}: not a number") from None
+    if not math.isfinite(v):
+        raise FaultSyntaxError(f"{key}={text!r}: not finite")
+    return v
+
+
+def from_mapping(d: dict[str, Any]) -> Fault:
+    """Build a :class:`Fault` from a key → value mapping (a TOML table or parsed CLI words)."""
+    known = {"vehicle", "at", "for", *EFFECTS}
+    unknown = set(d) - known
+    if unknown:
+        raise FaultSyntaxError(f"unknown fault key(s): {', '.join(sorted(unknown))}")
+    if "vehicle" not in d:
+        raise FaultSyntaxError("fault needs vehicle=SYSID (1-based) or vehicle=all")
+    vtext = str(d["vehicle"])
+    if vtext == "all":
+        vehicle = 0
+    else:
+        v = _num("vehicle", vtext)
+        if v < 1 or v != int(v):
+            raise FaultSyntaxError(f"vehicle={vtext!r}: use the 1-based system id or 'all'")
+        vehicle = int(v)
+    at = _num("at", str(d.get("at", 0)))
+    if at < 0:
+        raise FaultSyntaxError("at must be >= 0")
+    dur = None
+    if "for" in d:
+        dur = _num("for", str(d["for"]))
+        if dur <= 0:
+            raise FaultSyntaxError("for must be > 0")
+    effects = [k for k in EFFECTS if k in d]
+    if len(effects) != 1:
+        raise FaultSyntaxError(f"need exactly one effect of {', '.join(EFFECTS)}")
+    eff = effects[0]
+    raw = d[eff]
+    value: Any
+    if eff == "drop":
+        value = _num(eff, str(raw))
+        if not 0.0 <= value <= 1.0:
+            raise FaultSyntaxError("drop must be in [0, 1]")
+    elif eff == "latency":
+        value = _num(eff, str(raw))
+        if value < 0:
+            raise FaultSyntaxError("latency must be >= 0 ms")
+    elif eff == "link":
+        value = str(raw)
+        if value not in ("cut", "freeze"):
+            raise FaultSyntaxError("link must be cut or freeze")
+    elif eff == "telemetry":
+        value = str(raw)
+        if value != "stop":
+            raise FaultSyntaxError("telemetry must be stop")
+    else:  # jump
+        parts = list(raw) if isinstance(raw, list | tuple) else str(raw).split(",")
+        if len(parts) != 3:
+            raise FaultSyntaxError("jump needs N,E,D in metres")
+        value = tuple(_num("jump", str(p)) for p in parts)
+    return Fault(vehicle=vehicle, at_s=at, effect=eff, value=value, duration_s=dur)
+
+
+def parse(spec: str) -> Fault:
+    """Parse ``"vehicle=2 at=20 link=cut for=3"``."""
+    d: dict[str, str] = {}
+    for word in spec.replace(";", " ").split():
+        key, sep, val = word.partition("=")
+        if not sep or not val:
+            raise FaultSyntaxError(f"{word!r}: expected key=value")
+        if key in d:
+            raise FaultSyntaxError(f"{key} given twice")
+        d[key] = val
+    return from_mapping(d)
+
+
+@dataclass
+class ActiveFaults:
+    """The combined effect of the faults active on one vehicle at one instant."""
+
+    drop: float = 0.0
+    latency_s: float = 0.0
+    cut: bool = False
+    freeze: bool = False
+    telemetry_stopped: bool = False
+    jump: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def any(self) -> bool:
+        return self != ActiveFaults()
+
+
+def combine(faults: list[Fault], sysid: int, t_s: float) -> ActiveFaults:
+    """Combine every fault active for ``sysid`` at ``t_s`` (drops compound, jumps add up)."""
+    out = ActiveFaults()
+    keep = 1.0
+    jn = je = jd = 0.0
+    for f in faults:
+        if not (f.applies_to(sysid) and f.active(t_s)):
+            continue
+        if f.effect == "drop":
+            keep *= 1.0 - f.value
+        elif f.effect == "latency":
+            out.latency_s = max(out.latency_s, f.value / 1000.0)
+        elif f.effect == "link":
+            if f.value == "cut":
+                out.cut = True
+            else:
+                out.freeze = True
+        elif f.effect == "telemetry":
+            out.telemetry_stopped = True
+        elif f.effect == "jump":
+            jn, je, jd = jn + f.value[0], je + f.value[1], jd + f.value[2]
+    out.drop = 1.0 - keep
+    out.jump = (jn, je, jd)
+    return out
+
+
+def transitions(faults: list[Fault]) -> list[float]:
+    """Sorted times at which the active set may change (starts and ends of faults)."""
+    ts: set[float] = set()
+    for f in faults:
+        ts.add(f.at_s)
+        if f.duration_s is not None:
+            ts.add(f.at_s + f.duration_s)
+    return sorted(ts)

@@ -1,0 +1,411 @@
+"""The fleet: N vehicles on one asyncio loop, their UDP sockets, faults and ground truth.
+
+This is the only module that touches sockets. Use it in-process from a test::
+
+    cfg = FleetConfig(count=3, base_port=free_base, gcs_port=0)
+    async with Fleet(cfg) as fleet:      # sockets open, physics running
+        fleet.inject(sysid=2, effect="link", value="cut", duration_s=3)
+        ...
+    fleet.summary()                      # min separation, counters
+
+or as a process with ``python -m sitl`` (see sitl/__main__.py and sitl/testing.py).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import json
+import math
+import random
+from dataclasses import dataclass, field
+from typing import IO, Any
+
+import numpy as np
+
+from . import faults as faults_mod
+from .config import FleetConfig, validate
+from .faults import ActiveFaults, Fault
+from .modes import State
+from .vehicle import Vehicle
+
+TRUTH_COLUMNS = (
+    "t_s", "sysid", "mode", "armed", "landed", "n_m", "e_m", "d_m", "vn_m_s", "ve_m_s",
+    "vd_m_s", "an_m_s2", "ae_m_s2", "ad_m_s2", "yaw_rad",
+)
+SEPARATION_HZ = 50.0  # how often min separation and downwash are evaluated
+
+
+@dataclass
+class Separation:
+    """Minimum 3D distance seen between two vehicles (all, and both airborne)."""
+
+    min_m: float = math.inf
+    pair: tuple[int, int] = (0, 0)
+    t_s: float = 0.0
+    min_airborne_m: float = math.inf
+    pair_airborne: tuple[int, int] = (0, 0)
+    t_airborne_s: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        def f(x: float) -> float | None:
+            return None if math.isinf(x) else round(x, 4)
+
+        return {
+            "min_separation_m": f(self.min_m), "pair": list(self.pair), "t_s": round(self.t_s, 3),
+            "min_separation_airborne_m": f(self.min_airborne_m),
+            "pair_airborne": list(self.pair_airborne),
+            "t_airborne_s": round(self.t_airborne_s, 3),
+        }
+
+
+class _Proto(asyncio.DatagramProtocol):
+    def __init__(self, fleet: Fleet, vi: int, li: int) -> None:
+        self.fleet, self.vi, self.li = fleet, vi, li
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.fleet._rx(self.vi, self.li, data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # ICMP unreachable: nobody listening yet
+        self.fleet.stats["send_errors"] += 1
+
+
+@dataclass
+class _LinkIO:
+    proto: _Proto
+    dest: tuple[str, int]
+    frozen_tx: list[bytes] = field(default_factory=list)
+    frozen_rx: list[tuple[bytes, tuple[str, int]]] = field(default_factory=list)
+
+
+class Fleet:
+    """N vehicles, one event loop. Times are seconds since :meth:`start` (``now_s``)."""
+
+    def __init__(self, cfg: FleetConfig) -> None:
+        self.cfg = validate(cfg)
+        spawns = cfg.spawn_points()
+        links = ("offboard", "gcs") if cfg.gcs_port else ("offboard",)
+        self.vehicles: list[Vehicle] = []
+        for i, (n, e) in enumerate(spawns):
+            origin = (n, e, 0.0) if cfg.local_origin == "spawn" else (0.0, 0.0, 0.0)
+            self.vehicles.append(Vehicle(
+                i + 1, (n, e), origin, cfg.home, cfg.seed, cfg.offboard_loss,
+                dict(cfg.params), cfg.attitude_hz, cfg.lag_s, cfg.pos_noise_m,
+                cfg.vel_noise_m_s, cfg.wind_m_s2, links,
+            ))
+        self.faults: list[Fault] = list(cfg.faults)
+        self._fault_times: list[float] = faults_mod.transitions(self.faults)
+        self.rng = random.Random(cfg.seed)
+        self.stats: dict[str, int] = {"send_errors": 0, "fault_dropped": 0, "ticks": 0,
+                                      "overruns": 0}
+        self.separation = Separation()
+        self._io: list[list[_LinkIO]] = []
+        self._task: asyncio.Task[None] | None = None
+        self._t0 = 0.0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._truth: IO[str] | None = None
+        self._truth_writer: Any = None
+        self._downwash = [0.0] * len(self.vehicles)
+        self.stopped = asyncio.Event()
+
+    # ------------------------------------------------------------------ public API
+    def vehicle(self, sysid: int) -> Vehicle:
+        """The vehicle with system id ``sysid`` (1-based)."""
+        return self.vehicles[sysid - 1]
+
+    @property
+    def now_s(self) -> float:
+        """Seconds since the fleet became ready (the time base of fault ``at``)."""
+        return self._loop.time() - self._t0 if self._loop else 0.0
+
+    def local_ports(self) -> list[list[int]]:
+        """Per vehicle, the local UDP port of each of its links (offboard first)."""
+        out = []
+        for links in self._io:
+            row = []
+            for lk in links:
+                tr = lk.proto.transport
+                row.append(tr.get_extra_info("sockname")[1] if tr else 0)
+            out.append(row)
+        return out
+
+    def schedule_fault(self, fault: Fault) -> None:
+        """Add a fault; ``fault.at_s`` is in seconds since ready (past times apply at once)."""
+        if fault.vehicle > len(self.vehicles):
+            raise ValueError(f"no vehicle {fault.vehicle}")
+        self.faults.append(fault)
+        self._fault_times = faults_mod.transitions(self.faults)
+        self._update_faults()
+
+    def inject(self, sysid: int, effect: str, value: Any, duration_s: float | None = None,
+               delay_s: float = 0.0) -> Fault:
+        """Start a fault now (or after ``delay_s``). ``sysid`` 0 = every vehicle."""
+        d: dict[str, Any] = {"vehicle": sysid or "all", "at": self.now_s + delay_s,
+                             effect: value}
+        if duration_s is not None:
+            d["for"] = duration_s
+        if effect == "jump" and not isinstance(value, str):
+            d["jump"] = ",".join(str(x) for x in value)
+        f = faults_mod.from_mapping(d)
+        self.schedule_fault(f)
+        return f
+
+    def counters(self) -> dict[str, int]:
+        """Bad-input and fault counters summed over the fleet."""
+        tot: dict[str, int] = {}
+        for v in self.vehicles:
+            for k, n in v.counters.as_dict().items():
+                tot[k] = tot.get(k, 0) + n
+        tot.update({k: n for k, n in self.stats.items() if k != "ticks"})
+        return tot
+
+    def summary(self) -> dict[str, Any]:
+        """Exit summary: duration, separation, counters (what is printed and logged)."""
+        return {"duration_s": round(self.now_s, 3), "vehicles": len(self.vehicles),
+                **self.separation.as_dict(), "counters": self.counters()}
+
+    async def __aenter__(self) -> Fleet:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    async def start(self) -> None:
+        """Open every socket and start the simulation task; returns when ready."""
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        cfg = self.cfg
+        bind_host = cfg.host if cfg.host.startswith("127.") else "0.0.0.0"
+        try:
+            for i in range(len(self.vehicles)):
+                row = []
+                dests = [(cfg.host, cfg.base_port + i)]
+                if cfg.gcs_port:
+                    dests.append((cfg.host, cfg.gcs_port))
+                for li, dest in enumerate(dests):
+                    proto = _Proto(self, i, li)
+                    await loop.create_datagram_endpoint(
+                        lambda p=proto: p, local_addr=(bind_host, 0))  # type: ignore[misc]
+                    row.append(_LinkIO(proto, dest))
+                self._io.append(row)
+        except BaseException:
+            self._close_sockets()
+            raise
+        if cfg.truth_log:
+            self._truth = open(cfg.truth_log, "w", newline="")  # noqa: SIM115 - closed in stop
+            self._truth_writer = csv.writer(self._truth)
+            self._truth.write(f"# sitl ground truth: shared local NED frame, home={cfg.home}\n")
+            self._truth_writer.writerow(TRUTH_COLUMNS)
+        self._t0 = loop.time()
+        self._update_faults()
+        for v in self.vehicles:
+            v.send_heartbeat()
+        self._flush_all()
+        self._task = asyncio.create_task(self._run(), name="sitl-fleet")
+
+    async def stop(self) -> None:
+        """Stop the simulation, close sockets, finish the ground-truth log. Idempotent."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        self._close_sockets()
+        if self._truth is not None:
+            s = self.summary()
+            self._truth.write("# summary " + json.dumps(s) + "\n")
+            self._truth.close()
+            self._truth = None
+            with open(str(self.cfg.truth_log) + ".summary.json", "w") as f:
+                json.dump(s, f, indent=2)
+        self.stopped.set()
+
+    async def wait(self) -> None:
+        """Wait until the simulation task ends (``duration_s`` reached, or stopped)."""
+        if self._task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await asyncio.shield(self._task)
+
+    # ------------------------------------------------------------------ internals
+    def _close_sockets(self) -> None:
+        for row in self._io:
+            for lk in row:
+                if lk.proto.transport is not None:
+                    lk.proto.transport.close()
+        self._io = []
+
+    async def _run(self) -> None:
+        assert self._loop is not None
+        loop = self._loop
+        dt = 1.0 / self.cfg.physics_hz
+        sep_every = max(1, round(self.cfg.physics_hz / SEPARATION_HZ))
+        truth_dt = 1.0 / self.cfg.truth_hz
+        next_truth = 0.0
+        t_sim = 0.0  # fixed-step simulation time, tracks the wall clock
+        tick = 0
+        while True:
+            now = loop.time() - self._t0
+            if self.cfg.duration_s is not None and now >= self.cfg.duration_s:
+                return
+            steps = 0
+            while t_sim + dt <= now + 1e-9:
+                t_sim += dt
+                steps += 1
+                if tick % sep_every == 0:
+                    self._pairs(t_sim)
+                tick += 1
+                self.stats["ticks"] += 1
+                if self._fault_times and t_sim >= self._fault_times[0]:
+                    self._update_faults(t_sim)
+                dw = self._downwash
+                for i, v in enumerate(self.vehicles):
+                    v.tick(t_sim, dt, (0.0, 0.0, dw[i]) if dw[i] else (0.0, 0.0, 0.0))
+                if self._truth_writer is not None and t_sim >= next_truth:
+                    next_truth += truth_dt
+                    self._log_truth(t_sim)
+                if steps >= 20:  # far behind (suspended?): drop time instead of spinning
+                    self.stats["overruns"] += 1
+                    t_sim = now
+                    break
+            for v in self.vehicles:
+                v.telemetry(t_sim)
+            self._flush_all()
+            await asyncio.sleep(max(0.0, t_sim + dt - (loop.time() - self._t0)))
+
+    def _pairs(self, t: float) -> None:
+        """Pairwise distances: minimum separation bookkeeping and downwash, vectorised."""
+        n = len(self.vehicles)
+        if n < 2:
+            return
+        p = np.array([v.body.pos for v in self.vehicles])
+        diff = p[:, None, :] - p[None, :, :]
+        d = np.sqrt((diff**2).sum(axis=2))
+        iu = np.triu_indices(n, 1)
+        dd = d[iu]
+        k = int(np.argmin(dd))
+        if dd[k] < self.separation.min_m:
+            s = self.separation
+            s.min_m, s.pair, s.t_s = float(dd[k]), (int(iu[0][k]) + 1, int(iu[1][k]) + 1), t
+        air = np.array([not v.body.on_ground for v in self.vehicles])
+        both = air[iu[0]] & air[iu[1]]
+        if both.any():
+            da = np.where(both, dd, np.inf)
+            k = int(np.argmin(da))
+            if da[k] < self.separation.min_airborne_m:
+                s = self.separation
+                s.min_airborne_m = float(da[k])
+                s.pair_airborne = (int(iu[0][k]) + 1, int(iu[1][k]) + 1)
+                s.t_airborne_s = t
+        cfg = self.cfg
+        if cfg.downwash_m_s2 > 0 and cfg.downwash_radius_m > 0 and air.sum() >= 1:
+            depth = 3.0
+            h = np.sqrt((diff[:, :, :2] ** 2).sum(axis=2))
+            dz = p[:, None, 2] - p[None, :, 2]  # dz[i, j] = D_i - D_j > 0: j is above i
+            mask = (dz > 0) & (dz < depth) & (h < cfg.downwash_radius_m) & air[None, :]
+            w = np.where(mask, (1 - h / cfg.downwash_radius_m) * (1 - dz / depth), 0.0)
+            push = cfg.downwash_m_s2 * w.sum(axis=1)
+            self._downwash = [float(x) if a else 0.0 for x, a in zip(push, air, strict=True)]
+        else:
+            self._downwash = [0.0] * n
+
+    def _log_truth(self, t: float) -> None:
+        w = self._truth_writer
+        for v in self.vehicles:
+            b = v.body
+            w.writerow((
+                f"{t:.3f}", v.sysid, v.state.value, int(v.state is not State.DISARMED),
+                int(b.landed), *(f"{x:.4f}" for x in (*b.pos, *b.vel, *b.acc, b.yaw_rad)),
+            ))
+
+    def _update_faults(self, t: float | None = None) -> None:
+        t = self.now_s if t is None else t
+        self._fault_times = [x for x in faults_mod.transitions(self.faults) if x > t]
+        for i, v in enumerate(self.vehicles):
+            new = faults_mod.combine(self.faults, v.sysid, t)
+            old = v.faults
+            if new != old:
+                if old.any or new.any:
+                    v.events.append((t, f"faults {new}"))
+                v.faults = new
+                if old.freeze and not new.freeze and i < len(self._io):
+                    self._release_frozen(i)
+
+    def _release_frozen(self, vi: int) -> None:
+        v = self.vehicles[vi]
+        for li, lk in enumerate(self._io[vi]):
+            rx, lk.frozen_rx = lk.frozen_rx, []
+            for data, addr in rx:
+                lk.dest = addr
+                v.receive(data, li)
+            tx, lk.frozen_tx = lk.frozen_tx, []
+            if lk.proto.transport is not None:
+                for pkt in tx:
+                    lk.proto.transport.sendto(pkt, lk.dest)
+        self._flush(vi)
+
+    def _rx(self, vi: int, li: int, data: bytes, addr: tuple[str, int]) -> None:
+        v = self.vehicles[vi]
+        f = v.faults
+        if f.any:
+            if f.cut or (f.drop and self.rng.random() < f.drop):
+                self.stats["fault_dropped"] += 1
+                return
+            if f.freeze:
+                self._io[vi][li].frozen_rx.append((data, addr))
+                return
+            if f.latency_s > 0 and self._loop is not None:
+                self._loop.call_later(f.latency_s, self._deliver, vi, li, data, addr)
+                return
+        self._deliver(vi, li, data, addr)
+
+    def _deliver(self, vi: int, li: int, data: bytes, addr: tuple[str, int]) -> None:
+        if vi >= len(self._io):
+            return  # stopped meanwhile
+        self._io[vi][li].dest = addr  # PX4 replies to whoever talks to it
+        self.vehicles[vi].receive(data, li)
+        self._flush(vi)
+
+    def _flush_all(self) -> None:
+        for vi in range(len(self._io)):
+            self._flush(vi)
+
+    def _flush(self, vi: int) -> None:
+        v = self.vehicles[vi]
+        f: ActiveFaults = v.faults
+        for lio, link in zip(self._io[vi], v.links, strict=True):
+            pk = link.outbox.packets
+            if not pk:
+                continue
+            link.outbox.packets = []
+            tr = lio.proto.transport
+            if tr is None:
+                continue
+            if f.any:
+                if f.cut:
+                    self.stats["fault_dropped"] += len(pk)
+                    continue
+                if f.drop:
+                    keep = [p for p in pk if self.rng.random() >= f.drop]
+                    self.stats["fault_dropped"] += len(pk) - len(keep)
+                    pk = keep
+                if f.freeze:
+                    lio.frozen_tx.extend(pk)
+                    continue
+                if f.latency_s > 0 and self._loop is not None:
+                    self._loop.call_later(f.latency_s, self._send_late, tr, pk, lio.dest)
+                    continue
+            dest = lio.dest
+            for p in pk:
+                tr.sendto(p, dest)
+
+    @staticmethod
+    def _send_late(tr: asyncio.DatagramTransport, pk: list[bytes], dest: tuple[str, int]) -> None:
+        if not tr.is_closing():
+            for p in pk:
+                tr.sendto(p, dest)

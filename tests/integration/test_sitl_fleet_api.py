@@ -1,0 +1,77 @@
+"""The in-process Python API (``sitl.fleet.Fleet``), the truth log and a clean SIGINT exit."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from sitl.config import FleetConfig
+from sitl.fleet import TRUTH_COLUMNS, Fleet
+from sitl.testing import READY_PREFIX, free_udp_base
+from tests.sitl_fixtures import RawPeer
+
+pytestmark = pytest.mark.integration
+
+
+def test_fleet_api_inject_fault_and_truth_log(tmp_path) -> None:
+    base = free_udp_base(2)
+    log = tmp_path / "truth.csv"
+    cfg = FleetConfig(count=2, base_port=base, gcs_port=0, truth_log=str(log), truth_hz=20)
+    peer = RawPeer(base)
+
+    async def main() -> None:
+        async with Fleet(cfg) as fleet:
+            await peer.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED", 3)
+            f = fleet.inject(sysid=1, effect="link", value="cut", duration_s=1.0)
+            assert f.vehicle == 1 and fleet.vehicle(1).faults.cut
+            peer.poll()
+            t_cut = time.monotonic()
+            await asyncio.sleep(0.6)  # inside the cut: nothing may arrive
+            assert peer.poll() == []
+            await peer.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED", 2)
+            assert 0.9 < time.monotonic() - t_cut < 1.6
+            assert not fleet.vehicle(1).faults.cut
+            assert fleet.counters()["fault_dropped"] > 0
+
+    try:
+        asyncio.run(main())
+    finally:
+        peer.close()
+    lines = log.read_text().splitlines()
+    assert lines[0].startswith("#") and lines[1].split(",") == list(TRUTH_COLUMNS)
+    rows = [ln.split(",") for ln in lines[2:-1]]
+    assert {r[1] for r in rows} == {"1", "2"} and len(rows) > 20
+    assert lines[-1].startswith("# summary ")
+    summary = json.loads((tmp_path / "truth.csv.summary.json").read_text())
+    assert summary["min_separation_m"] == pytest.approx(2.5)
+    assert json.loads(lines[-1][len("# summary "):])["vehicles"] == 2
+
+
+def test_sigint_stops_cleanly_with_summary() -> None:
+    base = free_udp_base(2)
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--count", "2", "--base-port",
+                          str(base), "--gcs-port", "0"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout is not None
+        assert p.stdout.readline().startswith(READY_PREFIX)
+        os.kill(p.pid, signal.SIGINT)
+        out, _ = p.communicate(timeout=10)
+    finally:
+        if p.poll() is None:
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait()
+    assert p.returncode == 0
+    assert '"min_separation_m"' in out and '"counters"' in out
+
+
+def test_bad_flags_exit_2() -> None:
+    r = subprocess.run([sys.executable, "-m", "sitl", "--count", "2", "--spawn", "0,0;0.1,0"],
+                       capture_output=True, text=True, timeout=20)
+    assert r.returncode == 2 and "closer than" in r.stderr

@@ -1,0 +1,78 @@
+"""Fault syntax, scheduling and combination; config parsing."""
+
+from __future__ import annotations
+
+import pytest
+
+from sitl import config, faults
+from sitl.faults import Fault, FaultSyntaxError
+
+
+def test_parse_cli_fault() -> None:
+    f = faults.parse("vehicle=2 at=20 link=cut for=3")
+    assert f == Fault(vehicle=2, at_s=20.0, effect="link", value="cut", duration_s=3.0)
+    assert not f.active(19.99) and f.active(20.0) and f.active(22.9) and not f.active(23.0)
+    assert f.applies_to(2) and not f.applies_to(1)
+    assert faults.parse("vehicle=all drop=0.5").vehicle == 0
+    assert faults.parse("vehicle=1 jump=1,-2,0.5 at=3").value == (1.0, -2.0, 0.5)
+
+
+@pytest.mark.parametrize("bad", [
+    "at=3 link=cut", "vehicle=0 link=cut", "vehicle=1 link=melt", "vehicle=1 drop=2",
+    "vehicle=1", "vehicle=1 link=cut drop=0.1", "vehicle=1 at=-1 link=cut", "vehicle=1 jump=1,2",
+    "vehicle=1 latency=nan", "vehicle=1 colour=red link=cut", "vehicle=1 for=0 link=cut",
+    "vehicle", "vehicle=1.5 link=cut",
+])
+def test_bad_faults_raise_syntax_error(bad: str) -> None:
+    with pytest.raises(FaultSyntaxError):
+        faults.parse(bad)
+
+
+def test_combine_and_transitions() -> None:
+    fs = [faults.parse("vehicle=1 at=1 for=2 drop=0.5"),
+          faults.parse("vehicle=all at=2 for=2 drop=0.5"),
+          faults.parse("vehicle=1 at=2 jump=1,0,0"), faults.parse("vehicle=1 at=2 jump=0,1,0"),
+          faults.parse("vehicle=2 at=0 telemetry=stop for=1")]
+    a = faults.combine(fs, 1, 2.5)
+    assert a.drop == pytest.approx(0.75) and a.jump == (1.0, 1.0, 0.0)
+    assert not a.telemetry_stopped
+    assert faults.combine(fs, 2, 0.5).telemetry_stopped
+    assert not faults.combine(fs, 2, 1.0).telemetry_stopped
+    assert faults.combine(fs, 1, 0.5) == faults.ActiveFaults()
+    assert faults.transitions(fs) == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+
+def test_default_spawn_grid_never_overlaps() -> None:
+    pts = config.default_spawn(12)
+    assert pts[:5] == [(-5.0, -5.0), (-5.0, -2.5), (-5.0, 0.0), (-5.0, 2.5), (-5.0, 5.0)]
+    assert pts[10:] == [(-10.0, -1.25), (-10.0, 1.25)]
+    assert config.default_spawn(3) == [(-5.0, -2.5), (-5.0, 0.0), (-5.0, 2.5)]
+    assert len(set(pts)) == 12
+
+
+def test_cli_and_toml(tmp_path) -> None:
+    toml = tmp_path / "fleet.toml"
+    toml.write_text(
+        'count = 2\nspawn = [[0.0, 0.0], [0.0, 3.0]]\noffboard_loss = "land"\n'
+        '[params]\nMIS_TAKEOFF_ALT = 4.0\n'
+        '[[fault]]\nvehicle = 2\nat = 5\nfor = 1\nlink = "freeze"\n'
+    )
+    cfg = config.from_args(["--config", str(toml), "--base-port", "30000", "--gcs-port", "0",
+                            "--fault", "vehicle=1 at=1 latency=100", "--home", "1,2,3"])
+    assert cfg.count == 2 and cfg.base_port == 30000 and cfg.gcs_port == 0
+    assert cfg.spawn_points() == [(0.0, 0.0), (0.0, 3.0)]
+    assert cfg.offboard_loss == "land" and dict(cfg.params)["MIS_TAKEOFF_ALT"] == 4.0
+    assert [f.effect for f in cfg.faults] == ["link", "latency"]
+    assert cfg.home == (1.0, 2.0, 3.0)
+
+
+@pytest.mark.parametrize("argv", [
+    ["--count", "2", "--spawn", "0,0;0.5,0"],  # overlapping
+    ["--count", "3", "--spawn", "0,0;5,0"],  # too few points
+    ["--count", "2", "--fault", "vehicle=3 link=cut"],  # no such vehicle
+    ["--base-port", "14540", "--gcs-port", "14541"],  # collides with vehicle 2
+    ["--home", "100,0,0"],
+])
+def test_bad_config_is_refused(argv: list[str]) -> None:
+    with pytest.raises(config.ConfigError):
+        config.from_args(argv)
