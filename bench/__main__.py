@@ -1,4 +1,4 @@
-"""``python -m bench core`` (controller core) · ``python -m bench sitl`` (SITL CPU per vehicle)."""
+"""``python -m bench core|sitl|zenoh``: core speed, SITL CPU per vehicle, neighbour link."""
 
 from __future__ import annotations
 
@@ -6,14 +6,16 @@ import sys
 
 
 def main() -> int:
-    if len(sys.argv) < 2 or sys.argv[1] not in ("core", "sitl"):
-        print("usage: python -m bench {core,sitl} [options]", file=sys.stderr)
+    if len(sys.argv) < 2 or sys.argv[1] not in ("core", "sitl", "zenoh"):
+        print("usage: python -m bench {core,sitl,zenoh} [options]", file=sys.stderr)
         return 2
     which, rest = sys.argv[1], sys.argv[2:]
     if which == "core":
         from bench.core import main as run
-    else:
+    elif which == "sitl":
         from sitl.bench import main as run  # type: ignore[no-redef]
+    else:
+        from bench.zenoh_link import main as run  # type: ignore[no-redef]
     return run(rest)
 
 

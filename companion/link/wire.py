@@ -1,0 +1,201 @@
+"""Compact, versioned binary encodings of what drones say to each other over the swarm link.
+
+Pure: ``struct`` and ``math`` only (plus the project's error classes). Both messages are
+little-endian, fixed length, and start with a two-byte header ``(magic, version)``; the magic
+byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
+of misread.
+
+``AgentState`` (39 bytes, magic ``b"S"``, version 1)::
+
+    B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
+    B flight_state  H n_live  f pos_error_m (NaN = no reference)
+
+``OperatorCommand`` (21 bytes, magic ``b"C"``, version 1)::
+
+    B magic  B version  B command code  H target (0xFFFF = whole swarm)  Q nonce  d time_s
+
+Agent ids are ``0 .. MAX_AGENT_ID`` (65534; 65535 is reserved for "whole swarm").
+``decode_*`` raises :class:`WireError` for a wrong length, magic or version, a non-finite or
+out-of-range number, or an unknown command; ``encode_*`` raises it for values that cannot be
+encoded. Nothing else escapes either function.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Final
+
+from companion.errors import ProtocolError
+
+__all__ = [
+    "COMMANDS",
+    "MAX_AGENT_ID",
+    "MAX_SEQ",
+    "AgentState",
+    "OperatorCommand",
+    "WireError",
+    "decode_command",
+    "decode_state",
+    "encode_command",
+    "encode_state",
+]
+
+VERSION: Final = 1
+MAX_AGENT_ID: Final = 0xFFFE
+_ALL_TARGET: Final = 0xFFFF
+MAX_SEQ: Final = 0xFFFF_FFFF
+MAX_NONCE: Final = 0xFFFF_FFFF_FFFF_FFFF
+MAX_FLIGHT_STATE: Final = 0xFF
+MAX_N_LIVE: Final = 0xFFFF
+
+_STATE_MAGIC: Final = 0x53  # "S"
+_COMMAND_MAGIC: Final = 0x43  # "C"
+_STATE: Final = struct.Struct("<BBHIdddBHf")
+_COMMAND: Final = struct.Struct("<BBBHQd")
+
+#: Operator commands in wire order (the code on the wire is the index + 1).
+COMMANDS: Final[tuple[str, ...]] = ("start", "hold", "land", "return", "stop")
+_COMMAND_CODE: Final = {name: i + 1 for i, name in enumerate(COMMANDS)}
+
+
+class WireError(ProtocolError, ValueError):
+    """A message that cannot be encoded or decoded (the sender's fault, or a corrupt link).
+
+    A :class:`~companion.errors.ProtocolError`, and a ``ValueError`` for callers of the pure API.
+    """
+
+
+@dataclass(frozen=True, slots=True)
+class AgentState:
+    """One drone's ring state, as published at the control rate and in the roster.
+
+    ``time_s`` is the sender's UNIX time (s) at which ``phase_rad`` was sampled, so that the
+    receiver can extrapolate by ``phase_rate_rad_s``. ``seq`` counts the sender's messages.
+    ``flight_state`` is the flight sequence's state code (0..255, defined by ``flight/``).
+    ``n_live`` is how many agents the sender currently counts in the ring (itself included).
+    """
+
+    agent_id: int
+    seq: int
+    time_s: float
+    phase_rad: float
+    phase_rate_rad_s: float
+    flight_state: int
+    n_live: int
+    pos_error_m: float = math.nan
+    """Distance from the drone to its reference point (m); NaN when it has none (status only)."""
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorCommand:
+    """An operator's command to one drone (``target_id``) or to the whole swarm (``None``).
+
+    ``nonce`` identifies the command so that receivers drop repeats of it; ``time_s`` is the
+    sender's UNIX time when it was issued.
+    """
+
+    command: str
+    target_id: int | None
+    nonce: int
+    time_s: float
+
+
+def _check_int(name: str, value: int, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise WireError(f"{name} must be an int in [{lo}, {hi}], got {value!r}")
+
+
+def _check_finite(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise WireError(f"{name} must be a finite number, got {value!r}")
+
+
+def _check_state(s: AgentState) -> None:
+    _check_int("agent_id", s.agent_id, 0, MAX_AGENT_ID)
+    _check_int("seq", s.seq, 0, MAX_SEQ)
+    _check_finite("time_s", s.time_s)
+    if s.time_s < 0.0:
+        raise WireError(f"time_s must be >= 0, got {s.time_s!r}")
+    _check_finite("phase_rad", s.phase_rad)
+    _check_finite("phase_rate_rad_s", s.phase_rate_rad_s)
+    _check_int("flight_state", s.flight_state, 0, MAX_FLIGHT_STATE)
+    _check_int("n_live", s.n_live, 1, MAX_N_LIVE)
+    if not (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m < math.inf):
+        raise WireError(f"pos_error_m must be >= 0 and finite, or NaN, got {s.pos_error_m!r}")
+
+
+def _check_command(c: OperatorCommand) -> None:
+    if c.command not in _COMMAND_CODE:
+        raise WireError(f"command must be one of {', '.join(COMMANDS)}, got {c.command!r}")
+    if c.target_id is not None:
+        _check_int("target_id", c.target_id, 0, MAX_AGENT_ID)
+    _check_int("nonce", c.nonce, 0, MAX_NONCE)
+    _check_finite("time_s", c.time_s)
+    if c.time_s < 0.0:
+        raise WireError(f"time_s must be >= 0, got {c.time_s!r}")
+
+
+def _as_bytes(data: bytes | bytearray | memoryview) -> bytes:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"expected bytes, got {type(data).__name__}")
+    return bytes(data)
+
+
+def _check_header(raw: bytes, magic: int, size: int, what: str) -> None:
+    if len(raw) != size:
+        raise WireError(f"{what}: expected {size} bytes, got {len(raw)}")
+    if raw[0] != magic:
+        raise WireError(f"{what}: bad magic 0x{raw[0]:02x}")
+    if raw[1] != VERSION:
+        raise WireError(f"{what}: unknown version {raw[1]}")
+
+
+def encode_state(s: AgentState) -> bytes:
+    """Encode ``s`` in 39 bytes; raise :class:`WireError` if a field is out of range."""
+    _check_state(s)
+    return _STATE.pack(
+        _STATE_MAGIC,
+        VERSION,
+        s.agent_id,
+        s.seq,
+        float(s.time_s),
+        float(s.phase_rad),
+        float(s.phase_rate_rad_s),
+        s.flight_state,
+        s.n_live,
+        float(s.pos_error_m),
+    )
+
+
+def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
+    """Decode an :class:`AgentState`; raise :class:`WireError` for anything malformed."""
+    raw = _as_bytes(data)
+    _check_header(raw, _STATE_MAGIC, _STATE.size, "state")
+    _, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err = _STATE.unpack(raw)
+    s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err)
+    _check_state(s)
+    return s
+
+
+def encode_command(c: OperatorCommand) -> bytes:
+    """Encode ``c`` in 21 bytes; raise :class:`WireError` for an unknown command or range."""
+    _check_command(c)
+    target = _ALL_TARGET if c.target_id is None else c.target_id
+    return _COMMAND.pack(
+        _COMMAND_MAGIC, VERSION, _COMMAND_CODE[c.command], target, c.nonce, float(c.time_s)
+    )
+
+
+def decode_command(data: bytes | bytearray | memoryview) -> OperatorCommand:
+    """Decode an :class:`OperatorCommand`; raise :class:`WireError` for anything malformed."""
+    raw = _as_bytes(data)
+    _check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command")
+    _, _, code, target, nonce, time_s = _COMMAND.unpack(raw)
+    if not 1 <= code <= len(COMMANDS):
+        raise WireError(f"command: unknown command code {code}")
+    target_id = None if target == _ALL_TARGET else target
+    c = OperatorCommand(COMMANDS[code - 1], target_id, nonce, time_s)
+    _check_command(c)
+    return c
