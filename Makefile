@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/companion sim --out runs/sim --plots
+	$(BIN)/companion demo
 
 sim: $(STAMP)
 	$(BIN)/companion sim --out runs/sim

@@ -130,7 +130,91 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-PARSERS: list[Callable[[Any], None]] = [_add_sim, _add_analyze]
+def _add_run(sub: Any) -> None:
+    p = sub.add_parser("run", help="fly one drone: MAVSDK ↔ controller ↔ Zenoh")
+    p.add_argument("--config", type=Path, required=True, help="swarm TOML (e.g. configs/sitl.toml)")
+    p.add_argument("--id", type=int, required=True, dest="drone_id", help="this drone's id (≥ 1)")
+    p.add_argument("--connect", help="MAVLink URL (overrides mavlink.url), e.g. "
+                   "udpin://0.0.0.0:14540 or serial:///dev/ttyAMA0:921600")
+    p.add_argument("--autostart", action="store_true",
+                   help="arm and fly at once instead of waiting for 'companion swarm start'")
+    p.add_argument("--log-dir", type=Path, help="flight log folder (overrides log.dir)")
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from companion.app import main_run
+    from companion.config import load_config
+
+    if args.drone_id < 1:
+        raise ConfigError("--id", f"drone ids start at 1, got {args.drone_id}")
+    cfg = load_config(args.config, drone_id=args.drone_id)
+    return main_run(cfg, args.drone_id, args.autostart, args.connect, args.log_dir)
+
+
+def _add_swarm(sub: Any) -> None:
+    p = sub.add_parser("swarm", help="send an operator command to one drone or the whole swarm")
+    p.add_argument("command", choices=["start", "hold", "land", "return", "stop"])
+    p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
+    p.add_argument("--id", type=int, dest="drone_id", help="only this drone (default: all)")
+    p.set_defaults(func=cmd_swarm)
+
+
+def cmd_swarm(args: argparse.Namespace) -> int:
+    from companion.app import zenoh_json5
+    from companion.config import load_config
+    from companion.link.wire import OperatorCommand
+    from companion.link.zenoh_link import new_nonce, send_command
+
+    cfg = load_config(args.config)
+    import time
+
+    cmd = OperatorCommand(args.command, args.drone_id, new_nonce(), time.time())
+    who = f"drone {args.drone_id}" if args.drone_id else f"swarm '{cfg.swarm.name}'"
+    if send_command(zenoh_json5(cfg, None), cfg.swarm.name, cmd):
+        print(f"sent '{args.command}' to {who}")
+        return EXIT_OK
+    print(f"'{args.command}' sent, but no drone of {who} was listening", file=sys.stderr)
+    return EXIT_FAILED
+
+
+def _add_status(sub: Any) -> None:
+    p = sub.add_parser("status", help="live table of the swarm from the Zenoh roster")
+    p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
+    p.add_argument("--once", action="store_true", help="print one table after --wait and exit")
+    p.add_argument("--wait", type=float, default=1.5, help="seconds to listen before --once")
+    p.set_defaults(func=cmd_status)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+    from companion.status import run_status
+
+    code: int = run_status(load_config(args.config), once=args.once, wait_s=args.wait)
+    return code
+
+
+def _add_demo(sub: Any) -> None:
+    p = sub.add_parser("demo", help="SITL fleet + N companions on loopback, flown and analysed")
+    p.add_argument("--drones", type=int, default=5, help="number of drones (default 5)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="swarm TOML (default configs/sitl.toml)")
+    p.add_argument("--formation-s", type=float, default=40.0,
+                   help="seconds of formation after every drone has joined (default 40)")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="logs and figures folder")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from companion.demo import run_demo
+
+    code: int = run_demo(args.config, args.drones, args.formation_s, args.out)
+    return code
+
+
+PARSERS: list[Callable[[Any], None]] = [
+    _add_sim, _add_analyze, _add_run, _add_swarm, _add_status, _add_demo,
+]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -52,7 +52,7 @@ def _fmt(v: Any) -> str:
         return ""
     if f.is_integer() and abs(f) < 1e15:
         return str(int(f))
-    return f"{f:.6g}" if abs(f) >= 1e4 else f"{f:.6f}".rstrip("0").rstrip(".")
+    return f"{f:.6f}".rstrip("0").rstrip(".")  # µm, µs and µrad resolution, UNIX times too
 
 
 class FlightLogWriter:

@@ -24,8 +24,10 @@ numpy arrays of N agents (:data:`ARRAY`) — the same code for the companion and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
+
+import numpy as np
 
 from companion.core.curves import Curve
 from companion.core.frame import CurveFrame
@@ -125,12 +127,27 @@ class StepOut:
 
 @dataclass(frozen=True)
 class Controller:
-    """The embedding controller for one curve placement, gains and limits."""
+    """The embedding controller for one curve placement, gains and limits.
+
+    ``max_phase_rate_rad_s`` bounds |φ̇ᵢ| so that the reference itself never asks for more
+    than the speed limit (``speed_max / max|C′|``, never below 1.5·|φ̇_d|). Without it, drones
+    that start bunched in phase (a row of drones on the ground) get a consensus correction of
+    several rad/s, whose feedforward ``C″·φ̇²`` swamps the acceleration budget and throws
+    them off the curve. Near even spacing the bound is inactive and the law is the paper's.
+    """
 
     curve: Curve
     frame: CurveFrame
     gains: Gains
     limits: Limits
+    max_phase_rate_rad_s: float = field(init=False, default=0.0)
+
+    def __post_init__(self) -> None:
+        _, d1, _ = self.curve.derivatives(np.linspace(0.0, 2.0 * math.pi, 3600, endpoint=False))
+        max_speed_per_rad = float(np.max(np.linalg.norm(d1, axis=-1)))
+        bound = max(self.limits.speed_max_m_s / max_speed_per_rad,
+                    1.5 * abs(self.gains.phase_rate_rad_s))
+        object.__setattr__(self, "max_phase_rate_rad_s", bound)
 
     def phase(self, n: Num, e: Num, d: Num, xp: Ops | None = None) -> Num:
         """Phase (rad, (−π, π]) of the virtual agent of a local NED position."""
@@ -144,14 +161,20 @@ class Controller:
         lead_phase_rad: Num,
         lag_phase_rad: Num,
         xp: Ops | None = None,
+        push_ned_m_s: tuple[Num, Num, Num] = (0.0, 0.0, 0.0),
     ) -> StepOut:
-        """One tick for one agent (floats) or N agents (arrays of shape ``(N,)``)."""
+        """One tick for one agent (floats) or N agents (arrays of shape ``(N,)``).
+
+        ``push_ned_m_s`` is added to the commanded velocity before the speed limit (the
+        separation guard's way of steering clear of a drone that came too close).
+        """
         xp = xp or ops_for(pos_ned_m[0])
         g, fr = self.gains, self.frame
         x, y, z = fr.to_curve(*pos_ned_m)
         vx, vy, vz = fr.rotate_to_curve(*vel_ned_m_s)
         phi = self.curve.phase(x, y, z, xp)
-        rate = consensus_rate(phi, lead_phase_rad, lag_phase_rad, g, xp)
+        w = self.max_phase_rate_rad_s
+        rate = xp.clip(consensus_rate(phi, lead_phase_rad, lag_phase_rad, g, xp), -w, w)
 
         jx, jy, jz, a, b = self.curve.jets(phi, xp)
         if g.feedforward == "exact":
@@ -162,16 +185,11 @@ class Controller:
             vdx, vdy, vdz = -rate * (b * z + a * y), rate * a * x, rate * b * x
             adx = ady = adz = 0.0 * x
 
-        kp = g.k_x / g.k_v
-        cx, cy, cz, speed_sat = soft_limit(
-            vdx + kp * (jx[0] - x), vdy + kp * (jy[0] - y), vdz + kp * (jz[0] - z),
-            self.limits.speed_max_m_s, xp,
+        px, py, pz = fr.rotate_to_curve(*push_ned_m_s)
+        (cx, cy, cz), (ux, uy, uz), sat = velocity_loop(
+            (jx[0], jy[0], jz[0]), (vdx + px, vdy + py, vdz + pz), (adx, ady, adz), (x, y, z),
+            (vx, vy, vz), g, self.limits, xp,
         )
-        ux, uy, uz, acc_sat = soft_limit(
-            adx + g.k_v * (cx - vx), ady + g.k_v * (cy - vy), adz + g.k_v * (cz - vz),
-            self.limits.accel_max_m_s2, xp,
-        )
-        sat = SAT_ACCEL * acc_sat + SAT_SPEED * speed_sat
         return StepOut(
             phase_rad=phi,
             phase_rate_rad_s=rate,
@@ -182,3 +200,81 @@ class Controller:
             acc_cmd_ned_m_s2=fr.rotate_to_ned(ux, uy, uz),
             saturation=sat,
         )
+
+
+
+def velocity_loop(
+    ref_pos: tuple[Num, Num, Num],
+    ref_vel: tuple[Num, Num, Num],
+    ref_acc: tuple[Num, Num, Num],
+    pos: tuple[Num, Num, Num],
+    vel: tuple[Num, Num, Num],
+    gains: Gains,
+    limits: Limits,
+    xp: Ops,
+) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], Num]:
+    """``u = a_d + k_x(x_d − x) + k_v(v_d − v)`` as a speed-limited velocity loop.
+
+    Returns ``(v_cmd, u, saturation)`` in the frame of the inputs.
+    """
+    kp = gains.k_x / gains.k_v
+    cx, cy, cz, speed_sat = soft_limit(
+        ref_vel[0] + kp * (ref_pos[0] - pos[0]), ref_vel[1] + kp * (ref_pos[1] - pos[1]),
+        ref_vel[2] + kp * (ref_pos[2] - pos[2]), limits.speed_max_m_s, xp,
+    )
+    ux, uy, uz, acc_sat = soft_limit(
+        ref_acc[0] + gains.k_v * (cx - vel[0]), ref_acc[1] + gains.k_v * (cy - vel[1]),
+        ref_acc[2] + gains.k_v * (cz - vel[2]), limits.accel_max_m_s2, xp,
+    )
+    return (cx, cy, cz), (ux, uy, uz), SAT_ACCEL * acc_sat + SAT_SPEED * speed_sat
+
+
+def goto_step(
+    pos_ned_m: tuple[Num, Num, Num],
+    vel_ned_m_s: tuple[Num, Num, Num],
+    target_ned_m: tuple[float, float, float],
+    gains: Gains,
+    limits: Limits,
+    xp: Ops | None = None,
+    push_ned_m_s: tuple[Num, Num, Num] = (0.0, 0.0, 0.0),
+) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], Num]:
+    """The same loop towards a fixed point at bounded speed (used to leave the curve).
+
+    Returns ``(vel_cmd, acc_cmd, saturation)`` in NED.
+    """
+    xp = xp or ops_for(pos_ned_m[0])
+    zero = (0.0, 0.0, 0.0)
+    return velocity_loop(target_ned_m, push_ned_m_s, zero, pos_ned_m, vel_ned_m_s, gains,
+                         limits, xp)
+
+
+def separation_push(
+    pos_ned_m: tuple[float, float, float],
+    others_ned_m: list[tuple[float, float, float]],
+    guard_m: float,
+    speed_m_s: float,
+    tie_up: bool,
+) -> tuple[tuple[float, float, float], float]:
+    """A velocity (NED, m/s) away from every other drone closer than ``guard_m``.
+
+    Each intruder at distance ``d`` adds ``speed_m_s·(1 − d/guard_m)`` along the line from it
+    to us, so the push is zero at the guard distance and grows as they close in. Two drones at
+    the same spot part vertically (``tie_up`` says which way this one goes). Also returns the
+    distance to the nearest other drone (``inf`` if none is known).
+    """
+    px = py = pz = 0.0
+    nearest = math.inf
+    for o in others_ned_m:
+        dx, dy, dz = pos_ned_m[0] - o[0], pos_ned_m[1] - o[1], pos_ned_m[2] - o[2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if not d < math.inf:  # NaN position: unknown
+            continue
+        nearest = min(nearest, d)
+        if d >= guard_m:
+            continue
+        k = speed_m_s * (1.0 - d / guard_m)
+        if d < 1e-3:
+            pz += -k if tie_up else k
+        else:
+            px, py, pz = px + k * dx / d, py + k * dy / d, pz + k * dz / d
+    return (px, py, pz), nearest

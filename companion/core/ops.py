@@ -37,6 +37,7 @@ class Ops:
     where: Any  # where(cond, a, b)
     isnan: Any
     maximum: Any
+    clip: Any  # clip(x, lo, hi)
 
 
 SCALAR = Ops(
@@ -51,6 +52,7 @@ SCALAR = Ops(
     where=lambda c, a, b: a if c else b,
     isnan=math.isnan,
     maximum=max,
+    clip=lambda x, lo, hi: lo if x < lo else (hi if x > hi else x),
 )
 
 ARRAY = Ops(
@@ -65,6 +67,7 @@ ARRAY = Ops(
     where=np.where,
     isnan=np.isnan,
     maximum=np.maximum,
+    clip=np.clip,
 )
 
 

@@ -34,6 +34,13 @@ def lowest_altitude_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> f
     return float(-ned[:, 2].max())
 
 
+def highest_altitude_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
+    """Highest height (m) of the curve above the local origin once placed by ``frame``."""
+    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
+    ned = frame.points_to_ned(curve.points(phi))
+    return float(-ned[:, 2].min())
+
+
 def horizontal_extent_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Largest horizontal distance (m) of the curve from the local origin (for a geofence)."""
     phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)

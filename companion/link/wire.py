@@ -5,10 +5,11 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (39 bytes, magic ``b"S"``, version 1)::
+``AgentState`` (51 bytes, magic ``b"S"``, version 1)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
+    f north_m  f east_m  f down_m (local NED position, NaN = unknown; for separation)
 
 ``OperatorCommand`` (21 bytes, magic ``b"C"``, version 1)::
 
@@ -52,7 +53,7 @@ MAX_N_LIVE: Final = 0xFFFF
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHf")
+_STATE: Final = struct.Struct("<BBHIdddBHffff")
 _COMMAND: Final = struct.Struct("<BBBHQd")
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
@@ -86,6 +87,8 @@ class AgentState:
     n_live: int
     pos_error_m: float = math.nan
     """Distance from the drone to its reference point (m); NaN when it has none (status only)."""
+    pos_ned_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    """Local NED position (m, float32 on the wire); ring neighbours keep their distance by it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,6 +127,8 @@ def _check_state(s: AgentState) -> None:
     _check_int("n_live", s.n_live, 1, MAX_N_LIVE)
     if not (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m < math.inf):
         raise WireError(f"pos_error_m must be >= 0 and finite, or NaN, got {s.pos_error_m!r}")
+    if len(s.pos_ned_m) != 3 or any(math.isinf(v) or abs(v) > 1e6 for v in s.pos_ned_m):
+        raise WireError(f"pos_ned_m must be 3 numbers within ±1e6 m, or NaN, got {s.pos_ned_m!r}")
 
 
 def _check_command(c: OperatorCommand) -> None:
@@ -153,7 +158,7 @@ def _check_header(raw: bytes, magic: int, size: int, what: str) -> None:
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 39 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 51 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
@@ -166,6 +171,7 @@ def encode_state(s: AgentState) -> bytes:
         s.flight_state,
         s.n_live,
         float(s.pos_error_m),
+        *(float(v) for v in s.pos_ned_m),
     )
 
 
@@ -173,8 +179,9 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     """Decode an :class:`AgentState`; raise :class:`WireError` for anything malformed."""
     raw = _as_bytes(data)
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state")
-    _, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err = _STATE.unpack(raw)
-    s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err)
+    _, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d = (
+        _STATE.unpack(raw))
+    s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d))
     _check_state(s)
     return s
 

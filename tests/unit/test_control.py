@@ -13,6 +13,7 @@ from companion.core.control import (
     Gains,
     Limits,
     consensus_rate,
+    separation_push,
     soft_limit,
     validate_gains,
 )
@@ -124,3 +125,16 @@ def test_saturation_flags_far_from_the_curve():
     assert out.saturation & SAT_ACCEL
     assert math.hypot(*out.acc_cmd_ned_m_s2) <= ctl.limits.accel_max_m_s2
     assert math.hypot(*out.vel_cmd_ned_m_s) <= ctl.limits.speed_max_m_s
+
+
+def test_separation_push():
+    me = (0.0, 0.0, -5.0)
+    push, nearest = separation_push(me, [(0.5, 0.0, -5.0), (5.0, 5.0, -5.0)], 1.0, 2.0, True)
+    assert nearest == pytest.approx(0.5)
+    assert push == pytest.approx((-1.0, 0.0, 0.0))  # 2·(1 − 0.5/1) away from the intruder
+    assert separation_push(me, [(2.0, 0.0, -5.0)], 1.0, 2.0, True)[0] == (0.0, 0.0, 0.0)
+    up, _ = separation_push(me, [me], 1.0, 2.0, tie_up=True)
+    down, _ = separation_push(me, [me], 1.0, 2.0, tie_up=False)
+    assert up[2] < 0 < down[2]
+    nan = (math.nan, math.nan, math.nan)
+    assert separation_push(me, [nan], 1.0, 2.0, True) == ((0.0, 0.0, 0.0), math.inf)

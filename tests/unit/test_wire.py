@@ -34,6 +34,7 @@ states = st.builds(
     flight_state=st.integers(0, 255),
     n_live=st.integers(1, 0xFFFF),
     pos_error_m=st.floats(0.0, 1e3, width=32),
+    pos_ned_m=st.tuples(*[st.floats(-1e5, 1e5, width=32)] * 3),
 )
 commands = st.builds(
     OperatorCommand,
@@ -49,7 +50,7 @@ GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == 39
+    assert len(b) == 51
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s
@@ -61,6 +62,9 @@ def test_state_without_reference_carries_nan_error() -> None:
     for bad in (-1.0, math.inf):
         with pytest.raises(WireError, match="pos_error_m"):
             encode_state(AgentState(3, 7, 1.7e9, 1.25, 0.5, 2, 1, bad))
+    with pytest.raises(WireError, match="pos_ned_m"):
+        encode_state(AgentState(3, 7, 1.7e9, 1.25, 0.5, 2, 1, 0.0, (0.0, math.inf, 0.0)))
+    assert all(math.isnan(v) for v in decode_state(encode_state(s)).pos_ned_m)
 
 
 @given(commands)
@@ -145,7 +149,7 @@ def test_decode_state_rejects_a_command_and_vice_versa() -> None:
 
 def test_decode_rejects_non_bytes() -> None:
     with pytest.raises(WireError):
-        decode_state("x" * 39)  # type: ignore[arg-type]
+        decode_state("x" * 51)  # type: ignore[arg-type]
 
 
 @given(st.binary(max_size=64))

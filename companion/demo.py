@@ -1,0 +1,229 @@
+"""``companion demo``: the bundled SITL fleet and N companion processes on loopback.
+
+:class:`SwarmRun` starts and stops the processes (keeping their PIDs, stopping only those) and
+watches the swarm through the Zenoh roster; the demo and the integration tests share it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING
+
+from companion.analysis import Summary, format_summary, summarize
+from companion.app import zenoh_json5
+from companion.config import DEFAULT_CONFIG, SwarmConfig, load_config
+from companion.errors import LinkError
+from companion.flight.machine import State
+from companion.flightlog import read_flight_logs
+from companion.link.wire import AgentState, OperatorCommand
+from companion.status import swarm_rows
+
+if TYPE_CHECKING:
+    from companion.link.zenoh_link import RosterWatcher
+    from sitl.testing import SitlProcess
+
+JOIN_TIMEOUT_S = 120.0
+LAND_TIMEOUT_S = 90.0
+
+
+class SwarmRun:
+    """SITL with ``drones`` vehicles plus one ``companion run`` per vehicle."""
+
+    def __init__(self, config_path: Path, drones: int, out_dir: Path, *,
+                 base_port: int | None = None, autostart: bool = True,
+                 sitl_args: Sequence[str] = (), companion_args: Sequence[str] = ()) -> None:
+        self.config_path = Path(config_path)
+        self.cfg: SwarmConfig = load_config(self.config_path)
+        self.drones = drones
+        self.out = Path(out_dir)
+        self.base_port = base_port
+        self.autostart = autostart
+        self.sitl_args = list(sitl_args)
+        self.companion_args = list(companion_args)
+        self.sitl: SitlProcess | None = None
+        self.procs: dict[int, subprocess.Popen[bytes]] = {}
+        self.watcher: RosterWatcher | None = None
+        self.sitl_exit: dict[str, object] = {}
+
+    @property
+    def log_dir(self) -> Path:
+        return self.out / "logs"
+
+    def start(self) -> SwarmRun:
+        from companion.link.zenoh_link import RosterWatcher
+        from sitl.testing import SitlProcess, free_udp_base
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        for old in self.log_dir.glob("agent-*.csv"):
+            old.unlink()
+        base = self.base_port or free_udp_base(self.drones)
+        sitl = SitlProcess(count=self.drones, base_port=base, gcs_port=0,
+                           args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args])
+        self.sitl = sitl.start()
+        self.watcher = RosterWatcher(zenoh_json5(self.cfg, None), self.cfg.swarm.name)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        for i in range(1, self.drones + 1):
+            cmd = [sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
+                   "--id", str(i), "--connect", sitl.url(i), "--log-dir", str(self.log_dir),
+                   *(["--autostart"] if self.autostart else []), *self.companion_args]
+            with (self.out / f"companion-{i}.out").open("wb") as f:
+                self.procs[i] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
+                                                 env=env)
+        return self
+
+    # --- watching ----------------------------------------------------------------------
+    def roster(self) -> dict[int, AgentState]:
+        assert self.watcher is not None
+        return self.watcher.roster()
+
+    def states(self) -> dict[int, State]:
+        out = {}
+        for i, s in self.roster().items():
+            with contextlib.suppress(ValueError):
+                out[i] = State(s.flight_state)
+        return out
+
+    def progress_line(self) -> str:
+        assert self.watcher is not None
+        rows = swarm_rows(self.roster(), self.watcher.live_ids(), time.time())
+        counts = Counter(r.state for r in rows)
+        errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
+        spacing = f", spacing error {max(errs):.1f} %" if errs else ""
+        exited = sum(1 for p in self.procs.values() if p.poll() is not None)
+        return (f"{len(rows)} live ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))})"
+                f"{spacing}" + (f", {exited} exited" if exited else ""))
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float,
+                   say: Callable[[str], None] | None = None, every_s: float = 5.0) -> bool:
+        end = time.monotonic() + timeout_s
+        last = 0.0
+        while time.monotonic() < end:
+            if done():
+                return True
+            if any(p.poll() not in (None, 0) for p in self.procs.values()):
+                return False  # a companion failed: no point waiting
+            if say is not None and time.monotonic() - last >= every_s:
+                say(self.progress_line())
+                last = time.monotonic()
+            time.sleep(0.25)
+        return done()
+
+    def all_in(self, state: State) -> bool:
+        st = self.states()
+        return len(st) == self.drones and all(s is state for s in st.values())
+
+    def command(self, name: str, target_id: int | None = None) -> bool:
+        from companion.link.zenoh_link import new_nonce, send_command
+
+        cmd = OperatorCommand(name, target_id, new_nonce(), time.time())
+        return send_command(zenoh_json5(self.cfg, None), self.cfg.swarm.name, cmd)
+
+    def wait_exit(self, timeout_s: float) -> dict[int, int | None]:
+        end = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.0, end - time.monotonic()))
+        return {i: p.poll() for i, p in self.procs.items()}
+
+    def summary(self) -> Summary:
+        return summarize(read_flight_logs(self.log_dir))
+
+    # --- stopping ------------------------------------------------------------------------
+    def stop(self) -> None:
+        """SIGINT the companions still running (they land), then SIGKILL; then the SITL."""
+        live = [p for p in self.procs.values() if p.poll() is None]
+        for p in live:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGINT)
+        deadline = time.monotonic() + 20.0
+        for p in live:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGKILL)
+                p.wait()
+        if self.watcher is not None:
+            self.watcher.close()
+            self.watcher = None
+        if self.sitl is not None:
+            sitl, self.sitl = self.sitl, None
+            sitl.stop()
+            for line in sitl.output:
+                if line.startswith("sitl: exit "):
+                    self.sitl_exit = json.loads(line[len("sitl: exit "):])
+
+    def __enter__(self) -> SwarmRun:
+        return self.start()
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+
+def run_demo(config: Path | None, drones: int, formation_s: float, out: Path) -> int:
+    """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
+
+    def say(text: str) -> None:
+        print(f"[demo {time.monotonic() - t0:5.1f} s] {text}", flush=True)
+
+    t0 = time.monotonic()
+    if drones < 1:
+        print("config error: --drones: must be ≥ 1", file=sys.stderr)
+        return 2
+    run = SwarmRun(config or DEFAULT_CONFIG, drones, out)
+    ok = True
+    try:
+        say(f"starting the SITL fleet and {drones} companions (logs in {out}/)")
+        run.start()
+        say("taking off and joining the curve")
+        if not run.wait_until(lambda: run.all_in(State.FORMATION), JOIN_TIMEOUT_S, say):
+            say("not every drone reached the formation: " + run.progress_line())
+            ok = False
+        else:
+            say(f"all {drones} in formation; flying {formation_s:g} s")
+            run.wait_until(lambda: False, formation_s, say)
+        say("landing the swarm")
+        if not run.command("land"):
+            say("no drone heard the land command")
+        codes = run.wait_exit(LAND_TIMEOUT_S)
+        bad = {i: c for i, c in codes.items() if c != 0}
+        if bad:
+            say(f"drones that did not land normally (exit codes): {bad}")
+            ok = False
+    except (LinkError, RuntimeError) as exc:
+        say(f"failed: {exc}")
+        ok = False
+    except KeyboardInterrupt:
+        say("interrupted: landing everyone")
+        ok = False
+    finally:
+        run.stop()
+    try:
+        log = read_flight_logs(run.log_dir)
+    except Exception as exc:
+        say(f"no flight logs to analyse: {exc}")
+        return 1
+    summary = summarize(log)
+    print(format_summary(summary))
+    sep = run.sitl_exit.get("min_separation_airborne_m")
+    if sep is not None:
+        print(f"SITL ground truth: minimum airborne separation {sep} m")
+    from companion.plots import write_plots
+
+    for path in write_plots(log, out):
+        print(f"figure: {path}")
+    if summary.time_to_spacing_5pct_s is None:
+        say("the formation did not converge to 5 % spacing")
+        ok = False
+    return 0 if ok else 1

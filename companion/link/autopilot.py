@@ -1,0 +1,72 @@
+"""The autopilot seam: what the companion needs from PX4, as a small Protocol.
+
+Two implementations: :class:`companion.link.mavsdk_autopilot.MavsdkAutopilot` (the only module
+importing mavsdk) and :class:`companion.link.fake_autopilot.FakeAutopilot` (in memory, for the
+app's unit tests). Telemetry is always the *latest* sample with its arrival time, never a queue.
+Commands that the autopilot can refuse raise :class:`AutopilotRefused`; a lost or unreachable
+autopilot raises :class:`companion.errors.LinkError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+from companion.errors import LinkError
+
+SetpointKind = Literal["acceleration", "velocity", "pva"]
+Vec3 = tuple[float, float, float]
+
+
+class AutopilotRefused(LinkError):
+    """The autopilot answered a command with a refusal (denied, temporarily rejected, …)."""
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSample:
+    """Local NED position (m) and velocity (m/s) and when the sample arrived (monotonic s)."""
+
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
+    arrival_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotStatus:
+    connected: bool = False
+    armed: bool = False
+    in_air: bool = False
+    flight_mode: str = "UNKNOWN"  # MAVSDK's FlightMode names: OFFBOARD, HOLD, LAND, …
+    armable: bool = False
+    local_position_ok: bool = False
+
+
+class Autopilot(Protocol):
+    async def connect(self, timeout_s: float) -> None:
+        """Find the autopilot and subscribe to telemetry; ``LinkError`` on timeout."""
+
+    async def set_position_rate(self, rate_hz: float) -> None:
+        """Ask for LOCAL_POSITION_NED at the control rate (PX4 sends 30 Hz by default)."""
+
+    def latest(self) -> PositionSample | None: ...
+
+    def status(self) -> AutopilotStatus: ...
+
+    async def arm(self) -> None: ...
+
+    async def takeoff(self, altitude_m: float) -> None: ...
+
+    async def land(self) -> None: ...
+
+    async def hold(self) -> None: ...
+
+    async def return_to_launch(self) -> None: ...
+
+    async def start_offboard(self) -> None:
+        """Switch to OFFBOARD; a setpoint must have been sent first."""
+
+    def send_setpoint(self, kind: SetpointKind, pos_ned_m: Vec3, vel_ned_m_s: Vec3,
+                      acc_ned_m_s2: Vec3) -> None:
+        """Send one offboard setpoint now (non-blocking, well under a millisecond)."""
+
+    async def close(self) -> None: ...

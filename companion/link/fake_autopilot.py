@@ -1,0 +1,157 @@
+"""An in-memory autopilot for unit tests of the drone logic: a PX4-ish double integrator.
+
+Time is explicit: :meth:`FakeAutopilot.step` advances the vehicle by ``dt``; the test drives it.
+It copies the PX4 behaviour the companion relies on — takeoff climbs and holds, OFFBOARD needs a
+setpoint first and falls back to Hold when setpoints stop for ``offboard_loss_s``, land descends
+and disarms on touchdown — and can be told to fail: refuse a command, stop sending position,
+drop the link.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from companion.errors import LinkError
+from companion.link.autopilot import (
+    AutopilotRefused,
+    AutopilotStatus,
+    PositionSample,
+    SetpointKind,
+    Vec3,
+)
+
+
+@dataclass
+class FakeAutopilot:
+    """See the module docstring. ``now_s`` is the fake's clock (the test's monotonic time)."""
+
+    home_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    takeoff_speed_m_s: float = 2.0
+    land_speed_m_s: float = 1.0
+    offboard_loss_s: float = 1.0
+    now_s: float = 0.0
+    refuse: set[str] = field(default_factory=set)  # action names to refuse
+    position_frozen: bool = False
+    link_up: bool = True
+    connected_: bool = False
+    setpoints_sent: int = 0
+
+    def __post_init__(self) -> None:
+        self.pos = list(self.home_ned_m)
+        self.vel = [0.0, 0.0, 0.0]
+        self.mode = "READY"
+        self.armed = False
+        self.in_air = False
+        self.takeoff_alt_m = 2.5
+        self._sp: tuple[SetpointKind, Vec3, Vec3, Vec3] | None = None
+        self._sp_time = -math.inf
+        self._sample: PositionSample | None = None
+        self.rate_hz = 30.0
+
+    # --- the test's handle --------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        """Advance the vehicle by ``dt`` seconds and publish a position sample."""
+        self.now_s += dt
+        p, v = self.pos, self.vel
+        if self.mode == "OFFBOARD" and self.now_s - self._sp_time > self.offboard_loss_s:
+            self.mode = "HOLD"
+        acc = [0.0, 0.0, 0.0]
+        if self.mode == "OFFBOARD" and self._sp is not None:
+            kind, sp_p, sp_v, sp_a = self._sp
+            if kind == "acceleration":
+                acc = list(sp_a)
+            elif kind == "velocity":
+                acc = [4.0 * (sp_v[k] - v[k]) for k in range(3)]
+            else:
+                acc = [sp_a[k] + 4.0 * (sp_p[k] - p[k]) + 4.0 * (sp_v[k] - v[k]) for k in range(3)]
+        elif self.mode == "TAKEOFF":
+            target = self.home_ned_m[2] - self.takeoff_alt_m
+            v[:] = [0.0, 0.0, -self.takeoff_speed_m_s]
+            if p[2] + v[2] * dt <= target:
+                p[2], v[2], self.mode = target, 0.0, "HOLD"
+        elif self.mode == "LAND":
+            v[:] = [0.0, 0.0, self.land_speed_m_s]
+        elif self.mode in ("HOLD", "RETURN_TO_LAUNCH"):
+            v[:] = [0.0, 0.0, 0.0]
+            if self.mode == "RETURN_TO_LAUNCH":
+                p[0], p[1] = self.home_ned_m[0], self.home_ned_m[1]
+                self.mode = "LAND"
+        if self.armed:
+            for k in range(3):
+                p[k] += v[k] * dt + 0.5 * acc[k] * dt * dt
+                v[k] += acc[k] * dt
+        ground = self.home_ned_m[2]
+        if p[2] >= ground:
+            p[2], v[2] = ground, min(v[2], 0.0)
+            if self.mode == "LAND" and self.armed:
+                self.armed, self.in_air, self.mode = False, False, "READY"
+        else:
+            self.in_air = self.armed
+        if not self.position_frozen and self.link_up:
+            self._sample = PositionSample(tuple(p), tuple(v), self.now_s)  # type: ignore[arg-type]
+
+    # --- the Protocol -------------------------------------------------------------------
+    async def connect(self, timeout_s: float) -> None:
+        if not self.link_up:
+            raise LinkError(f"no autopilot heartbeat within {timeout_s:g} s (fake)")
+        self.connected_ = True
+        self.step(0.0)
+
+    async def set_position_rate(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+
+    def latest(self) -> PositionSample | None:
+        return self._sample
+
+    def status(self) -> AutopilotStatus:
+        return AutopilotStatus(self.connected_ and self.link_up, self.armed, self.in_air,
+                               self.mode, True, True)
+
+    def _check(self, what: str) -> None:
+        if not self.link_up:
+            raise LinkError(f"{what}: autopilot link down (fake)")
+        if what in self.refuse:
+            raise AutopilotRefused(f"{what} refused by the autopilot (fake)")
+
+    async def arm(self) -> None:
+        self._check("arm")
+        if self.in_air:
+            raise AutopilotRefused("arm refused: in the air")
+        self.armed = True
+
+    async def takeoff(self, altitude_m: float) -> None:
+        self._check("takeoff")
+        if not self.armed:
+            raise AutopilotRefused("takeoff refused: not armed")
+        self.takeoff_alt_m = altitude_m
+        self.mode = "TAKEOFF"
+
+    async def land(self) -> None:
+        self._check("land")
+        self.mode = "LAND"
+
+    async def hold(self) -> None:
+        self._check("hold")
+        self.mode = "HOLD"
+
+    async def return_to_launch(self) -> None:
+        self._check("return")
+        self.mode = "RETURN_TO_LAUNCH"
+
+    async def start_offboard(self) -> None:
+        self._check("start_offboard")
+        if self._sp is None or self.now_s - self._sp_time > self.offboard_loss_s:
+            raise AutopilotRefused("offboard refused: no setpoint stream")
+        self.mode = "OFFBOARD"
+
+    def send_setpoint(self, kind: SetpointKind, pos_ned_m: Vec3, vel_ned_m_s: Vec3,
+                      acc_ned_m_s2: Vec3) -> None:
+        if not self.link_up:
+            return
+        self._sp = (kind, pos_ned_m, vel_ned_m_s, acc_ned_m_s2)
+        self._sp_time = self.now_s
+        self.setpoints_sent += 1
+
+    async def close(self) -> None:
+        self.connected_ = False

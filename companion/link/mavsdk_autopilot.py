@@ -1,0 +1,149 @@
+"""The real autopilot link: MAVSDK 4.x, the native in-process binding (no mavsdk_server).
+
+Actions (arm, takeoff, …) use the asyncio plugins, which run the blocking C++ call in an
+executor. Telemetry uses the synchronous plugins' callbacks directly: they run on MAVSDK's own
+thread and only store the newest sample with its arrival time (a plain attribute assignment), so
+nothing queues up and the arrival time is the real one. Setpoints are sent with the synchronous
+plugin too (about 0.2 ms), from the control loop itself, so their send time is known exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.exceptions import MavsdkError
+from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
+
+from companion.errors import LinkError
+from companion.link.autopilot import (
+    AutopilotRefused,
+    AutopilotStatus,
+    PositionSample,
+    SetpointKind,
+    Vec3,
+)
+
+
+def _sync(plugin: Any) -> Any:
+    # The asyncio wrappers keep the synchronous plugin as ``_plugin``; we need it for callbacks
+    # and for setpoints without an executor hop. The integration tests fail if this changes.
+    return plugin._plugin
+
+
+class MavsdkAutopilot:
+    """:class:`companion.link.autopilot.Autopilot` over MAVSDK. ``url`` e.g. ``udpin://0.0.0.0:14540``."""
+
+    def __init__(self, url: str, yaw_deg: float = 0.0) -> None:
+        self.url = url
+        self.yaw_deg = yaw_deg
+        self._mavsdk: Mavsdk | None = None
+        self._system: Any = None
+        self._latest: PositionSample | None = None
+        self._armed = self._in_air = self._armable = self._local_ok = False
+        self._mode = "UNKNOWN"
+
+    async def connect(self, timeout_s: float) -> None:
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(cfg)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except MavsdkError as exc:
+            raise LinkError(f"cannot open MAVLink connection {self.url}: {exc}") from None
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise LinkError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
+        self._system = system
+        self._telemetry = TelemetryAsync(system)
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        tel = _sync(self._telemetry)
+        tel.subscribe_position_velocity_ned(self._on_position)
+        tel.subscribe_armed(self._on_armed)
+        tel.subscribe_in_air(self._on_in_air)
+        tel.subscribe_flight_mode(self._on_mode)
+        tel.subscribe_health(self._on_health)
+        self._offboard_sync = _sync(self._offboard)
+
+    # --- callbacks on MAVSDK's thread: store, never block ---------------------------------
+    def _on_position(self, pv: Any, _ud: Any = None) -> None:
+        p, v = pv.position, pv.velocity
+        self._latest = PositionSample((p.north_m, p.east_m, p.down_m),
+                                      (v.north_m_s, v.east_m_s, v.down_m_s), time.monotonic())
+
+    def _on_armed(self, armed: bool, _ud: Any = None) -> None:
+        self._armed = bool(armed)
+
+    def _on_in_air(self, in_air: bool, _ud: Any = None) -> None:
+        self._in_air = bool(in_air)
+
+    def _on_mode(self, mode: Any, _ud: Any = None) -> None:
+        self._mode = getattr(mode, "name", str(mode))
+
+    def _on_health(self, health: Any, _ud: Any = None) -> None:
+        self._armable = bool(health.is_armable)
+        self._local_ok = bool(health.is_local_position_ok)
+
+    # --- the Protocol -----------------------------------------------------------------------
+    def latest(self) -> PositionSample | None:
+        return self._latest
+
+    def status(self) -> AutopilotStatus:
+        connected = bool(self._system is not None and self._system._system.is_connected())
+        return AutopilotStatus(connected, self._armed, self._in_air, self._mode, self._armable,
+                               self._local_ok)
+
+    async def set_position_rate(self, rate_hz: float) -> None:
+        await self._call(self._telemetry.set_rate_position_velocity_ned(rate_hz), "set rate")
+
+    async def arm(self) -> None:
+        await self._call(self._action.arm(), "arm")
+
+    async def takeoff(self, altitude_m: float) -> None:
+        await self._call(self._action.set_takeoff_altitude(altitude_m), "set takeoff altitude")
+        await self._call(self._action.takeoff(), "takeoff")
+
+    async def land(self) -> None:
+        await self._call(self._action.land(), "land")
+
+    async def hold(self) -> None:
+        await self._call(self._action.hold(), "hold")
+
+    async def return_to_launch(self) -> None:
+        await self._call(self._action.return_to_launch(), "return to launch")
+
+    async def start_offboard(self) -> None:
+        await self._call(self._offboard.start(), "start offboard")
+
+    def send_setpoint(self, kind: SetpointKind, pos_ned_m: Vec3, vel_ned_m_s: Vec3,
+                      acc_ned_m_s2: Vec3) -> None:
+        if not all(math.isfinite(x) for x in (*pos_ned_m, *vel_ned_m_s, *acc_ned_m_s2)):
+            raise ValueError("refusing to send a non-finite setpoint")
+        off = self._offboard_sync
+        try:
+            if kind == "acceleration":
+                off.set_acceleration_ned(AccelerationNed(*acc_ned_m_s2))
+            elif kind == "velocity":
+                off.set_velocity_ned(VelocityNedYaw(*vel_ned_m_s, self.yaw_deg))
+            else:
+                off.set_position_velocity_acceleration_ned(
+                    PositionNedYaw(*pos_ned_m, self.yaw_deg),
+                    VelocityNedYaw(*vel_ned_m_s, self.yaw_deg), AccelerationNed(*acc_ned_m_s2))
+        except MavsdkError as exc:
+            raise AutopilotRefused(f"setpoint refused: {exc}") from None
+
+    async def _call(self, coro: Any, what: str) -> None:
+        try:
+            await coro
+        except MavsdkError as exc:
+            raise AutopilotRefused(f"{what} refused by the autopilot: {exc}") from None
+
+    async def close(self) -> None:
+        m, self._mavsdk = self._mavsdk, None
+        if m is not None:
+            m.destroy()

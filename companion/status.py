@@ -1,0 +1,112 @@
+"""``companion status``: a live table of the swarm, from liveliness and the low-rate roster.
+
+The table is computed by :func:`swarm_rows` (pure) and drawn with rich.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from companion.config import SwarmConfig
+from companion.core.ring import ring_neighbours, wrap_2pi
+from companion.flight.machine import IN_RING, State
+from companion.link.neighbours import RosterView
+from companion.link.wire import AgentState
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Row:
+    agent_id: int
+    state: str
+    phase_rad: float
+    gap_ahead_rad: float | None
+    gap_behind_rad: float | None
+    spacing_error_pct: float | None
+    pos_error_m: float
+    n_live: int
+    age_s: float
+
+
+def _state_label(code: int) -> str:
+    try:
+        return State(code).label
+    except ValueError:
+        return f"?{code}"
+
+
+def swarm_rows(roster: dict[int, AgentState], live: frozenset[int], now_unix_s: float) -> list[Row]:
+    """One row per live drone; gaps are measured among the drones in the ring."""
+    ring_codes = {int(s) for s in IN_RING}
+    states = {i: s for i, s in roster.items() if i in live}
+    ring = {i: s.phase_rad + s.phase_rate_rad_s * max(0.0, now_unix_s - s.time_s)
+            for i, s in states.items() if s.flight_state in ring_codes}
+    target = TWO_PI / len(ring) if ring else None
+    rows = []
+    for i in sorted(live):
+        s = states.get(i)
+        if s is None:
+            rows.append(Row(i, "alive, no roster yet", math.nan, None, None, None, math.nan, 0,
+                            math.nan))
+            continue
+        ahead = behind = err = None
+        if i in ring and len(ring) > 1 and target is not None:
+            lead, lag = ring_neighbours(i, ring[i], ring)
+            ahead = wrap_2pi(ring[lead] - ring[i])
+            behind = wrap_2pi(ring[i] - ring[lag])
+            err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
+        rows.append(Row(i, _state_label(s.flight_state), wrap_2pi(s.phase_rad), ahead, behind,
+                        err, s.pos_error_m, s.n_live, now_unix_s - s.time_s))
+    return rows
+
+
+def _num(v: float | None, fmt: str) -> str:
+    return "–" if v is None or math.isnan(v) else format(v, fmt)
+
+
+def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
+    n_ring = sum(1 for r in rows if r.gap_ahead_rad is not None)
+    title = (f"swarm '{cfg.swarm.name}': {len(rows)} live, {n_ring} in formation"
+             + (f", target gap {TWO_PI / n_ring:.3f} rad" if n_ring else ""))
+    t = Table(title=title)
+    for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
+                "pos err m", "N_live", "age s"):
+        t.add_column(col, justify="left" if col == "state" else "right")
+    for r in rows:
+        t.add_row(str(r.agent_id), r.state, _num(r.phase_rad, ".3f"), _num(r.gap_ahead_rad, ".3f"),
+                  _num(r.gap_behind_rad, ".3f"), _num(r.spacing_error_pct, ".1f"),
+                  _num(r.pos_error_m, ".3f"), str(r.n_live) if r.n_live else "–",
+                  _num(r.age_s, ".1f"))
+    return t
+
+
+def _snapshot(view: RosterView) -> list[Row]:
+    return swarm_rows(view.roster(), view.live_ids(), time.time())
+
+
+def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int:
+    """Show the table until Ctrl-C (or once, after ``wait_s``). 0, or 1 if nobody was seen."""
+    from companion.app import zenoh_json5
+    from companion.link.zenoh_link import RosterWatcher
+
+    console = Console()
+    with RosterWatcher(zenoh_json5(cfg, None), cfg.swarm.name) as watcher:
+        if once:
+            time.sleep(wait_s)
+            rows = _snapshot(watcher)
+            console.print(render(cfg, rows))
+            return 0 if rows else 1
+        try:
+            with Live(render(cfg, []), console=console, refresh_per_second=4) as live:
+                while True:
+                    time.sleep(0.5)
+                    live.update(render(cfg, _snapshot(watcher)))
+        except KeyboardInterrupt:
+            return 0
