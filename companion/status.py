@@ -78,7 +78,7 @@ def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
     t = Table(title=title)
     for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
                 "pos err m", "N_live", "age s"):
-        t.add_column(col, justify="left" if col == "state" else "right")
+        t.add_column(col, justify="left" if col == "state" else "right", no_wrap=True)
     for r in rows:
         t.add_row(str(r.agent_id), r.state, _num(r.phase_rad, ".3f"), _num(r.gap_ahead_rad, ".3f"),
                   _num(r.gap_behind_rad, ".3f"), _num(r.spacing_error_pct, ".1f"),
@@ -97,6 +97,8 @@ def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int
     from companion.link.zenoh_link import RosterWatcher
 
     console = Console()
+    if not console.is_terminal:  # piped into a file or a script: do not squeeze the columns
+        console = Console(width=120)
     with RosterWatcher(zenoh_json5(cfg, None), cfg.swarm.name) as watcher:
         if once:
             time.sleep(wait_s)

@@ -7,6 +7,7 @@ run side by side; every process is stopped by its PID (SwarmRun.stop) in a ``fin
 from __future__ import annotations
 
 import math
+import signal
 import socket
 import subprocess
 import sys
@@ -53,7 +54,12 @@ shutdown_timeout_s = 40.0
     return cfg
 
 
-def fly(tmp_path: Path, n: int, formation_s: float, mid_flight=None):
+def companion_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "companion", *args], capture_output=True,
+                          text=True, timeout=60)
+
+
+def fly(tmp_path: Path, n: int, formation_s: float, mid_flight=None, finish=None):
     run = SwarmRun(write_config(tmp_path), n, tmp_path / "run")
     try:
         run.start()
@@ -61,7 +67,10 @@ def fly(tmp_path: Path, n: int, formation_s: float, mid_flight=None):
         run.wait_until(lambda: False, formation_s)
         if mid_flight is not None:
             mid_flight(run)
-        assert run.command("land")
+        if finish is not None:
+            finish(run)
+        else:
+            assert run.command("land")
         codes = run.wait_exit(90.0)
     finally:
         run.stop()
@@ -82,16 +91,27 @@ def assert_converged(run: SwarmRun, n: int) -> None:
 
 
 @pytest.mark.timeout(240)
-def test_one_drone_flies_the_curve_alone_and_lands(tmp_path):
-    run, codes = fly(tmp_path, 1, formation_s=8.0)
+def test_one_drone_flies_the_curve_alone_and_sigterm_lands_it(tmp_path):
+    def sigterm(run: SwarmRun) -> None:
+        run.procs[1].send_signal(signal.SIGTERM)
+
+    run, codes = fly(tmp_path, 1, formation_s=8.0, finish=sigterm)
     assert codes == {1: 0}
     assert_converged(run, 1)
+    out = (run.out / "companion-1.out").read_text()
+    assert "signal: leaving formation to land" in out and "landed: landing → done" in out
 
 
 @pytest.mark.timeout(300)
 def test_three_drones_spread_and_an_operator_lands_one_mid_flight(tmp_path):
     def land_drone_2(run: SwarmRun) -> None:
-        assert run.command("land", target_id=2)
+        cfg = str(run.config_path)
+        status = companion_cli("status", "--config", cfg, "--once", "--wait", "2")
+        assert status.returncode == 0, status.stderr
+        table = status.stdout
+        assert "3 live, 3 in formation" in table and table.count("formation") >= 4, table
+        sent = companion_cli("swarm", "land", "--config", cfg, "--id", "2")
+        assert sent.returncode == 0 and "sent 'land' to drone 2" in sent.stdout, sent
         assert run.procs[2].wait(60) == 0
         # the other two re-link and spread to π apart
         def respaced() -> bool:

@@ -99,3 +99,18 @@ def test_too_large_log_is_refused_with_the_key():
 
     with pytest.raises(ConfigError, match=r"sim\.log_rate_hz"):
         simulate(cfg(agents=100_000, duration_s=100.0))
+
+
+def test_flight_log_writer_flushes_so_a_crash_loses_little(tmp_path):
+    from companion.flightlog import FlightLogWriter
+
+    path = tmp_path / "agent-001.csv"
+    w = FlightLogWriter(path, {"agent_id": 1}, flush_s=0.0)
+    w.write({"t_s": 1.5, "id": 1, "state": "formation", "x_m": 0.25})
+    w.write({"t_s": 1.52, "id": 1, "state": "formation", "x_m": 0.5})
+    # not closed (as after a crash): the rows are on disk already
+    lines = path.read_text().splitlines()
+    assert len(lines) == 4 and lines[3].startswith("1.52,1,formation,")
+    log = read_flight_logs(path)
+    np.testing.assert_allclose(log.columns["x_m"], [0.25, 0.5])
+    w.close()

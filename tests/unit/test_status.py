@@ -1,0 +1,27 @@
+import math
+
+from companion.flight.machine import State
+from companion.link.wire import AgentState
+from companion.status import swarm_rows
+
+
+def st(i, phase, state=State.FORMATION, t=100.0, err=0.01):
+    return AgentState(i, 1, t, phase, 0.0, int(state), 3, err, (0.0, 0.0, -5.0))
+
+
+def test_rows_gaps_and_spacing_error():
+    roster = {1: st(1, 0.0), 2: st(2, 2.0), 3: st(3, 4.0), 4: st(4, 1.0, State.TAKING_OFF)}
+    rows = {r.agent_id: r for r in swarm_rows(roster, frozenset({1, 2, 3, 4, 5}), 100.5)}
+    assert set(rows) == {1, 2, 3, 4, 5}
+    assert rows[1].gap_ahead_rad == 2.0 and math.isclose(rows[1].gap_behind_rad, 2 * math.pi - 4)
+    target = 2 * math.pi / 3
+    assert math.isclose(rows[1].spacing_error_pct, 100 * (target - (2 * math.pi - 4)) / target)
+    assert rows[4].state == "taking_off" and rows[4].gap_ahead_rad is None  # not in the ring
+    assert rows[5].state == "alive, no roster yet"
+    assert math.isclose(rows[2].age_s, 0.5)
+
+
+def test_dead_drones_are_not_listed():
+    rows = swarm_rows({1: st(1, 0.0), 2: st(2, 3.0)}, frozenset({1}), 100.0)
+    assert [r.agent_id for r in rows] == [1]
+    assert rows[0].gap_ahead_rad is None  # alone in the ring
