@@ -15,7 +15,7 @@ def test_rows_gaps_and_spacing_error():
     assert set(rows) == {1, 2, 3, 4, 5}
     assert rows[1].gap_ahead_rad == 2.0 and math.isclose(rows[1].gap_behind_rad, 2 * math.pi - 4)
     target = 2 * math.pi / 3
-    assert math.isclose(rows[1].spacing_error_pct, 100 * (target - (2 * math.pi - 4)) / target)
+    assert math.isclose(rows[1].spacing_error_pct, 100 * ((2 * math.pi - 4) - target) / target)
     assert rows[4].state == "taking_off" and rows[4].gap_ahead_rad is None  # not in the ring
     assert rows[5].state == "alive, no roster yet"
     assert math.isclose(rows[2].age_s, 0.5)
