@@ -3,14 +3,19 @@
 Definitions (README.md, "Analysis"):
 
 * Rows are grouped in time bins of ``bin_s`` (0.1 s; each agent's last row in a bin counts),
-  using only rows in the ``formation`` state. Time zero is the first formation row.
+  using only rows of drones in the ring (``joining`` or ``formation``: the consensus runs in
+  both). Time zero is the first such row — in simulation, the start. The window ends where
+  the final departure begins (the first of the drones that leave the ring within
+  ``DEPARTURE_WAVE_S`` of the last one), so landing at the end is not counted as lost spacing;
+  a drone landed alone mid-flight is, and the others' re-spacing after it.
 * Spacing error of a bin: the largest ``|gap − 2π/N_live| / (2π/N_live)`` over agents, where
   ``gap = wrap(lead_phase − phase)`` is the phase gap to the leading neighbour.
 * Time to spacing ``p %``: the first bin after which the spacing error stays ≤ p % to the end.
 * Decay rate: least-squares slope of ``ln(rms(gap − 2π/N))`` over the stretch where it falls
   from 30 % of its peak to three times its final noise floor; theory ``(k_φ/3)·2(1 − cos 2π/N)``.
 * RMSE per agent and axis (local NED x = north, y = east, z = down) of ``position − x_d`` over
-  the steady part: from the time to 1 % spacing (else 5 %, else the second half of formation).
+  the steady part: ``formation`` rows from the time to 1 % spacing on (else 5 %, else the
+  second half of the formation).
 * Minimum separation: the smallest 3D distance between two agents in any bin (all states).
 """
 
@@ -27,6 +32,20 @@ from companion.flightlog import FlightLog
 
 TWO_PI = 2.0 * math.pi
 MAX_PAIR_BINS = 2000
+RING_STATES = ("joining", "formation")
+DEPARTURE_WAVE_S = 10.0
+
+
+def ring_rows(log: FlightLog) -> NDArray[np.bool_]:
+    """Rows of drones taking part in the consensus."""
+    return np.isin(log.columns["state"], RING_STATES)
+
+
+def time_zero(log: FlightLog) -> float:
+    """The first row in the ring (the consensus starts), else the first row."""
+    ring = ring_rows(log)
+    t = log.columns["t_s"]
+    return float(t[ring].min() if ring.any() else t.min())
 
 
 @dataclass(frozen=True)
@@ -76,11 +95,18 @@ def _last_per_bin(bins: NDArray[np.int64], ids: NDArray[np.int64]) -> NDArray[np
 
 def spacing_series(log: FlightLog, bin_s: float = 0.1) -> SpacingSeries | None:
     c = log.columns
-    form = (c["state"] == "formation") & np.isfinite(c["lead_phase_rad"])
+    form = ring_rows(log) & np.isfinite(c["lead_phase_rad"])
     if not form.any():
         return None
     t, ids = c["t_s"][form], c["id"][form].astype(np.int64)
-    t0 = float(c["t_s"][c["state"] == "formation"].min())
+    t0 = time_zero(log)
+    last = {int(i): float(t[ids == i].max()) for i in np.unique(ids)}
+    latest = max(last.values())
+    t_end = min(v for v in last.values() if v >= latest - DEPARTURE_WAVE_S)
+    keep = t <= t_end - bin_s
+    if keep.sum() >= 2:  # (a one-tick log keeps its only rows)
+        form[np.nonzero(form)[0][~keep]] = False
+        t, ids = c["t_s"][form], c["id"][form].astype(np.int64)
     bins = _bins(t, t0, bin_s)
     idx = _last_per_bin(bins, ids)
     b = bins[idx]
@@ -167,7 +193,8 @@ def summarize(log: FlightLog, bin_s: float = 0.1) -> Summary:
     meta = next(iter(log.meta.values()), {})
     series = spacing_series(log, bin_s)
     form = c["state"] == "formation"
-    t0 = float(c["t_s"][form].min()) if form.any() else float(c["t_s"].min())
+    t0 = time_zero(log)
+    t_form = float(c["t_s"][form].min()) if form.any() else t0
     t5 = t1 = rate = final = None
     n_live = len(agents)
     if series is not None:
@@ -175,8 +202,8 @@ def summarize(log: FlightLog, bin_s: float = 0.1) -> Summary:
         t5, t1 = time_to_within(series, 0.05), time_to_within(series, 0.01)
         rate = measured_decay_rate(series)
         final = float(series.error_frac[-1] * 100.0)
-    dur = float(c["t_s"][form].max() - t0) if form.any() else 0.0
-    steady = t1 if t1 is not None else (t5 if t5 is not None else dur / 2.0)
+    dur = float(c["t_s"][form].max() - t_form) if form.any() else 0.0
+    steady = t1 if t1 is not None else (t5 if t5 is not None else t_form - t0 + dur / 2.0)
     rmse: dict[str, dict[str, float]] = {}
     steady_rows = form & (c["t_s"] - t0 >= steady)
     for agent in agents:

@@ -15,28 +15,23 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from companion.analysis import ring_rows, time_zero
 from companion.flightlog import FlightLog
 
 FIGURES = ("phase_separation.png", "tracking_error.png", "trajectory.png")
-
-
-def _t0(log: FlightLog) -> float:
-    c = log.columns
-    form = c["state"] == "formation"
-    return float(c["t_s"][form].min() if form.any() else c["t_s"].min())
 
 
 def write_plots(log: FlightLog, out_dir: str | Path) -> list[Path]:
     """Write the three figures into ``out_dir``; return their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    c, t0 = log.columns, _t0(log)
+    c, t0 = log.columns, time_zero(log)
     t = c["t_s"] - t0
     ids = log.agent_ids()
     paths = []
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    form = (c["state"] == "formation") & np.isfinite(c["lead_phase_rad"])
+    form = ring_rows(log) & np.isfinite(c["lead_phase_rad"])
     for agent in ids:
         m = form & (c["id"] == agent)
         gap = (c["lead_phase_rad"][m] - c["phase_rad"][m]) % (2 * math.pi)
@@ -45,7 +40,7 @@ def write_plots(log: FlightLog, out_dir: str | Path) -> list[Path]:
     if len(n_live):
         target = 2 * math.pi / np.bincount(n_live.astype(int)).argmax()
         ax.axhline(target, color="k", ls="--", lw=1, label="2π/N")
-    ax.set(xlabel="time in formation (s)", ylabel="gap to leading neighbour (rad)",
+    ax.set(xlabel="time (s, 0 = consensus starts)", ylabel="gap to leading neighbour (rad)",
            title="Phase separation")
     if len(ids) <= 12:
         ax.legend(fontsize=7, ncol=2)
@@ -58,7 +53,7 @@ def write_plots(log: FlightLog, out_dir: str | Path) -> list[Path]:
             axes[k].plot(t[m], c[f"{axis}_m"][m] - c[f"{axis}d_m"][m], lw=1)
         axes[k].set_ylabel(f"{axis} error (m)\n({name})")
         axes[k].grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s, 0 = formation start)")
+    axes[-1].set_xlabel("time (s, 0 = consensus starts)")
     axes[0].set_title("Position − reference")
     paths.append(_save(fig, out / FIGURES[1]))
 

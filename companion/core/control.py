@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.core.curves import Curve
 from companion.core.frame import CurveFrame
-from companion.core.ops import Num, Ops, ops_for, wrap_2pi
+from companion.core.ops import Num, Ops, ops_for
 
 Feedforward = Literal["exact", "paper"]
 SAT_KNEE = 0.8
@@ -90,8 +90,8 @@ def consensus_rate(
     phase_rad: Num, lead_phase_rad: Num, lag_phase_rad: Num, gains: Gains, xp: Ops
 ) -> Num:
     """φ̇ᵢ of the corrected ring law; NaN neighbour phases mean "alone" (no correction)."""
-    ahead = wrap_2pi(lead_phase_rad - phase_rad)
-    behind = wrap_2pi(phase_rad - lag_phase_rad)
+    ahead = xp.wrap(lead_phase_rad - phase_rad)
+    behind = xp.wrap(phase_rad - lag_phase_rad)
     delta = ahead - behind
     delta = xp.where(xp.isnan(delta), 0.0, delta)
     return gains.phase_rate_rad_s + gains.consensus_sign * (gains.k_phi / 3.0) * delta
@@ -172,16 +172,17 @@ class Controller:
         g, fr = self.gains, self.frame
         x, y, z = fr.to_curve(*pos_ned_m)
         vx, vy, vz = fr.rotate_to_curve(*vel_ned_m_s)
-        phi = self.curve.phase(x, y, z, xp)
+        phi, cos_phi, sin_phi = self.curve.phase_trig(x, y, z, xp)
         w = self.max_phase_rate_rad_s
         rate = xp.clip(consensus_rate(phi, lead_phase_rad, lag_phase_rad, g, xp), -w, w)
 
-        jx, jy, jz, a, b = self.curve.jets(phi, xp)
+        jx, jy, jz, trig = self.curve.jets_cs(cos_phi, sin_phi, xp)
         if g.feedforward == "exact":
             rate2 = rate * rate
             vdx, vdy, vdz = jx[1] * rate, jy[1] * rate, jz[1] * rate
             adx, ady, adz = jx[2] * rate2, jy[2] * rate2, jz[2] * rate2
         else:  # ω = q [0,0,φ̇] q⁻¹ = φ̇ (0, −B, A);  v_d = ω × x
+            _, a, b = self.curve.twist(trig.c[0], trig.s[0], xp)
             vdx, vdy, vdz = -rate * (b * z + a * y), rate * a * x, rate * b * x
             adx = ady = adz = 0.0 * x
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TypeAlias
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,8 +60,7 @@ def jplus(u: Jet, k: float) -> Jet:
     return (u[0] + k, u[1], u[2])
 
 
-@dataclass(frozen=True)
-class Trig:
+class Trig(NamedTuple):
     """cos φ, sin φ and s·|s| as jets, computed once per evaluation."""
 
     c: Jet
@@ -70,47 +69,72 @@ class Trig:
 
     @staticmethod
     def of(phi: Num, xp: Ops) -> Trig:
-        c, s = xp.cos(phi), xp.sin(phi)
+        return Trig.from_cs(xp.cos(phi), xp.sin(phi), xp)
+
+    @staticmethod
+    def from_cs(c: Num, s: Num, xp: Ops) -> Trig:
+        """From cos φ and sin φ already known (the phase computes them without trigonometry)."""
+        neg_s = -s
         abs_s = xp.fabs(s)
-        sg = xp.sign(s)
-        return Trig(
-            c=(c, -s, -c),
-            s=(s, c, -s),
-            s_abs_s=(s * abs_s, 2.0 * abs_s * c, 2.0 * (sg * c * c - abs_s * s)),
-        )
+        # d²(s·|s|)/dφ² = 2·sign(s)·(c² − s²)
+        return Trig((c, neg_s, -c), (s, c, neg_s),
+                    (s * abs_s, 2.0 * abs_s * c, 2.0 * xp.sign(s) * (c * c - s * s)))
 
 
-# Per-curve closed forms. Each returns the jets of (X, Y, Z)/r and the values (A, B).
-ShapeFn: TypeAlias = Callable[[Trig, Ops], tuple[Jet, Jet, Jet, Num, Num]]
+# Per-curve closed forms: the jets of (X, Y, Z)/r, and the twist values (S, A, B) from cos φ and
+# sin φ alone (the phase uses those without any trigonometry).
+ShapeFn: TypeAlias = Callable[[Trig, Ops], tuple[Jet, Jet, Jet]]
+TwistFn: TypeAlias = Callable[[Num, Num, Ops], tuple[Num, Num, Num]]
 FArray: TypeAlias = NDArray[np.float64]
 TableFn: TypeAlias = Callable[[FArray], tuple[FArray, FArray]]
 
 
-def _circle(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet, Num, Num]:
+def _circle(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
     zero = 0.0 * t.c[0]
-    return t.c, t.s, (zero, zero, zero), 1.0 + zero, zero
+    return t.c, t.s, (zero, zero, zero)
 
 
-def _dumbbell(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet, Num, Num]:
+def _circle_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
+    return 1.0, 1.0, 0.0  # constants broadcast against arrays
+
+
+def _dumbbell(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
     c2 = jmul(t.c, t.c)
-    root = jsqrt(jplus(c2, 1.0), xp)  # √(1 + cos²φ)
-    # A = cos²φ, B = √(1 − cos⁴φ) = |sin φ|·√(1 + cos²φ)
-    return t.c, jmul(t.s, c2), jmul(t.s_abs_s, root), c2[0], xp.fabs(t.s[0]) * root[0]
+    root = jsqrt(jplus(c2, 1.0), xp)  # √(1 + cos²φ);  B = √(1 − cos⁴φ) = |sin φ|·√(1 + cos²φ)
+    return t.c, jmul(t.s, c2), jmul(t.s_abs_s, root)
 
 
-def _gerono(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet, Num, Num]:
-    return t.c, jmul(t.s, t.c), t.s_abs_s, t.c[0], xp.fabs(t.s[0])
+def _dumbbell_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
+    c2 = c * c
+    return 1.0, c2, xp.fabs(s) * xp.sqrt(1.0 + c2)
 
 
-def _bernoulli(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet, Num, Num]:
+def _gerono(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
+    return t.c, jmul(t.s, t.c), t.s_abs_s
+
+
+def _gerono_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
+    return 1.0, c, xp.fabs(s)
+
+
+def _bernoulli(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
     scale = jrecip(jplus(jmul(t.s, t.s), 1.0))  # S = 1 / (1 + sin²φ)
     x = jmul(scale, t.c)
-    return x, jmul(x, t.s), jmul(scale, t.s_abs_s), x[0], scale[0] * xp.fabs(t.s[0])
+    return x, jmul(x, t.s), jmul(scale, t.s_abs_s)
 
 
-def _gerono_full_twist(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet, Num, Num]:
+def _bernoulli_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
+    scale = 1.0 / (1.0 + s * s)
+    return scale, c * scale, xp.fabs(s) * scale
+
+
+def _gerono_full_twist(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
     """θ = φ: NOT injective (φ = π/2 and 3π/2 meet). Kept to prove the safety check refuses it."""
-    return t.c, jmul(t.s, t.c), jmul(t.s, t.s), t.c[0], t.s[0]
+    return t.c, jmul(t.s, t.c), jmul(t.s, t.s)
+
+
+def _full_twist_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
+    return 1.0, c, s
 
 
 def _sq(x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -157,6 +181,7 @@ class Curve:
     name: str
     radius_m: float
     shape: ShapeFn = field(repr=False)
+    twist: TwistFn = field(repr=False)
     table: TableFn = field(repr=False)
     separator_rad: float = 0.0
     _sep_cos: float = field(init=False, repr=False, default=1.0)
@@ -183,41 +208,65 @@ class Curve:
         return quat.twist(self.twist_quat(phi), circle)
 
     # --- closed forms with derivatives (the controller's route) ---------------------------
-    def jets(self, phi_rad: Num, xp: Ops | None = None) -> tuple[Jet, Jet, Jet, Num, Num]:
-        """Jets of ``x, y, z`` of ``C`` (metres, m/rad, m/rad²) and the values ``A, B``."""
+    def jets(self, phi_rad: Num, xp: Ops | None = None) -> tuple[Jet, Jet, Jet, Trig]:
+        """Jets of ``x, y, z`` of ``C`` (metres, m/rad, m/rad²), and the trig of φ."""
         xp = xp or ops_for(phi_rad)
-        jx, jy, jz, a, b = self.shape(Trig.of(phi_rad, xp), xp)
+        return self._jets(Trig.of(phi_rad, xp), xp)
+
+    def jets_cs(self, cos_phi: Num, sin_phi: Num, xp: Ops) -> tuple[Jet, Jet, Jet, Trig]:
+        """:meth:`jets` from cos φ and sin φ (as :meth:`phase_trig` returns them)."""
+        return self._jets(Trig.from_cs(cos_phi, sin_phi, xp), xp)
+
+    def _jets(self, trig: Trig, xp: Ops) -> tuple[Jet, Jet, Jet, Trig]:
+        jx, jy, jz = self.shape(trig, xp)
         r = self.radius_m
-        return jscale(jx, r), jscale(jy, r), jscale(jz, r), a, b
+        return jscale(jx, r), jscale(jy, r), jscale(jz, r), trig
 
     def points(self, phi_rad: NDArray[np.float64]) -> NDArray[np.float64]:
         """``C(φ)`` from the closed form for an array of phases; shape ``(..., 3)``."""
-        jx, jy, jz, _, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), ARRAY)
+        jx, jy, jz, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), ARRAY)
         return np.stack(np.broadcast_arrays(jx[0], jy[0], jz[0]), axis=-1)
 
     def derivatives(
         self, phi_rad: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(C, C′, C″)`` for an array of phases, each of shape ``(..., 3)``."""
-        jx, jy, jz, _, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), ARRAY)
+        jx, jy, jz, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), ARRAY)
         return tuple(  # type: ignore[return-value]
             np.stack(np.broadcast_arrays(jx[k], jy[k], jz[k]), axis=-1) for k in range(3)
         )
 
     # --- the embedding's inverse ----------------------------------------------------------
     def phase(self, x: Num, y: Num, z: Num, xp: Ops | None = None) -> Num:
-        """Phase in ``(−π, π]`` of the virtual agent of the curve-frame point ``(x, y, z)``."""
+        """Phase in ``(−π, π]`` of the virtual agent of the curve-frame point ``(x, y, z)``.
+
+        The closed form ``φ₀ = atan2(σ·ρ, x)`` is exact on the curve, but off it ``ρ`` mixes in
+        the error across the curve: near the ends (ρ → 0) a few centimetres of height error
+        make φ₀ jump and run backwards. One step of the paper's fixed point removes that: untwist
+        by θ(φ₀) and take the polar angle, ``φ = atan2(y·A + z·B, x·S)`` (exact on the curve,
+        a contraction off it); cos φ₀ and sin φ₀ come from the same x, ρ without trigonometry.
+        """
+        return self.phase_trig(x, y, z, xp)[0]
+
+    def phase_trig(self, x: Num, y: Num, z: Num, xp: Ops | None = None) -> tuple[Num, Num, Num]:
+        """``(φ, cos φ, sin φ)`` of :meth:`phase`; the cosine and sine come without trig."""
         xp = xp or ops_for(x)
-        rho = xp.hypot(y, z)
+        rho = xp.sqrt(y * y + z * z)
         side = xp.sign(y * self._sep_cos + z * self._sep_sin)
-        return xp.atan2(side * rho, x)
+        h = xp.maximum(xp.sqrt(x * x + rho * rho), 1e-12)
+        s_, a, b = self.twist(x / h, side * rho / h, xp)
+        num, den = y * a + z * b, x * s_
+        n = xp.sqrt(num * num + den * den)
+        ok = n > 1e-12  # the curve frame's origin itself has no phase: call it 0
+        safe = xp.where(ok, n, 1.0)
+        return xp.atan2(num, den), xp.where(ok, den / safe, 1.0), num / safe
 
 
-_SHAPES: dict[str, tuple[ShapeFn, TableFn, float]] = {
-    "circle": (_circle, _table_circle, 0.0),
-    "dumbbell": (_dumbbell, _table_dumbbell, math.pi / 4.0),
-    "bernoulli": (_bernoulli, _table_bernoulli, math.pi / 2.0),
-    "gerono": (_gerono, _table_gerono, math.pi / 2.0),
+_SHAPES: dict[str, tuple[ShapeFn, TwistFn, TableFn, float]] = {
+    "circle": (_circle, _circle_twist, _table_circle, 0.0),
+    "dumbbell": (_dumbbell, _dumbbell_twist, _table_dumbbell, math.pi / 4.0),
+    "bernoulli": (_bernoulli, _bernoulli_twist, _table_bernoulli, math.pi / 2.0),
+    "gerono": (_gerono, _gerono_twist, _table_gerono, math.pi / 2.0),
 }
 CURVE_NAMES: tuple[str, ...] = tuple(_SHAPES)
 
@@ -225,13 +274,14 @@ CURVE_NAMES: tuple[str, ...] = tuple(_SHAPES)
 def make_curve(name: str, radius_m: float) -> Curve:
     """The named curve (one of :data:`CURVE_NAMES`) with radius ``radius_m``."""
     try:
-        shape, table, sep = _SHAPES[name]
+        shape, twist, table, sep = _SHAPES[name]
     except KeyError:
         choices = ", ".join(CURVE_NAMES)
         raise ValueError(f"unknown curve {name!r}; choose one of {choices}") from None
-    return Curve(name, radius_m, shape, table, sep)
+    return Curve(name, radius_m, shape, twist, table, sep)
 
 
 def gerono_full_twist(radius_m: float) -> Curve:
     """The Gerono twist with θ = φ: a self-intersecting curve the safety check must refuse."""
-    return Curve("gerono-full-twist", radius_m, _gerono_full_twist, _table_full_twist, math.pi / 2)
+    return Curve("gerono-full-twist", radius_m, _gerono_full_twist, _full_twist_twist,
+                 _table_full_twist, math.pi / 2)

@@ -38,6 +38,7 @@ class Ops:
     isnan: Any
     maximum: Any
     clip: Any  # clip(x, lo, hi)
+    wrap: Any  # into [0, 2π)
 
 
 SCALAR = Ops(
@@ -53,6 +54,7 @@ SCALAR = Ops(
     isnan=math.isnan,
     maximum=max,
     clip=lambda x, lo, hi: lo if x < lo else (hi if x > hi else x),
+    wrap=lambda a: a % TWO_PI,
 )
 
 ARRAY = Ops(
@@ -67,7 +69,9 @@ ARRAY = Ops(
     where=np.where,
     isnan=np.isnan,
     maximum=np.maximum,
-    clip=np.clip,
+    clip=lambda x, lo, hi: np.minimum(np.maximum(x, lo), hi),
+    # floor is several times faster than the float modulo on arrays
+    wrap=lambda a: a - TWO_PI * np.floor(a * (1.0 / TWO_PI)),
 )
 
 
@@ -76,6 +80,6 @@ def ops_for(x: Num) -> Ops:
     return ARRAY if isinstance(x, np.ndarray) else SCALAR
 
 
-def wrap_2pi(angle_rad: Num) -> Num:
+def wrap_2pi(angle_rad: Num, xp: Ops | None = None) -> Num:
     """Wrap an angle into ``[0, 2π)`` (floor modulo; works on floats and arrays)."""
-    return angle_rad % TWO_PI
+    return (xp or ops_for(angle_rad)).wrap(angle_rad)

@@ -123,8 +123,8 @@ def test_saturation_flags_far_from_the_curve():
     out = ctl.step((30.0, 30.0, -5.0), (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR)
     assert out.saturation & SAT_SPEED
     assert out.saturation & SAT_ACCEL
-    assert math.hypot(*out.acc_cmd_ned_m_s2) <= ctl.limits.accel_max_m_s2
-    assert math.hypot(*out.vel_cmd_ned_m_s) <= ctl.limits.speed_max_m_s
+    assert math.hypot(*out.acc_cmd_ned_m_s2) <= ctl.limits.accel_max_m_s2 * (1 + 1e-12)
+    assert math.hypot(*out.vel_cmd_ned_m_s) <= ctl.limits.speed_max_m_s * (1 + 1e-12)
 
 
 def test_separation_push():

@@ -129,3 +129,29 @@ def test_frame_round_trip_and_rigidity(yaw, pitch, roll, p):
 def test_lowest_altitude():
     c = make_curve("dumbbell", 1.5)
     assert lowest_altitude_m(c, CurveFrame((0.0, 0.0, -5.0))) == pytest.approx(3.5, abs=1e-3)
+
+
+@pytest.mark.parametrize("name", CURVE_NAMES)
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.04), (0.0, 0.0, -0.04), (0.0, 0.03, 0.03)])
+def test_phase_stays_monotonic_off_the_curve_through_the_ends(name, offset):
+    # a drone a few cm off its track passing φ = 0 and φ = π (where ρ → 0): the phase must
+    # keep moving forward (the closed form alone jumps and runs backwards here)
+    c = make_curve(name, 1.5)
+    for centre in (0.0, math.pi):
+        phi = np.linspace(centre - 0.3, centre + 0.3, 3001)
+        p = c.points(phi) + np.asarray(offset)
+        got = np.unwrap(c.phase(p[:, 0], p[:, 1], p[:, 2]))
+        step = np.diff(got)
+        assert np.all(step > 0), (name, centre, step.min())
+        assert np.max(np.abs(got - phi)) < 0.03
+
+
+@pytest.mark.parametrize("name", CURVE_NAMES)
+def test_phase_trig_gives_cos_and_sin_of_the_phase(name):
+    c = make_curve(name, 1.5)
+    rng = np.random.default_rng(2)
+    p = c.points(rng.uniform(-3, 3, 200)) + rng.normal(0, 0.1, (200, 3))
+    phi, cos_phi, sin_phi = c.phase_trig(p[:, 0], p[:, 1], p[:, 2])
+    np.testing.assert_allclose(cos_phi, np.cos(phi), atol=1e-12)
+    np.testing.assert_allclose(sin_phi, np.sin(phi), atol=1e-12)
+    assert c.phase_trig(0.0, 0.0, 0.0, SCALAR) == (0.0, 1.0, 0.0)
