@@ -1,10 +1,11 @@
 """``companion run``: the asyncio shell around :class:`companion.drone.DroneCore`.
 
 Structure (no task outlives :func:`run_drone`): one control loop on its own deadline-paced
-clock, one worker that performs the actions the core asks for (arm, take off, …) so a slow
-autopilot answer never stalls the setpoint stream, and signal handlers that turn SIGINT/SIGTERM
-into a bounded landing. Cleanup — close the flight log, the Zenoh session and MAVSDK — runs in
-``finally`` whatever happened.
+clock (phase-locked to the position stream when it comes at the loop's rate, see
+:mod:`companion.pacing`); one worker that performs the actions the core asks for (arm, take
+off, …), so a slow autopilot answer never stalls the setpoint stream; signal handlers that turn
+SIGINT/SIGTERM into a bounded landing. Cleanup — close the flight log, the Zenoh session and
+MAVSDK — runs in ``finally`` whatever happened.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, 
 from companion.flightlog import FlightLogWriter
 from companion.link.autopilot import Autopilot, AutopilotRefused
 from companion.link.neighbours import NeighbourLink
+from companion.pacing import TickClock
 from companion.sim import log_meta
 
 PREFLIGHT_WAIT_S = 20.0
@@ -184,11 +186,12 @@ class DroneApp:
             self.writer.write(out.row)
 
     async def control_loop(self) -> None:
-        period = 1.0 / self.cfg.control.rate_hz
-        next_t = time.monotonic()
+        clock = TickClock(1.0 / self.cfg.control.rate_hz, time.monotonic())
         while not self.core.machine.done:
             self.tick()
             self.ticks += 1
+            sample = self.autopilot.latest()
+            clock.observe(sample.arrival_s if sample is not None else None)
             now = time.monotonic()
             if now >= self.shutdown_deadline:
                 await self.give_up("shutdown took too long")
@@ -197,13 +200,9 @@ class DroneApp:
                     and now - self.core.entered_s > self.cfg.flight.shutdown_timeout_s):
                 await self.give_up("failsafe did not end in a landing")
                 return
-            next_t += period
-            delay = next_t - now
-            if delay < -period:  # fell behind by more than a tick: do not try to catch up
-                self.overruns += 1
-                next_t = now
-                delay = 0.0
-            await asyncio.sleep(max(delay, 0.0))
+            deadline = clock.advance(now)
+            self.overruns = clock.overruns
+            await asyncio.sleep(max(deadline - time.monotonic(), 0.0))
 
     async def give_up(self, why: str) -> None:
         self.say(f"{why}: commanding land and exiting")

@@ -59,6 +59,27 @@ def free_udp_base(n: int, lo: int = 20000, hi: int = 60000, tries: int = 200) ->
     raise RuntimeError(f"no {n} consecutive free UDP ports found")
 
 
+def free_tcp_base(span: int, lo: int = 20000, hi: int = 60000, tries: int = 200) -> int:
+    """A base port such that ``base .. base+span-1`` are free TCP ports on 127.0.0.1 right now
+    (for Zenoh listeners in tests). Racy across processes like :func:`free_udp_base`."""
+    rnd = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(tries):
+        base = rnd.randrange(lo, hi - span)
+        socks: list[socket.socket] = []
+        try:
+            for p in range(base, base + span):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no {span} consecutive free TCP ports found")
+
+
 class SitlProcess:
     """``python -m sitl`` as a subprocess, stopped by its PID on exit.
 

@@ -583,7 +583,24 @@ class FakeRosterWatcher:
             self._bus.unsubscribe(h)
 
 
-class FakeNeighbourLink(FakeRosterWatcher):
+class OwnStateChecks:
+    """What both links check before publishing: open, and my own state only."""
+
+    _id: int
+    _closed: bool
+
+    @property
+    def agent_id(self) -> int:
+        return self._id
+
+    def _check_publish(self, state: AgentState) -> None:
+        if self._closed:
+            raise LinkError("link is closed")
+        if state.agent_id != self._id:
+            raise ValueError(f"link {self._id} cannot publish agent {state.agent_id}'s state")
+
+
+class FakeNeighbourLink(OwnStateChecks, FakeRosterWatcher):
     """:class:`NeighbourLink` on an :class:`InMemoryBus`; same keys, bytes and store as Zenoh."""
 
     def __init__(self, bus: InMemoryBus, swarm: str, agent_id: int) -> None:
@@ -597,15 +614,6 @@ class FakeNeighbourLink(FakeRosterWatcher):
         self._state_subs: dict[int, int] = {}
         bus.declare_token(self.keys.alive(agent_id))
 
-    @property
-    def agent_id(self) -> int:
-        return self._id
-
-    def _check_publish(self, state: AgentState) -> None:
-        if self._closed:
-            raise LinkError("link is closed")
-        if state.agent_id != self._id:
-            raise ValueError(f"link {self._id} cannot publish agent {state.agent_id}'s state")
 
     def publish_state(self, state: AgentState) -> None:
         self._check_publish(state)

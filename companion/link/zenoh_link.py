@@ -50,6 +50,7 @@ from companion.link.neighbours import (
     LinkCounters,
     LinkError,
     LinkStore,
+    OwnStateChecks,
     Received,
     SwarmKeys,
 )
@@ -205,7 +206,7 @@ class RosterWatcher:
         _close(self._session)
 
 
-class ZenohNeighbourLink(RosterWatcher):
+class ZenohNeighbourLink(OwnStateChecks, RosterWatcher):
     """:class:`~companion.link.neighbours.NeighbourLink` over a real Zenoh session.
 
     Opening it declares the liveliness token ``alive/<id>``, subscribes to liveliness (with
@@ -250,15 +251,6 @@ class ZenohNeighbourLink(RosterWatcher):
             self.close()
             raise
 
-    @property
-    def agent_id(self) -> int:
-        return self._id
-
-    def _check_publish(self, state: AgentState) -> None:
-        if self._closed:
-            raise LinkError("link is closed")
-        if state.agent_id != self._id:
-            raise ValueError(f"link {self._id} cannot publish agent {state.agent_id}'s state")
 
     def publish_state(self, state: AgentState) -> None:
         self._put(self._state_pub, state)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import math
 import signal
-import socket
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -18,26 +18,9 @@ import pytest
 
 from companion.demo import SwarmRun
 from companion.flight.machine import State
+from sitl.testing import free_tcp_base
 
 pytestmark = pytest.mark.integration
-
-
-def free_tcp_base(span: int = 17) -> int:
-    """A base such that ``base .. base+span-1`` are free TCP ports on 127.0.0.1 right now."""
-    for base in range(31000 + (uuid.uuid4().int % 2000) * 16, 60000, 97):
-        socks = []
-        try:
-            for p in range(base, base + span):
-                s = socket.socket()
-                s.bind(("127.0.0.1", p))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free TCP port range")
 
 
 def write_config(tmp_path: Path, extra: str = "") -> Path:
@@ -46,7 +29,7 @@ def write_config(tmp_path: Path, extra: str = "") -> Path:
 [swarm]
 name = "t{uuid.uuid4().hex[:10]}"
 [zenoh]
-port_base = {free_tcp_base()}
+port_base = {free_tcp_base(17)}
 [flight]
 shutdown_timeout_s = 40.0
 {extra}
@@ -59,10 +42,17 @@ def companion_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=60)
 
 
-def fly(tmp_path: Path, n: int, formation_s: float, mid_flight=None, finish=None):
-    run = SwarmRun(write_config(tmp_path), n, tmp_path / "run")
+def fly(tmp_path: Path, n: int, formation_s: float, mid_flight=None, finish=None,
+        autostart: bool = True):
+    run = SwarmRun(write_config(tmp_path), n, tmp_path / "run", autostart=autostart)
     try:
         run.start()
+        if not autostart:  # on the ground, disarmed, until the operator says start
+            assert run.wait_until(lambda: run.all_in(State.READY), 60.0), run.progress_line()
+            time.sleep(1.0)
+            assert run.all_in(State.READY)
+            started = companion_cli("swarm", "start", "--config", str(run.config_path))
+            assert started.returncode == 0, started
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
         run.wait_until(lambda: False, formation_s)
         if mid_flight is not None:
@@ -91,11 +81,11 @@ def assert_converged(run: SwarmRun, n: int) -> None:
 
 
 @pytest.mark.timeout(240)
-def test_one_drone_flies_the_curve_alone_and_sigterm_lands_it(tmp_path):
+def test_one_drone_waits_for_start_flies_alone_and_sigterm_lands_it(tmp_path):
     def sigterm(run: SwarmRun) -> None:
         run.procs[1].send_signal(signal.SIGTERM)
 
-    run, codes = fly(tmp_path, 1, formation_s=8.0, finish=sigterm)
+    run, codes = fly(tmp_path, 1, formation_s=8.0, finish=sigterm, autostart=False)
     assert codes == {1: 0}
     assert_converged(run, 1)
     out = (run.out / "companion-1.out").read_text()

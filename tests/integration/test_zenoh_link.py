@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -29,6 +27,7 @@ from companion.link.zenoh_link import (
     new_nonce,
     send_command,
 )
+from sitl.testing import free_tcp_base
 
 pytestmark = pytest.mark.integration
 
@@ -37,23 +36,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def free_port_base(span: int = SPAN) -> int:
-    """A base port with ``span`` consecutive free TCP ports on 127.0.0.1."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - span)
-        socks: list[socket.socket] = []
-        try:
-            for p in range(base, base + span):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+    return free_tcp_base(span)
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float = 3.0, step_s: float = 0.005) -> float:
