@@ -211,3 +211,27 @@ def test_scheduled_faults_happen_when_scheduled() -> None:
     assert any(t < 4.0 for t in lpn) and any(t > 6.0 for t in lpn)
     assert not any(4.1 < t < 5.95 for t in lpn)
     assert any(4.1 < t < 5.95 for t in hb)  # the heartbeat continues during telemetry=stop
+
+
+def test_return_to_launch_flies_home_lands_and_disarms() -> None:
+    with SitlProcess(count=1, gcs_port=0) as sitl:
+        async def main() -> None:
+            async with mavsdk_system(sitl.url(1)) as (_, _, system):
+                tel, act, off = await take_off(system)
+                p0 = (await first(tel.subscribe_position_velocity_ned(), lambda p: True,
+                                  2)).position
+                await off.set_position_ned(PositionNedYaw(p0.north_m + 3.0, p0.east_m + 2.0,
+                                                          -3.0, 0.0))
+                await off.start()
+                await reach(tel, p0.north_m + 3.0, p0.east_m + 2.0, -3.0, 0.2, 10)
+                await act.return_to_launch()
+                await first(tel.subscribe_flight_mode(),
+                            lambda m: m == FlightMode.RETURN_TO_LAUNCH, 3)
+                await first(tel.subscribe_armed(), lambda a: not a, 40)
+                p = await first(tel.subscribe_position_velocity_ned(), lambda p: True, 2)
+                assert math.hypot(p.position.north_m - p0.north_m,
+                                  p.position.east_m - p0.east_m) < 0.3
+                assert p.position.down_m == pytest.approx(0.0, abs=0.05)
+
+        asyncio.run(main())
+        assert sitl.stop() == 0
