@@ -57,26 +57,25 @@ class Body:
         return self.on_ground and abs(v[0]) + abs(v[1]) + abs(v[2]) < LANDED_SPEED_M_S
 
 
+def _clip(v: Vec3, hor_max: float, up_max: float, down_max: float) -> Vec3:
+    """Clip the horizontal norm of ``v`` to ``hor_max`` and its down component to
+    ``[-up_max, down_max]`` (NED: up is negative)."""
+    n, e, d = v
+    h = math.hypot(n, e)
+    if h > hor_max:
+        s = hor_max / h
+        n, e = n * s, e * s
+    return n, e, min(max(d, -up_max), down_max)
+
+
 def clip_acc(a: Vec3, lim: Limits) -> Vec3:
     """Clip a commanded acceleration to the horizontal norm and vertical limits."""
-    an, ae, ad = a
-    h = math.hypot(an, ae)
-    if h > lim.acc_hor_max_m_s2:
-        s = lim.acc_hor_max_m_s2 / h
-        an, ae = an * s, ae * s
-    ad = min(max(ad, -lim.acc_up_max_m_s2), lim.acc_down_max_m_s2)
-    return an, ae, ad
+    return _clip(a, lim.acc_hor_max_m_s2, lim.acc_up_max_m_s2, lim.acc_down_max_m_s2)
 
 
 def clip_vel(v: Vec3, lim: Limits) -> Vec3:
     """Clip a velocity to the horizontal norm and the climb / descent limits."""
-    vn, ve, vd = v
-    h = math.hypot(vn, ve)
-    if h > lim.vel_hor_max_m_s:
-        s = lim.vel_hor_max_m_s / h
-        vn, ve = vn * s, ve * s
-    vd = min(max(vd, -lim.vel_up_max_m_s), lim.vel_down_max_m_s)
-    return vn, ve, vd
+    return _clip(v, lim.vel_hor_max_m_s, lim.vel_up_max_m_s, lim.vel_down_max_m_s)
 
 
 def control(
