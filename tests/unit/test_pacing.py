@@ -1,3 +1,5 @@
+import itertools
+
 import pytest
 
 from companion.pacing import TickClock
@@ -32,7 +34,7 @@ def test_free_runs_on_other_rates_and_keeps_its_period():
         now = clock.advance(now)
         deadlines.append(now)
     assert not clock.locked
-    gaps = [b - a for a, b in zip(deadlines, deadlines[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(deadlines)]
     assert gaps == pytest.approx([0.02] * len(gaps))
 
 
