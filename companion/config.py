@@ -75,7 +75,7 @@ class LimitsSection(_Model):
 
 class SafetySection(_Model):
     min_self_separation_m: Positive = 1.0
-    separation_guard_m: Positive = 0.7
+    separation_guard_m: Positive = 0.8
     avoid_speed_m_s: Positive = 2.0
 
 

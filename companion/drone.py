@@ -57,6 +57,7 @@ ROSTER_PERIOD_S = 0.5
 ROSTER_MAX_AGE_S = 3.0
 CARROT_M = 1.0
 LAYER_GAP_M = 1.0
+JOIN_GUARD_FACTOR = 1.5
 RING_CODES = frozenset(int(s) for s in IN_RING)
 AIRBORNE_CODES = frozenset(int(s) for s in AIRBORNE)
 
@@ -329,8 +330,11 @@ class DroneCore:
                 others.append(st.pos_ned_m)
                 self._others.append((agent_id, st.pos_ned_m))
         sc = self.cfg.safety
-        push, self.nearest_m = separation_push(pos, others, sc.separation_guard_m,
-                                               sc.avoid_speed_m_s, tie_up=self.id % 2 == 1)
+        # joining drones cross the swarm on paths nobody planned: give them a wider berth
+        guard = sc.separation_guard_m * (JOIN_GUARD_FACTOR if self.state is State.JOINING
+                                         else 1.0)
+        push, self.nearest_m = separation_push(pos, others, guard, sc.avoid_speed_m_s,
+                                               tie_up=self.id % 2 == 1)
         guarding = push != (0.0, 0.0, 0.0)
         if guarding and not self._guarding:
             out.notes.append(f"separation guard: another drone {self.nearest_m:.2f} m away")

@@ -161,11 +161,11 @@ class Controller:
         lead_phase_rad: Num,
         lag_phase_rad: Num,
         xp: Ops | None = None,
-        push_ned_m_s: tuple[Num, Num, Num] = (0.0, 0.0, 0.0),
+        push_ned_m_s: tuple[Num, Num, Num] | None = None,
     ) -> StepOut:
         """One tick for one agent (floats) or N agents (arrays of shape ``(N,)``).
 
-        ``push_ned_m_s`` is added to the commanded velocity before the speed limit (the
+        ``push_ned_m_s`` is added to the commanded velocity after the speed limit (the
         separation guard's way of steering clear of a drone that came too close).
         """
         xp = xp or ops_for(pos_ned_m[0])
@@ -186,10 +186,10 @@ class Controller:
             vdx, vdy, vdz = -rate * (b * z + a * y), rate * a * x, rate * b * x
             adx = ady = adz = 0.0 * x
 
-        px, py, pz = fr.rotate_to_curve(*push_ned_m_s)
+        push = None if push_ned_m_s is None else fr.rotate_to_curve(*push_ned_m_s)
         (cx, cy, cz), (ux, uy, uz), sat = velocity_loop(
-            (jx[0], jy[0], jz[0]), (vdx + px, vdy + py, vdz + pz), (adx, ady, adz), (x, y, z),
-            (vx, vy, vz), g, self.limits, xp,
+            (jx[0], jy[0], jz[0]), (vdx, vdy, vdz), (adx, ady, adz), (x, y, z), (vx, vy, vz),
+            g, self.limits, xp, push,
         )
         return StepOut(
             phase_rad=phi,
@@ -213,16 +213,21 @@ def velocity_loop(
     gains: Gains,
     limits: Limits,
     xp: Ops,
+    push: tuple[Num, Num, Num] | None = None,
 ) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], Num]:
     """``u = a_d + k_x(x_d − x) + k_v(v_d − v)`` as a speed-limited velocity loop.
 
-    Returns ``(v_cmd, u, saturation)`` in the frame of the inputs.
+    ``push`` (the separation guard's) is added to the commanded velocity *after* the speed
+    limit, so the limit cannot squash it. Returns ``(v_cmd, u, saturation)`` in the frame of
+    the inputs.
     """
     kp = gains.k_x / gains.k_v
     cx, cy, cz, speed_sat = soft_limit(
         ref_vel[0] + kp * (ref_pos[0] - pos[0]), ref_vel[1] + kp * (ref_pos[1] - pos[1]),
         ref_vel[2] + kp * (ref_pos[2] - pos[2]), limits.speed_max_m_s, xp,
     )
+    if push is not None:
+        cx, cy, cz = cx + push[0], cy + push[1], cz + push[2]
     ux, uy, uz, acc_sat = soft_limit(
         ref_acc[0] + gains.k_v * (cx - vel[0]), ref_acc[1] + gains.k_v * (cy - vel[1]),
         ref_acc[2] + gains.k_v * (cz - vel[2]), limits.accel_max_m_s2, xp,
@@ -237,7 +242,7 @@ def goto_step(
     gains: Gains,
     limits: Limits,
     xp: Ops | None = None,
-    push_ned_m_s: tuple[Num, Num, Num] = (0.0, 0.0, 0.0),
+    push_ned_m_s: tuple[Num, Num, Num] | None = None,
 ) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], Num]:
     """The same loop towards a fixed point at bounded speed (used to leave the curve).
 
@@ -245,8 +250,8 @@ def goto_step(
     """
     xp = xp or ops_for(pos_ned_m[0])
     zero = (0.0, 0.0, 0.0)
-    return velocity_loop(target_ned_m, push_ned_m_s, zero, pos_ned_m, vel_ned_m_s, gains,
-                         limits, xp)
+    return velocity_loop(target_ned_m, zero, zero, pos_ned_m, vel_ned_m_s, gains, limits, xp,
+                         push_ned_m_s)
 
 
 def separation_push(
