@@ -20,7 +20,7 @@ from pathlib import Path
 
 from companion.config import SwarmConfig
 from companion.drone import DroneCore, TickOut
-from companion.errors import ConfigError, LinkError
+from companion.errors import ConfigError, LinkError, ProtocolError
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
 from companion.flightlog import FlightLogWriter
 from companion.link.autopilot import Autopilot, AutopilotRefused
@@ -76,6 +76,7 @@ class DroneApp:
         self.shutdown_deadline = math.inf
         self.overruns = 0
         self.ticks = 0
+        self.publish_errors = 0
 
     # --- inputs and actions ----------------------------------------------------------------
     def feed(self, inp: Input) -> None:
@@ -174,13 +175,21 @@ class DroneApp:
         latency_ms = math.nan
         if out.setpoint is not None and core.state in STREAMING and sample is not None:
             sp = out.setpoint
-            ap.send_setpoint(sp.kind, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)
-            latency_ms = (time.monotonic() - sample.arrival_s) * 1e3
-        if out.state_msg is not None:
-            self.link.publish_state(out.state_msg)
-            if out.roster_due:
-                self.link.publish_roster(out.state_msg)
-        self.link.set_neighbours(*out.neighbours)
+            try:
+                ap.send_setpoint(sp.kind, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)
+                latency_ms = (time.monotonic() - sample.arrival_s) * 1e3
+            except (ValueError, LinkError) as exc:  # the core fails safe on the next ticks
+                self.say(f"setpoint not sent: {exc}")
+        try:
+            if out.state_msg is not None:
+                self.link.publish_state(out.state_msg)
+                if out.roster_due:
+                    self.link.publish_roster(out.state_msg)
+            self.link.set_neighbours(*out.neighbours)
+        except (ProtocolError, LinkError) as exc:
+            self.publish_errors += 1
+            if self.publish_errors == 1:
+                self.say(f"neighbour link: {exc} (further errors counted, not shown)")
         if out.row is not None:
             out.row["latency_ms"] = latency_ms
             self.writer.write(out.row)

@@ -29,7 +29,12 @@ from companion.core.control import Limits, StepOut, goto_step, separation_push
 from companion.core.ops import SCALAR
 from companion.core.ring import extrapolate_phase, ring_neighbours
 from companion.core.safety import highest_altitude_m
-from companion.flight.checks import outside_geofence, position_stale, preflight_problems
+from companion.flight.checks import (
+    outside_geofence,
+    position_stale,
+    position_valid,
+    preflight_problems,
+)
 from companion.flight.machine import (
     AIRBORNE,
     IN_RING,
@@ -171,8 +176,8 @@ class DroneCore:
                 self.try_handle(inp, out)
         self._observe(sample, status, out)
 
-        if sample is None:
-            return out
+        if sample is None or not position_valid(sample):
+            return out  # nothing to steer by (streaming states have just failed safe)
         pos, vel = sample.pos_ned_m, sample.vel_ned_m_s
         phase = float(self.ctl.phase(*pos, xp=SCALAR))
         lead_ph = lag_ph = math.nan
@@ -278,7 +283,7 @@ class DroneCore:
                 out.notes.append(f"autopilot left offboard (mode {status.flight_mode})")
                 self.try_handle(Input.OFFBOARD_LOST, out)
                 return
-        if sample is None:
+        if sample is None or not position_valid(sample):
             return
         fenced = st in AIRBORNE and st is not State.FAILSAFE
         if fenced and outside_geofence(self.cfg, sample.pos_ned_m):

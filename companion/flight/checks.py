@@ -46,5 +46,13 @@ def outside_geofence(cfg: SwarmConfig, pos_ned_m: tuple[float, float, float]) ->
             or -pos_ned_m[2] > lim.geofence_max_altitude_m)
 
 
+def position_valid(sample: PositionSample | None) -> bool:
+    """A sample whose position and velocity are all finite (an EKF reset can send NaN)."""
+    return sample is not None and all(
+        math.isfinite(v) for v in (*sample.pos_ned_m, *sample.vel_ned_m_s))
+
+
 def position_stale(sample: PositionSample | None, now_s: float, timeout_s: float) -> bool:
-    return sample is None or now_s - sample.arrival_s > timeout_s
+    """No usable position for ``timeout_s``: none yet, too old, or not finite."""
+    return (not position_valid(sample) or sample is None
+            or now_s - sample.arrival_s > timeout_s)

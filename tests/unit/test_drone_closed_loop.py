@@ -292,3 +292,14 @@ def test_separation_guard_steers_away_from_an_intruder():
     assert along > 0.1  # m/s more away from the intruder than the plain law would fly
     assert c2.nearest_m < 0.5
     assert any("separation guard" in n for n in out.notes)
+
+
+def test_non_finite_position_fails_safe_without_crashing():
+    s = Swarm(1)
+    s.run(60.0, until=lambda: s.states() == [State.FORMATION])
+    core, ap, link = s.drones[0]
+    ap.pos[0] = math.nan  # an estimator reset reports NaN
+    ap.step(0.0)
+    s.clock.t += DT
+    out = core.tick(s.clock.t, s.clock.t, ap.latest(), ap.status(), link)
+    assert core.state is State.FAILSAFE and out.setpoint is None and out.state_msg is None
