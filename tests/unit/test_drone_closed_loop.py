@@ -303,3 +303,32 @@ def test_non_finite_position_fails_safe_without_crashing():
     s.clock.t += DT
     out = core.tick(s.clock.t, s.clock.t, ap.latest(), ap.status(), link)
     assert core.state is State.FAILSAFE and out.setpoint is None and out.state_msg is None
+
+
+def test_leaving_the_geofence_is_a_failsafe_landing():
+    s = Swarm(1, overrides={"limits": {"geofence_radius_m": 12.0}})
+    s.run(60.0, until=lambda: s.states() == [State.FORMATION])
+    core, ap, _ = s.drones[0]
+    ap.pos[0] += 20.0  # the estimate jumps outside the fence
+    s.run(0.5)
+    assert core.state is State.FAILSAFE and ap.mode == "LAND"
+
+
+def test_stop_on_the_ground_ends_the_companion_cleanly():
+    s = Swarm(2, autostart=False)
+    s.run(1.0)
+    s.command("stop")
+    s.run(0.5)
+    assert s.states() == [State.DONE, State.DONE]
+    assert [c.exit_code for c, _, _ in s.drones] == [0, 0]
+    assert not any(ap.armed for _, ap, _ in s.drones)
+
+
+def test_return_command_hands_over_to_the_autopilots_rtl():
+    s = Swarm(1)
+    s.run(60.0, until=lambda: s.states() == [State.FORMATION])
+    s.command("return")
+    s.run(30.0, until=lambda: s.states() == [State.DONE])
+    core, ap, _ = s.drones[0]
+    assert core.exit_code == 0 and not ap.armed
+    assert math.dist(ap.pos[:2], ap.home_ned_m[:2]) < 0.1
