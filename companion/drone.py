@@ -182,7 +182,8 @@ class DroneCore:
         phase = float(self.ctl.phase(*pos, xp=SCALAR))
         lead_ph = lag_ph = math.nan
         lead_id = lag_id = None
-        phases = self._ring_phases(link, unix_s)
+        others = self._newest_others(link, unix_s)
+        phases = self._ring_phases(others, unix_s)
         in_ring = self.state in IN_RING
         self.n_live = len(phases) + (1 if in_ring else 0)
         if in_ring and phases:
@@ -192,7 +193,7 @@ class DroneCore:
             if math.isnan(lead_ph) or math.isnan(lag_ph):
                 lead_ph = lag_ph = math.nan  # half a ring is no ring: fly at the nominal rate
         out.neighbours = (lead_id, lag_id)
-        push = self._separation(link, pos, unix_s, out) if self.state in STREAMING else (
+        push = self._separation(others, pos, out) if self.state in STREAMING else (
             0.0, 0.0, 0.0)
 
         step: StepOut | None = None
@@ -231,20 +232,28 @@ class DroneCore:
         return out
 
     # --- helpers -------------------------------------------------------------------------
-    def _ring_phases(self, link: NeighbourLink, unix_s: float) -> dict[int, float]:
-        """Phases now of the other live drones that take part in the ring."""
-        phases = {}
+    def _newest_others(self, link: NeighbourLink, unix_s: float) -> dict[int, AgentState]:
+        """Every other live drone's newest state (full-rate if newer than the roster's),
+        dropping those older than ``ROSTER_MAX_AGE_S``."""
+        newest = {}
         for agent_id, st in link.roster().items():
             if agent_id == self.id:
                 continue
             latest = link.latest(agent_id)
             if latest is not None and latest.state.time_s > st.time_s:
                 st = latest.state
-            if st.flight_state not in RING_CODES or unix_s - st.time_s > ROSTER_MAX_AGE_S:
-                continue
-            phases[agent_id] = extrapolate_phase(st.phase_rad, st.phase_rate_rad_s, st.time_s,
-                                                 unix_s, ROSTER_MAX_AGE_S)
-        return phases
+            if unix_s - st.time_s <= ROSTER_MAX_AGE_S:
+                newest[agent_id] = st
+        return newest
+
+    @staticmethod
+    def _ring_phases(others: dict[int, AgentState], unix_s: float) -> dict[int, float]:
+        """Phases now of the other drones that take part in the ring."""
+        return {
+            agent_id: extrapolate_phase(st.phase_rad, st.phase_rate_rad_s, st.time_s, unix_s,
+                                        ROSTER_MAX_AGE_S)
+            for agent_id, st in others.items() if st.flight_state in RING_CODES
+        }
 
     def _fresh_phase(self, link: NeighbourLink, agent_id: int, unix_s: float,
                      phases: dict[int, float]) -> float:
@@ -321,25 +330,16 @@ class DroneCore:
         rank = sum(1 for i, p in self._others if math.isfinite(p[2]) and (-p[2], i) < me)
         return base + LAYER_GAP_M * (rank % layers)
 
-    def _separation(self, link: NeighbourLink, pos: Vec3, unix_s: float,
-                    out: TickOut) -> Vec3:
+    def _separation(self, others: dict[int, AgentState], pos: Vec3, out: TickOut) -> Vec3:
         """The guard's push away from any airborne drone closer than the guard distance."""
-        others = []
-        self._others = []
-        for agent_id, st in link.roster().items():
-            latest = link.latest(agent_id)
-            if latest is not None and latest.state.time_s > st.time_s:
-                st = latest.state
-            fresh = unix_s - st.time_s <= ROSTER_MAX_AGE_S
-            if agent_id != self.id and fresh and st.flight_state in AIRBORNE_CODES:
-                others.append(st.pos_ned_m)
-                self._others.append((agent_id, st.pos_ned_m))
+        self._others = [(i, st.pos_ned_m) for i, st in others.items()
+                        if st.flight_state in AIRBORNE_CODES]
         sc = self.cfg.safety
         # joining drones cross the swarm on paths nobody planned: give them a wider berth
         guard = sc.separation_guard_m * (JOIN_GUARD_FACTOR if self.state is State.JOINING
                                          else 1.0)
-        push, self.nearest_m = separation_push(pos, others, guard, sc.avoid_speed_m_s,
-                                               tie_up=self.id % 2 == 1)
+        push, self.nearest_m = separation_push(pos, [p for _, p in self._others], guard,
+                                               sc.avoid_speed_m_s, tie_up=self.id % 2 == 1)
         guarding = push != (0.0, 0.0, 0.0)
         if guarding and not self._guarding:
             out.notes.append(f"separation guard: another drone {self.nearest_m:.2f} m away")

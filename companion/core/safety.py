@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.core.curves import Curve
 from companion.core.frame import CurveFrame
@@ -27,22 +28,23 @@ def min_self_separation_m(curve: Curve, samples: int = 720) -> float:
     return float(dist[dphi >= MIN_PHASE_GAP_RAD - 1e-12].min())
 
 
+def _placed_ned_m(curve: Curve, frame: CurveFrame, samples: int) -> NDArray[np.float64]:
+    """``samples`` points of the curve, evenly in phase, in local NED once placed by ``frame``."""
+    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
+    return frame.points_to_ned(curve.points(phi))
+
+
 def lowest_altitude_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Lowest height (m, = −down) of the curve above the local origin once placed by ``frame``."""
-    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    ned = frame.points_to_ned(curve.points(phi))
-    return float(-ned[:, 2].max())
+    return float(-_placed_ned_m(curve, frame, samples)[:, 2].max())
 
 
 def highest_altitude_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Highest height (m) of the curve above the local origin once placed by ``frame``."""
-    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    ned = frame.points_to_ned(curve.points(phi))
-    return float(-ned[:, 2].min())
+    return float(-_placed_ned_m(curve, frame, samples)[:, 2].min())
 
 
 def horizontal_extent_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Largest horizontal distance (m) of the curve from the local origin (for a geofence)."""
-    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    ned = frame.points_to_ned(curve.points(phi))
+    ned = _placed_ned_m(curve, frame, samples)
     return float(np.hypot(ned[:, 0], ned[:, 1]).max())
