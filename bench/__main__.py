@@ -13,7 +13,7 @@ def main() -> int:
     if which == "core":
         from bench.core import main as run
     elif which == "sitl":
-        from sitl.bench import main as run  # type: ignore[no-redef]
+        from swarm_sitl.bench import main as run  # type: ignore[no-redef]
     else:
         from bench.zenoh_link import main as run  # type: ignore[no-redef]
     return run(rest)

@@ -13,6 +13,7 @@ import copy
 import json
 import math
 import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -24,7 +25,9 @@ from companion.core.frame import CurveFrame
 from companion.core.safety import lowest_altitude_m, min_self_separation_m
 from companion.errors import ConfigError
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sitl.toml"
+#: The default swarm (``configs/sitl.toml`` in a checkout), found as package data so that it is
+#: there in an installed wheel too.
+DEFAULT_CONFIG = Path(str(resources.files("companion.defaults").joinpath("sitl.toml")))
 
 
 def _listy_to_tuple(v: Any) -> Any:

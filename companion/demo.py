@@ -30,7 +30,7 @@ from companion.status import swarm_rows
 
 if TYPE_CHECKING:
     from companion.link.zenoh_link import RosterWatcher
-    from sitl.testing import SitlProcess
+    from swarm_sitl.testing import SitlProcess
 
 JOIN_TIMEOUT_S = 120.0
 LAND_TIMEOUT_S = 90.0
@@ -61,7 +61,7 @@ class SwarmRun:
 
     def start(self) -> SwarmRun:
         from companion.link.zenoh_link import RosterWatcher
-        from sitl.testing import SitlProcess, free_udp_base
+        from swarm_sitl.testing import SitlProcess, free_udp_base
 
         self.out.mkdir(parents=True, exist_ok=True)
         for old in self.log_dir.glob("agent-*.csv"):

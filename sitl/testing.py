@@ -1,6 +1,6 @@
 """Helpers for tests (this project's and the companion's): free ports and a SITL subprocess.
 
-    from sitl.testing import SitlProcess, free_udp_base
+    from swarm_sitl.testing import SitlProcess, free_udp_base
 
     base = free_udp_base(3)                    # 3 consecutive free UDP ports on loopback
     with SitlProcess(count=3, base_port=base) as sitl:   # waits for "sitl: ready"
@@ -122,7 +122,7 @@ class SitlProcess:
         return f"udpin://{host}:{self.gcs_port}"
 
     def start(self) -> SitlProcess:
-        cmd = [sys.executable, "-m", "sitl", "--count", str(self.count), "--base-port",
+        cmd = [sys.executable, "-m", "swarm_sitl", "--count", str(self.count), "--base-port",
                str(self.base_port), "--gcs-port", str(self.gcs_port), *self.args]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

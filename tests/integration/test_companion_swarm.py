@@ -18,7 +18,7 @@ import pytest
 
 from companion.demo import SwarmRun
 from companion.flight.machine import State
-from sitl.testing import free_tcp_base
+from swarm_sitl.testing import free_tcp_base
 
 pytestmark = pytest.mark.integration
 

@@ -12,9 +12,9 @@ import time
 
 import pytest
 
-from sitl.config import FleetConfig
-from sitl.fleet import TRUTH_COLUMNS, Fleet
-from sitl.testing import READY_PREFIX, free_udp_base
+from swarm_sitl.config import FleetConfig
+from swarm_sitl.fleet import TRUTH_COLUMNS, Fleet
+from swarm_sitl.testing import READY_PREFIX, free_udp_base
 from tests.sitl_fixtures import RawPeer
 
 pytestmark = pytest.mark.integration
@@ -56,7 +56,7 @@ def test_fleet_api_inject_fault_and_truth_log(tmp_path) -> None:
 
 def test_sigint_stops_cleanly_with_summary() -> None:
     base = free_udp_base(2)
-    p = subprocess.Popen([sys.executable, "-m", "sitl", "--count", "2", "--base-port",
+    p = subprocess.Popen([sys.executable, "-m", "swarm_sitl", "--count", "2", "--base-port",
                           str(base), "--gcs-port", "0"], stdout=subprocess.PIPE, text=True)
     try:
         assert p.stdout is not None
@@ -72,6 +72,6 @@ def test_sigint_stops_cleanly_with_summary() -> None:
 
 
 def test_bad_flags_exit_2() -> None:
-    r = subprocess.run([sys.executable, "-m", "sitl", "--count", "2", "--spawn", "0,0;0.1,0"],
+    r = subprocess.run([sys.executable, "-m", "swarm_sitl", "--count", "2", "--spawn", "0,0;0.1,0"],
                        capture_output=True, text=True, timeout=20)
     assert r.returncode == 2 and "closer than" in r.stderr

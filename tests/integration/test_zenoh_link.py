@@ -27,7 +27,7 @@ from companion.link.zenoh_link import (
     new_nonce,
     send_command,
 )
-from sitl.testing import free_tcp_base
+from swarm_sitl.testing import free_tcp_base
 
 pytestmark = pytest.mark.integration
 

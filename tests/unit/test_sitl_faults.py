@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from sitl import config, faults
-from sitl.faults import Fault, FaultSyntaxError
+from swarm_sitl import config, faults
+from swarm_sitl.faults import Fault, FaultSyntaxError
 
 
 def test_parse_cli_fault() -> None:

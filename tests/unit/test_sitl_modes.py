@@ -7,8 +7,8 @@ import itertools
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl import modes
-from sitl.modes import ARMED_STATES, GUARDS, TRANSITIONS, Context, Input, State
+from swarm_sitl import modes
+from swarm_sitl.modes import ARMED_STATES, GUARDS, TRANSITIONS, Context, Input, State
 
 contexts = st.builds(Context, landed=st.booleans(), healthy=st.booleans(),
                      setpoints_streaming=st.booleans())

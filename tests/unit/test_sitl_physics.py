@@ -8,8 +8,8 @@ import random
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl import physics
-from sitl.physics import Body, Limits
+from swarm_sitl import physics
+from swarm_sitl.physics import Body, Limits
 
 LIM = Limits()
 finite = st.floats(-50, 50, allow_nan=False)

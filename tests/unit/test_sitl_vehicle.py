@@ -8,10 +8,10 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import vehicle as vmod
-from sitl.faults import ActiveFaults
-from sitl.modes import State
-from sitl.vehicle import Vehicle
+from swarm_sitl import vehicle as vmod
+from swarm_sitl.faults import ActiveFaults
+from swarm_sitl.modes import State
+from swarm_sitl.vehicle import Vehicle
 
 DT = 0.005
 VEL_MASK, ACC_MASK, POS_MASK, PV_MASK, PVA_MASK = 0x09C7, 0x0C3F, 0x09F8, 0x09C0, 0x0800

@@ -1,0 +1,1 @@
+"""Test doubles for the companion: in-memory bus and links, a fake autopilot, a manual clock."""
