@@ -26,7 +26,8 @@ import json, math, sys, time
 sys.path.insert(0, sys.argv[7])
 from companion.core.ring import ring_neighbours
 from companion.link.wire import AgentState
-from companion.link.zenoh_link import ZenohNeighbourLink, loopback_config
+from companion.link.zenoh_config import loopback_config
+from companion.link.zenoh_link import ZenohNeighbourLink
 base, swarm, i, n, seconds, out = (int(sys.argv[1]), sys.argv[2], int(sys.argv[3]),
                                    int(sys.argv[4]), float(sys.argv[5]), sys.argv[6])
 rate, roster_hz = float(sys.argv[8]), float(sys.argv[9])

@@ -1,55 +1,50 @@
 """``companion run``: the asyncio shell around :class:`companion.drone.DroneCore`.
 
-Structure (no task outlives :func:`run_drone`): one control loop on its own deadline-paced
+Structure (no task outlives :meth:`DroneApp.run`): one control loop on its own deadline-paced
 clock (phase-locked to the position stream when it comes at the loop's rate, see
 :mod:`companion.pacing`); one worker that performs the actions the core asks for (arm, take
 off, …), so a slow autopilot answer never stalls the setpoint stream; signal handlers that turn
 SIGINT/SIGTERM into a bounded landing. Cleanup — close the flight log, the Zenoh session and
 MAVSDK — runs in ``finally`` whatever happened.
+
+Everything outside is injected — the autopilot, the neighbour link, the flight-log sink, the
+clock and where lines are said — so the unit tests run this very shell against
+:mod:`companion.testing`'s fakes on simulated time.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
 import math
 import signal
 import sys
-import time
+from collections.abc import Awaitable, Callable
 from pathlib import Path
+from typing import Protocol
 
-from companion.config import SwarmConfig
-from companion.drone import DroneCore, TickOut
-from companion.errors import ConfigError, LinkError, ProtocolError
+from companion.clock import Clock, SystemClock, wait_for
+from companion.config import SwarmConfig, mavlink_url, zenoh_json5
+from companion.drone import DroneCore, Observation, TickOut
+from companion.errors import LinkError, ProtocolError
+from companion.flight.checks import preflight_problems
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
-from companion.flightlog import FlightLogWriter
+from companion.flightlog import FlightLogWriter, LogRow, log_meta
 from companion.link.autopilot import Autopilot, AutopilotRefused
 from companion.link.neighbours import NeighbourLink
 from companion.pacing import TickClock
-from companion.sim import log_meta
 
 PREFLIGHT_WAIT_S = 20.0
+PREFLIGHT_RETRY_S = 0.2
 FINAL_LAND_TIMEOUT_S = 3.0
+#: Extra time the connect call gets beyond ``mavlink.connect_timeout_s`` before it is cut.
+CONNECT_SLACK_S = 2.0
+ZERO = (0.0, 0.0, 0.0)
 
 
-def mavlink_url(cfg: SwarmConfig, drone_id: int) -> str:
-    """``mavlink.url`` with ``{port}`` = ``base_port + id − 1`` (PX4 SITL: 14540 + instance)."""
-    return cfg.mavlink.url.replace("{port}", str(cfg.mavlink.base_port + drone_id - 1))
+class RowSink(Protocol):
+    def write(self, row: LogRow[float]) -> None: ...
 
-
-def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
-    """The Zenoh session config: the configured file, the inline table, or the loopback recipe."""
-    z = cfg.zenoh
-    if z.config_file:
-        try:
-            return Path(z.config_file).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError("zenoh.config_file", f"cannot read {z.config_file}: {exc}") from None
-    if z.config is not None:
-        return json.dumps(z.config)
-    from companion.link.zenoh_link import loopback_config
-
-    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms)
+    def close(self) -> None: ...
 
 
 class Say:
@@ -63,25 +58,41 @@ class Say:
 
 
 class DroneApp:
+    """One drone's companion: the core, its actions, its control loop, its shutdown."""
+
     def __init__(self, cfg: SwarmConfig, drone_id: int, autopilot: Autopilot,
-                 link: NeighbourLink, log_path: Path, autostart: bool = False) -> None:
+                 link: NeighbourLink, log: RowSink, *, autostart: bool = False,
+                 clock: Clock | None = None, say: Callable[[str], None] | None = None) -> None:
         self.cfg, self.id = cfg, drone_id
         self.core = DroneCore(cfg, drone_id, autostart)
-        self.autopilot, self.link = autopilot, link
-        self.say = Say(drone_id)
-        self.writer = FlightLogWriter(log_path, {**log_meta(cfg, "companion"),
-                                                 "agent_id": drone_id})
+        self.autopilot, self.link, self.log = autopilot, link, log
+        self.clock: Clock = clock or SystemClock()
+        self.say = say or Say(drone_id)
         self.actions: asyncio.Queue[Action] = asyncio.Queue()
         self.signals = 0
-        self.shutdown_deadline = math.inf
+        self.shutdown_deadline_s = math.inf
+        self.gave_up = False
         self.overruns = 0
         self.ticks = 0
         self.publish_errors = 0
+        self._perform: dict[Action, Callable[[], Awaitable[None]]] = {
+            Action.PREFLIGHT: self._preflight, Action.ARM: self._arm,
+            Action.TAKEOFF: self._takeoff, Action.START_OFFBOARD: self._start_offboard,
+            Action.LAND: autopilot.land, Action.HOLD: autopilot.hold,
+            Action.RETURN: autopilot.return_to_launch,
+        }
+
+    @property
+    def exit_code(self) -> int:
+        """0 after a normal ending, 1 after a failure, a give-up or no ending at all."""
+        code = self.core.exit_code
+        return 1 if self.gave_up or code is None else code
 
     # --- inputs and actions ----------------------------------------------------------------
     def feed(self, inp: Input) -> None:
+        """An input from outside a tick (an action's outcome, a signal)."""
         try:
-            actions = self.core.handle(inp, now_s=time.monotonic())
+            actions = self.core.handle(inp, self.clock.monotonic())
         except TransitionRefused as exc:
             self.say(f"ignored: {exc}")
             return
@@ -95,11 +106,12 @@ class DroneApp:
             land = self.cfg.flight.on_signal == "land"
             self.say(f"signal: {'leaving formation to land' if land else 'holding'} "
                      f"(within {self.cfg.flight.shutdown_timeout_s:g} s)")
-            self.shutdown_deadline = time.monotonic() + self.cfg.flight.shutdown_timeout_s
+            self.shutdown_deadline_s = (self.clock.monotonic()
+                                        + self.cfg.flight.shutdown_timeout_s)
             self.feed(Input.SIGNAL_LAND if land else Input.SIGNAL_HOLD)
         else:
             self.say("second signal: landing now and exiting")
-            self.shutdown_deadline = 0.0
+            self.shutdown_deadline_s = -math.inf
 
     async def worker(self) -> None:
         while True:
@@ -112,74 +124,91 @@ class DroneApp:
                 self.actions.task_done()
 
     async def perform(self, action: Action) -> None:
-        ap = self.autopilot
-        if action is Action.PREFLIGHT:
-            problems: list[str] = []
-            deadline = time.monotonic() + PREFLIGHT_WAIT_S
-            while time.monotonic() < deadline:
-                self.core.now_s = time.monotonic()
-                problems = self.core.preflight(ap.latest(), ap.status())
-                if not problems:
-                    break
-                await asyncio.sleep(0.2)
-            for p in problems:
-                self.say(f"preflight: {p}")
-            self.feed(Input.PREFLIGHT_FAILED if problems else Input.PREFLIGHT_OK)
+        """Carry out one action of the core's; its outcome goes back in as an input."""
+        run = self._perform.get(action)
+        if run is not None:  # EXIT_OK / EXIT_FAILED are the core's own business
+            await run()
+
+    async def _preflight(self) -> None:
+        ap, problems = self.autopilot, ["not checked"]
+        deadline = self.clock.monotonic() + PREFLIGHT_WAIT_S
+        while self.clock.monotonic() < deadline:
+            problems = preflight_problems(self.cfg, ap.latest(), ap.status(),
+                                          self.clock.monotonic())
             if not problems:
-                self.say("ready" + ("" if self.core.autostart else ": waiting for 'start'"))
-                if self.core.autostart:
-                    self.feed(Input.START)
-        elif action is Action.ARM:
-            try:
-                await ap.arm()
-            except AutopilotRefused as exc:
-                self.say(str(exc))
-                self.feed(Input.ARM_FAILED)
-                return
-            self.core.on_armed(ap.latest())
-            self.feed(Input.ARMED)
-        elif action is Action.TAKEOFF:
-            try:
-                await ap.takeoff(self.cfg.mavlink.takeoff_altitude_m)
-            except AutopilotRefused as exc:
-                self.say(str(exc))
-                self.feed(Input.TAKEOFF_FAILED)
-        elif action is Action.START_OFFBOARD:
-            sample = ap.latest()
-            if sample is not None:
-                zero = (0.0, 0.0, 0.0)
-                ap.send_setpoint(self.core.kind, sample.pos_ned_m, zero, zero)
-            try:
-                await ap.start_offboard()
-            except AutopilotRefused as exc:
-                self.say(str(exc))
-                self.feed(Input.OFFBOARD_FAILED)
-                return
-            self.core.on_offboard_started()
-        elif action is Action.LAND:
-            await ap.land()
-        elif action is Action.HOLD:
-            await ap.hold()
-        elif action is Action.RETURN:
-            await ap.return_to_launch()
+                break
+            await self.clock.sleep(PREFLIGHT_RETRY_S)
+        for p in problems:
+            self.say(f"preflight: {p}")
+        self.feed(Input.PREFLIGHT_FAILED if problems else Input.PREFLIGHT_OK)
+        if not problems:
+            self.say("ready" + ("" if self.core.autostart else ": waiting for 'start'"))
+            if self.core.autostart:
+                self.feed(Input.START)
+
+    async def _arm(self) -> None:
+        try:
+            await self.autopilot.arm()
+        except AutopilotRefused as exc:
+            self.say(str(exc))
+            self.feed(Input.ARM_FAILED)
+            return
+        self.core.on_armed(self.autopilot.latest())
+        self.feed(Input.ARMED)
+
+    async def _takeoff(self) -> None:
+        try:
+            await self.autopilot.takeoff(self.cfg.mavlink.takeoff_altitude_m)
+        except AutopilotRefused as exc:
+            self.say(str(exc))
+            self.feed(Input.TAKEOFF_FAILED)
+
+    async def _start_offboard(self) -> None:
+        ap = self.autopilot
+        sample = ap.latest()
+        if sample is not None:  # PX4 takes offboard only with a setpoint stream running
+            ap.send_setpoint(self.core.kind, sample.pos_ned_m, ZERO, ZERO)
+        try:
+            await ap.start_offboard()
+        except AutopilotRefused as exc:
+            self.say(str(exc))
+            self.feed(Input.OFFBOARD_FAILED)
+            return
+        self.core.on_offboard_started(self.clock.monotonic())
 
     # --- the control loop ----------------------------------------------------------------
+    def observe(self) -> Observation:
+        """This tick's observation: one read of the autopilot and one of the link."""
+        ap = self.autopilot
+        return Observation(self.clock.monotonic(), self.clock.unix(), ap.latest(), ap.status(),
+                           self.link.snapshot())
+
     def tick(self) -> None:
-        ap, core = self.autopilot, self.core
-        sample = ap.latest()
-        out: TickOut = core.tick(time.monotonic(), time.time(), sample, ap.status(), self.link)
+        obs = self.observe()
+        out = self.core.tick(obs)
         for note in out.notes:
             self.say(note)
         for a in out.actions:
             self.actions.put_nowait(a)
-        latency_ms = math.nan
-        if out.setpoint is not None and core.state in STREAMING and sample is not None:
-            sp = out.setpoint
-            try:
-                ap.send_setpoint(sp.kind, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)
-                latency_ms = (time.monotonic() - sample.arrival_s) * 1e3
-            except (ValueError, LinkError) as exc:  # the core fails safe on the next ticks
-                self.say(f"setpoint not sent: {exc}")
+        latency_ms = self._stream(out, obs)
+        self._publish(out)
+        if out.row is not None:
+            out.row.latency_ms = latency_ms
+            self.log.write(out.row)
+
+    def _stream(self, out: TickOut, obs: Observation) -> float:
+        """Send the tick's setpoint; the sample→setpoint latency in ms (NaN: none sent)."""
+        sp, sample = out.setpoint, obs.sample
+        if sp is None or sample is None or self.core.state not in STREAMING:
+            return math.nan
+        try:
+            self.autopilot.send_setpoint(sp.kind, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)
+        except (ValueError, LinkError) as exc:  # the core fails safe on the next ticks
+            self.say(f"setpoint not sent: {exc}")
+            return math.nan
+        return (self.clock.monotonic() - sample.arrival_s) * 1e3
+
+    def _publish(self, out: TickOut) -> None:
         try:
             if out.state_msg is not None:
                 self.link.publish_state(out.state_msg)
@@ -190,74 +219,87 @@ class DroneApp:
             self.publish_errors += 1
             if self.publish_errors == 1:
                 self.say(f"neighbour link: {exc} (further errors counted, not shown)")
-        if out.row is not None:
-            out.row["latency_ms"] = latency_ms
-            self.writer.write(out.row)
 
     async def control_loop(self) -> None:
-        clock = TickClock(1.0 / self.cfg.control.rate_hz, time.monotonic())
+        clock = self.clock
+        pace = TickClock(1.0 / self.cfg.control.rate_hz, clock.monotonic())
         while not self.core.machine.done:
             self.tick()
             self.ticks += 1
             sample = self.autopilot.latest()
-            clock.observe(sample.arrival_s if sample is not None else None)
-            now = time.monotonic()
-            if now >= self.shutdown_deadline:
-                await self.give_up("shutdown took too long")
+            pace.observe(sample.arrival_s if sample is not None else None)
+            now = clock.monotonic()
+            why = self._why_give_up(now)
+            if why:
+                await self.give_up(why)
                 return
-            if (self.core.state is State.FAILSAFE
-                    and now - self.core.entered_s > self.cfg.flight.shutdown_timeout_s):
-                await self.give_up("failsafe did not end in a landing")
-                return
-            deadline = clock.advance(now)
-            self.overruns = clock.overruns
-            await asyncio.sleep(max(deadline - time.monotonic(), 0.0))
+            deadline = pace.advance(now)
+            self.overruns = pace.overruns
+            await clock.sleep(max(deadline - clock.monotonic(), 0.0))
+
+    def _why_give_up(self, now_s: float) -> str | None:
+        if now_s >= self.shutdown_deadline_s:
+            return "shutdown took too long"
+        if (self.core.state is State.FAILSAFE
+                and now_s - self.core.entered_s > self.cfg.flight.shutdown_timeout_s):
+            return "failsafe did not end in a landing"
+        return None
 
     async def give_up(self, why: str) -> None:
         self.say(f"{why}: commanding land and exiting")
         if self.core.state in AIRBORNE:
             try:
-                async with asyncio.timeout(FINAL_LAND_TIMEOUT_S):
-                    await self.autopilot.land()
+                await wait_for(self.clock, self.autopilot.land(), FINAL_LAND_TIMEOUT_S)
             except (LinkError, TimeoutError) as exc:
                 self.say(f"land failed: {exc}")
-        self.core.exit_code = 1
+        self.gave_up = True
 
-    async def run(self) -> int:
+    async def _connect(self) -> bool:
+        timeout = self.cfg.mavlink.connect_timeout_s
+        self.say(f"connecting to the autopilot (timeout {timeout:g} s)")
+        try:
+            await wait_for(self.clock, self.autopilot.connect(timeout), timeout + CONNECT_SLACK_S)
+            await self.autopilot.set_position_rate(self.cfg.control.rate_hz)
+        except (LinkError, TimeoutError) as exc:
+            self.say(f"cannot connect: {exc or 'timed out'}")
+            self.feed(Input.CONNECT_FAILED)
+            return False
+        self.feed(Input.CONNECTED)
+        return True
+
+    async def run(self, handle_signals: bool = True) -> int:
+        """Connect, fly until done, return the exit code. Closes the flight log.
+
+        ``handle_signals``: take SIGINT/SIGTERM (one process, one drone); tests that fly
+        several shells in one event loop call :meth:`on_signal` themselves.
+        """
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        signals = (signal.SIGINT, signal.SIGTERM) if handle_signals else ()
+        for sig in signals:
             loop.add_signal_handler(sig, self.on_signal)
         worker = asyncio.create_task(self.worker())
         try:
-            timeout = self.cfg.mavlink.connect_timeout_s
-            self.say(f"connecting to the autopilot (timeout {timeout:g} s)")
-            try:
-                async with asyncio.timeout(timeout + 2.0):
-                    await self.autopilot.connect(timeout)
-                await self.autopilot.set_position_rate(self.cfg.control.rate_hz)
-            except (LinkError, TimeoutError) as exc:
-                self.say(f"cannot connect: {exc or 'timed out'}")
-                self.feed(Input.CONNECT_FAILED)
+            if not await self._connect():
                 return 1
-            self.feed(Input.CONNECTED)
             await self.control_loop()
-            # let the last actions (a hold on SIGTERM, say) reach the autopilot
-            try:
-                async with asyncio.timeout(FINAL_LAND_TIMEOUT_S):
-                    await self.actions.join()
+            try:  # let the last actions (a hold on SIGTERM, say) reach the autopilot
+                await wait_for(self.clock, self.actions.join(), FINAL_LAND_TIMEOUT_S)
             except TimeoutError:
                 self.say("some final actions did not complete")
-            code = self.core.exit_code if self.core.exit_code is not None else 1
-            self.say(f"done in state {self.core.state.label}, exit {code}")
-            return code
+            self.say(f"done in state {self.core.state.label}, exit {self.exit_code}")
+            return self.exit_code
         finally:
             worker.cancel()
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in signals:
                 loop.remove_signal_handler(sig)
-            self.writer.close()
+            self.log.close()
             c = self.link.counters()
             self.say(f"link: {c.received} messages received, {c.rejected} rejected; "
                      f"{self.overruns} control overruns in {self.ticks} ticks")
+
+
+def log_path(cfg: SwarmConfig, drone_id: int, log_dir: Path | None) -> Path:
+    return (log_dir or Path(cfg.log.dir)) / f"agent-{drone_id:03d}.csv"
 
 
 async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: str | None,
@@ -266,12 +308,12 @@ async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: st
     from companion.link.mavsdk_autopilot import MavsdkAutopilot
     from companion.link.zenoh_link import ZenohNeighbourLink
 
-    url = url or mavlink_url(cfg, drone_id)
-    log_path = (log_dir or Path(cfg.log.dir)) / f"agent-{drone_id:03d}.csv"
     link = ZenohNeighbourLink(zenoh_json5(cfg, drone_id), cfg.swarm.name, drone_id)
-    autopilot = MavsdkAutopilot(url)
+    autopilot = MavsdkAutopilot(url or mavlink_url(cfg, drone_id))
     try:
-        app = DroneApp(cfg, drone_id, autopilot, link, log_path, autostart)
+        writer = FlightLogWriter(log_path(cfg, drone_id, log_dir),
+                                 {**log_meta(cfg, "companion"), "agent_id": drone_id})
+        app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart)
         return await app.run()
     finally:
         link.close()

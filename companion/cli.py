@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.errors import ConfigError, LinkError, SwarmError
+from companion.errors import ConfigError, FlightLogError, LinkError, SwarmError
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -154,15 +154,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _add_swarm(sub: Any) -> None:
     p = sub.add_parser("swarm", help="send an operator command to one drone or the whole swarm")
-    p.add_argument("command", choices=["start", "hold", "land", "return", "stop"])
+    from companion.link.wire import COMMANDS
+
+    p.add_argument("command", choices=COMMANDS)
     p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
     p.add_argument("--id", type=int, dest="drone_id", help="only this drone (default: all)")
     p.set_defaults(func=cmd_swarm)
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from companion.app import zenoh_json5
-    from companion.config import load_config
+    from companion.config import load_config, zenoh_json5
     from companion.link.wire import OperatorCommand
     from companion.link.zenoh_link import new_nonce, send_command
 
@@ -236,6 +237,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         for line in str(exc).splitlines():
             print(f"config error: {line}", file=sys.stderr)
+        return EXIT_CONFIG
+    except FlightLogError as exc:
+        print(f"flight log error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     except LinkError as exc:
         print(f"link error: {exc}", file=sys.stderr)

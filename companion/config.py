@@ -22,8 +22,9 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from companion.core.control import Controller, Gains, Limits, validate_gains
 from companion.core.curves import Curve, make_curve
 from companion.core.frame import CurveFrame
-from companion.core.safety import lowest_altitude_m, min_self_separation_m
+from companion.core.safety import highest_altitude_m, lowest_altitude_m, min_self_separation_m
 from companion.errors import ConfigError
+from companion.link.zenoh_config import loopback_config
 
 #: The default swarm (``configs/sitl.toml`` in a checkout), found as package data so that it is
 #: there in an installed wheel too.
@@ -201,9 +202,11 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
             f"the curve's lowest point is {low:.2f} m above the origin, below "
             f"limits.min_altitude_m = {cfg.limits.min_altitude_m:g} m (NED: down is positive)",
         ))
-    if -frame.centre_ned_m[2] + curve.radius_m * 2 > cfg.limits.geofence_max_altitude_m:
-        problems.append(("curve.centre_ned_m", "the curve reaches above limits."
-                         f"geofence_max_altitude_m = {cfg.limits.geofence_max_altitude_m:g} m"))
+    top = highest_altitude_m(curve, frame)
+    if top > cfg.limits.geofence_max_altitude_m:
+        problems.append(("curve.centre_ned_m", f"the curve's highest point is {top:.2f} m up, "
+                         "above limits.geofence_max_altitude_m = "
+                         f"{cfg.limits.geofence_max_altitude_m:g} m"))
     if cfg.sim.log_rate_hz is not None and cfg.sim.log_rate_hz > c.rate_hz:
         problems.append(("sim.log_rate_hz", f"must not exceed control.rate_hz = {c.rate_hz:g}"))
     for drone_id in cfg.drone:
@@ -263,3 +266,24 @@ def set_path(overrides: dict[str, Any], dotted: str, value: Any) -> None:
     for part in parents:
         node = node.setdefault(part, {})
     node[leaf] = value
+
+
+def mavlink_url(cfg: SwarmConfig, drone_id: int) -> str:
+    """``mavlink.url`` with ``{port}`` = ``base_port + id − 1`` (PX4 SITL: 14540 + instance)."""
+    return cfg.mavlink.url.replace("{port}", str(cfg.mavlink.base_port + drone_id - 1))
+
+
+def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
+    """The Zenoh session config: the configured file, the inline table, or the loopback recipe.
+
+    ``drone_id`` ``None`` is a tool (``status``, ``swarm``, the demo's watcher).
+    """
+    z = cfg.zenoh
+    if z.config_file:
+        try:
+            return Path(z.config_file).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError("zenoh.config_file", f"cannot read {z.config_file}: {exc}") from None
+    if z.config is not None:
+        return json.dumps(z.config)
+    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms)

@@ -20,8 +20,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING
 
 from companion.analysis import Summary, format_summary, summarize
-from companion.app import zenoh_json5
-from companion.config import DEFAULT_CONFIG, SwarmConfig, load_config
+from companion.config import DEFAULT_CONFIG, SwarmConfig, load_config, zenoh_json5
 from companion.errors import LinkError
 from companion.flight.machine import State
 from companion.flightlog import read_flight_logs

@@ -2,6 +2,7 @@
 
     SwarmError                 base of everything this project raises on purpose
     ├── ConfigError            the user's configuration is wrong (one line, names the key)
+    ├── FlightLogError         a flight-log file given to read is missing or malformed
     ├── LinkError              an outside system (autopilot, Zenoh) cannot be reached or was lost
     └── ProtocolError          a peer sent something malformed (rejected and counted, never fatal)
 
@@ -28,6 +29,17 @@ class ConfigError(SwarmError):
             problems = [(problems, message or "invalid value")]
         self.problems = problems
         super().__init__("\n".join(f"{key}: {msg}" for key, msg in problems))
+
+
+class FlightLogError(SwarmError):
+    """A flight log to read is missing, not in the ``flight-log/1`` format, or empty.
+
+    ``str(err)`` is one line: the path, then what is wrong with it.
+    """
+
+    def __init__(self, path: str, message: str):
+        self.path = path
+        super().__init__(f"{path}: {message}")
 
 
 class LinkError(SwarmError):

@@ -21,23 +21,66 @@ import io
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.errors import ConfigError
+from companion.errors import FlightLogError
+
+if TYPE_CHECKING:
+    from companion.config import SwarmConfig
 
 FORMAT = "flight-log/1"
-COLUMNS: tuple[str, ...] = (
-    "t_s", "id", "state", "phase_rad", "phase_rate_rad_s",
-    "lead_id", "lead_phase_rad", "lag_id", "lag_phase_rad", "n_live",
-    "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s",
-    "xd_m", "yd_m", "zd_m", "vxd_m_s", "vyd_m_s", "vzd_m_s",
-    "ax_cmd_m_s2", "ay_cmd_m_s2", "az_cmd_m_s2", "saturated", "latency_ms",
-)
+NAN = math.nan
+
+V = TypeVar("V")
+
+
+@dataclass(slots=True)
+class LogRow(Generic[V]):
+    """One row of the flight log, the schema in one place (its fields are :data:`COLUMNS`).
+
+    ``V`` is ``float`` for one drone's tick (:mod:`companion.drone`) and a numpy array of all
+    agents for the batch simulator (:mod:`companion.sim`); NaN is written as an empty cell.
+    """
+
+    t_s: V
+    id: V
+    state: Any  # a label, or an object array of labels
+    phase_rad: V
+    phase_rate_rad_s: V
+    lead_id: V  # −1: no neighbour
+    lead_phase_rad: V
+    lag_id: V
+    lag_phase_rad: V
+    n_live: V
+    x_m: V
+    y_m: V
+    z_m: V
+    vx_m_s: V
+    vy_m_s: V
+    vz_m_s: V
+    xd_m: V
+    yd_m: V
+    zd_m: V
+    vxd_m_s: V
+    vyd_m_s: V
+    vzd_m_s: V
+    ax_cmd_m_s2: V
+    ay_cmd_m_s2: V
+    az_cmd_m_s2: V
+    saturated: V
+    latency_ms: V
+
+    def values(self) -> tuple[Any, ...]:
+        """The cells in :data:`COLUMNS` order."""
+        return tuple(getattr(self, c) for c in COLUMNS)
+
+
+COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(LogRow))
 TEXT_COLUMNS = frozenset({"state"})
 INT_COLUMNS = frozenset({"id", "lead_id", "lag_id", "n_live", "saturated"})
 
@@ -55,6 +98,17 @@ def _fmt(v: Any) -> str:
     return f"{f:.6f}".rstrip("0").rstrip(".")  # µm, µs and µrad resolution, UNIX times too
 
 
+def log_meta(cfg: SwarmConfig, source: str) -> dict[str, Any]:
+    """The metadata line every flight log starts with (``source``: ``sim`` or ``companion``)."""
+    return {
+        "swarm": cfg.swarm.name, "curve": cfg.curve.type, "radius_m": cfg.curve.radius_m,
+        "k_phi": cfg.control.k_phi, "phase_rate_rad_s": cfg.control.phase_rate_rad_s,
+        "rate_hz": cfg.control.rate_hz, "feedforward": cfg.control.feedforward,
+        "setpoint": cfg.control.setpoint, "source": source,
+        "clock": "sim" if source == "sim" else "unix",
+    }
+
+
 class FlightLogWriter:
     """Append rows to one agent's log file; flushes every ``flush_s`` seconds and on close."""
 
@@ -68,9 +122,9 @@ class FlightLogWriter:
         self._last_flush = time.monotonic()
         self.rows = 0
 
-    def write(self, row: dict[str, Any]) -> None:
-        """Write one row given as ``{column: value}``; missing columns are left empty."""
-        self._f.write(",".join(_fmt(row.get(c)) for c in COLUMNS) + "\n")
+    def write(self, row: LogRow[float]) -> None:
+        """Write one row."""
+        self._f.write(",".join(_fmt(v) for v in row.values()) + "\n")
         self.rows += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_s:
@@ -81,9 +135,9 @@ class FlightLogWriter:
         """Write many rows at once from ``{column: array}`` (the batch simulator's path)."""
         n = len(next(iter(cols.values())))
         buf = io.StringIO()
-        fields = [cols.get(c) for c in COLUMNS]
+        cells = [cols.get(c) for c in COLUMNS]
         for i in range(n):
-            buf.write(",".join("" if f is None else _fmt(f[i]) for f in fields))
+            buf.write(",".join("" if f is None else _fmt(f[i]) for f in cells))
             buf.write("\n")
         self._f.write(buf.getvalue())
         self.rows += n
@@ -122,15 +176,15 @@ def _read_one(path: Path) -> tuple[dict[str, Any], list[list[str]]]:
     with path.open(encoding="utf-8", newline="") as f:
         first = f.readline()
         if not first.startswith(f"# {FORMAT}"):
-            raise ConfigError(str(path), f"not a {FORMAT} file (first line {first[:40]!r})")
+            raise FlightLogError(str(path), f"not a {FORMAT} file (first line {first[:40]!r})")
         try:
             meta = json.loads(first[len(FORMAT) + 2 :])
         except json.JSONDecodeError as exc:
-            raise ConfigError(str(path), f"bad metadata line: {exc}") from None
+            raise FlightLogError(str(path), f"bad metadata line: {exc}") from None
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None or tuple(header) != COLUMNS:
-            raise ConfigError(str(path), "unexpected CSV header (not flight-log/1 columns)")
+            raise FlightLogError(str(path), "unexpected CSV header (not flight-log/1 columns)")
         rows = [r for r in reader if len(r) == len(COLUMNS)]  # a torn last line is skipped
     return meta, rows
 
@@ -140,7 +194,8 @@ def read_flight_logs(path: str | Path) -> FlightLog:
     p = Path(path)
     files = sorted(p.glob("*.csv")) if p.is_dir() else [p]
     if not files or not all(f.is_file() for f in files):
-        raise ConfigError(str(p), "no flight log here (expected a .csv file or a folder of them)")
+        raise FlightLogError(str(p), "no flight log here (expected a .csv file or a folder of "
+                             "them)")
     metas: dict[int, dict[str, Any]] = {}
     all_rows: list[list[str]] = []
     for f in files:
@@ -148,7 +203,7 @@ def read_flight_logs(path: str | Path) -> FlightLog:
         metas[int(meta.get("agent_id", -1))] = meta
         all_rows.extend(rows)
     if not all_rows:
-        raise ConfigError(str(p), "the flight log has no rows")
+        raise FlightLogError(str(p), "the flight log has no rows")
     cols: dict[str, NDArray[Any]] = {}
     for j, name in enumerate(COLUMNS):
         raw = [r[j] for r in all_rows]

@@ -24,7 +24,7 @@ from companion.config import SwarmConfig
 from companion.core.control import Controller
 from companion.core.ops import ARRAY
 from companion.errors import ConfigError
-from companion.flightlog import COLUMNS, FlightLog, FlightLogWriter
+from companion.flightlog import COLUMNS, FlightLog, FlightLogWriter, LogRow, log_meta
 
 MAX_LOG_ROWS = 5_000_000
 
@@ -126,33 +126,24 @@ def simulate(
 def _record(rec: dict[str, list[Any]], t: float, n: int, out: Any, ring: RingIndex,
             lead_ph: Any, lag_ph: Any, meas: Any, vel: Any, rate: Any) -> None:
     ids = np.arange(1, n + 1)
-    values = {
-        "t_s": np.full(n, t), "id": ids, "phase_rad": out.phase_rad, "phase_rate_rad_s": rate,
-        "lead_id": np.where(ring.lead >= 0, ring.lead + 1, -1), "lead_phase_rad": lead_ph,
-        "lag_id": np.where(ring.lag >= 0, ring.lag + 1, -1), "lag_phase_rad": lag_ph,
-        "n_live": np.full(n, n),
-        "x_m": meas[:, 0], "y_m": meas[:, 1], "z_m": meas[:, 2],
-        "vx_m_s": vel[:, 0], "vy_m_s": vel[:, 1], "vz_m_s": vel[:, 2],
-        "xd_m": out.pos_ref_ned_m[0], "yd_m": out.pos_ref_ned_m[1], "zd_m": out.pos_ref_ned_m[2],
-        "vxd_m_s": out.vel_ref_ned_m_s[0], "vyd_m_s": out.vel_ref_ned_m_s[1],
-        "vzd_m_s": out.vel_ref_ned_m_s[2],
-        "ax_cmd_m_s2": out.acc_cmd_ned_m_s2[0], "ay_cmd_m_s2": out.acc_cmd_ned_m_s2[1],
-        "az_cmd_m_s2": out.acc_cmd_ned_m_s2[2], "saturated": out.saturation,
-        "latency_ms": np.full(n, np.nan),
-    }
-    for c, v in values.items():
+    row = LogRow(
+        t_s=np.full(n, t), id=ids, state=None, phase_rad=out.phase_rad, phase_rate_rad_s=rate,
+        lead_id=np.where(ring.lead >= 0, ring.lead + 1, -1), lead_phase_rad=lead_ph,
+        lag_id=np.where(ring.lag >= 0, ring.lag + 1, -1), lag_phase_rad=lag_ph,
+        n_live=np.full(n, n),
+        x_m=meas[:, 0], y_m=meas[:, 1], z_m=meas[:, 2],
+        vx_m_s=vel[:, 0], vy_m_s=vel[:, 1], vz_m_s=vel[:, 2],
+        xd_m=out.pos_ref_ned_m[0], yd_m=out.pos_ref_ned_m[1], zd_m=out.pos_ref_ned_m[2],
+        vxd_m_s=out.vel_ref_ned_m_s[0], vyd_m_s=out.vel_ref_ned_m_s[1],
+        vzd_m_s=out.vel_ref_ned_m_s[2],
+        ax_cmd_m_s2=out.acc_cmd_ned_m_s2[0], ay_cmd_m_s2=out.acc_cmd_ned_m_s2[1],
+        az_cmd_m_s2=out.acc_cmd_ned_m_s2[2], saturated=out.saturation,
+        latency_ms=np.full(n, np.nan),
+    )
+    for c, v in zip(COLUMNS, row.values(), strict=True):
+        if c == "state":
+            continue  # every simulated agent is in formation (added once at the end)
         rec[c].append(np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy())
-
-
-def log_meta(cfg: SwarmConfig, source: str) -> dict[str, Any]:
-    """The metadata line every flight log starts with (see :mod:`companion.flightlog`)."""
-    return {
-        "swarm": cfg.swarm.name, "curve": cfg.curve.type, "radius_m": cfg.curve.radius_m,
-        "k_phi": cfg.control.k_phi, "phase_rate_rad_s": cfg.control.phase_rate_rad_s,
-        "rate_hz": cfg.control.rate_hz, "feedforward": cfg.control.feedforward,
-        "setpoint": cfg.control.setpoint, "source": source,
-        "clock": "sim" if source == "sim" else "unix",
-    }
 
 
 def write_sim_log(log: FlightLog, out_dir: str | Path) -> list[Path]:

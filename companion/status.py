@@ -93,7 +93,7 @@ def _snapshot(view: RosterView) -> list[Row]:
 
 def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int:
     """Show the table until Ctrl-C (or once, after ``wait_s``). 0, or 1 if nobody was seen."""
-    from companion.app import zenoh_json5
+    from companion.config import zenoh_json5
     from companion.link.zenoh_link import RosterWatcher
 
     console = Console()

@@ -1,5 +1,9 @@
-"""One drone's logic per tick, without I/O (see :mod:`companion.drone.core`)."""
+"""One drone's logic per tick, without I/O: :class:`DroneCore` and the values it trades.
 
-from companion.drone.core import DroneCore, Setpoint, TickOut
+See :mod:`companion.drone.core` for the orchestration and the policy modules beside it.
+"""
 
-__all__ = ["DroneCore", "Setpoint", "TickOut"]
+from companion.drone.core import DroneCore
+from companion.drone.observation import Observation, Setpoint, TickOut
+
+__all__ = ["DroneCore", "Observation", "Setpoint", "TickOut"]

@@ -89,7 +89,9 @@ class Action(Enum):
     EXIT_FAILED = "exit_failed"
 
 
-OPERATOR_COMMANDS = {
+#: The operator commands, in one place: their names (``companion swarm NAME``, the wire's
+#: command codes in this order, see :mod:`companion.link.wire`) and the input each one is.
+OPERATOR_COMMANDS: dict[str, Input] = {
     "start": Input.START, "hold": Input.HOLD, "land": Input.LAND,
     "return": Input.RETURN, "stop": Input.STOP,
 }

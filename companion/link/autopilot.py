@@ -1,7 +1,7 @@
 """The autopilot seam: what the companion needs from PX4, as a small Protocol.
 
 Two implementations: :class:`companion.link.mavsdk_autopilot.MavsdkAutopilot` (the only module
-importing mavsdk) and :class:`companion.link.fake_autopilot.FakeAutopilot` (in memory, for the
+importing mavsdk) and :class:`companion.testing.autopilot.FakeAutopilot` (in memory, for the
 app's unit tests). Telemetry is always the *latest* sample with its arrival time, never a queue.
 Commands that the autopilot can refuse raise :class:`AutopilotRefused`; a lost or unreachable
 autopilot raises :class:`companion.errors.LinkError`.

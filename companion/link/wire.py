@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Final
 
 from companion.errors import ProtocolError
+from companion.flight.machine import OPERATOR_COMMANDS
 
 __all__ = [
     "COMMANDS",
@@ -57,7 +58,7 @@ _STATE: Final = struct.Struct("<BBHIdddBHffff")
 _COMMAND: Final = struct.Struct("<BBBHQd")
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
-COMMANDS: Final[tuple[str, ...]] = ("start", "hold", "land", "return", "stop")
+COMMANDS: Final[tuple[str, ...]] = tuple(OPERATOR_COMMANDS)
 _COMMAND_CODE: Final = {name: i + 1 for i, name in enumerate(COMMANDS)}
 
 

@@ -3,40 +3,19 @@
 :class:`ZenohNeighbourLink` implements :class:`~companion.link.neighbours.NeighbourLink`;
 :class:`RosterWatcher` is a read-only observer for ``companion status``; :func:`send_command`
 is what ``companion swarm <command>`` does. Keys, validation and counters are those of
-:mod:`companion.link.neighbours` (:class:`LinkStore`): Zenoh callbacks run on Zenoh threads,
-decode there and store under a lock; the app polls. Nothing here touches an event loop.
+:mod:`companion.link.keys` and :mod:`companion.link.store` (:class:`LinkStore`): Zenoh
+callbacks run on Zenoh threads, decode there and store under a lock; the app polls. Nothing
+here touches an event loop.
 
 QoS: the full-rate state is published with ``CongestionControl.DROP``, ``Priority.REAL_TIME``,
 ``express=True`` (a late phase is worthless, never queue it). The roster uses ``DROP`` at
 ``Priority.DATA``; operator commands use ``BLOCK`` at ``Priority.INTERACTIVE_HIGH``.
 
-Loopback discovery (:func:`loopback_config`)
---------------------------------------------
-For N peers on one machine (the SITL demo and the tests). Agent ``i`` listens on
-``tcp/127.0.0.1:<port_base + i>`` and connects to **every lower id in the span**
-(``port_base + 0 .. port_base + min(i, span) - 1``); multicast scouting is off, gossip is on,
-``connect/retry`` starts at 100 ms (capped at 500 ms), ``scouting/delay`` is 200 ms and the lease
-is ``lease_ms`` (500 ms: a frozen or cut-off drone disappears from the others in ~0.5-1 s).
-``transport/unicast/open_timeout`` and ``accept_timeout`` are 1 s instead of 10 s: a *frozen*
-process (SIGSTOP, hung) still completes TCP connects in its kernel but never answers the Zenoh
-handshake, and with the default a peer redialling it needed ~9 s to ``close()`` (measured).
-
-Why not "connect to the first one or two seeds" (zenoh.md's recipe): if the seed drones are not
-running (drones 3, 4 and 5 started alone), nobody would ever meet. With "all lower ids", every
-running agent except the lowest one dials the lowest running one, so the running agents always
-form one connected graph, whichever ids are up and in whatever order they start; gossip (and the
-direct dials) make it a full mesh. An absent id costs one refused loopback connect per 500 ms.
-A lower id that starts late is dialled by the higher ones within the 500 ms retry cap.
-
-``agent_id=None`` (tools: status, swarm commands) does not listen at all and dials every port of
-the span, so it sees whichever agents are up. Agents with ``id >= span`` dial the whole span and
-need at least one agent of the span to be running (or gossip from one that is). Opening a
-session never waits more than ``scouting/delay`` (200 ms) for absent endpoints.
+The loopback discovery recipe is built by :func:`companion.link.zenoh_config.loopback_config`.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import secrets
 import threading
@@ -46,75 +25,21 @@ from typing import Any
 
 import zenoh
 
-from companion.link.neighbours import (
+from companion.errors import LinkError
+from companion.link.keys import SwarmKeys, check_id
+from companion.link.store import (
     LinkCounters,
-    LinkError,
+    LinkSnapshot,
     LinkStore,
-    OwnStateChecks,
     Received,
-    SwarmKeys,
+    check_own_state,
 )
-from companion.link.wire import (
-    MAX_AGENT_ID,
-    AgentState,
-    OperatorCommand,
-    encode_command,
-    encode_state,
-)
+from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
 
-__all__ = [
-    "RosterWatcher",
-    "ZenohNeighbourLink",
-    "loopback_config",
-    "new_nonce",
-    "send_command",
-]
+__all__ = ["RosterWatcher", "ZenohNeighbourLink", "new_nonce", "send_command"]
 
 
 _log = logging.getLogger(__name__)
-
-
-def loopback_config(
-    agent_id: int | None, port_base: int, span: int = 16, lease_ms: int = 500
-) -> str:
-    """A Zenoh JSON5 config for agent ``agent_id`` (``None`` = a tool) of a loopback swarm.
-
-    See the module docstring for the recipe. ``span`` is how many consecutive ids (from 0) the
-    swarm may use for discovery; ports ``port_base .. port_base + span - 1`` are the swarm's.
-    """
-    if span < 1:
-        raise ValueError(f"span must be >= 1, got {span}")
-    if lease_ms < 100:
-        raise ValueError(f"lease_ms must be >= 100, got {lease_ms}")
-    if agent_id is not None and not 0 <= agent_id <= MAX_AGENT_ID:
-        raise ValueError(f"agent_id must be in [0, {MAX_AGENT_ID}], got {agent_id}")
-    top = port_base + max(span, 0 if agent_id is None else agent_id + 1) - 1
-    if port_base < 1024 or top > 65535:
-        raise ValueError(f"ports {port_base}..{top} are not all in 1024..65535")
-    if agent_id is None:
-        listen: list[str] = []
-        dial = range(span)
-    else:
-        listen = [f"tcp/127.0.0.1:{port_base + agent_id}"]
-        dial = range(min(agent_id, span))
-    cfg: dict[str, Any] = {
-        "mode": "peer",
-        "listen": {"endpoints": listen},
-        "connect": {
-            "endpoints": [f"tcp/127.0.0.1:{port_base + i}" for i in dial],
-            "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2},
-        },
-        "scouting": {
-            "delay": 200,
-            "multicast": {"enabled": False},
-            "gossip": {"enabled": True},
-        },
-        "transport": {
-            "unicast": {"open_timeout": 1000, "accept_timeout": 1000},
-            "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
-        },
-    }
-    return json.dumps(cfg, indent=2)
 
 
 def new_nonce() -> int:
@@ -152,36 +77,45 @@ def _alive_cb(handler: Callable[[str, bool], None]) -> Callable[[zenoh.Sample], 
     return cb
 
 
+class _SwarmSession:
+    """What watchers and links share: one session, a store, liveliness + roster subscribers."""
+
+    def __init__(self, zenoh_config_json5: str, swarm: str, own_id: int | None,
+                 clock: Callable[[], float]) -> None:
+        self.keys = SwarmKeys(swarm)
+        self.store = LinkStore(self.keys, own_id, clock=clock)
+        self.closed = False
+        self.session = _open(zenoh_config_json5)
+        try:
+            self.subs: list[Any] = [
+                self.session.liveliness().declare_subscriber(
+                    self.keys.alive_all, _alive_cb(self.store.on_alive), history=True
+                ),
+                self.session.declare_subscriber(
+                    self.keys.roster_all, _sample_cb(self.store.on_roster)
+                ),
+            ]
+        except BaseException:
+            _close(self.session)
+            raise
+
+    def close(self) -> None:
+        """Close the session (idempotent); its liveliness token, if any, goes with it."""
+        if not self.closed:
+            self.closed = True
+            _close(self.session)
+
+
 class RosterWatcher:
     """Read-only swarm observer: liveliness + roster, no token of its own (for ``status``).
 
     Implements :class:`~companion.link.neighbours.RosterView`. Close it (or use ``with``).
     """
 
-    def __init__(
-        self,
-        zenoh_config_json5: str,
-        swarm: str,
-        *,
-        clock: Callable[[], float] = time.monotonic,
-        _own_id: int | None = None,
-    ) -> None:
-        self.keys = SwarmKeys(swarm)
-        self._store = LinkStore(self.keys, _own_id, clock=clock)
-        self._closed = False
-        self._session = _open(zenoh_config_json5)
-        try:
-            self._subs: list[Any] = [
-                self._session.liveliness().declare_subscriber(
-                    self.keys.alive_all, _alive_cb(self._store.on_alive), history=True
-                ),
-                self._session.declare_subscriber(
-                    self.keys.roster_all, _sample_cb(self._store.on_roster)
-                ),
-            ]
-        except BaseException:
-            _close(self._session)
-            raise
+    def __init__(self, zenoh_config_json5: str, swarm: str, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._s = _SwarmSession(zenoh_config_json5, swarm, None, clock)
+        self.keys = self._s.keys
 
     def __enter__(self) -> RosterWatcher:
         return self
@@ -190,23 +124,19 @@ class RosterWatcher:
         self.close()
 
     def live_ids(self) -> frozenset[int]:
-        return self._store.live_ids()
+        return self._s.store.live_ids()
 
     def roster(self) -> dict[int, AgentState]:
-        return self._store.roster()
+        return self._s.store.roster()
 
     def counters(self) -> LinkCounters:
-        return self._store.counters()
+        return self._s.store.counters()
 
     def close(self) -> None:
-        """Close the session (idempotent). Its liveliness token, if any, goes with it."""
-        if self._closed:
-            return
-        self._closed = True
-        _close(self._session)
+        self._s.close()
 
 
-class ZenohNeighbourLink(OwnStateChecks, RosterWatcher):
+class ZenohNeighbourLink:
     """:class:`~companion.link.neighbours.NeighbourLink` over a real Zenoh session.
 
     Opening it declares the liveliness token ``alive/<id>``, subscribes to liveliness (with
@@ -215,42 +145,38 @@ class ZenohNeighbourLink(OwnStateChecks, RosterWatcher):
     ``clock`` stamps arrivals (:attr:`Received.rx_mono_s`); keep the default outside benchmarks.
     """
 
-    def __init__(
-        self,
-        zenoh_config_json5: str,
-        swarm: str,
-        agent_id: int,
-        *,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.keys = SwarmKeys(swarm)
-        self.keys.alive(agent_id)  # validates the id
-        self._id = agent_id
+    def __init__(self, zenoh_config_json5: str, swarm: str, agent_id: int, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._id = check_id(agent_id)
         self._lock = threading.Lock()  # serialises set_neighbours / close
         self._state_subs: dict[int, Any] = {}
-        super().__init__(zenoh_config_json5, swarm, clock=clock, _own_id=agent_id)
-        s = self._session
+        self._s = s = _SwarmSession(zenoh_config_json5, swarm, agent_id, clock)
+        self.keys = keys = s.keys
+        store = s.store
         try:
-            self._state_pub = s.declare_publisher(
-                self.keys.state(agent_id),
+            self._state_pub = s.session.declare_publisher(
+                keys.state(agent_id),
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME,
                 express=True,
             )
-            self._roster_pub = s.declare_publisher(
-                self.keys.roster(agent_id),
+            self._roster_pub = s.session.declare_publisher(
+                keys.roster(agent_id),
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.DATA,
             )
-            self._subs += [
-                s.declare_subscriber(self.keys.cmd(None), _sample_cb(self._store.on_command)),
-                s.declare_subscriber(self.keys.cmd(agent_id), _sample_cb(self._store.on_command)),
+            s.subs += [
+                s.session.declare_subscriber(keys.cmd(None), _sample_cb(store.on_command)),
+                s.session.declare_subscriber(keys.cmd(agent_id), _sample_cb(store.on_command)),
             ]
-            self._token = s.liveliness().declare_token(self.keys.alive(agent_id))
+            self._token = s.session.liveliness().declare_token(keys.alive(agent_id))
         except BaseException:
             self.close()
             raise
 
+    @property
+    def agent_id(self) -> int:
+        return self._id
 
     def publish_state(self, state: AgentState) -> None:
         self._put(self._state_pub, state)
@@ -259,7 +185,7 @@ class ZenohNeighbourLink(OwnStateChecks, RosterWatcher):
         self._put(self._roster_pub, state)
 
     def _put(self, pub: zenoh.Publisher, state: AgentState) -> None:
-        self._check_publish(state)
+        check_own_state(self._id, self._s.closed, state)
         payload = encode_state(state)
         try:
             pub.put(payload)
@@ -269,32 +195,44 @@ class ZenohNeighbourLink(OwnStateChecks, RosterWatcher):
     def set_neighbours(self, lead_id: int | None, lag_id: int | None) -> None:
         want = frozenset(i for i in (lead_id, lag_id) if i is not None and i != self._id)
         with self._lock:
-            if self._closed:
+            if self._s.closed:
                 raise LinkError("link is closed")
             if want == self._state_subs.keys():
                 return
-            self._store.set_wanted(want)
+            self._s.store.set_wanted(want)
             for i in [i for i in self._state_subs if i not in want]:
                 self._state_subs.pop(i).undeclare()
             for i in sorted(want - self._state_subs.keys()):
-                self._state_subs[i] = self._session.declare_subscriber(
-                    self.keys.state(i), _sample_cb(self._store.on_state)
+                self._state_subs[i] = self._s.session.declare_subscriber(
+                    self.keys.state(i), _sample_cb(self._s.store.on_state)
                 )
 
     def neighbours(self) -> frozenset[int]:
         with self._lock:
             return frozenset(self._state_subs)
 
+    def live_ids(self) -> frozenset[int]:
+        return self._s.store.live_ids()
+
+    def roster(self) -> dict[int, AgentState]:
+        return self._s.store.roster()
+
     def latest(self, agent_id: int) -> Received | None:
-        return self._store.latest(agent_id)
+        return self._s.store.latest(agent_id)
 
     def poll_commands(self) -> list[OperatorCommand]:
-        return self._store.poll_commands()
+        return self._s.store.poll_commands()
+
+    def snapshot(self) -> LinkSnapshot:
+        return self._s.store.snapshot()
+
+    def counters(self) -> LinkCounters:
+        return self._s.store.counters()
 
     def close(self) -> None:
         with self._lock:
             self._state_subs.clear()
-            super().close()
+            self._s.close()
 
 
 def _matching(pub: zenoh.Publisher) -> bool:

@@ -4,15 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from companion.link.neighbours import (
-    FakeNeighbourLink,
-    InMemoryBus,
-    LinkError,
-    LinkStore,
-    NeighbourLink,
-    RosterView,
-    SwarmKeys,
-)
+from companion.errors import LinkError
+from companion.link.keys import SwarmKeys
+from companion.link.neighbours import NeighbourLink, RosterView
+from companion.link.store import LinkStore
+from companion.testing.bus import FakeNeighbourLink, InMemoryBus
 from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
 
 SWARM = "unit"

@@ -102,12 +102,17 @@ def test_too_large_log_is_refused_with_the_key():
 
 
 def test_flight_log_writer_flushes_so_a_crash_loses_little(tmp_path):
-    from companion.flightlog import FlightLogWriter
+    from companion.flightlog import COLUMNS, FlightLogWriter, LogRow
+
+    def row(t_s: float, x_m: float) -> LogRow:
+        r = LogRow(*([math.nan] * len(COLUMNS)))
+        r.t_s, r.id, r.state, r.x_m = t_s, 1, "formation", x_m
+        return r
 
     path = tmp_path / "agent-001.csv"
     w = FlightLogWriter(path, {"agent_id": 1}, flush_s=0.0)
-    w.write({"t_s": 1.5, "id": 1, "state": "formation", "x_m": 0.25})
-    w.write({"t_s": 1.52, "id": 1, "state": "formation", "x_m": 0.5})
+    w.write(row(1.5, 0.25))
+    w.write(row(1.52, 0.5))
     # not closed (as after a crash): the rows are on disk already
     lines = path.read_text().splitlines()
     assert len(lines) == 4 and lines[3].startswith("1.52,1,formation,")

@@ -1,15 +1,18 @@
-"""An in-memory autopilot for unit tests of the drone logic: a PX4-ish double integrator.
+"""An in-memory autopilot for unit tests of the drone shell: a PX4-ish double integrator.
 
-Time is explicit: :meth:`FakeAutopilot.step` advances the vehicle by ``dt``; the test drives it.
+Time is explicit: :meth:`FakeAutopilot.step` advances the vehicle by ``dt``; the test drives it
+(hook it to a :class:`~companion.testing.clock.ManualClock` with ``clock.on_advance``).
 It copies the PX4 behaviour the companion relies on — takeoff climbs and holds, OFFBOARD needs a
 setpoint first and falls back to Hold when setpoints stop for ``offboard_loss_s``, land descends
 and disarms on touchdown — and can be told to fail: refuse a command, stop sending position,
-drop the link.
+drop the link, or answer slowly (``delay_s`` per command name, waited with ``sleep``, e.g. the
+manual clock's).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 from companion.errors import LinkError
@@ -31,7 +34,9 @@ class FakeAutopilot:
     land_speed_m_s: float = 1.0
     offboard_loss_s: float = 1.0
     now_s: float = 0.0
-    refuse: set[str] = field(default_factory=set)  # action names to refuse
+    refuse: set[str] = field(default_factory=set)  # command names to refuse
+    delay_s: dict[str, float] = field(default_factory=dict)  # command name → answer time
+    sleep: Callable[[float], Awaitable[None]] | None = None
     position_frozen: bool = False
     link_up: bool = True
     connected_: bool = False
@@ -48,6 +53,7 @@ class FakeAutopilot:
         self._sp_time = -math.inf
         self._sample: PositionSample | None = None
         self.rate_hz = 30.0
+        self.calls: list[str] = []  # command names, in the order they were called
 
     # --- the test's handle --------------------------------------------------------------
     def step(self, dt: float) -> None:
@@ -108,39 +114,43 @@ class FakeAutopilot:
         return AutopilotStatus(self.connected_ and self.link_up, self.armed, self.in_air,
                                self.mode, True, True)
 
-    def _check(self, what: str) -> None:
+    async def _check(self, what: str) -> None:
+        self.calls.append(what)
+        delay = self.delay_s.get(what, 0.0)
+        if delay > 0.0 and self.sleep is not None:
+            await self.sleep(delay)
         if not self.link_up:
             raise LinkError(f"{what}: autopilot link down (fake)")
         if what in self.refuse:
             raise AutopilotRefused(f"{what} refused by the autopilot (fake)")
 
     async def arm(self) -> None:
-        self._check("arm")
+        await self._check("arm")
         if self.in_air:
             raise AutopilotRefused("arm refused: in the air")
         self.armed = True
 
     async def takeoff(self, altitude_m: float) -> None:
-        self._check("takeoff")
+        await self._check("takeoff")
         if not self.armed:
             raise AutopilotRefused("takeoff refused: not armed")
         self.takeoff_alt_m = altitude_m
         self.mode = "TAKEOFF"
 
     async def land(self) -> None:
-        self._check("land")
+        await self._check("land")
         self.mode = "LAND"
 
     async def hold(self) -> None:
-        self._check("hold")
+        await self._check("hold")
         self.mode = "HOLD"
 
     async def return_to_launch(self) -> None:
-        self._check("return")
+        await self._check("return")
         self.mode = "RETURN_TO_LAUNCH"
 
     async def start_offboard(self) -> None:
-        self._check("start_offboard")
+        await self._check("start_offboard")
         if self._sp is None or self.now_s - self._sp_time > self.offboard_loss_s:
             raise AutopilotRefused("offboard refused: no setpoint stream")
         self.mode = "OFFBOARD"

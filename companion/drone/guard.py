@@ -1,0 +1,43 @@
+"""The separation guard: a last line of defence, not collision avoidance.
+
+Any airborne drone closer than ``safety.separation_guard_m`` adds a velocity away from it
+(:func:`companion.core.control.separation_push`), growing to ``safety.avoid_speed_m_s`` at
+contact; the push is added after the speed limit so the limit cannot squash it. Joining drones
+cross the swarm on paths nobody planned, so they keep :data:`JOIN_GUARD_FACTOR` times the
+distance. Odd ids part upwards from a drone at the very same spot, even ids downwards.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.core.control import separation_push
+from companion.link.autopilot import Vec3
+
+#: Guard distance while joining, as a multiple of ``safety.separation_guard_m``.
+JOIN_GUARD_FACTOR = 1.5
+NO_PUSH: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class SeparationGuard:
+    """The guard of drone ``drone_id``; remembers whether it was active (to note onsets)."""
+
+    drone_id: int
+    guard_m: float
+    avoid_speed_m_s: float
+    nearest_m: float = math.inf
+    active: bool = False
+
+    def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool
+             ) -> tuple[Vec3, str | None]:
+        """The push for this tick, and a note when the guard has just become active."""
+        guard = self.guard_m * (JOIN_GUARD_FACTOR if joining else 1.0)
+        push, self.nearest_m = separation_push(pos_ned_m, others_ned_m, guard,
+                                               self.avoid_speed_m_s,
+                                               tie_up=self.drone_id % 2 == 1)
+        was, self.active = self.active, push != NO_PUSH
+        note = (f"separation guard: another drone {self.nearest_m:.2f} m away"
+                if self.active and not was else None)
+        return push, note

@@ -1,0 +1,164 @@
+"""A whole swarm of real :class:`~companion.app.DroneApp` shells on fakes and simulated time.
+
+Each drone is the production shell (core, action worker, control loop, shutdown) with a
+:class:`~companion.testing.autopilot.FakeAutopilot`, a
+:class:`~companion.testing.bus.FakeNeighbourLink` on one shared
+:class:`~companion.testing.bus.InMemoryBus` and a
+:class:`~companion.testing.clock.ManualClock` whose jumps step every vehicle's physics::
+
+    swarm = FakeSwarm(parse_config({...}), 3)
+
+    async def scenario(s: FakeSwarm) -> None:
+        await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        s.command("land")
+        await s.until(s.all_done, 60.0)
+
+    swarm.play(scenario)      # asyncio.run on simulated time
+    swarm.exit_codes()        # what each companion's run() returned
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.app import DroneApp
+from companion.config import SwarmConfig
+from companion.flight.machine import State
+from companion.flightlog import COLUMNS, FlightLog, LogRow, log_meta
+from companion.link.autopilot import Vec3
+from companion.link.wire import OperatorCommand
+from companion.testing.autopilot import FakeAutopilot
+from companion.testing.bus import FakeNeighbourLink, InMemoryBus
+from companion.testing.clock import ManualClock
+
+SWARM = "unit"
+POLL_S = 0.1
+
+
+@dataclass
+class RowList:
+    """A flight-log sink that keeps the rows (and notes whether it was closed)."""
+
+    rows: list[LogRow[float]] = field(default_factory=list)
+    closed: bool = False
+
+    def write(self, row: LogRow[float]) -> None:
+        self.rows.append(row)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+@dataclass
+class FakeDrone:
+    app: DroneApp
+    autopilot: FakeAutopilot
+    link: FakeNeighbourLink
+    log: RowList
+    lines: list[str]
+    exit_code: int | None = None
+
+    @property
+    def state(self) -> State:
+        return self.app.core.state
+
+
+def grid_homes(n: int) -> list[Vec3]:
+    """One row of take-off spots 2.5 m apart, 5 m south of the origin."""
+    return [(-5.0, (i - (n - 1) / 2) * 2.5, 0.0) for i in range(n)]
+
+
+class FakeSwarm:
+    def __init__(self, cfg: SwarmConfig, n: int, *, autostart: bool = True,
+                 homes: list[Vec3] | None = None, clock: ManualClock | None = None,
+                 autopilot: Callable[[int, Vec3], FakeAutopilot] | None = None) -> None:
+        self.cfg = cfg
+        self.clock = clock or ManualClock()
+        self.bus = InMemoryBus(clock=self.clock.monotonic)
+        self.drones: dict[int, FakeDrone] = {}
+        for i, home in enumerate(homes or grid_homes(n), start=1):
+            ap = (autopilot(i, home) if autopilot else FakeAutopilot(home_ned_m=home))
+            ap.now_s, ap.sleep = self.clock.now_s, self.clock.sleep
+            self.clock.on_advance.append(ap.step)
+            link = self.bus.link(SWARM, i)
+            log, lines = RowList(), list[str]()
+            app = DroneApp(cfg, i, ap, link, log, autostart=autostart, clock=self.clock,
+                           say=lines.append)
+            self.drones[i] = FakeDrone(app, ap, link, log, lines)
+
+    # --- running ---------------------------------------------------------------------------
+    def play(self, scenario: Callable[[FakeSwarm], Awaitable[None]],
+             limit_s: float = 600.0, handle_signals: bool = False) -> None:
+        """Run every drone's shell and ``scenario`` on simulated time until the scenario ends."""
+        asyncio.run(self._play(scenario, limit_s, handle_signals))
+
+    async def _play(self, scenario: Callable[[FakeSwarm], Awaitable[None]], limit_s: float,
+                    handle_signals: bool) -> None:
+        async def fly(d: FakeDrone) -> None:
+            d.exit_code = await d.app.run(handle_signals=handle_signals)
+
+        tasks = [asyncio.create_task(fly(d)) for d in self.drones.values()]
+        try:
+            await self.clock.run(scenario(self), limit_s)
+        finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            for d in self.drones.values():
+                d.link.close()
+
+    async def until(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait (simulated) until ``done()`` or ``timeout_s``; whether it came true."""
+        end = self.clock.now_s + timeout_s
+        while not done():
+            if self.clock.now_s >= end:
+                return False
+            await self.clock.sleep(POLL_S)
+        return True
+
+    async def wait(self, seconds: float) -> None:
+        await self.clock.sleep(seconds)
+
+    # --- looking and commanding ------------------------------------------------------------
+    def states(self) -> list[State]:
+        return [d.state for d in self.drones.values()]
+
+    def all_in(self, state: State) -> bool:
+        return all(s is state for s in self.states())
+
+    def all_exited(self) -> bool:
+        return all(d.exit_code is not None for d in self.drones.values())
+
+    def exit_codes(self) -> list[int | None]:
+        return [d.exit_code for d in self.drones.values()]
+
+    def command(self, name: str, target: int | None = None) -> None:
+        nonce = int(self.clock.now_s * 1e6) + (target or 0)
+        self.bus.send_command(SWARM, OperatorCommand(name, target, nonce, self.clock.unix()))
+
+    def rows(self) -> list[LogRow[float]]:
+        return [r for d in self.drones.values() for r in d.log.rows]
+
+    def log(self) -> FlightLog:
+        rows = self.rows()
+        cols = {c: np.array([getattr(r, c) for r in rows],
+                            dtype=object if c == "state" else np.float64) for c in COLUMNS}
+        order = np.lexsort((cols["id"], cols["t_s"]))
+        meta = log_meta(self.cfg, "companion")
+        return FlightLog({k: v[order] for k, v in cols.items()},
+                         {i: {**meta, "agent_id": i} for i in self.drones})
+
+
+def closest_approach_m(rows: list[LogRow[float]], states: tuple[str, ...]) -> float:
+    """Smallest distance between two drones logged at the same instant in one of ``states``."""
+    by_time: dict[float, list[Vec3]] = {}
+    for r in rows:
+        if r.state in states:
+            by_time.setdefault(round(r.t_s, 3), []).append((r.x_m, r.y_m, r.z_m))
+    return min((math.dist(a, b) for pts in by_time.values()
+                for i, a in enumerate(pts) for b in pts[i + 1:]), default=math.inf)
