@@ -70,12 +70,7 @@ def simulate(
     """
     sim, ctl = cfg.sim, controller or cfg.controller()
     n, dt = sim.agents, 1.0 / cfg.control.rate_hz
-    steps = int(round(sim.duration_s / dt))
-    log_every = max(1, int(round(cfg.control.rate_hz / sim.log_rate_hz))) if sim.log_rate_hz else 1
-    log_ticks = steps // log_every + 1
-    if record and log_ticks * n > MAX_LOG_ROWS:
-        raise ConfigError("sim.log_rate_hz", f"{log_ticks * n:,} log rows is too many; lower "
-                          "sim.log_rate_hz (--log-rate-hz) or pass --no-log")
+    steps, log_every = _log_plan(cfg, record)
     rng = np.random.default_rng(sim.seed)
     pos, vel = initial_state(cfg, rng)
     delay_ticks = int(round(sim.neighbour_delay_s / dt))
@@ -121,6 +116,18 @@ def simulate(
     cols["state"] = np.full(len(cols["t_s"]), "formation", dtype=object)
     meta = log_meta(cfg, source="sim")
     return FlightLog(cols, {i + 1: {**meta, "agent_id": i + 1} for i in range(n)})
+
+
+def _log_plan(cfg: SwarmConfig, record: bool) -> tuple[int, int]:
+    """Control ticks to fly, and every how many ticks a row is logged (bounded in total)."""
+    sim, rate_hz = cfg.sim, cfg.control.rate_hz
+    steps = int(round(sim.duration_s * rate_hz))
+    log_every = max(1, int(round(rate_hz / sim.log_rate_hz))) if sim.log_rate_hz else 1
+    rows = (steps // log_every + 1) * sim.agents
+    if record and rows > MAX_LOG_ROWS:
+        raise ConfigError("sim.log_rate_hz", f"{rows:,} log rows is too many; lower "
+                          "sim.log_rate_hz (--log-rate-hz) or pass --no-log")
+    return steps, log_every
 
 
 def _record(rec: dict[str, list[Any]], t: float, n: int, out: Any, ring: RingIndex,

@@ -208,6 +208,11 @@ class _Member:
         ]
         self.closed = False
 
+    def read(self) -> LinkStore:
+        """The store, after delivering every message that is due."""
+        self.bus.pump()
+        return self.store
+
     def close(self) -> bool:
         """Unsubscribe everything; ``False`` if it was closed already."""
         if self.closed:
@@ -226,16 +231,13 @@ class FakeRosterWatcher:
         self.keys = self._m.keys
 
     def live_ids(self) -> frozenset[int]:
-        self._m.bus.pump()
-        return self._m.store.live_ids()
+        return self._m.read().live_ids()
 
     def roster(self) -> dict[int, AgentState]:
-        self._m.bus.pump()
-        return self._m.store.roster()
+        return self._m.read().roster()
 
     def counters(self) -> LinkCounters:
-        self._m.bus.pump()
-        return self._m.store.counters()
+        return self._m.read().counters()
 
     def close(self) -> None:
         self._m.close()
@@ -282,28 +284,22 @@ class FakeNeighbourLink:
         return frozenset(self._state_subs)
 
     def live_ids(self) -> frozenset[int]:
-        self._m.bus.pump()
-        return self._m.store.live_ids()
+        return self._m.read().live_ids()
 
     def roster(self) -> dict[int, AgentState]:
-        self._m.bus.pump()
-        return self._m.store.roster()
+        return self._m.read().roster()
 
     def latest(self, agent_id: int) -> Received | None:
-        self._m.bus.pump()
-        return self._m.store.latest(agent_id)
+        return self._m.read().latest(agent_id)
 
     def poll_commands(self) -> list[OperatorCommand]:
-        self._m.bus.pump()
-        return self._m.store.poll_commands()
+        return self._m.read().poll_commands()
 
     def snapshot(self) -> LinkSnapshot:
-        self._m.bus.pump()
-        return self._m.store.snapshot()
+        return self._m.read().snapshot()
 
     def counters(self) -> LinkCounters:
-        self._m.bus.pump()
-        return self._m.store.counters()
+        return self._m.read().counters()
 
     def close(self) -> None:
         bus = self._m.bus
