@@ -8,8 +8,8 @@ from companion.errors import LinkError
 from companion.link.keys import SwarmKeys
 from companion.link.neighbours import NeighbourLink, RosterView
 from companion.link.store import LinkStore
-from companion.testing.bus import FakeNeighbourLink, InMemoryBus
 from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.testing.bus import FakeNeighbourLink, InMemoryBus
 
 SWARM = "unit"
 
