@@ -51,7 +51,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = from_args(argv)
     except ConfigError as e:
-        print(f"sitl: error: {e}", file=sys.stderr)
+        for key, problem in e.problems:  # one line per problem, naming the key or flag
+            print(f"sitl: error: {key}: {problem}", file=sys.stderr)
         return 2
     try:
         asyncio.run(run(cfg))

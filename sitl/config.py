@@ -1,6 +1,10 @@
 """Fleet configuration: parsed and validated once into a frozen :class:`FleetConfig`.
 
 Sources, later ones win: defaults → ``--config FILE`` (TOML) → command-line flags.
+
+Errors are the project's :class:`companion.errors.ConfigError` (re-exported here): every problem
+found is reported at once, one ``key: message`` line each, where the key is the field / TOML
+key (``count``, ``spawn``, …) or the flag (``--home``) at fault.
 """
 
 from __future__ import annotations
@@ -13,17 +17,23 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from companion.errors import ConfigError
+
 from . import faults as faults_mod
 
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL default home (Zurich)
+__all__ = ["DEFAULT_HOME", "ConfigError", "FleetConfig", "from_args", "from_toml", "validate"]
+
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL default home (Zurich): lat, lon, alt m
+MAX_VEHICLES = 250
 SPAWN_NORTH_M = -5.0
 SPAWN_SPACING_M = 2.5
 SPAWN_ROW = 5
 MIN_SPAWN_SEPARATION_M = 1.0
+PHYSICS_HZ_RANGE = (20.0, 2000.0)
+NON_NEGATIVE = ("lag_s", "pos_noise_m", "vel_noise_m_s", "wind_m_s2", "downwash_radius_m",
+                "downwash_m_s2")
 
-
-class ConfigError(ValueError):
-    """Invalid configuration (the user's fault)."""
+Problems = list[tuple[str, str]]
 
 
 @dataclass(frozen=True)
@@ -73,7 +83,7 @@ def default_spawn(count: int) -> list[tuple[float, float]]:
 
 
 def parse_spawn(text: str) -> tuple[tuple[float, float], ...]:
-    """``"N,E;N,E;…"`` → ((n, e), …)."""
+    """``"N,E;N,E;…"`` → ((n, e), …); raises :class:`ConfigError` naming ``--spawn``."""
     out = []
     for part in text.split(";"):
         part = part.strip()
@@ -82,53 +92,69 @@ def parse_spawn(text: str) -> tuple[tuple[float, float], ...]:
         try:
             n, e = (float(x) for x in part.split(","))
         except ValueError:
-            raise ConfigError(f"spawn {part!r}: expected N,E in metres") from None
+            raise ConfigError("--spawn", f"{part!r}: expected N,E in metres") from None
         out.append((n, e))
     return tuple(out)
 
 
 def validate(cfg: FleetConfig) -> FleetConfig:
-    """Check a config; raises :class:`ConfigError` with a message naming the bad field."""
-    if not 1 <= cfg.count <= 250:
-        raise ConfigError("count must be 1..250")
+    """Check a config; raises one :class:`ConfigError` listing every problem (key: message)."""
+    problems = problems_of(cfg)
+    if problems:
+        raise ConfigError(problems)
+    return cfg
+
+
+def problems_of(cfg: FleetConfig) -> Problems:
+    """Every problem of ``cfg`` as ``(key, message)``, in field order; empty if it is valid."""
+    p: Problems = []
+    count_ok = 1 <= cfg.count <= MAX_VEHICLES
+    if not count_ok:
+        p.append(("count", f"must be 1..{MAX_VEHICLES}, got {cfg.count}"))
     if not 1 <= cfg.base_port <= 65535 - cfg.count:
-        raise ConfigError("base_port out of range")
+        p.append(("base_port", f"{cfg.base_port} out of range 1..65535-count"))
     if not 0 <= cfg.gcs_port <= 65535:
-        raise ConfigError("gcs_port out of range")
-    if cfg.gcs_port and cfg.base_port <= cfg.gcs_port < cfg.base_port + cfg.count:
-        raise ConfigError("gcs_port collides with a vehicle port")
+        p.append(("gcs_port", f"{cfg.gcs_port} out of range (0 = off)"))
+    elif cfg.gcs_port and cfg.base_port <= cfg.gcs_port < cfg.base_port + cfg.count:
+        p.append(("gcs_port", f"{cfg.gcs_port} collides with a vehicle port"))
     if cfg.local_origin not in ("shared", "spawn"):
-        raise ConfigError("local_origin must be shared or spawn")
+        p.append(("local_origin", f"must be shared or spawn, got {cfg.local_origin!r}"))
     if cfg.offboard_loss not in ("hold", "land"):
-        raise ConfigError("offboard_loss must be hold or land")
+        p.append(("offboard_loss", f"must be hold or land, got {cfg.offboard_loss!r}"))
     lat, lon, alt = cfg.home
     if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
-        raise ConfigError("home must be LAT,LON,ALT with valid latitude/longitude")
-    if not 20 <= cfg.physics_hz <= 2000:
-        raise ConfigError("physics_hz must be 20..2000")
+        p.append(("home", "must be LAT,LON,ALT with valid latitude/longitude"))
+    lo, hi = PHYSICS_HZ_RANGE
+    if not lo <= cfg.physics_hz <= hi:
+        p.append(("physics_hz", f"must be {lo:g}..{hi:g}, got {cfg.physics_hz:g}"))
     if not 0 < cfg.truth_hz <= cfg.physics_hz:
-        raise ConfigError("truth_hz must be in (0, physics_hz]")
-    pts = cfg.spawn_points()
-    if len(pts) != cfg.count:
-        raise ConfigError(f"{len(pts)} spawn points given for {cfg.count} vehicles")
-    for i, a in enumerate(pts):
-        if not all(math.isfinite(x) for x in a):
-            raise ConfigError("spawn points must be finite")
-        for j in range(i):
-            b = pts[j]
-            if math.hypot(a[0] - b[0], a[1] - b[1]) < MIN_SPAWN_SEPARATION_M:
-                raise ConfigError(
-                    f"spawn points of vehicles {j + 1} and {i + 1} are closer than "
-                    f"{MIN_SPAWN_SEPARATION_M} m"
-                )
+        p.append(("truth_hz", "must be in (0, physics_hz]"))
+    if count_ok:  # the spawn checks are meaningless (and slow) for an absurd count
+        p += _spawn_problems(cfg)
     for f in cfg.faults:
         if f.vehicle > cfg.count:
-            raise ConfigError(f"fault for vehicle {f.vehicle} but only {cfg.count} vehicles")
-    for v in (cfg.lag_s, cfg.pos_noise_m, cfg.vel_noise_m_s, cfg.wind_m_s2,
-              cfg.downwash_radius_m, cfg.downwash_m_s2):
+            p.append(("fault", f"fault for vehicle {f.vehicle} but only {cfg.count} vehicles"))
+    for name in NON_NEGATIVE:
+        v = getattr(cfg, name)
         if not (math.isfinite(v) and v >= 0):
-            raise ConfigError("physics options must be finite and >= 0")
-    return cfg
+            p.append((name, f"must be finite and >= 0, got {v}"))
+    return p
+
+
+def _spawn_problems(cfg: FleetConfig) -> Problems:
+    pts = cfg.spawn_points()
+    if len(pts) != cfg.count:
+        return [("spawn", f"{len(pts)} spawn points given for {cfg.count} vehicles")]
+    if not all(math.isfinite(x) for a in pts for x in a):
+        return [("spawn", "spawn points must be finite")]
+    close = [(j + 1, i + 1) for i, a in enumerate(pts) for j, b in enumerate(pts[:i])
+             if math.hypot(a[0] - b[0], a[1] - b[1]) < MIN_SPAWN_SEPARATION_M]
+    if not close:
+        return []
+    (a, b), more = close[0], len(close) - 1
+    also = f" (and {more} more pairs)" if more else ""
+    return [("spawn", f"spawn points of vehicles {a} and {b} are closer than "
+                      f"{MIN_SPAWN_SEPARATION_M} m{also}")]
 
 
 _TOML_KEYS = {
@@ -139,35 +165,58 @@ _TOML_KEYS = {
 }
 
 
+# TOML scalar keys and the type they need (float keys take integers too)
+_TOML_TYPES: dict[str, type] = {
+    "count": int, "base_port": int, "gcs_port": int, "local_origin": str, "seed": int,
+    "offboard_loss": str, "physics_hz": float, "truth_log": str, "truth_hz": float,
+    "lag_s": float, "pos_noise_m": float, "vel_noise_m_s": float, "wind_m_s2": float,
+    "downwash_radius_m": float, "downwash_m_s2": float, "attitude_hz": float,
+    "duration_s": float,
+}
+
+
+def _toml_value(k: str, v: Any) -> Any:
+    """One TOML value → the FleetConfig field value; ValueError/TypeError etc. if malformed."""
+    if k == "spawn":
+        return tuple((float(p[0]), float(p[1])) for p in v)
+    if k == "home":
+        return (float(v[0]), float(v[1]), float(v[2]))
+    if k == "fault":
+        return tuple(faults_mod.from_mapping(dict(f)) for f in v)
+    if k == "params":
+        return tuple((str(n), float(x)) for n, x in v.items())
+    want = _TOML_TYPES[k]
+    if want is float and isinstance(v, int | float) and not isinstance(v, bool):
+        return float(v)
+    if type(v) is not want:  # bool is an int subclass: refused for int keys too
+        raise TypeError(f"expected {want.__name__}, got {type(v).__name__}")
+    return v
+
+
 def from_toml(path: str | Path, base: FleetConfig | None = None) -> FleetConfig:
-    """Read a TOML file (see sitl/README.md for the format) over ``base``."""
+    """Read a TOML file (see sitl/README.md for the format) over ``base``.
+
+    Raises one :class:`ConfigError` with a problem per bad or unknown key (not yet validated:
+    :func:`validate` checks the values).
+    """
     try:
         data = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"{path}: {e}") from None
-    unknown = set(data) - _TOML_KEYS
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
-    cfg = base or FleetConfig()
+        raise ConfigError(str(path), str(e)) from None
+    problems: Problems = [(k, f"unknown key in {path}") for k in sorted(set(data) - _TOML_KEYS)]
     kw: dict[str, Any] = {}
     for k, v in data.items():
-        if k == "spawn":
-            kw["spawn"] = tuple((float(p[0]), float(p[1])) for p in v)
-        elif k == "home":
-            kw["home"] = (float(v[0]), float(v[1]), float(v[2]))
-        elif k == "fault":
-            try:
-                kw["faults"] = tuple(faults_mod.from_mapping(dict(f)) for f in v)
-            except faults_mod.FaultSyntaxError as e:
-                raise ConfigError(f"{path}: fault: {e}") from None
-        elif k == "params":
-            kw["params"] = tuple((str(n), float(x)) for n, x in v.items())
-        else:
-            kw[k] = v
-    try:
-        return replace(cfg, **kw)
-    except TypeError as e:
-        raise ConfigError(f"{path}: {e}") from None
+        if k not in _TOML_KEYS:
+            continue
+        try:
+            kw["faults" if k == "fault" else k] = _toml_value(k, v)
+        except faults_mod.FaultSyntaxError as e:
+            problems.append((k, str(e)))
+        except (TypeError, ValueError, LookupError, AttributeError) as e:
+            problems.append((k, f"malformed in {path}: {e}"))
+    if problems:
+        raise ConfigError(problems)
+    return replace(base or FleetConfig(), **kw)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -206,42 +255,72 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _parse_home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError("--home", f"{text!r}: expected LAT,LON,ALT") from None
+    return lat, lon, alt
+
+
+def _parse_params(items: Sequence[str], base: tuple[tuple[str, float], ...],
+                  problems: Problems) -> tuple[tuple[str, float], ...]:
+    """``NAME=VALUE`` items over ``base``; a bad item is a problem and is skipped."""
+    ps = dict(base)
+    for item in items:
+        name, sep, val = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            ps[name.strip()] = float(val)
+        except ValueError:
+            problems.append(("--param", f"{item!r}: expected NAME=NUMBER"))
+    return tuple(ps.items())
+
+
+def _parse_faults(specs: Sequence[str], problems: Problems) -> tuple[faults_mod.Fault, ...]:
+    """``--fault`` specs; a bad spec is a problem and is skipped."""
+    out = []
+    for spec in specs:
+        try:
+            out.append(faults_mod.parse(spec))
+        except faults_mod.FaultSyntaxError as e:
+            problems.append(("--fault", f"{spec!r}: {e}"))
+    return tuple(out)
+
+
+_SIMPLE_FLAGS = (
+    "count", "base_port", "gcs_port", "host", "local_origin", "seed", "offboard_loss",
+    "truth_log", "truth_hz", "physics_hz", "attitude_hz", "lag_s", "pos_noise_m",
+    "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "duration_s",
+)
+
+
 def from_args(argv: Sequence[str] | None = None) -> FleetConfig:
-    """Parse command-line arguments into a validated config."""
+    """Parse command-line arguments into a validated config.
+
+    Raises one :class:`ConfigError` with every problem: the ``--config`` file's alone if it
+    cannot be read, else those of the flags and of the resulting config together (a flag that
+    does not parse is left out of the config, so it adds no follow-on problems).
+    """
     ns = build_parser().parse_args(argv)
     cfg = from_toml(ns.config) if ns.config else FleetConfig()
-    kw: dict[str, Any] = {}
-    for name in ("count", "base_port", "gcs_port", "host", "local_origin", "seed",
-                 "offboard_loss", "truth_log", "truth_hz", "physics_hz", "attitude_hz",
-                 "lag_s", "pos_noise_m", "vel_noise_m_s", "wind_m_s2", "downwash_radius_m",
-                 "downwash_m_s2", "duration_s"):
-        v = getattr(ns, name)
-        if v is not None:
-            kw[name] = v
+    kw: dict[str, Any] = {n: getattr(ns, n) for n in _SIMPLE_FLAGS if getattr(ns, n) is not None}
     if ns.quiet:
         kw["quiet"] = True
-    if ns.spawn:
-        kw["spawn"] = parse_spawn(ns.spawn)
-    if ns.home:
-        try:
-            lat, lon, alt = (float(x) for x in ns.home.split(","))
-        except ValueError:
-            raise ConfigError("--home must be LAT,LON,ALT") from None
-        kw["home"] = (lat, lon, alt)
-    if ns.fault:
-        try:
-            kw["faults"] = cfg.faults + tuple(faults_mod.parse(s) for s in ns.fault)
-        except faults_mod.FaultSyntaxError as e:
-            raise ConfigError(f"--fault: {e}") from None
-    if ns.param:
-        ps = dict(cfg.params)
-        for item in ns.param:
-            name, sep, val = item.partition("=")
+    problems: Problems = []
+    for flag, parse in (("spawn", parse_spawn), ("home", _parse_home)):
+        if getattr(ns, flag):
             try:
-                ps[name.strip()] = float(val)
-            except ValueError:
-                raise ConfigError(f"--param {item!r}: expected NAME=NUMBER") from None
-            if not sep:
-                raise ConfigError(f"--param {item!r}: expected NAME=NUMBER")
-        kw["params"] = tuple(ps.items())
-    return validate(replace(cfg, **kw))
+                kw[flag] = parse(getattr(ns, flag))
+            except ConfigError as e:
+                problems += e.problems
+    if ns.fault:
+        kw["faults"] = cfg.faults + _parse_faults(ns.fault, problems)
+    if ns.param:
+        kw["params"] = _parse_params(ns.param, cfg.params, problems)
+    cfg = replace(cfg, **kw)
+    problems += problems_of(cfg)
+    if problems:
+        raise ConfigError(problems)
+    return cfg

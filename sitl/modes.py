@@ -19,8 +19,12 @@ PX4 behaviour mirrored here:
 from __future__ import annotations
 
 import enum
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
 
 
 class State(enum.Enum):
@@ -170,9 +174,12 @@ SET_MODE_INPUTS: dict[tuple[int, int], Input] = {
     (PX4_MAIN_OFFBOARD, 0): Input.OFFBOARD,
 }
 
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_AUTO_GUIDED_STABILIZE = 4 | 8 | 16
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+# HEARTBEAT.base_mode of every PX4 auto/offboard mode (SAFETY_ARMED is added when armed)
+BASE_MODE_AUTO: int = (
+    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+SAFETY_ARMED: int = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def custom_mode(state: State) -> int:
@@ -183,10 +190,7 @@ def custom_mode(state: State) -> int:
 
 def base_mode(state: State) -> int:
     """HEARTBEAT.base_mode bits as PX4 sets them (auto/offboard modes set 4|8|16)."""
-    bits = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_AUTO_GUIDED_STABILIZE
-    if state in ARMED_STATES:
-        bits |= MAV_MODE_FLAG_SAFETY_ARMED
-    return bits
+    return BASE_MODE_AUTO | SAFETY_ARMED if state in ARMED_STATES else BASE_MODE_AUTO
 
 
 def mode_name(state: State) -> str:

@@ -18,6 +18,11 @@ LANDED_SPEED_M_S = 0.15  # below this, on the ground, the vehicle is "landed"
 Vec3 = tuple[float, float, float]
 
 
+def finite(*xs: float) -> bool:
+    """True if no value is NaN or infinite."""
+    return all(math.isfinite(x) for x in xs)
+
+
 @dataclass(frozen=True)
 class Limits:
     """Multicopter limits, named after the PX4 parameters they stand for."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from companion.errors import ConfigError
 from swarm_sitl import config, faults
 from swarm_sitl.faults import Fault, FaultSyntaxError
 
@@ -76,3 +77,37 @@ def test_cli_and_toml(tmp_path) -> None:
 def test_bad_config_is_refused(argv: list[str]) -> None:
     with pytest.raises(config.ConfigError):
         config.from_args(argv)
+
+
+def test_every_config_problem_is_reported_one_line_each_naming_the_key() -> None:
+    argv = ["--count", "2", "--spawn", "0,0;0.1,0", "--gcs-port", "70000", "--physics-hz", "5",
+            "--wind", "-1", "--home", "1,2", "--param", "MIS_TAKEOFF_ALT", "--fault",
+            "vehicle=3 link=cut", "--fault", "vehicle=1 link=melt"]
+    with pytest.raises(config.ConfigError) as info:
+        config.from_args(argv)
+    err = info.value
+    assert isinstance(err, ConfigError)  # the project's error: sitl's is the companion's
+    keys = ["--home", "--fault", "--param", "gcs_port", "physics_hz", "truth_hz", "spawn",
+            "fault", "wind_m_s2"]
+    assert sorted(k for k, _ in err.problems) == sorted(keys)
+    lines = str(err).splitlines()
+    assert len(lines) == len(keys)
+    assert all(line.startswith(f"{k}: ") for line, (k, _) in zip(lines, err.problems, strict=True))
+    assert any(line.startswith("spawn: ") and "closer than" in line for line in lines)
+
+
+def test_toml_problems_are_all_reported(tmp_path) -> None:
+    toml = tmp_path / "fleet.toml"
+    toml.write_text('count = "3"\ncolour = "red"\nhome = [1.0]\nphysics_hz = 100\n')
+    with pytest.raises(config.ConfigError) as info:
+        config.from_toml(toml)
+    assert sorted(k for k, _ in info.value.problems) == ["colour", "count", "home"]
+
+
+def test_cli_prints_each_problem_and_exits_2(capsys) -> None:
+    from swarm_sitl.__main__ import main
+
+    assert main(["--count", "0", "--physics-hz", "5", "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "sitl: error: count: must be 1..250, got 0"
+    assert [line.split(":")[2].strip() for line in err] == ["count", "physics_hz", "truth_hz"]

@@ -8,7 +8,6 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm_sitl import vehicle as vmod
 from swarm_sitl.faults import ActiveFaults
 from swarm_sitl.modes import State
 from swarm_sitl.vehicle import Vehicle
@@ -102,7 +101,7 @@ def test_every_mavsdk_mask_is_followed() -> None:
 
 def test_offboard_refused_without_stream_and_loss_failsafe() -> None:
     v, g = airborne()
-    assert g.cmd(176, 1, 6, 0) == vmod.MAV_RESULT_TEMPORARILY_REJECTED
+    assert g.cmd(176, 1, 6, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert v.state is State.HOLD
     run(v, 0.5, g, mask=VEL_MASK)
     assert g.cmd(176, 1, 6, 0) == 0
@@ -145,17 +144,17 @@ def test_unsupported_frame_mask_and_command() -> None:
     g.setpoint(0x0FFF)  # everything ignored
     g.setpoint(0x09C1)  # partial position
     assert v.counters.unsupported_setpoint == 3
-    assert g.cmd(31000) == vmod.MAV_RESULT_UNSUPPORTED and v.counters.unknown_command == 1
-    assert g.cmd(400, math.nan) == vmod.MAV_RESULT_DENIED
+    assert g.cmd(31000) == mavlink.MAV_RESULT_UNSUPPORTED and v.counters.unknown_command == 1
+    assert g.cmd(400, math.nan) == mavlink.MAV_RESULT_DENIED
 
 
 def test_arm_refused_in_air_disarm_refused_in_air() -> None:
     v, g = airborne()
-    assert g.cmd(400, 0) == vmod.MAV_RESULT_TEMPORARILY_REJECTED and v.state is State.HOLD
+    assert g.cmd(400, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and v.state is State.HOLD
     v2 = Vehicle(2, (0.0, 0.0), links=("offboard",))
     v2.healthy = False
     g2 = Gcs(v2)
-    assert g2.cmd(400, 1, target=2) == vmod.MAV_RESULT_TEMPORARILY_REJECTED
+    assert g2.cmd(400, 1, target=2) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 def test_malformed_bytes_never_crash() -> None:
@@ -184,7 +183,7 @@ def test_params_read_set_and_message_interval() -> None:
     assert 48 <= n <= 52
     assert g.cmd(512, 148) == 0
     assert any(m.get_type() == "AUTOPILOT_VERSION" for m in g.seen)
-    assert g.cmd(512, 9999) == vmod.MAV_RESULT_UNSUPPORTED
+    assert g.cmd(512, 9999) == mavlink.MAV_RESULT_UNSUPPORTED
 
 
 def test_telemetry_stop_and_jump_faults() -> None:

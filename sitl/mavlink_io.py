@@ -1,0 +1,255 @@
+"""MAVLink input of one vehicle: parse, check the target, dispatch; setpoints; parameters.
+
+:meth:`MavlinkIO.receive` parses one datagram from a link and hands every message to the
+handler for its type in :data:`HANDLERS`; any other type is counted as ``ignored_message``.
+Nothing here raises on bad input: garbage is counted as ``malformed`` (an exception in a
+handler too, with a rate-limited warning), messages addressed to another system or component
+as ``foreign_target``. Replies go out on the link the request came in on, except PARAM_VALUE
+after PARAM_SET, which PX4 broadcasts on every link.
+
+* SET_POSITION_TARGET_LOCAL_NED is decoded by :func:`decode_setpoint`: only MAV_FRAME_LOCAL_NED,
+  and each of the position, velocity and acceleration groups of ``type_mask`` is used whole or
+  ignored whole (as MAVSDK sends them); force, partial groups and "nothing used" are refused,
+  and so is NaN/inf in a used field. The autopilot flies the last accepted setpoint.
+* COMMAND_LONG / COMMAND_INT go to ``sitl.commands`` (one COMMAND_ACK each).
+* PARAM_REQUEST_LIST / _READ / PARAM_SET: the table of ``sitl.params``.
+* PING and TIMESYNC requests are answered; HEARTBEAT of peers is accepted silently.
+
+Warnings (STATUSTEXT) about bad input are sent at most once a second per kind, so a bad stream
+cannot flood the link.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from . import commands, physics
+from .autopilot import Setpoint
+from .link import COMPONENT_ID
+
+if TYPE_CHECKING:
+    from .link import Link
+    from .vehicle import Vehicle
+
+STATUSTEXT_MAX_CHARS = 50
+WARN_INTERVAL_S = 1.0
+
+# type_mask bits of SET_POSITION_TARGET_LOCAL_NED (1 = ignore)
+IGNORE_POS = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+IGNORE_VEL = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+IGNORE_ACC = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+FORCE_SET = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET
+IGNORE_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+IGNORE_YAW_RATE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+
+@dataclass(frozen=True)
+class Refused:
+    """Why a setpoint was refused: ``bad`` = NaN/inf (else unsupported), warning key and text."""
+
+    bad: bool
+    key: str
+    text: str
+
+
+def _group_used(mask: int, bits: int) -> bool | None:
+    """A type_mask group: True = used, False = ignored, None = partly ignored (unsupported)."""
+    if mask & bits == bits:
+        return False
+    return True if mask & bits == 0 else None
+
+
+def decode_setpoint(msg: Any) -> Setpoint | Refused:
+    """SET_POSITION_TARGET_LOCAL_NED → :class:`Setpoint`, or why it is refused."""
+    if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+        return Refused(False, "frame", f"setpoint frame {msg.coordinate_frame} unsupported")
+    m = msg.type_mask
+    groups = [_group_used(m, bits) for bits in (IGNORE_POS, IGNORE_VEL, IGNORE_ACC)]
+    if None in groups or m & FORCE_SET or not any(groups):
+        return Refused(False, "mask", f"setpoint type_mask 0x{m:04X} unsupported")
+    use_pos, use_vel, use_acc = groups
+    sp = Setpoint()
+    vals: list[float] = []
+    if use_pos:
+        sp.pos = (msg.x, msg.y, msg.z)
+        vals += sp.pos
+    if use_vel:
+        sp.vel = (msg.vx, msg.vy, msg.vz)
+        vals += sp.vel
+    if use_acc:
+        sp.acc = (msg.afx, msg.afy, msg.afz)
+        vals += sp.acc
+    if not m & IGNORE_YAW:
+        sp.yaw = msg.yaw
+        vals.append(msg.yaw)
+    if not m & IGNORE_YAW_RATE:
+        sp.yaw_rate = msg.yaw_rate
+        vals.append(msg.yaw_rate)
+    if not physics.finite(*vals):
+        return Refused(True, "nan", "setpoint rejected: NaN/inf in a used field")
+    return sp
+
+
+def _param_name(msg: Any) -> str:
+    return msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+
+
+class MavlinkIO:
+    """Receives and answers MAVLink for vehicle ``v``; also its STATUSTEXT and acks."""
+
+    def __init__(self, v: Vehicle) -> None:
+        self.v = v
+        self._last_warn: dict[str, float] = {}
+
+    # ---------------------------------------------------------------- output
+    def statustext(self, severity: int, text: str, link: Link | None = None) -> None:
+        """Queue a STATUSTEXT (≤ 50 chars) on one or all links."""
+        raw = text.encode("ascii", "replace")[:STATUSTEXT_MAX_CHARS]
+        for lk in [link] if link is not None else self.v.links:
+            lk.mav.statustext_send(severity, raw)
+        if self.v.on_statustext is not None:
+            self.v.on_statustext(severity, text)
+
+    def warn_limited(self, key: str, text: str, link: Link | None) -> None:
+        """STATUSTEXT at most once a second per kind, so a bad stream cannot flood the link."""
+        now = self.v.now
+        if now - self._last_warn.get(key, -math.inf) >= WARN_INTERVAL_S:
+            self._last_warn[key] = now
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, text, link)
+
+    def ack(self, link: Link, command: int, result: int, src: Any) -> None:
+        link.mav.command_ack_send(command, result, 0, 0, src.get_srcSystem(),
+                                  src.get_srcComponent())
+
+    # ---------------------------------------------------------------- input
+    def receive(self, data: bytes, link: Link) -> None:
+        """Parse one datagram from a peer and handle every message in it. Never raises."""
+        counters = self.v.counters
+        try:
+            msgs = link.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some garbage even in robust mode
+            counters.malformed += 1
+            return
+        for msg in msgs:
+            counters.rx_packets += 1
+            if msg.get_type() == "BAD_DATA":
+                counters.malformed += 1
+                continue
+            try:
+                self.handle(msg, link)
+            except Exception as e:  # a bug must not kill the fleet; count it as malformed
+                counters.malformed += 1
+                self.warn_limited("exc", f"input error: {type(e).__name__}", link)
+
+    def handle(self, msg: Any, link: Link) -> None:
+        """Handle one decoded MAVLink message arriving on ``link``."""
+        handler = HANDLERS.get(msg.get_type())
+        if handler is None:
+            self.v.counters.ignored_message += 1
+            return
+        handler(self, msg, link)
+
+    def _for_me(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.v.sysid) or tc not in (0, COMPONENT_ID):
+            self.v.counters.foreign_target += 1
+            return False
+        return True
+
+    # ---------------------------------------------------------------- handlers
+    def _heartbeat(self, msg: Any, link: Link) -> None:
+        pass  # a peer's heartbeat: nothing to do (the fleet already learnt its address)
+
+    def _set_position_target(self, msg: Any, link: Link) -> None:
+        if not self._for_me(msg):
+            return
+        sp = decode_setpoint(msg)
+        if isinstance(sp, Refused):
+            if sp.bad:
+                self.v.counters.bad_setpoint += 1
+            else:
+                self.v.counters.unsupported_setpoint += 1
+            self.warn_limited(sp.key, sp.text, link)
+            return
+        self.v.autopilot.offboard_setpoint(sp)
+
+    def _command(self, msg: Any, link: Link) -> None:
+        if self._for_me(msg):
+            commands.handle(self.v, msg.command, commands.params_of(msg), link, msg)
+
+    def _param_request_list(self, msg: Any, link: Link) -> None:
+        if self._for_me(msg):
+            for i in range(len(self.v.params)):
+                self.send_param(i, link)
+
+    def _param_request_read(self, msg: Any, link: Link) -> None:
+        if not self._for_me(msg):
+            return
+        params, name = self.v.params, _param_name(msg)
+        idx = params.index(name, -1) if msg.param_index < 0 else msg.param_index
+        if idx is None or not 0 <= idx < len(params):
+            self.v.counters.bad_param += 1
+            self.warn_limited("param", f"unknown parameter {name[:30]}", link)
+            return
+        self.send_param(idx, link)
+
+    def _param_set(self, msg: Any, link: Link) -> None:
+        if not self._for_me(msg):
+            return
+        v, name = self.v, _param_name(msg)
+        idx = v.params.index(name)
+        if idx is None:
+            v.counters.bad_param += 1
+            self.warn_limited("param", f"unknown parameter {name[:30]}", link)
+            return
+        p = v.params[idx]
+        value = p.decode(msg.param_value, msg.param_type)
+        if p.accepts(value):
+            p.set(value)
+            v.autopilot.apply_params()
+        else:
+            v.counters.bad_param += 1
+            self.warn_limited("param", f"{name}: value refused", link)
+        for lk in v.links:  # PX4 broadcasts the (new or unchanged) value
+            self.send_param(idx, lk)
+
+    def send_param(self, i: int, link: Link) -> None:
+        p = self.v.params[i]
+        link.mav.param_value_send(p.name.encode(), p.wire_value, p.wire_type, len(self.v.params),
+                                  i)
+
+    def _ping(self, msg: Any, link: Link) -> None:
+        if msg.target_system == 0:  # a request (a reply names its target)
+            link.mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                               msg.get_srcComponent())
+
+    def _timesync(self, msg: Any, link: Link) -> None:
+        if msg.tc1 == 0:  # a request (a reply carries our time in tc1)
+            link.mav.timesync_send(int(self.v.now * 1e9), msg.ts1)
+
+
+# message type -> handler; any other type is counted as ignored_message
+HANDLERS: dict[str, Callable[[MavlinkIO, Any, Link], None]] = {
+    "HEARTBEAT": MavlinkIO._heartbeat,
+    "SET_POSITION_TARGET_LOCAL_NED": MavlinkIO._set_position_target,
+    "COMMAND_LONG": MavlinkIO._command,
+    "COMMAND_INT": MavlinkIO._command,
+    "PARAM_REQUEST_LIST": MavlinkIO._param_request_list,
+    "PARAM_REQUEST_READ": MavlinkIO._param_request_read,
+    "PARAM_SET": MavlinkIO._param_set,
+    "PING": MavlinkIO._ping,
+    "TIMESYNC": MavlinkIO._timesync,
+}

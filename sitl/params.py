@@ -1,0 +1,121 @@
+"""The vehicle's parameters: the small PX4 subset it understands, and their wire encoding.
+
+Parameters are addressed by name or by index (the order of :func:`default_params`, as in
+PARAM_VALUE.param_index). Floats travel as REAL32; integer parameters travel as INT32 *byte-wise*
+inside the float field, as PX4 does (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), so a
+ground station that knows the convention reads 4 and not 5.6e-45. The PARAM_* message exchange
+itself is in ``sitl.mavlink_io``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+# PARAM_SET.param_type values whose value is an integer sent byte-wise in the float field
+INT_PARAM_TYPES = frozenset({
+    mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT16,
+    mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT32,
+})
+
+REAL32: int = mavlink.MAV_PARAM_TYPE_REAL32
+INT32: int = mavlink.MAV_PARAM_TYPE_INT32
+
+# PX4 COM_OBL_RC_ACT values (offboard-loss action); the others behave as Hold here
+PX4_OBL_ACT_LAND = 4
+PX4_OBL_ACT_HOLD = 5
+
+
+@dataclass
+class Param:
+    name: str
+    value: float
+    is_int: bool = False
+    read_only: bool = False
+    minimum: float = -math.inf
+    maximum: float = math.inf
+
+    @property
+    def wire_type(self) -> int:
+        return INT32 if self.is_int else REAL32
+
+    @property
+    def wire_value(self) -> float:
+        """PARAM_VALUE.param_value: the float, or the int's bytes read as a float."""
+        return int_as_float(int(self.value)) if self.is_int else self.value
+
+    def decode(self, wire_value: float, wire_type: int) -> float:
+        """PARAM_SET.param_value → value (integer types arrive byte-wise, REAL32 as is)."""
+        if self.is_int and wire_type in INT_PARAM_TYPES:
+            return float(float_as_int(wire_value))
+        return float(wire_value)
+
+    def accepts(self, v: float) -> bool:
+        return not self.read_only and math.isfinite(v) and self.minimum <= v <= self.maximum
+
+    def set(self, v: float) -> None:
+        self.value = float(int(v)) if self.is_int else v
+
+
+def default_params(sysid: int, offboard_loss: str) -> list[Param]:
+    """The small PX4 parameter set the vehicle understands (order = PARAM index)."""
+    return [
+        Param("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0),
+        Param("COM_OF_LOSS_T", 1.0, minimum=0.1, maximum=60.0),
+        Param("COM_OBL_RC_ACT",
+              float(PX4_OBL_ACT_LAND if offboard_loss == "land" else PX4_OBL_ACT_HOLD),
+              True, False, 0, 7),
+        Param("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0),
+        Param("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=60.0),
+        Param("MPC_XY_VEL_MAX", 12.0, minimum=0.5, maximum=30.0),
+        Param("MPC_XY_CRUISE", 5.0, minimum=0.5, maximum=30.0),
+        Param("MPC_ACC_HOR_MAX", 5.0, minimum=0.5, maximum=20.0),
+        Param("MPC_ACC_UP_MAX", 4.0, minimum=0.5, maximum=15.0),
+        Param("MPC_ACC_DOWN_MAX", 3.0, minimum=0.5, maximum=15.0),
+        Param("MPC_Z_VEL_MAX_UP", 3.0, minimum=0.5, maximum=8.0),
+        Param("MPC_Z_VEL_MAX_DN", 1.5, minimum=0.5, maximum=4.0),
+        Param("MPC_TKO_SPEED", 1.5, minimum=0.5, maximum=5.0),
+        Param("MPC_LAND_SPEED", 0.7, minimum=0.2, maximum=3.0),
+        Param("RTL_RETURN_ALT", 5.0, minimum=0.0, maximum=150.0),
+        Param("MAV_SYS_ID", float(sysid), True, True, 1, 254),
+    ]
+
+
+def int_as_float(v: int) -> float:
+    """PX4 sends INT32 parameters byte-wise inside the float field."""
+    return float(struct.unpack("<f", struct.pack("<i", int(v)))[0])
+
+
+def float_as_int(f: float) -> int:
+    """Inverse of :func:`int_as_float`."""
+    return int(struct.unpack("<i", struct.pack("<f", f))[0])
+
+
+class ParamTable:
+    """The parameter list with a name index. ``len(table)`` and ``table[i]`` as for a list."""
+
+    def __init__(self, params: list[Param], overrides: Mapping[str, float] | None = None) -> None:
+        self.params = params
+        self._index = {p.name: i for i, p in enumerate(params)}
+        for name, v in (overrides or {}).items():
+            if name not in self._index:
+                raise ValueError(f"unknown parameter {name}")
+            params[self._index[name]].value = float(v)
+
+    def __len__(self) -> int:
+        return len(self.params)
+
+    def __getitem__(self, i: int) -> Param:
+        return self.params[i]
+
+    def value(self, name: str) -> float:
+        return self.params[self._index[name]].value
+
+    def index(self, name: str, default: int | None = None) -> int | None:
+        return self._index.get(name, default)

@@ -1,0 +1,233 @@
+"""Telemetry: the vehicle's MAVLink streams, their default rates and their encoders.
+
+Every stream is a message id with an encoder in :data:`ENCODERS` (``encoder(vehicle, mav)``
+queues one message on the link's encoder ``mav``). Each :class:`~sitl.link.Link` keeps a period
+per stream (``intervals``, seeded from :func:`onboard_rates` or :func:`gcs_rates`, changed by
+SET_MESSAGE_INTERVAL) and the time it is next due; :func:`send_due` queues every stream that is
+due. A stream that falls behind skips ahead instead of bursting. While the ``telemetry=stop``
+fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
+(:func:`send_stream`), AUTOPILOT_VERSION only on request.
+
+Positions and velocities are the autopilot's *estimate* (with noise and faults), except
+GPS_RAW_INT, which reports the true position. Latitude/longitude come from the shared frame's
+origin ``home_lla`` by a flat-earth approximation; HOME_POSITION is the spawn point.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from . import modes, physics
+from .modes import State
+
+if TYPE_CHECKING:
+    from .link import Link
+    from .vehicle import Vehicle
+
+HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+GPS_RAW_INT = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
+ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+GLOBAL_POSITION_INT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+BATTERY_STATUS = mavlink.MAVLINK_MSG_ID_BATTERY_STATUS
+AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+
+SENSORS = (  # present, enabled and (unless unhealthy) healthy
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+CAPABILITIES = (  # AUTOPILOT_VERSION.capabilities: a PX4-like subset
+    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_RESERVED2  # bit 16, always sent by this SITL
+)
+PX4_VERSION = (1, 15, 0)  # flight_sw_version reported: PX4 v1.15.0, official release
+EARTH_RADIUS_M = 6_378_137.0
+BATTERY_FULL_MV, BATTERY_EMPTY_MV = 16_800, 14_000
+BATTERY_CURRENT_ARMED_CA, BATTERY_CURRENT_IDLE_CA = 1500, 50  # BATTERY_STATUS, 10 mA units
+UNKNOWN_TEMPERATURE = 32767  # INT16_MAX: temperature not known
+UNUSED_CELL = 65535  # UINT16_MAX: no such cell
+UNKNOWN = -1  # current consumed / energy consumed / current: not known
+GPS_EPH_CM, GPS_EPV_CM, GPS_SATELLITES = 80, 120, 12
+ODOMETRY_QUALITY_PCT = 100
+MIN_STREAM_INTERVAL_S = 0.002  # SET_MESSAGE_INTERVAL faster than 500 Hz is capped
+
+
+def onboard_rates(attitude_hz: float) -> dict[int, float]:
+    """PX4 'onboard' link default rates (Hz); ATTITUDE configurable."""
+    return {
+        HEARTBEAT: 1.0, LOCAL_POSITION_NED: 30.0, ODOMETRY: 30.0, ATTITUDE: attitude_hz,
+        GLOBAL_POSITION_INT: 50.0, SYS_STATUS: 5.0, EXTENDED_SYS_STATE: 5.0,
+        HOME_POSITION: 0.5, BATTERY_STATUS: 0.5, GPS_RAW_INT: 1.0,
+    }
+
+
+def gcs_rates() -> dict[int, float]:
+    """Lower rates on the ground-station link (like PX4's 'normal' mode)."""
+    return {
+        HEARTBEAT: 1.0, LOCAL_POSITION_NED: 2.0, ATTITUDE: 10.0, GLOBAL_POSITION_INT: 5.0,
+        SYS_STATUS: 1.0, EXTENDED_SYS_STATE: 1.0, HOME_POSITION: 0.5, BATTERY_STATUS: 0.5,
+        GPS_RAW_INT: 1.0,
+    }
+
+
+# ---------------------------------------------------------------- scheduling
+def send_due(v: Vehicle, now: float) -> None:
+    """Queue every stream message that is due at ``now`` on every link."""
+    stopped = v.faults.telemetry_stopped
+    for lk in v.links:
+        nd = lk.next_due
+        for mid, iv in lk.intervals.items():
+            if iv <= 0.0:
+                continue
+            due = nd.get(mid, 0.0)
+            if now + 1e-6 < due:
+                continue
+            nd[mid] = due + iv if due + iv > now else now + iv
+            if stopped and mid != HEARTBEAT:
+                continue
+            send_stream(v, mid, lk)
+
+
+def send_stream(v: Vehicle, mid: int, link: Link) -> None:
+    """Queue one message of stream ``mid`` (a key of :data:`ENCODERS`) on ``link``."""
+    if mid == LOCAL_POSITION_NED:  # the hot path, skip the dict
+        local_position(v, link.mav)
+        return
+    ENCODERS[mid](v, link.mav)
+
+
+def send_heartbeat(v: Vehicle) -> None:
+    """HEARTBEAT on every link now (also sent at once on every mode change)."""
+    for lk in v.links:
+        heartbeat(v, lk.mav)
+
+
+# ---------------------------------------------------------------- encoders
+def _boot_ms(v: Vehicle) -> int:
+    return int(v.now * 1000) & 0xFFFFFFFF
+
+
+def _lla(v: Vehicle, p: physics.Vec3) -> tuple[int, int, int]:
+    """Shared-frame NED point → (lat 1e7 deg, lon 1e7 deg, alt mm AMSL)."""
+    lat0, lon0, alt0 = v.home_lla
+    lat = lat0 + math.degrees(p[0] / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees(p[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    return int(lat * 1e7), int(lon * 1e7), int((alt0 - p[2]) * 1000)
+
+
+def _attitude_now(v: Vehicle) -> physics.Vec3:
+    """(roll, pitch, yaw) rad: the tilt that produces the applied acceleration (0 disarmed)."""
+    b = v.body
+    if v.state is State.DISARMED:
+        return 0.0, 0.0, b.yaw_rad
+    return physics.attitude_from_acc((b.acc[0], b.acc[1], b.acc[2]), b.yaw_rad)
+
+
+def _battery_mv(v: Vehicle) -> int:
+    return int(BATTERY_EMPTY_MV + (BATTERY_FULL_MV - BATTERY_EMPTY_MV) * v.battery_pct / 100)
+
+
+def heartbeat(v: Vehicle, m: Any) -> None:
+    st = v.state
+    status = mavlink.MAV_STATE_ACTIVE if st is not State.DISARMED else mavlink.MAV_STATE_STANDBY
+    m.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, modes.base_mode(st),
+                     modes.custom_mode(st), status)
+
+
+def local_position(v: Vehicle, m: Any) -> None:
+    p, vel = v.est_pos, v.est_vel
+    m.local_position_ned_send(_boot_ms(v), p[0], p[1], p[2], vel[0], vel[1], vel[2])
+
+
+def attitude(v: Vehicle, m: Any) -> None:
+    r, p, y = _attitude_now(v)
+    m.attitude_send(_boot_ms(v), r, p, y, 0.0, 0.0, 0.0)
+
+
+def odometry(v: Vehicle, m: Any) -> None:
+    p, vel = v.est_pos, v.est_vel
+    r, pt, y = _attitude_now(v)
+    q = physics.euler_to_quat(r, pt, y)
+    c, s = math.cos(y), math.sin(y)
+    # velocity in the body frame (FRD), yaw only: small-tilt approximation
+    vf, vr = vel[0] * c + vel[1] * s, -vel[0] * s + vel[1] * c
+    no_covariance = [math.nan] + [0.0] * 20
+    m.odometry_send(int(v.now * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                    p[0], p[1], p[2], q, vf, vr, vel[2], 0.0, 0.0, 0.0, no_covariance,
+                    no_covariance, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, ODOMETRY_QUALITY_PCT)
+
+
+def global_position(v: Vehicle, m: Any) -> None:
+    ps = v.shared(v.est_pos)
+    lat, lon, alt = _lla(v, ps)
+    vel = v.est_vel
+    hdg_cdeg = int(math.degrees(v.body.yaw_rad) % 360 * 100)
+    m.global_position_int_send(_boot_ms(v), lat, lon, alt, int(-ps[2] * 1000),
+                               int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), hdg_cdeg)
+
+
+def gps_raw(v: Vehicle, m: Any) -> None:
+    b = v.body.pos
+    lat, lon, alt = _lla(v, (b[0], b[1], b[2]))
+    vel = v.body.vel
+    m.gps_raw_int_send(int(v.now * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, GPS_EPH_CM,
+                       GPS_EPV_CM, int(math.hypot(vel[0], vel[1]) * 100), 0, GPS_SATELLITES)
+
+
+def sys_status(v: Vehicle, m: Any) -> None:
+    health = SENSORS if v.healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    m.sys_status_send(SENSORS, SENSORS, health, 100, _battery_mv(v), UNKNOWN,
+                      int(v.battery_pct), 0, 0, 0, 0, 0, 0)
+
+
+def extended_sys_state(v: Vehicle, m: Any) -> None:
+    m.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, v.autopilot.landed_state())
+
+
+def battery(v: Vehicle, m: Any) -> None:
+    armed = v.state is not State.DISARMED
+    current_ca = BATTERY_CURRENT_ARMED_CA if armed else BATTERY_CURRENT_IDLE_CA
+    m.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+                          UNKNOWN_TEMPERATURE, [_battery_mv(v)] + [UNUSED_CELL] * 9, current_ca,
+                          UNKNOWN, UNKNOWN, int(v.battery_pct))
+
+
+def home_position(v: Vehicle, m: Any) -> None:
+    lat, lon, alt = _lla(v, v.spawn)
+    h = v.local(v.spawn)
+    m.home_position_send(lat, lon, alt, h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
+                         0.0, 0.0, 0.0, int(v.now * 1e6))
+
+
+def autopilot_version(v: Vehicle, m: Any) -> None:
+    major, minor, patch = PX4_VERSION
+    ver = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+    m.autopilot_version_send(CAPABILITIES, ver, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                             v.sysid)
+
+
+Encoder = Callable[["Vehicle", Any], None]
+
+# stream message id -> encoder; REQUEST_MESSAGE / SET_MESSAGE_INTERVAL accept exactly these
+ENCODERS: dict[int, Encoder] = {
+    HEARTBEAT: heartbeat, LOCAL_POSITION_NED: local_position, ODOMETRY: odometry,
+    ATTITUDE: attitude, GLOBAL_POSITION_INT: global_position, SYS_STATUS: sys_status,
+    EXTENDED_SYS_STATE: extended_sys_state, HOME_POSITION: home_position,
+    BATTERY_STATUS: battery, GPS_RAW_INT: gps_raw, AUTOPILOT_VERSION: autopilot_version,
+}
