@@ -25,7 +25,7 @@ from typing import Protocol
 from companion.clock import Clock, SystemClock, wait_for
 from companion.config import SwarmConfig, mavlink_url, zenoh_json5
 from companion.drone import DroneCore, Observation, TickOut
-from companion.errors import LinkError, ProtocolError
+from companion.errors import ConfigError, LinkError, ProtocolError
 from companion.flight.checks import preflight_problems
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
 from companion.flightlog import FlightLogWriter, LogRow, log_meta
@@ -38,10 +38,17 @@ PREFLIGHT_RETRY_S = 0.2
 FINAL_LAND_TIMEOUT_S = 3.0
 #: Extra time the connect call gets beyond ``mavlink.connect_timeout_s`` before it is cut.
 CONNECT_SLACK_S = 2.0
+#: Exit code after a normal ending whose flight log is incomplete (it could not be written).
+EXIT_LOG_INCOMPLETE = 3
 ZERO = (0.0, 0.0, 0.0)
 
 
 class RowSink(Protocol):
+    """Where the flight log goes. ``write`` never raises; ``failed`` is ``None`` while rows are
+    kept, else why logging stopped (disk full, …)."""
+
+    failed: str | None
+
     def write(self, row: LogRow[float]) -> None: ...
 
     def close(self) -> None: ...
@@ -75,6 +82,7 @@ class DroneApp:
         self.overruns = 0
         self.ticks = 0
         self.publish_errors = 0
+        self.log_warned = False
         self._perform: dict[Action, Callable[[], Awaitable[None]]] = {
             Action.PREFLIGHT: self._preflight, Action.ARM: self._arm,
             Action.TAKEOFF: self._takeoff, Action.START_OFFBOARD: self._start_offboard,
@@ -84,9 +92,12 @@ class DroneApp:
 
     @property
     def exit_code(self) -> int:
-        """0 after a normal ending, 1 after a failure, a give-up or no ending at all."""
+        """0 after a normal ending, 1 after a failure, a give-up or no ending at all; 3 after a
+        normal ending whose flight log could not be written to the end."""
         code = self.core.exit_code
-        return 1 if self.gave_up or code is None else code
+        if self.gave_up or code is None:
+            return 1
+        return EXIT_LOG_INCOMPLETE if code == 0 and self.log.failed is not None else code
 
     # --- inputs and actions ----------------------------------------------------------------
     def feed(self, inp: Input) -> None:
@@ -195,6 +206,13 @@ class DroneApp:
         if out.row is not None:
             out.row.latency_ms = latency_ms
             self.log.write(out.row)
+            self.check_log()
+
+    def check_log(self) -> None:
+        """Say once that the flight log stopped (disk full, …); the flight goes on regardless."""
+        if self.log.failed is not None and not self.log_warned:
+            self.log_warned = True
+            self.say(f"warning: flight log stopped, flying on: {self.log.failed}")
 
     def _stream(self, out: TickOut, obs: Observation) -> float:
         """Send the tick's setpoint; the sample→setpoint latency in ms (NaN: none sent)."""
@@ -308,16 +326,23 @@ async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: st
     from companion.link.mavsdk_autopilot import MavsdkAutopilot
     from companion.link.zenoh_link import ZenohNeighbourLink
 
-    link = ZenohNeighbourLink(zenoh_json5(cfg, drone_id), cfg.swarm.name, drone_id)
-    autopilot = MavsdkAutopilot(url or mavlink_url(cfg, drone_id))
-    try:
-        writer = FlightLogWriter(log_path(cfg, drone_id, log_dir),
-                                 {**log_meta(cfg, "companion"), "agent_id": drone_id})
-        app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart)
-        return await app.run()
-    finally:
-        link.close()
-        await autopilot.close()
+    path = log_path(cfg, drone_id, log_dir)
+    try:  # first: an unwritable folder is a configuration error, before anything connects
+        writer = FlightLogWriter(path, {**log_meta(cfg, "companion"), "agent_id": drone_id})
+    except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
+        raise ConfigError("log.dir", f"cannot write {path}: "
+                          f"{getattr(exc, 'strerror', None) or exc}") from None
+    with writer:
+        link = ZenohNeighbourLink(zenoh_json5(cfg, drone_id), cfg.swarm.name, drone_id)
+        autopilot = MavsdkAutopilot(url or mavlink_url(cfg, drone_id))
+        try:
+            app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart)
+            await app.run()
+            app.check_log()  # the log's last flush, when run() closed it, can fail too
+            return app.exit_code
+        finally:
+            link.close()
+            await autopilot.close()
 
 
 def main_run(cfg: SwarmConfig, drone_id: int, autostart: bool, url: str | None,

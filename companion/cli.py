@@ -4,14 +4,50 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.errors import ConfigError, FlightLogError, LinkError, SwarmError
 
+if TYPE_CHECKING:
+    from companion.config import SwarmConfig
+    from companion.flightlog import FlightLog
+
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+PORT_MAX = 65535
+
+
+def int_in(flag: str, lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse ``type=``: an integer in ``lo..hi``, else ``config error: FLAG: …`` (exit 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise ConfigError(flag, f"expected an integer, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise ConfigError(flag, f"must be {lo}..{hi}, got {value}")
+        return value
+
+    return parse
+
+
+def seconds_in(flag: str, hi_s: float) -> Callable[[str], float]:
+    """An argparse ``type=``: finite seconds in ``0..hi_s``, else ``config error: FLAG: …``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(flag, f"expected a number of seconds, got {text!r}") from None
+        if not (math.isfinite(value) and 0.0 <= value <= hi_s):
+            raise ConfigError(flag, f"must be finite seconds in 0..{hi_s:g}, got {text}")
+        return value
+
+    return parse
 
 
 def _add_sim(sub: Any) -> None:
@@ -87,7 +123,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if log is None:
         print(f"simulated {cfg.sim.agents} agents for {cfg.sim.duration_s:g} s (no log written)")
         return EXIT_OK
-    write_sim_log(log, args.out)
+    try:
+        write_sim_log(log, args.out)
+    except OSError as exc:
+        raise ConfigError("--out", f"cannot write {args.out}: {exc.strerror or exc}") from None
     summary = summarize(log)
     if args.json:
         print(json.dumps(summary.as_dict(), indent=2))
@@ -95,11 +134,20 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"flight log: {args.out}/ ({cfg.sim.agents} files, format flight-log/1)")
         print(format_summary(summary))
     if args.plots:
-        from companion.plots import write_plots
-
-        for path in write_plots(log, args.out):
-            print(f"figure: {path}", file=sys.stderr if args.json else sys.stdout)
+        _write_plots(log, args.out, "--out", args.json)
     return EXIT_OK
+
+
+def _write_plots(log: FlightLog, out: Path, flag: str, to_stderr: bool) -> None:
+    """Write the figures into ``out`` and list them; an unwritable ``out`` names ``flag``."""
+    from companion.plots import write_plots
+
+    try:
+        paths = write_plots(log, out)
+    except OSError as exc:
+        raise ConfigError(flag, f"cannot write figures to {out}: {exc.strerror or exc}") from None
+    for path in paths:
+        print(f"figure: {path}", file=sys.stderr if to_stderr else sys.stdout)
 
 
 def _add_analyze(sub: Any) -> None:
@@ -122,18 +170,18 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     else:
         print(format_summary(summary))
     if args.plots:
-        from companion.plots import write_plots
-
         out = args.plots_dir or (args.log if args.log.is_dir() else args.log.parent)
-        for path in write_plots(log, out):
-            print(f"figure: {path}", file=sys.stderr if args.json else sys.stdout)
+        _write_plots(log, out, "--plots-dir", args.json)
     return EXIT_OK
 
 
 def _add_run(sub: Any) -> None:
+    from companion.link.wire import MAX_AGENT_ID
+
     p = sub.add_parser("run", help="fly one drone: MAVSDK ↔ controller ↔ Zenoh")
     p.add_argument("--config", type=Path, required=True, help="swarm TOML (e.g. configs/sitl.toml)")
-    p.add_argument("--id", type=int, required=True, dest="drone_id", help="this drone's id (≥ 1)")
+    p.add_argument("--id", type=int_in("--id", 1, MAX_AGENT_ID), required=True, dest="drone_id",
+                   help=f"this drone's id (1..{MAX_AGENT_ID})")
     p.add_argument("--connect", help="MAVLink URL (overrides mavlink.url), e.g. "
                    "udpin://0.0.0.0:14540 or serial:///dev/ttyAMA0:921600")
     p.add_argument("--autostart", action="store_true",
@@ -146,33 +194,45 @@ def cmd_run(args: argparse.Namespace) -> int:
     from companion.app import main_run
     from companion.config import load_config
 
-    if args.drone_id < 1:
-        raise ConfigError("--id", f"drone ids start at 1, got {args.drone_id}")
     cfg = load_config(args.config, drone_id=args.drone_id)
+    check_ports(cfg, args.drone_id, args.connect)
     return main_run(cfg, args.drone_id, args.autostart, args.connect, args.log_dir)
+
+
+def check_ports(cfg: SwarmConfig, drone_id: int, connect: str | None) -> None:
+    """Drone ``drone_id``'s MAVLink port (``{port}`` in ``mavlink.url``) and loopback Zenoh
+    port must exist; raise ``ConfigError`` naming ``--id`` and the key otherwise."""
+    problems = []
+    mav_port = cfg.mavlink.base_port + drone_id - 1
+    if connect is None and "{port}" in cfg.mavlink.url and mav_port > PORT_MAX:
+        problems.append(("--id", f"drone {drone_id}'s MAVLink port mavlink.base_port + id − 1 = "
+                         f"{mav_port} is above {PORT_MAX}"))
+    z = cfg.zenoh
+    if z.config_file is None and z.config is None and z.port_base + drone_id > PORT_MAX:
+        problems.append(("--id", f"drone {drone_id}'s loopback Zenoh port zenoh.port_base + id = "
+                         f"{z.port_base + drone_id} is above {PORT_MAX}"))
+    if problems:
+        raise ConfigError(problems)
 
 
 def _add_swarm(sub: Any) -> None:
     p = sub.add_parser("swarm", help="send an operator command to one drone or the whole swarm")
-    from companion.link.wire import COMMANDS
+    from companion.link.wire import COMMANDS, MAX_AGENT_ID
 
     p.add_argument("command", choices=COMMANDS)
     p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
-    p.add_argument("--id", type=int, dest="drone_id", help="only this drone (default: all)")
+    p.add_argument("--id", type=int_in("--id", 1, MAX_AGENT_ID), dest="drone_id",
+                   help="only this drone (default: all)")
     p.set_defaults(func=cmd_swarm)
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from companion.config import load_config, zenoh_json5
-    from companion.link.wire import OperatorCommand
-    from companion.link.zenoh_link import new_nonce, send_command
+    from companion.config import load_config
+    from companion.operator import send_command
 
     cfg = load_config(args.config)
-    import time
-
-    cmd = OperatorCommand(args.command, args.drone_id, new_nonce(), time.time())
     who = f"drone {args.drone_id}" if args.drone_id else f"swarm '{cfg.swarm.name}'"
-    if send_command(zenoh_json5(cfg, None), cfg.swarm.name, cmd):
+    if send_command(cfg, args.command, args.drone_id):
         print(f"sent '{args.command}' to {who}")
         return EXIT_OK
     print(f"'{args.command}' sent, but no drone of {who} was listening", file=sys.stderr)
@@ -183,7 +243,8 @@ def _add_status(sub: Any) -> None:
     p = sub.add_parser("status", help="live table of the swarm from the Zenoh roster")
     p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
     p.add_argument("--once", action="store_true", help="print one table after --wait and exit")
-    p.add_argument("--wait", type=float, default=1.5, help="seconds to listen before --once")
+    p.add_argument("--wait", type=seconds_in("--wait", 600.0), default=1.5,
+                   help="seconds to listen before --once (0..600)")
     p.set_defaults(func=cmd_status)
 
 
@@ -195,26 +256,61 @@ def cmd_status(args: argparse.Namespace) -> int:
     return code
 
 
+DEMO_DRONES_MAX = 100  # one SITL process and a companion process each, on one machine
+
+
 def _add_demo(sub: Any) -> None:
     p = sub.add_parser("demo", help="SITL fleet + N companions on loopback, flown and analysed")
-    p.add_argument("--drones", type=int, default=5, help="number of drones (default 5)")
+    p.add_argument("--drones", type=int_in("--drones", 1, DEMO_DRONES_MAX), default=5,
+                   help=f"number of drones (default 5, at most {DEMO_DRONES_MAX})")
     p.add_argument("--config", type=Path, default=None,
                    help="swarm TOML (default configs/sitl.toml)")
-    p.add_argument("--formation-s", type=float, default=40.0,
+    p.add_argument("--formation-s", type=seconds_in("--formation-s", 3600.0), default=40.0,
                    help="seconds of formation after every drone has joined (default 40)")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="logs and figures folder")
+    p.add_argument("--secure", action="store_true",
+                   help="fly on the mtls profile with fresh keys in OUT/keys (README 'Security')")
     p.set_defaults(func=cmd_demo)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from companion.demo import run_demo
 
-    code: int = run_demo(args.config, args.drones, args.formation_s, args.out)
+    code: int = run_demo(args.config, args.drones, args.formation_s, args.out, args.secure)
     return code
 
 
+def _add_keys(sub: Any) -> None:
+    p = sub.add_parser("keys", help="make the swarm's CA and a certificate per drone and operator")
+    p.add_argument("--out", type=Path, required=True, help="folder for the keys (made 0700)")
+    p.add_argument("--drones", type=int, required=True, help="drones 1..N get drone-<id> keys")
+    p.add_argument("--operators", nargs="+", default=["operator"], metavar="NAME",
+                   help="operator certificate names (default: operator)")
+    p.add_argument("--swarm", default="swarm", help="organisation name in the certificates")
+    p.set_defaults(func=cmd_keys)
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    import re
+
+    from companion.keys import write_swarm_keys
+    from companion.link.wire import MAX_AGENT_ID
+
+    if not 1 <= args.drones <= MAX_AGENT_ID:
+        raise ConfigError("--drones", f"must be 1..{MAX_AGENT_ID}, got {args.drones}")
+    for name in args.operators:
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", name) or name.startswith("drone-"):
+            raise ConfigError("--operators", f"{name!r}: 1-32 letters, digits, '_' or '-', "
+                              "not starting with 'drone-'")
+    written = write_swarm_keys(args.out, args.swarm, range(1, args.drones + 1), args.operators)
+    print(f"wrote {len(written)} files to {args.out}/: ca.pem (every drone and operator), "
+          f"ca.key (keep it on this computer only), drone-1..{args.drones}, "
+          f"{', '.join(args.operators)} (.pem + .key each)")
+    return EXIT_OK
+
+
 PARSERS: list[Callable[[Any], None]] = [
-    _add_sim, _add_analyze, _add_run, _add_swarm, _add_status, _add_demo,
+    _add_sim, _add_analyze, _add_run, _add_swarm, _add_status, _add_demo, _add_keys,
 ]
 
 
@@ -230,8 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)  # a flag's type= may raise ConfigError
         code: int = args.func(args)
         return code
     except ConfigError as exc:

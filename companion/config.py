@@ -10,21 +10,23 @@ of them are reported at once, before anything flies. Per-drone overrides live un
 from __future__ import annotations
 
 import copy
+import functools
 import json
-import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from companion.core.control import Controller, Gains, Limits, validate_gains
 from companion.core.curves import Curve, make_curve
 from companion.core.frame import CurveFrame
 from companion.core.safety import highest_altitude_m, lowest_altitude_m, min_self_separation_m
 from companion.errors import ConfigError
-from companion.link.zenoh_config import loopback_config
+from companion.link.wire import MAX_AGENT_ID
+from companion.link.zenoh_config import DEFAULT_SPAN, Secure, loopback_config, security_blocks
 
 #: The default swarm (``configs/sitl.toml`` in a checkout), found as package data so that it is
 #: there in an installed wheel too.
@@ -35,69 +37,89 @@ def _listy_to_tuple(v: Any) -> Any:
     return tuple(v) if isinstance(v, list) else v
 
 
-Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_listy_to_tuple)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Every number in the file has a finite, physically sensible range (README "Configuration",
+# table "Bounds"); NaN and ±inf are refused everywhere (``allow_inf_nan=False`` on every model).
+MAX_SPEED_M_S = 20.0
+MAX_ACCEL_M_S2 = 20.0
+MAX_ALTITUDE_M = 500.0
+MAX_DISTANCE_M = 10_000.0
+MAX_TIMEOUT_S = 600.0
+MAX_FLIGHT_S = 3600.0
+MAX_SEED = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 as one word
+
+Coord = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)]
+Vec3 = Annotated[tuple[Coord, Coord, Coord], BeforeValidator(_listy_to_tuple)]
+Angle = Annotated[float, Field(ge=-360, le=360)]
+Speed = Annotated[float, Field(gt=0, le=MAX_SPEED_M_S)]
+Accel = Annotated[float, Field(gt=0, le=MAX_ACCEL_M_S2)]
+Altitude = Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)]
+Timeout = Annotated[float, Field(gt=0, le=MAX_TIMEOUT_S)]
+Gain = Annotated[float, Field(gt=0, le=100)]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class SwarmSection(_Model):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")] = "sitl"
+    #: The drone ids of the swarm (e.g. ``[1, 2, 3, 4, 5]``); empty: ids 1..16 may fly.
+    drones: Annotated[tuple[Annotated[int, Field(ge=1, le=MAX_AGENT_ID)], ...],
+                      BeforeValidator(_listy_to_tuple), Field(max_length=1000)] = ()
+
+    def drone_ids(self) -> tuple[int, ...]:
+        return self.drones or tuple(range(1, DEFAULT_SPAN + 1))
 
 
 class CurveSection(_Model):
     type: Literal["circle", "dumbbell", "bernoulli", "gerono"] = "dumbbell"
-    radius_m: Positive = 1.5
+    radius_m: Annotated[float, Field(gt=0, le=500)] = 1.5
     centre_ned_m: Vec3 = (0.0, 0.0, -5.0)
-    yaw_deg: Finite = 0.0
-    pitch_deg: Finite = 0.0
-    roll_deg: Finite = 0.0
+    yaw_deg: Angle = 0.0
+    pitch_deg: Angle = 0.0
+    roll_deg: Angle = 0.0
 
 
 class ControlSection(_Model):
     rate_hz: Annotated[float, Field(ge=1, le=500)] = 50.0
-    phase_rate_rad_s: Finite = 0.2
-    k_phi: NonNegative = 2.0
-    k_x: Positive = 4.0
-    k_v: Positive = 5.0
+    phase_rate_rad_s: Annotated[float, Field(ge=-10, le=10)] = 0.2
+    k_phi: Annotated[float, Field(ge=0, le=100)] = 2.0
+    k_x: Gain = 4.0
+    k_v: Gain = 5.0
     feedforward: Literal["exact", "paper"] = "exact"
     setpoint: Literal["acceleration", "velocity", "pva"] = "acceleration"
 
 
 class LimitsSection(_Model):
-    accel_max_m_s2: Positive = 4.0
-    speed_max_m_s: Positive = 3.0
-    join_speed_m_s: Positive = 1.0
-    min_altitude_m: NonNegative = 1.5
-    geofence_radius_m: Positive = 50.0
-    geofence_max_altitude_m: Positive = 30.0
+    accel_max_m_s2: Accel = 4.0
+    speed_max_m_s: Speed = 3.0
+    join_speed_m_s: Speed = 1.0
+    min_altitude_m: Annotated[float, Field(ge=0, le=MAX_ALTITUDE_M)] = 1.5
+    geofence_radius_m: Annotated[float, Field(gt=0, le=MAX_DISTANCE_M)] = 50.0
+    geofence_max_altitude_m: Altitude = 30.0
 
 
 class SafetySection(_Model):
-    min_self_separation_m: Positive = 1.0
-    separation_guard_m: Positive = 0.8
-    avoid_speed_m_s: Positive = 2.0
+    min_self_separation_m: Annotated[float, Field(gt=0, le=100)] = 1.0
+    separation_guard_m: Annotated[float, Field(gt=0, le=100)] = 0.8
+    avoid_speed_m_s: Speed = 2.0
 
 
 class SimSection(_Model):
     agents: Annotated[int, Field(ge=1, le=100_000)] = 10
-    duration_s: Positive = 40.0
-    seed: int = 1
-    start_spread_m: NonNegative = 0.3
-    position_noise_m: NonNegative = 0.0
-    neighbour_delay_s: NonNegative = 0.0
-    log_rate_hz: Positive | None = None
+    duration_s: Annotated[float, Field(gt=0, le=MAX_FLIGHT_S)] = 40.0
+    seed: Annotated[int, Field(ge=0, le=MAX_SEED)] = 1
+    start_spread_m: Annotated[float, Field(ge=0, le=100)] = 0.3
+    position_noise_m: Annotated[float, Field(ge=0, le=10)] = 0.0
+    neighbour_delay_s: Annotated[float, Field(ge=0, le=10)] = 0.0
+    log_rate_hz: Annotated[float, Field(gt=0, le=500)] | None = None
 
 
 class MavlinkSection(_Model):
     url: str = "udpin://0.0.0.0:{port}"
     base_port: Annotated[int, Field(ge=1, le=65535)] = 14540
-    connect_timeout_s: Positive = 20.0
-    takeoff_altitude_m: Positive = 2.5
+    connect_timeout_s: Timeout = 20.0
+    takeoff_altitude_m: Altitude = 2.5
 
 
 class ZenohSection(_Model):
@@ -109,14 +131,38 @@ class ZenohSection(_Model):
 
 class FlightSection(_Model):
     on_signal: Literal["land", "hold"] = "land"
-    neighbour_timeout_s: Positive = 1.0
-    position_timeout_s: Positive = 0.5
-    shutdown_timeout_s: Positive = 30.0
-    formation_duration_s: NonNegative = 0.0  # 0 = fly until told to stop
+    neighbour_timeout_s: Annotated[float, Field(gt=0, le=60)] = 1.0
+    position_timeout_s: Annotated[float, Field(gt=0, le=5)] = 0.5
+    shutdown_timeout_s: Timeout = 30.0
+    formation_duration_s: Annotated[float, Field(ge=0, le=MAX_FLIGHT_S)] = 0.0  # 0 = until told
 
 
 class LogSection(_Model):
     dir: str = "runs/flight"
+
+
+def _not_a_drone(name: str) -> str:
+    if name.startswith("drone-"):
+        raise ValueError("operator names must not start with 'drone-' (drones' certificates)")
+    return name
+
+
+OperatorName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$"),
+                         AfterValidator(_not_a_drone)]
+
+
+class SecuritySection(_Model):
+    """``profile = "mtls"``: every Zenoh link is mutual TLS against the swarm's CA, with access
+    control by certificate name (see README "Security"); ``keys_dir`` holds what
+    ``companion keys`` made (relative to the config file); ``operator`` is the certificate the
+    tools (``swarm``, ``status``, the demo) use."""
+
+    profile: Literal["none", "mtls"] = "none"
+    keys_dir: str = "keys"
+    operator: OperatorName = "operator"
+    #: Certificate names that may command the drones (Zenoh access control).
+    operators: Annotated[tuple[OperatorName, ...], BeforeValidator(_listy_to_tuple),
+                         Field(min_length=1, max_length=64)] = ("operator",)
 
 
 class SwarmConfig(_Model):
@@ -132,6 +178,7 @@ class SwarmConfig(_Model):
     zenoh: ZenohSection = ZenohSection()
     flight: FlightSection = FlightSection()
     log: LogSection = LogSection()
+    security: SecuritySection = SecuritySection()
     drone: dict[str, dict[str, Any]] = {}
 
     def make_curve(self) -> Curve:
@@ -152,6 +199,9 @@ class SwarmConfig(_Model):
         return Controller(self.make_curve(), self.frame(), self.gains(), self.limits_())
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
     for k, v in over.items():
@@ -159,17 +209,24 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _dotted(loc: list[Any]) -> str:
+    """``curve.radius_m``; a part that is not a bare TOML key is quoted (``control."a b"``)."""
+    parts = [p if isinstance(p, int) or _BARE_KEY.fullmatch(p) else json.dumps(p) for p in loc]
+    return ".".join(str(p) for p in parts)
+
+
 def _describe(err: dict[str, Any]) -> tuple[str, str]:
     loc = list(err["loc"])
     kind = err["type"]
     if loc and isinstance(loc[-1], int):  # an item of a [north, east, down] list
-        key = ".".join(str(p) for p in loc[:-1])
+        key = _dotted(loc[:-1])
         if kind in ("missing", "too_long"):
             return key, "expected a list of 3 numbers [north, east, down]"
         return key, f"item {loc[-1] + 1}: {err['msg']} (got {json.dumps(err.get('input'))})"
-    key = ".".join(str(p) for p in loc) or "(top level)"
-    if kind == "too_long":
-        return key, "expected a list of 3 numbers [north, east, down]"
+    key = _dotted(loc) or "(top level)"
+    if kind == "too_long":  # a [north, east, down] vector, or a list of ids that is too long
+        vec3 = (err.get("ctx") or {}).get("max_length") == 3
+        return key, "expected a list of 3 numbers [north, east, down]" if vec3 else err["msg"]
     if kind == "extra_forbidden":
         return key, "unknown key (check the spelling; see README 'Configuration')"
     if kind == "missing":
@@ -179,15 +236,17 @@ def _describe(err: dict[str, Any]) -> tuple[str, str]:
     return key, f"{err['msg']} (got {shown})"
 
 
-def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
+@functools.lru_cache(maxsize=64)
+def _self_separation_m(curve_type: str, radius_m: float) -> float:
+    """:func:`min_self_separation_m` of a named curve, memoised (it compares 720² points)."""
+    return min_self_separation_m(make_curve(curve_type, radius_m))
+
+
+def _check_curve(cfg: SwarmConfig) -> list[tuple[str, str]]:
+    """The curve against the safety distance, the lowest altitude and the ceiling."""
     problems: list[tuple[str, str]] = []
-    c = cfg.control
-    try:
-        validate_gains(c.k_x, c.k_v, c.k_phi)
-    except ValueError as exc:
-        problems.append(("control.k_v" if c.k_x > 0 else "control.k_x", str(exc)))
     curve, frame = cfg.make_curve(), cfg.frame()
-    sep = min_self_separation_m(curve)
+    sep = _self_separation_m(curve.name, curve.radius_m)
     if sep < cfg.safety.min_self_separation_m:
         problems.append((
             "curve.radius_m",
@@ -207,13 +266,27 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
         problems.append(("curve.centre_ned_m", f"the curve's highest point is {top:.2f} m up, "
                          "above limits.geofence_max_altitude_m = "
                          f"{cfg.limits.geofence_max_altitude_m:g} m"))
+    return problems
+
+
+def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
+    problems: list[tuple[str, str]] = []
+    c = cfg.control
+    try:
+        validate_gains(c.k_x, c.k_v, c.k_phi)
+    except ValueError as exc:
+        problems.append(("control.k_v" if c.k_x > 0 else "control.k_x", str(exc)))
+    problems += _check_curve(cfg)
+    ceiling_m = cfg.limits.geofence_max_altitude_m
+    if cfg.mavlink.takeoff_altitude_m > ceiling_m:
+        problems.append(("mavlink.takeoff_altitude_m",
+                         f"must not exceed limits.geofence_max_altitude_m = {ceiling_m:g}"))
     if cfg.sim.log_rate_hz is not None and cfg.sim.log_rate_hz > c.rate_hz:
         problems.append(("sim.log_rate_hz", f"must not exceed control.rate_hz = {c.rate_hz:g}"))
     for drone_id in cfg.drone:
-        if not drone_id.isdigit() or int(drone_id) < 1:
-            problems.append((f"drone.{drone_id}", "drone tables are named by id ≥ 1: [drone.2]"))
-    if not math.isfinite(c.phase_rate_rad_s):
-        problems.append(("control.phase_rate_rad_s", "must be finite"))
+        if not drone_id.isdigit() or not 1 <= int(drone_id) <= MAX_AGENT_ID:
+            problems.append((f"drone.{drone_id}", "drone tables are named by id "
+                             f"1..{MAX_AGENT_ID}: [drone.2]"))
     return problems
 
 
@@ -256,7 +329,24 @@ def load_config(
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("(file)", f"{p} is not valid TOML: {exc}") from None
+    resolve_relative_paths(data, p.resolve().parent)
     return parse_config(data, drone_id, overrides)
+
+
+#: Paths in the file that are taken relative to the file's own folder.
+RELATIVE_PATHS = (("zenoh", "config_file"), ("security", "keys_dir"))
+
+
+def resolve_relative_paths(data: dict[str, Any], folder: Path) -> None:
+    """Make the file's relative paths (:data:`RELATIVE_PATHS`) absolute from ``folder``."""
+    security = data.get("security")
+    if isinstance(security, dict):  # the default keys_dir too: "keys" beside the file
+        security.setdefault("keys_dir", SecuritySection().keys_dir)
+    for section, key in RELATIVE_PATHS:
+        table = data.get(section)
+        value = table.get(key) if isinstance(table, dict) else None
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            table[key] = str(folder / value)  # type: ignore[index]
 
 
 def set_path(overrides: dict[str, Any], dotted: str, value: Any) -> None:
@@ -281,9 +371,66 @@ def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
     z = cfg.zenoh
     if z.config_file:
         try:
-            return Path(z.config_file).read_text(encoding="utf-8")
+            text = Path(z.config_file).read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError("zenoh.config_file", f"cannot read {z.config_file}: {exc}") from None
+        return _secured(text, cfg, drone_id, "zenoh.config_file")
     if z.config is not None:
-        return json.dumps(z.config)
-    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms)
+        return _secured(json.dumps(z.config), cfg, drone_id, "zenoh.config")
+    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms,
+                           secure=secure_session(cfg, drone_id, verify_names=True))
+
+
+def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool
+                   ) -> Secure | None:
+    """The ``mtls`` profile's part of a session's config (``None`` with ``profile = "none"``).
+
+    Drones present ``drone-<id>``, tools ``security.operator``; every file must be there.
+    """
+    sec = cfg.security
+    if sec.profile == "none":
+        return None
+    cn = sec.operator if drone_id is None else f"drone-{drone_id}"
+    keys = Path(sec.keys_dir)
+    missing = [f for f in ("ca.pem", f"{cn}.pem", f"{cn}.key") if not (keys / f).is_file()]
+    if missing:
+        raise ConfigError("security.keys_dir", f"{keys} lacks {', '.join(missing)} (make them "
+                          "with 'companion keys', see README 'Security')")
+    return Secure(str(keys.resolve()), cn, cfg.swarm.name, cfg.swarm.drone_ids(),
+                  sec.operators, verify_names)
+
+
+def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str) -> str:
+    """A user's Zenoh config with the ``mtls`` profile's TLS and access control put in.
+
+    Its endpoints must be ``tls/`` (no plain listener may stay open); peer names are not
+    verified against the addresses dialled (field addresses are in no certificate).
+    """
+    sec = secure_session(cfg, drone_id, verify_names=False)
+    if sec is None:
+        return json5
+    import zenoh
+
+    try:
+        zc = zenoh.Config.from_json5(json5)
+        mode = json.loads(zc.get_json("mode") or '"peer"')
+        endpoints = [e for path in ("listen/endpoints", "connect/endpoints")
+                     for e in _per_mode(json.loads(zc.get_json(path) or "[]"), mode)]
+    except (zenoh.ZError, ValueError) as exc:
+        raise ConfigError(key, f"not a valid Zenoh config: {exc}") from None
+    plain = [e for e in endpoints if not str(e).startswith("tls/")]
+    if plain:
+        raise ConfigError(key, f"security.profile = \"mtls\" needs tls/ endpoints only, got "
+                          f"{', '.join(map(str, plain))}")
+    tls, acl = security_blocks(sec, drone_id)
+    zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    zc.insert_json5("transport/link/tls", json.dumps(tls))
+    zc.insert_json5("access_control", json.dumps(acl))
+    return str(zc)
+
+
+def _per_mode(value: Any, mode: str) -> list[Any]:
+    """Zenoh endpoint lists are a list, or a table by mode (its defaults: ``{peer: [...]}``)."""
+    if isinstance(value, dict):
+        value = value.get(mode) or []
+    return list(value) if isinstance(value, list) else []

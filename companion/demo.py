@@ -24,7 +24,7 @@ from companion.config import DEFAULT_CONFIG, SwarmConfig, load_config, zenoh_jso
 from companion.errors import LinkError
 from companion.flight.machine import State
 from companion.flightlog import read_flight_logs
-from companion.link.wire import AgentState, OperatorCommand
+from companion.link.wire import AgentState
 from companion.status import swarm_rows
 
 if TYPE_CHECKING:
@@ -122,10 +122,9 @@ class SwarmRun:
         return len(st) == self.drones and all(s is state for s in st.values())
 
     def command(self, name: str, target_id: int | None = None) -> bool:
-        from companion.link.zenoh_link import new_nonce, send_command
+        from companion.operator import send_command
 
-        cmd = OperatorCommand(name, target_id, new_nonce(), time.time())
-        return send_command(zenoh_json5(self.cfg, None), self.cfg.swarm.name, cmd)
+        return send_command(self.cfg, name, target_id)
 
     def wait_exit(self, timeout_s: float) -> dict[int, int | None]:
         end = time.monotonic() + timeout_s
@@ -170,7 +169,35 @@ class SwarmRun:
         self.stop()
 
 
-def run_demo(config: Path | None, drones: int, formation_s: float, out: Path) -> int:
+def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
+    """``config`` on the ``mtls`` profile, with fresh keys for ``drones`` drones in ``out/keys``.
+
+    Writes ``out/swarm-secure.toml`` (relative paths of ``config`` made absolute) and returns it.
+    """
+    import tomllib
+
+    import tomli_w
+
+    from companion.config import resolve_relative_paths
+    from companion.keys import write_swarm_keys
+
+    data = tomllib.loads(config.read_text(encoding="utf-8"))
+    resolve_relative_paths(data, config.resolve().parent)
+    keys = (out / "keys").resolve()
+    security = data.setdefault("security", {})
+    security.update(profile="mtls", keys_dir=str(keys))
+    operators = security.setdefault("operators", ["operator"])
+    data.setdefault("swarm", {})["drones"] = list(range(1, drones + 1))
+    write_swarm_keys(keys, str(data["swarm"].get("name", "sitl")), range(1, drones + 1),
+                     operators)
+    path = out / "swarm-secure.toml"
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(tomli_w.dumps(data), encoding="utf-8")
+    return path
+
+
+def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
+             secure: bool = False) -> int:
     """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
 
     def say(text: str) -> None:
@@ -180,7 +207,11 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path) ->
     if drones < 1:
         print("config error: --drones: must be ≥ 1", file=sys.stderr)
         return 2
-    run = SwarmRun(config or DEFAULT_CONFIG, drones, out)
+    config = config or DEFAULT_CONFIG
+    if secure:
+        config = secure_demo_config(config, drones, out)
+        say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
+    run = SwarmRun(config, drones, out)
     ok = True
     try:
         say(f"starting the SITL fleet and {drones} companions (logs in {out}/)")

@@ -11,11 +11,20 @@ Format ``flight-log/1`` (documented in README.md, "Flight log format"):
   agent has no neighbour; ``latency_ms`` (position sample arrival → setpoint sent) is empty in
   simulation; ``saturated`` has bit 1 for acceleration and bit 2 for speed limiting.
 
-The writer flushes at least once a second, so a crash loses at most about a second.
+The writer flushes at least once a second, so a crash loses at most about a second. Opening
+it raises ``OSError`` (the caller names the setting); after that :meth:`FlightLogWriter.write`
+never raises: on the first write error (disk full, device gone) it stops logging and keeps the
+reason in ``failed``, so a full disk never ends a flight.
+
+The reader refuses a malformed file with :class:`FlightLogError` naming the file, the line and
+the column (a cell that is not a number): a corrupt log is reported, not silently analysed
+without its bad rows. Only a torn row (fewer or more cells than columns, as a crash leaves the
+last line) is skipped.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -110,26 +119,51 @@ def log_meta(cfg: SwarmConfig, source: str) -> dict[str, Any]:
 
 
 class FlightLogWriter:
-    """Append rows to one agent's log file; flushes every ``flush_s`` seconds and on close."""
+    """Append rows to one agent's log file; flushes every ``flush_s`` seconds and on close.
+
+    The constructor raises ``OSError`` if the file cannot be created and written. Later write
+    errors are not raised: logging stops and ``failed`` says why (``None`` while all is well).
+    """
 
     def __init__(self, path: str | Path, meta: dict[str, Any], flush_s: float = 1.0):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = self.path.open("w", encoding="utf-8", newline="")
-        self._f.write(f"# {FORMAT} {json.dumps(meta, sort_keys=True)}\n")
-        self._f.write(",".join(COLUMNS) + "\n")
+        try:
+            self._f.write(f"# {FORMAT} {json.dumps(meta, sort_keys=True)}\n")
+            self._f.write(",".join(COLUMNS) + "\n")
+            self._f.flush()  # a full disk shows now, before anything flies
+        except OSError:
+            self._close_quietly()
+            raise
         self._flush_s = flush_s
         self._last_flush = time.monotonic()
         self.rows = 0
+        self.failed: str | None = None
 
     def write(self, row: LogRow[float]) -> None:
-        """Write one row."""
-        self._f.write(",".join(_fmt(v) for v in row.values()) + "\n")
+        """Write one row; never raises (see ``failed``)."""
+        if self.failed is not None:
+            return
+        try:
+            self._f.write(",".join(_fmt(v) for v in row.values()) + "\n")
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_s:
+                self._f.flush()
+                self._last_flush = now
+        except OSError as exc:
+            self._stop(exc)
+            return
         self.rows += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_s:
-            self._f.flush()
-            self._last_flush = now
+
+    def _stop(self, exc: OSError) -> None:
+        if self.failed is None:
+            self.failed = f"cannot write {self.path}: {exc.strerror or exc}"
+        self._close_quietly()
+
+    def _close_quietly(self) -> None:
+        with contextlib.suppress(OSError):  # the buffered rows are lost; ``failed`` says so
+            self._f.close()
 
     def write_columns(self, cols: dict[str, Any]) -> None:
         """Write many rows at once from ``{column: array}`` (the batch simulator's path)."""
@@ -144,9 +178,13 @@ class FlightLogWriter:
         self._f.flush()
 
     def close(self) -> None:
+        """Flush and close; a write error here also ends in ``failed``, never raised."""
         if not self._f.closed:
-            self._f.flush()
-            self._f.close()
+            try:
+                self._f.flush()
+            except OSError as exc:
+                self._stop(exc)
+            self._close_quietly()
 
     def __enter__(self) -> FlightLogWriter:
         return self
@@ -172,21 +210,55 @@ class FlightLog:
         return FlightLog({k: v[mask] for k, v in self.columns.items()}, self.meta)
 
 
-def _read_one(path: Path) -> tuple[dict[str, Any], list[list[str]]]:
-    with path.open(encoding="utf-8", newline="") as f:
-        first = f.readline()
-        if not first.startswith(f"# {FORMAT}"):
-            raise FlightLogError(str(path), f"not a {FORMAT} file (first line {first[:40]!r})")
-        try:
-            meta = json.loads(first[len(FORMAT) + 2 :])
-        except json.JSONDecodeError as exc:
-            raise FlightLogError(str(path), f"bad metadata line: {exc}") from None
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None or tuple(header) != COLUMNS:
-            raise FlightLogError(str(path), "unexpected CSV header (not flight-log/1 columns)")
-        rows = [r for r in reader if len(r) == len(COLUMNS)]  # a torn last line is skipped
-    return meta, rows
+_NUMERIC = tuple(j for j, c in enumerate(COLUMNS) if c not in TEXT_COLUMNS)
+
+
+def _meta(path: Path, first: str) -> dict[str, Any]:
+    """The metadata of line 1, with an integer ``agent_id`` (−1 when absent)."""
+    if not first.startswith(f"# {FORMAT}"):
+        raise FlightLogError(str(path), f"not a {FORMAT} file (first line {first[:40]!r})")
+    try:
+        meta = json.loads(first[len(FORMAT) + 2 :])
+        if not isinstance(meta, dict):
+            raise ValueError("not a JSON object")
+        meta["agent_id"] = int(meta.get("agent_id", -1))
+    except (ValueError, TypeError, OverflowError) as exc:  # JSONDecodeError: a ValueError
+        raise FlightLogError(str(path), f"line 1: bad metadata: {exc}") from None
+    return meta
+
+
+def _rows(path: Path, reader: Any) -> list[list[Any]]:
+    """The data rows, numeric cells as floats (empty: NaN); a torn row is skipped."""
+    rows = []
+    for r in reader:
+        if len(r) != len(COLUMNS):  # a torn row (the last line after a crash)
+            continue
+        for j in _NUMERIC:
+            try:
+                r[j] = float(r[j]) if r[j] else NAN
+            except ValueError:
+                raise FlightLogError(str(path), f"line {reader.line_num + 1}, column {j + 1} "
+                                     f"({COLUMNS[j]}): {r[j][:40]!r} is not a number") from None
+        rows.append(r)
+    return rows
+
+
+def _read_one(path: Path) -> tuple[dict[str, Any], list[list[Any]]]:
+    try:
+        with path.open(encoding="utf-8", newline="") as f:
+            meta = _meta(path, f.readline())
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header is None or tuple(header) != COLUMNS:
+                raise FlightLogError(str(path), "unexpected CSV header (not flight-log/1 "
+                                     "columns)")
+            return meta, _rows(path, reader)
+    except UnicodeDecodeError as exc:
+        raise FlightLogError(str(path), f"not a text file ({exc.reason})") from None
+    except csv.Error as exc:
+        raise FlightLogError(str(path), f"malformed CSV: {exc}") from None
+    except OSError as exc:
+        raise FlightLogError(str(path), f"cannot read: {exc.strerror or exc}") from None
 
 
 def read_flight_logs(path: str | Path) -> FlightLog:
@@ -197,20 +269,15 @@ def read_flight_logs(path: str | Path) -> FlightLog:
         raise FlightLogError(str(p), "no flight log here (expected a .csv file or a folder of "
                              "them)")
     metas: dict[int, dict[str, Any]] = {}
-    all_rows: list[list[str]] = []
+    all_rows: list[list[Any]] = []
     for f in files:
         meta, rows = _read_one(f)
-        metas[int(meta.get("agent_id", -1))] = meta
+        metas[meta["agent_id"]] = meta
         all_rows.extend(rows)
     if not all_rows:
         raise FlightLogError(str(p), "the flight log has no rows")
-    cols: dict[str, NDArray[Any]] = {}
-    for j, name in enumerate(COLUMNS):
-        raw = [r[j] for r in all_rows]
-        if name in TEXT_COLUMNS:
-            cols[name] = np.array(raw, dtype=object)
-        else:
-            vals = np.array([float(x) if x else math.nan for x in raw], dtype=np.float64)
-            cols[name] = vals
+    cols = {name: np.array([r[j] for r in all_rows],
+                           dtype=object if name in TEXT_COLUMNS else np.float64)
+            for j, name in enumerate(COLUMNS)}
     order = np.lexsort((cols["id"], cols["t_s"]))
     return FlightLog({k: v[order] for k, v in cols.items()}, metas)

@@ -33,6 +33,8 @@ class Row:
     pos_error_m: float
     n_live: int
     age_s: float
+    cmd_accepted: int = 0
+    cmd_refused: int = 0
 
 
 def _state_label(code: int) -> str:
@@ -63,7 +65,8 @@ def swarm_rows(roster: dict[int, AgentState], live: frozenset[int], now_unix_s: 
             behind = wrap_2pi(ring[i] - ring[lag])
             err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
         rows.append(Row(i, _state_label(s.flight_state), wrap_2pi(s.phase_rad), ahead, behind,
-                        err, s.pos_error_m, s.n_live, now_unix_s - s.time_s))
+                        err, s.pos_error_m, s.n_live, now_unix_s - s.time_s, s.cmd_accepted,
+                        s.cmd_rejected))
     return rows
 
 
@@ -77,13 +80,13 @@ def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
              + (f", target gap {TWO_PI / n_ring:.3f} rad" if n_ring else ""))
     t = Table(title=title)
     for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
-                "pos err m", "N_live", "age s"):
+                "pos err m", "N_live", "age s", "cmds ok/refused"):
         t.add_column(col, justify="left" if col == "state" else "right", no_wrap=True)
     for r in rows:
         t.add_row(str(r.agent_id), r.state, _num(r.phase_rad, ".3f"), _num(r.gap_ahead_rad, ".3f"),
                   _num(r.gap_behind_rad, ".3f"), _num(r.spacing_error_pct, ".1f"),
                   _num(r.pos_error_m, ".3f"), str(r.n_live) if r.n_live else "–",
-                  _num(r.age_s, ".1f"))
+                  _num(r.age_s, ".1f"), f"{r.cmd_accepted}/{r.cmd_refused}")
     return t
 
 

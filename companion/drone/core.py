@@ -43,7 +43,7 @@ from companion.flight.machine import (
 )
 from companion.flightlog import COLUMNS, NAN, LogRow
 from companion.link.autopilot import PositionSample, SetpointKind, Vec3
-from companion.link.wire import MAX_SEQ, AgentState
+from companion.link.wire import MAX_SEQ, MAX_U16, AgentState
 
 ROSTER_PERIOD_S = 0.5
 
@@ -177,7 +177,8 @@ class DroneCore:
         self.seq += 1
         n_live = max(1, self.n_live)
         msg = AgentState(self.id, self.seq & MAX_SEQ, obs.unix_s, phase, rate, int(self.state),
-                         n_live, pos_err, pos)
+                         n_live, pos_err, pos, min(obs.link.cmd_accepted, MAX_U16),
+                         min(obs.link.cmd_refused, MAX_U16))
         roster_due = obs.now_s - self.last_roster_s >= ROSTER_PERIOD_S
         if roster_due:
             self.last_roster_s = obs.now_s

@@ -16,6 +16,7 @@ current state is refused with :class:`TransitionRefused` — the app reports it 
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 
@@ -182,12 +183,24 @@ class TransitionRefused(ValueError):
     """An input that means nothing in the current state (e.g. ``hold`` before take-off)."""
 
 
+HISTORY_LEN = 256
+"""Transitions :attr:`FlightMachine.history` keeps: the newest ones, so a flood of operator
+commands (each accepted one is a transition) cannot grow memory."""
+
+
+def _history() -> deque[tuple[State, Input, State]]:
+    return deque(maxlen=HISTORY_LEN)
+
+
 @dataclass
 class FlightMachine:
-    """The flight state of one drone. ``handle`` is the only way to change it."""
+    """The flight state of one drone. ``handle`` is the only way to change it.
+
+    ``history`` holds the last :data:`HISTORY_LEN` transitions ``(from, input, to)``.
+    """
 
     state: State = State.CONNECTING
-    history: list[tuple[State, Input, State]] = field(default_factory=list)
+    history: deque[tuple[State, Input, State]] = field(default_factory=_history)
 
     def handle(self, inp: Input) -> tuple[Action, ...]:
         try:

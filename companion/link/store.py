@@ -6,23 +6,26 @@ The real link (:mod:`companion.link.zenoh_link`) delivers samples on Zenoh-owned
 validation, counters and membership behave identically in unit tests. The drone's control loop
 reads the store once per tick as one immutable :class:`LinkSnapshot`.
 
-A message is **rejected** (counted, dropped, never raised) when it does not decode, or when its
+A message is **rejected** (counted, dropped, never raised) when it does not decode, when its
 content contradicts its key (a state on ``agent/3/state`` claiming ``agent_id`` 4; a command on
-``cmd/all`` with a target). Operator commands are de-duplicated by nonce, so a sender may
-repeat a command to make up for a route that was not ready yet.
+``cmd/all`` with a target), when it is not believable after the one held
+(:mod:`companion.link.plausible`), or — a roster entry — when its sender is not live. Operator
+commands pass the :class:`~companion.link.commands.CommandGate`: repeats merged, replays
+rejected, one pending slot per command kind.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from companion.errors import LinkError
+from companion.link.commands import CommandGate
 from companion.link.keys import SwarmKeys
+from companion.link.plausible import verdict
 from companion.link.wire import (
     AgentState,
     OperatorCommand,
@@ -30,15 +33,6 @@ from companion.link.wire import (
     decode_command,
     decode_state,
 )
-
-#: A newer-looking sample replaces an older one only if its sender time is not earlier, unless
-#: the one held is older than this (locally): then a sender whose clock stepped back recovers.
-STALE_REPLACE_S = 0.5
-#: Operator commands held between two reads (one control tick); older ones are dropped first.
-MAX_PENDING_COMMANDS = 64
-#: Command nonces remembered for de-duplication.
-NONCE_MEMORY = 256
-
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,11 +50,16 @@ class LinkCounters:
     state_received: int = 0
     state_rejected: int = 0
     state_out_of_order: int = 0
+    state_implausible: int = 0
     roster_received: int = 0
     roster_rejected: int = 0
+    roster_not_live: int = 0
+    roster_out_of_order: int = 0
+    roster_implausible: int = 0
     cmd_received: int = 0
     cmd_rejected: int = 0
     cmd_duplicate: int = 0
+    cmd_replayed: int = 0
     #: full-rate states accepted per sender id (who this drone actually hears at full rate)
     state_from: dict[int, int] = field(default_factory=dict, hash=False)
 
@@ -70,7 +69,20 @@ class LinkCounters:
 
     @property
     def rejected(self) -> int:
-        return self.state_rejected + self.roster_rejected + self.cmd_rejected
+        """Malformed, contradictory, implausible, from a non-member, or replayed."""
+        return (self.state_rejected + self.state_implausible + self.roster_rejected
+                + self.roster_not_live + self.roster_implausible + self.cmd_rejected
+                + self.cmd_replayed)
+
+    @property
+    def cmd_accepted(self) -> int:
+        """Operator commands taken (each once, repeats not counted)."""
+        return self.cmd_received - self.cmd_duplicate - self.cmd_replayed
+
+    @property
+    def cmd_refused(self) -> int:
+        """Operator commands refused: malformed, not for this drone, or replayed."""
+        return self.cmd_rejected + self.cmd_replayed
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +98,8 @@ class LinkSnapshot:
     roster: Mapping[int, AgentState] = field(default_factory=dict)
     latest: Mapping[int, Received] = field(default_factory=dict)
     commands: tuple[OperatorCommand, ...] = ()
+    cmd_accepted: int = 0
+    cmd_refused: int = 0
 
 
 def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
@@ -94,6 +108,13 @@ def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
         raise LinkError("link is closed")
     if state.agent_id != own_id:
         raise ValueError(f"link {own_id} cannot publish agent {state.agent_id}'s state")
+
+
+_COUNTERS = (
+    "state_received", "state_rejected", "state_out_of_order", "state_implausible",
+    "roster_received", "roster_rejected", "roster_not_live", "roster_out_of_order",
+    "roster_implausible", "cmd_received", "cmd_rejected", "cmd_duplicate", "cmd_replayed",
+)
 
 
 class LinkStore:
@@ -116,60 +137,58 @@ class LinkStore:
         self._wanted: frozenset[int] = frozenset()
         self._latest: dict[int, Received] = {}
         self._live: set[int] = set()
-        self._roster: dict[int, AgentState] = {}
-        self._commands: deque[OperatorCommand] = deque(maxlen=MAX_PENDING_COMMANDS)
-        self._nonces: deque[int] = deque(maxlen=NONCE_MEMORY)
-        self._c: dict[str, int] = dict.fromkeys(
-            (
-                "state_received",
-                "state_rejected",
-                "state_out_of_order",
-                "roster_received",
-                "roster_rejected",
-                "cmd_received",
-                "cmd_rejected",
-                "cmd_duplicate",
-            ),
-            0,
-        )
+        self._roster: dict[int, Received] = {}
+        self._gate = CommandGate()
+        self._c: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         self._state_from: dict[int, int] = {}
 
     # ---- ingest (any thread)
 
     def on_state(self, key: str, payload: bytes) -> None:
-        key_id = self._keys.id_in(key, "state")
-        try:
-            s = decode_state(payload)
-        except WireError:
-            s = None
+        key_id, s = self._decode_state(key, payload, "state")
         now = self._clock()
         with self._lock:
-            if s is None or key_id is None or s.agent_id != key_id:
+            if s is None or key_id is None:
                 self._c["state_rejected"] += 1
                 return
             if key_id not in self._wanted:
                 return  # in flight while we undeclared: not ours any more
             self._c["state_received"] += 1
             self._state_from[key_id] = self._state_from.get(key_id, 0) + 1
-            old = self._latest.get(key_id)
-            older = old is not None and s.time_s < old.state.time_s
-            if older and old is not None and now - old.rx_mono_s < STALE_REPLACE_S:
-                self._c["state_out_of_order"] += 1
-                return
-            self._latest[key_id] = Received(s, now)
+            self._keep(self._latest, "state", key_id, s, now)
 
     def on_roster(self, key: str, payload: bytes) -> None:
-        key_id = self._keys.id_in(key, "roster")
+        key_id, s = self._decode_state(key, payload, "roster")
+        now = self._clock()
+        with self._lock:
+            if s is None or key_id is None:
+                self._c["roster_rejected"] += 1
+                return
+            if key_id not in self._live and key_id != self._own:
+                self._c["roster_not_live"] += 1
+                return
+            self._c["roster_received"] += 1
+            self._keep(self._roster, "roster", key_id, s, now)
+
+    def _decode_state(self, key: str, payload: bytes, kind: str
+                      ) -> tuple[int | None, AgentState | None]:
+        """The key's id and the state, or ``None`` for what does not decode or match the key."""
+        key_id = self._keys.id_in(key, kind)
         try:
             s = decode_state(payload)
         except WireError:
-            s = None
-        with self._lock:
-            if s is None or key_id is None or s.agent_id != key_id:
-                self._c["roster_rejected"] += 1
-                return
-            self._c["roster_received"] += 1
-            self._roster[key_id] = s  # low rate, one ordered stream per sender: last wins
+            return key_id, None
+        return key_id, s if s.agent_id == key_id else None
+
+    def _keep(self, table: dict[int, Received], kind: str, key_id: int, s: AgentState,
+              now: float) -> None:
+        """Hold ``s`` unless it is not believable after the one held (counted by reason)."""
+        old = table.get(key_id)
+        why = verdict(old.state, old.rx_mono_s, s, now) if old else None
+        if why is None:
+            table[key_id] = Received(s, now)
+        else:
+            self._c[f"{kind}_{why}"] += 1
 
     def on_command(self, key: str, payload: bytes) -> None:
         p = self._keys.prefix + "/cmd/"
@@ -187,11 +206,9 @@ class LinkStore:
                 self._c["cmd_rejected"] += 1
                 return
             self._c["cmd_received"] += 1
-            if c.nonce in self._nonces:
-                self._c["cmd_duplicate"] += 1
-                return
-            self._nonces.append(c.nonce)
-            self._commands.append(c)
+            outcome = self._gate.offer(c)
+            if outcome != "accepted":
+                self._c[f"cmd_{outcome}"] += 1
 
     def on_alive(self, key: str, present: bool) -> None:
         key_id = self._keys.id_in(key, "alive")
@@ -229,13 +246,11 @@ class LinkStore:
     def roster(self) -> dict[int, AgentState]:
         with self._lock:
             live = self._live if self._own is None else self._live | {self._own}
-            return {i: s for i, s in self._roster.items() if i in live}
+            return {i: r.state for i, r in self._roster.items() if i in live}
 
     def poll_commands(self) -> list[OperatorCommand]:
         with self._lock:
-            out = list(self._commands)
-            self._commands.clear()
-            return out
+            return list(self._gate.drain())
 
     def snapshot(self) -> LinkSnapshot:
         """Live ids, roster, neighbours' newest states and the pending commands (drained)."""
@@ -243,11 +258,12 @@ class LinkStore:
             live = frozenset(self._live if self._own is None else self._live | {self._own})
             snap = LinkSnapshot(
                 live,
-                MappingProxyType({i: s for i, s in self._roster.items() if i in live}),
+                MappingProxyType({i: r.state for i, r in self._roster.items() if i in live}),
                 MappingProxyType(dict(self._latest)),
-                tuple(self._commands),
+                self._gate.drain(),
+                self._c["cmd_received"] - self._c["cmd_duplicate"] - self._c["cmd_replayed"],
+                self._c["cmd_rejected"] + self._c["cmd_replayed"],
             )
-            self._commands.clear()
             return snap
 
     def counters(self) -> LinkCounters:

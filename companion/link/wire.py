@@ -5,26 +5,36 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (51 bytes, magic ``b"S"``, version 1)::
+``AgentState`` (55 bytes, magic ``b"S"``, version 2)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
     f north_m  f east_m  f down_m (local NED position, NaN = unknown; for separation)
+    H cmd_accepted  H cmd_rejected (operator commands this drone took / refused, saturating)
 
-``OperatorCommand`` (21 bytes, magic ``b"C"``, version 1)::
+``OperatorCommand`` (23 bytes, magic ``b"C"``, version 2)::
 
-    B magic  B version  B command code  H target (0xFFFF = whole swarm)  Q nonce  d time_s
+    B magic  B version  B command code  H target (0xFFFF = whole swarm)  H operator_id
+    Q counter  d time_s
+
+``counter`` increases with every command one operator sends (the tools use the UNIX time in
+µs, never less than the last one + 1): a receiver takes a command only if its counter is above
+the last one it took from that ``operator_id`` (:func:`operator_id` of the operator's name), so
+a captured command cannot be replayed.
 
 Agent ids are ``0 .. MAX_AGENT_ID`` (65534; 65535 is reserved for "whole swarm").
-``decode_*`` raises :class:`WireError` for a wrong length, magic or version, a non-finite or
-out-of-range number, or an unknown command; ``encode_*`` raises it for values that cannot be
-encoded. Nothing else escapes either function.
+``decode_*`` raises :class:`WireError` for a wrong length, magic or version, a non-finite,
+out-of-range or physically absurd number (a time beyond :data:`MAX_TIME_S`, a phase beyond
+±2π, a phase rate beyond :data:`MAX_PHASE_RATE_RAD_S`, a position beyond :data:`MAX_POS_M`), or
+an unknown command; ``encode_*`` raises it for values that cannot be encoded. Nothing else
+escapes either function.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+import zlib
 from dataclasses import dataclass
 from typing import Final
 
@@ -35,6 +45,7 @@ __all__ = [
     "COMMANDS",
     "MAX_AGENT_ID",
     "MAX_SEQ",
+    "MAX_TIME_S",
     "AgentState",
     "OperatorCommand",
     "WireError",
@@ -42,20 +53,27 @@ __all__ = [
     "decode_state",
     "encode_command",
     "encode_state",
+    "operator_id",
 ]
 
-VERSION: Final = 1
+VERSION: Final = 2
 MAX_AGENT_ID: Final = 0xFFFE
 _ALL_TARGET: Final = 0xFFFF
 MAX_SEQ: Final = 0xFFFF_FFFF
-MAX_NONCE: Final = 0xFFFF_FFFF_FFFF_FFFF
+MAX_COUNTER: Final = 0xFFFF_FFFF_FFFF_FFFF
 MAX_FLIGHT_STATE: Final = 0xFF
 MAX_N_LIVE: Final = 0xFFFF
+MAX_U16: Final = 0xFFFF
+#: Plausibility bounds: anything beyond is rejected as absurd, not merely out of range.
+MAX_TIME_S: Final = 1e10  # UNIX seconds (the year 2286); 0 is allowed (a board without an RTC)
+MAX_PHASE_RAD: Final = 2.0 * math.pi
+MAX_PHASE_RATE_RAD_S: Final = 50.0
+MAX_POS_M: Final = 1e5
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffff")
-_COMMAND: Final = struct.Struct("<BBBHQd")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHH")
+_COMMAND: Final = struct.Struct("<BBBHHQd")
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
 COMMANDS: Final[tuple[str, ...]] = tuple(OPERATOR_COMMANDS)
@@ -90,20 +108,31 @@ class AgentState:
     """Distance from the drone to its reference point (m); NaN when it has none (status only)."""
     pos_ned_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     """Local NED position (m, float32 on the wire); ring neighbours keep their distance by it."""
+    cmd_accepted: int = 0
+    """Operator commands this drone has taken since it started (saturates at 65535)."""
+    cmd_rejected: int = 0
+    """Operator commands it refused: malformed, replayed, not for it (saturates at 65535)."""
 
 
 @dataclass(frozen=True, slots=True)
 class OperatorCommand:
     """An operator's command to one drone (``target_id``) or to the whole swarm (``None``).
 
-    ``nonce`` identifies the command so that receivers drop repeats of it; ``time_s`` is the
-    sender's UNIX time when it was issued.
+    ``counter`` grows with every command of operator ``operator_id``: receivers take only a
+    counter above the last one taken from that operator (repeats of one command share it);
+    ``time_s`` is the sender's UNIX time when it was issued.
     """
 
     command: str
     target_id: int | None
-    nonce: int
+    counter: int
     time_s: float
+    operator_id: int = 0
+
+
+def operator_id(name: str) -> int:
+    """The 16-bit wire id of the operator called ``name`` (CRC-32 of the name, low 16 bits)."""
+    return zlib.crc32(name.encode("utf-8")) & MAX_U16
 
 
 def _check_int(name: str, value: int, lo: int, hi: int) -> None:
@@ -116,20 +145,29 @@ def _check_finite(name: str, value: float) -> None:
         raise WireError(f"{name} must be a finite number, got {value!r}")
 
 
+def _check_within(name: str, value: float, lo: float, hi: float) -> None:
+    _check_finite(name, value)
+    if not lo <= value <= hi:
+        raise WireError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+
+
 def _check_state(s: AgentState) -> None:
     _check_int("agent_id", s.agent_id, 0, MAX_AGENT_ID)
     _check_int("seq", s.seq, 0, MAX_SEQ)
-    _check_finite("time_s", s.time_s)
-    if s.time_s < 0.0:
-        raise WireError(f"time_s must be >= 0, got {s.time_s!r}")
-    _check_finite("phase_rad", s.phase_rad)
-    _check_finite("phase_rate_rad_s", s.phase_rate_rad_s)
+    _check_within("time_s", s.time_s, 0.0, MAX_TIME_S)
+    _check_within("phase_rad", s.phase_rad, -MAX_PHASE_RAD, MAX_PHASE_RAD)
+    _check_within("phase_rate_rad_s", s.phase_rate_rad_s, -MAX_PHASE_RATE_RAD_S,
+                  MAX_PHASE_RATE_RAD_S)
     _check_int("flight_state", s.flight_state, 0, MAX_FLIGHT_STATE)
     _check_int("n_live", s.n_live, 1, MAX_N_LIVE)
-    if not (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m < math.inf):
-        raise WireError(f"pos_error_m must be >= 0 and finite, or NaN, got {s.pos_error_m!r}")
-    if len(s.pos_ned_m) != 3 or any(math.isinf(v) or abs(v) > 1e6 for v in s.pos_ned_m):
-        raise WireError(f"pos_ned_m must be 3 numbers within ±1e6 m, or NaN, got {s.pos_ned_m!r}")
+    if not (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m <= MAX_POS_M):
+        raise WireError(f"pos_error_m must be in [0, {MAX_POS_M:g}] m, or NaN, "
+                        f"got {s.pos_error_m!r}")
+    if len(s.pos_ned_m) != 3 or any(math.isinf(v) or abs(v) > MAX_POS_M for v in s.pos_ned_m):
+        raise WireError(f"pos_ned_m must be 3 numbers within ±{MAX_POS_M:g} m, or NaN, "
+                        f"got {s.pos_ned_m!r}")
+    _check_int("cmd_accepted", s.cmd_accepted, 0, MAX_U16)
+    _check_int("cmd_rejected", s.cmd_rejected, 0, MAX_U16)
 
 
 def _check_command(c: OperatorCommand) -> None:
@@ -137,10 +175,9 @@ def _check_command(c: OperatorCommand) -> None:
         raise WireError(f"command must be one of {', '.join(COMMANDS)}, got {c.command!r}")
     if c.target_id is not None:
         _check_int("target_id", c.target_id, 0, MAX_AGENT_ID)
-    _check_int("nonce", c.nonce, 0, MAX_NONCE)
-    _check_finite("time_s", c.time_s)
-    if c.time_s < 0.0:
-        raise WireError(f"time_s must be >= 0, got {c.time_s!r}")
+    _check_int("counter", c.counter, 0, MAX_COUNTER)
+    _check_int("operator_id", c.operator_id, 0, MAX_U16)
+    _check_within("time_s", c.time_s, 0.0, MAX_TIME_S)
 
 
 def _as_bytes(data: bytes | bytearray | memoryview) -> bytes:
@@ -173,6 +210,8 @@ def encode_state(s: AgentState) -> bytes:
         s.n_live,
         float(s.pos_error_m),
         *(float(v) for v in s.pos_ned_m),
+        s.cmd_accepted,
+        s.cmd_rejected,
     )
 
 
@@ -180,30 +219,30 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     """Decode an :class:`AgentState`; raise :class:`WireError` for anything malformed."""
     raw = _as_bytes(data)
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state")
-    _, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d = (
+    _, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej = (
         _STATE.unpack(raw))
-    s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d))
+    s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d),
+                   acc, rej)
     _check_state(s)
     return s
 
 
 def encode_command(c: OperatorCommand) -> bytes:
-    """Encode ``c`` in 21 bytes; raise :class:`WireError` for an unknown command or range."""
+    """Encode ``c`` in 23 bytes; raise :class:`WireError` for an unknown command or range."""
     _check_command(c)
     target = _ALL_TARGET if c.target_id is None else c.target_id
-    return _COMMAND.pack(
-        _COMMAND_MAGIC, VERSION, _COMMAND_CODE[c.command], target, c.nonce, float(c.time_s)
-    )
+    return _COMMAND.pack(_COMMAND_MAGIC, VERSION, _COMMAND_CODE[c.command], target,
+                         c.operator_id, c.counter, float(c.time_s))
 
 
 def decode_command(data: bytes | bytearray | memoryview) -> OperatorCommand:
     """Decode an :class:`OperatorCommand`; raise :class:`WireError` for anything malformed."""
     raw = _as_bytes(data)
     _check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command")
-    _, _, code, target, nonce, time_s = _COMMAND.unpack(raw)
+    _, _, code, target, operator, counter, time_s = _COMMAND.unpack(raw)
     if not 1 <= code <= len(COMMANDS):
         raise WireError(f"command: unknown command code {code}")
     target_id = None if target == _ALL_TARGET else target
-    c = OperatorCommand(COMMANDS[code - 1], target_id, nonce, time_s)
+    c = OperatorCommand(COMMANDS[code - 1], target_id, counter, time_s, operator)
     _check_command(c)
     return c

@@ -27,18 +27,25 @@ session never waits more than ``scouting/delay`` (200 ms) for absent endpoints.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from companion.link.wire import MAX_AGENT_ID
 
+#: Ids (from 0) a loopback swarm may use for discovery unless told otherwise.
+DEFAULT_SPAN = 16
+
 
 def loopback_config(
-    agent_id: int | None, port_base: int, span: int = 16, lease_ms: int = 500
+    agent_id: int | None, port_base: int, span: int = DEFAULT_SPAN, lease_ms: int = 500,
+    secure: Secure | None = None,
 ) -> str:
     """A Zenoh JSON5 config for agent ``agent_id`` (``None`` = a tool) of a loopback swarm.
 
     See the module docstring for the recipe. ``span`` is how many consecutive ids (from 0) the
     swarm may use for discovery; ports ``port_base .. port_base + span - 1`` are the swarm's.
+    With ``secure``, every endpoint is ``tls/`` and the session has :func:`security_blocks`.
     """
     if span < 1:
         raise ValueError(f"span must be >= 1, got {span}")
@@ -49,17 +56,18 @@ def loopback_config(
     top = port_base + max(span, 0 if agent_id is None else agent_id + 1) - 1
     if port_base < 1024 or top > 65535:
         raise ValueError(f"ports {port_base}..{top} are not all in 1024..65535")
+    proto = "tcp" if secure is None else "tls"
     if agent_id is None:
         listen: list[str] = []
         dial = range(span)
     else:
-        listen = [f"tcp/127.0.0.1:{port_base + agent_id}"]
+        listen = [f"{proto}/127.0.0.1:{port_base + agent_id}"]
         dial = range(min(agent_id, span))
     cfg: dict[str, Any] = {
         "mode": "peer",
         "listen": {"endpoints": listen},
         "connect": {
-            "endpoints": [f"tcp/127.0.0.1:{port_base + i}" for i in dial],
+            "endpoints": [f"{proto}/127.0.0.1:{port_base + i}" for i in dial],
             "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2},
         },
         "scouting": {
@@ -72,4 +80,90 @@ def loopback_config(
             "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
         },
     }
+    if secure is not None:
+        tls, acl = security_blocks(secure, agent_id)
+        cfg["transport"]["link"].update({"protocols": ["tls"], "tls": tls})
+        cfg["access_control"] = acl
     return json.dumps(cfg, indent=2)
+
+
+@dataclass(frozen=True)
+class Secure:
+    """What a session needs for the ``mtls`` profile (README "Security").
+
+    ``keys_dir`` holds ``ca.pem`` and ``<cn>.pem``/``<cn>.key``; ``cn`` is this session's
+    certificate (``drone-<id>`` or an operator's name); ``drone_ids`` the swarm's drones and
+    ``operators`` the certificate names allowed to command them; ``verify_names``: check the
+    peer certificate's name against the address dialled (loopback certificates carry
+    127.0.0.1; field links dial addresses no certificate names, and rely on the CA and the
+    access control by common name instead).
+    """
+
+    keys_dir: str
+    cn: str
+    swarm: str
+    drone_ids: tuple[int, ...]
+    operators: tuple[str, ...]
+    verify_names: bool = True
+
+
+def security_blocks(sec: Secure, agent_id: int | None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``transport/link/tls`` and ``access_control`` for drone ``agent_id`` or a tool (None).
+
+    Mutual TLS against the swarm's CA. Access control is enforced on what each session
+    *receives* (an attacker's own session obeys no rules of ours), keyed by the remote
+    certificate's common name: a put or delete on ``agent/<j>/**`` or ``roster/<j>`` and the
+    token ``alive/<j>`` only from ``drone-<j>``; a put on ``cmd/**`` only from an operator. What
+    a session may send itself is allowed explicitly (``default_permission`` is deny): a drone
+    its own keys and token, an operator's tool commands. Subscriptions flow both ways.
+    """
+    keys = Path(sec.keys_dir)
+    key, cert = str(keys / f"{sec.cn}.key"), str(keys / f"{sec.cn}.pem")
+    tls = {
+        "root_ca_certificate": str(keys / "ca.pem"),
+        "listen_private_key": key, "listen_certificate": cert,
+        "connect_private_key": key, "connect_certificate": cert,
+        "enable_mtls": True, "verify_name_on_connect": sec.verify_names,
+        "close_link_on_expiration": False,
+    }
+    p = f"swarm/{sec.swarm}"
+    subjects: list[dict[str, Any]] = [
+        {"id": "drones", "cert_common_names": [f"drone-{j}" for j in sec.drone_ids]},
+        {"id": "operators", "cert_common_names": list(sec.operators)},
+    ]
+    rules: list[dict[str, Any]] = [
+        _rule("subs", ["ingress", "egress"], ["declare_subscriber",
+              "declare_liveliness_subscriber", "liveliness_query"], [f"{p}/**"]),
+        _rule("cmd_in", ["ingress"], ["put"], [f"{p}/cmd/**"]),
+    ]
+    policies = [_policy("p_subs", ["subs"], ["drones", "operators"]),
+                _policy("p_cmd_in", ["cmd_in"], ["operators"])]
+    if agent_id is not None:
+        rules += [_rule("own_out", ["egress"], ["put", "delete"],
+                        [f"{p}/agent/{agent_id}/**", f"{p}/roster/{agent_id}"]),
+                  _rule("own_token", ["egress"], ["liveliness_token"], [f"{p}/alive/{agent_id}"])]
+        policies.append(_policy("p_own", ["own_out", "own_token"], ["drones", "operators"]))
+    elif sec.cn in sec.operators:
+        rules.append(_rule("cmd_out", ["egress"], ["put"], [f"{p}/cmd/**"]))
+        policies.append(_policy("p_cmd_out", ["cmd_out"], ["drones"]))
+    for j in sec.drone_ids:
+        if j == agent_id:
+            continue
+        subjects.append({"id": f"d{j}", "cert_common_names": [f"drone-{j}"]})
+        rules += [_rule(f"in{j}", ["ingress"], ["put", "delete"],
+                        [f"{p}/agent/{j}/**", f"{p}/roster/{j}"]),
+                  _rule(f"token{j}", ["ingress"], ["liveliness_token"], [f"{p}/alive/{j}"])]
+        policies.append(_policy(f"p{j}", [f"in{j}", f"token{j}"], [f"d{j}"]))
+    acl = {"enabled": True, "default_permission": "deny", "rules": rules,
+           "subjects": subjects, "policies": policies}
+    return tls, acl
+
+
+def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]
+          ) -> dict[str, Any]:
+    return {"id": rule_id, "permission": "allow", "flows": flows, "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def _policy(policy_id: str, rules: list[str], subjects: list[str]) -> dict[str, Any]:
+    return {"id": policy_id, "rules": rules, "subjects": subjects}

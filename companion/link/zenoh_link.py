@@ -17,7 +17,6 @@ The loopback discovery recipe is built by :func:`companion.link.zenoh_config.loo
 from __future__ import annotations
 
 import logging
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -36,15 +35,20 @@ from companion.link.store import (
 )
 from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
 
-__all__ = ["RosterWatcher", "ZenohNeighbourLink", "new_nonce", "send_command"]
+__all__ = ["RosterWatcher", "ZenohNeighbourLink", "next_counter", "send_command"]
 
 
 _log = logging.getLogger(__name__)
 
 
-def new_nonce() -> int:
-    """A random 64-bit command nonce."""
-    return secrets.randbits(64)
+_last_counter = 0
+
+
+def next_counter() -> int:
+    """This operator's next command counter: UNIX time in µs, above every earlier one."""
+    global _last_counter
+    _last_counter = max(time.time_ns() // 1000, _last_counter + 1)
+    return _last_counter
 
 
 def _open(zenoh_config_json5: str) -> zenoh.Session:
@@ -254,7 +258,7 @@ def send_command(
 
     Waits up to ``route_timeout_s`` for a subscriber of the command key to be known (the
     publisher's matching status), then puts the command ``repeats`` times ``interval_s`` apart
-    (receivers drop repeats by nonce), so drones whose routes arrive a little later still get it.
+    (receivers take the counter once), so drones whose routes arrive a little later still get it.
     Returns whether any receiver was seen; the command is sent either way.
     """
     keys = SwarmKeys(swarm)

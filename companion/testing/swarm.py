@@ -42,13 +42,18 @@ POLL_S = 0.1
 
 @dataclass
 class RowList:
-    """A flight-log sink that keeps the rows (and notes whether it was closed)."""
+    """A flight-log sink that keeps the rows (and notes whether it was closed).
+
+    Set ``failed`` to a reason to play a sink that stopped (a full disk): rows are then dropped.
+    """
 
     rows: list[LogRow[float]] = field(default_factory=list)
     closed: bool = False
+    failed: str | None = None
 
     def write(self, row: LogRow[float]) -> None:
-        self.rows.append(row)
+        if self.failed is None:
+            self.rows.append(row)
 
     def close(self) -> None:
         self.closed = True
@@ -81,6 +86,7 @@ class FakeSwarm:
         self.clock = clock or ManualClock()
         self.bus = InMemoryBus(clock=self.clock.monotonic)
         self.drones: dict[int, FakeDrone] = {}
+        self._counter = 0
         for i, home in enumerate(homes or grid_homes(n), start=1):
             ap = (autopilot(i, home) if autopilot else FakeAutopilot(home_ned_m=home))
             ap.now_s, ap.sleep = self.clock.now_s, self.clock.sleep
@@ -138,8 +144,9 @@ class FakeSwarm:
         return [d.exit_code for d in self.drones.values()]
 
     def command(self, name: str, target: int | None = None) -> None:
-        nonce = int(self.clock.now_s * 1e6) + (target or 0)
-        self.bus.send_command(SWARM, OperatorCommand(name, target, nonce, self.clock.unix()))
+        self._counter = max(self._counter + 1, int(self.clock.unix() * 1e6))
+        self.bus.send_command(SWARM, OperatorCommand(name, target, self._counter,
+                                                     self.clock.unix()))
 
     def rows(self) -> list[LogRow[float]]:
         return [r for d in self.drones.values() for r in d.log.rows]

@@ -22,7 +22,7 @@ from companion.errors import LinkError
 from companion.link.keys import SwarmKeys
 from companion.link.wire import AgentState, OperatorCommand, encode_state
 from companion.link.zenoh_config import loopback_config
-from companion.link.zenoh_link import RosterWatcher, ZenohNeighbourLink, new_nonce, send_command
+from companion.link.zenoh_link import RosterWatcher, ZenohNeighbourLink, next_counter, send_command
 from swarm_sitl.testing import free_tcp_base
 
 pytestmark = pytest.mark.integration
@@ -178,13 +178,13 @@ def test_operator_commands_to_one_and_to_all(base: int, swarm: str) -> None:
     tool = loopback_config(None, base, span=SPAN)
     with open_links(base, swarm, [0, 1, 2]) as links:
         wait_until(lambda: all(len(link.live_ids()) == 3 for link in links))
-        land1 = OperatorCommand("land", 1, new_nonce(), time.time())
+        land1 = OperatorCommand("land", 1, next_counter(), time.time())
         assert send_command(tool, swarm, land1)
-        hold = OperatorCommand("hold", None, new_nonce(), time.time())
+        hold = OperatorCommand("hold", None, next_counter(), time.time())
         assert send_command(tool, swarm, hold)
         wait_until(lambda: links[2].counters().cmd_received > 0)
         time.sleep(0.1)
-        assert links[1].poll_commands() == [land1, hold]  # repeats dropped by nonce
+        assert links[1].poll_commands() == [land1, hold]  # repeats merged by counter
         assert links[0].poll_commands() == [hold]
         assert links[2].poll_commands() == [hold]
         assert links[1].counters().cmd_duplicate >= 2

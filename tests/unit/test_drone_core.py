@@ -95,3 +95,16 @@ def test_pva_far_from_the_reference_gets_a_carrot():
     sp = shape("pva", (0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert sp.pos_ned_m == (CARROT_M, 0.0, 0.0) and sp.vel_ned_m_s == (2.0, 0.0, 0.0)
+
+
+def test_guard_push_is_bounded_under_a_flood_of_fake_neighbours():
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "control": {"setpoint": "velocity"}})
+    pos = (2.0, 0.0, -5.0)
+    fakes = {i: AgentState(i, 1, 1.7e9 + 1.0, 0.0, 0.2, int(State.FORMATION), 2, 0.0,
+                           (pos[0] + 0.05, pos[1] + 0.001 * i, pos[2]))  # all on one side
+             for i in range(2, 42)}
+    core = core_in(TO_FORMATION, cfg)
+    out = core.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, *fakes}), fakes)))
+    speed = math.hypot(*out.setpoint.vel_ned_m_s)
+    assert speed <= cfg.limits.speed_max_m_s + cfg.safety.avoid_speed_m_s + 1e-9

@@ -98,3 +98,15 @@ def test_random_input_sequences_keep_invariants(inputs):
             if was_airborne and Action.EXIT_OK in actions:
                 assert inp in (Input.LANDED, Input.SIGNAL_HOLD)
             break
+
+
+def test_history_keeps_only_the_newest_transitions_under_a_command_flood():
+    from companion.flight.machine import HISTORY_LEN
+
+    m = FlightMachine(State.HOLDING)
+    for _ in range(100_000):  # an operator (or a bug) repeating "hold": each one is accepted
+        m.handle(Input.HOLD)
+    assert len(m.history) == HISTORY_LEN
+    m.handle(Input.LAND)
+    assert m.history[-1] == (State.HOLDING, Input.LAND, State.LANDING)
+    assert len(m.history) == HISTORY_LEN

@@ -52,7 +52,7 @@ def test_only_neighbours_streams_arrive() -> None:
     links[0].set_neighbours(1, 4)
     for seq in range(10):
         for link in links:
-            link.publish_state(st(link.agent_id, seq, t=seq))
+            link.publish_state(st(link.agent_id, seq, t=1.0 + seq * 0.02))  # 50 Hz
     c = links[0].counters()
     assert c.state_from == {1: 10, 4: 10}
     assert links[0].latest(1) is not None and links[0].latest(1).state.seq == 9  # type: ignore[union-attr]
@@ -165,7 +165,7 @@ def test_jitter_reordering_keeps_the_newest() -> None:
     me, other = ring(bus, 2)
     me.set_neighbours(1, None)
     for seq in range(50):
-        other.publish_state(st(1, seq, t=float(seq)))
+        other.publish_state(st(1, seq, t=1.0 + seq * 0.001))
     clock.t += 1.0
     got = me.latest(1)
     assert got is not None and got.state.seq == 49

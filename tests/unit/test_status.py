@@ -25,3 +25,17 @@ def test_dead_drones_are_not_listed():
     rows = swarm_rows({1: st(1, 0.0), 2: st(2, 3.0)}, frozenset({1}), 100.0)
     assert [r.agent_id for r in rows] == [1]
     assert rows[0].gap_ahead_rad is None  # alone in the ring
+
+
+def test_command_counts_are_shown_per_drone():
+    from companion.config import parse_config
+    from companion.status import render
+
+    s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.READY), 1, math.nan, (0.0, 0.0, 0.0), 4, 2)
+    rows = swarm_rows({1: s}, frozenset({1}), 100.0)
+    assert (rows[0].cmd_accepted, rows[0].cmd_refused) == (4, 2)
+    from rich.console import Console
+
+    console = Console(width=160, record=True)
+    console.print(render(parse_config({}), rows))
+    assert "4/2" in console.export_text()

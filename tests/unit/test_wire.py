@@ -29,19 +29,22 @@ states = st.builds(
     agent_id=st.integers(0, MAX_AGENT_ID),
     seq=st.integers(0, MAX_SEQ),
     time_s=st.floats(0.0, 4e9),
-    phase_rad=finite,
-    phase_rate_rad_s=finite,
+    phase_rad=st.floats(-2 * math.pi, 2 * math.pi),
+    phase_rate_rad_s=st.floats(-50.0, 50.0),
     flight_state=st.integers(0, 255),
     n_live=st.integers(1, 0xFFFF),
     pos_error_m=st.floats(0.0, 1e3, width=32),
     pos_ned_m=st.tuples(*[st.floats(-1e5, 1e5, width=32)] * 3),
+    cmd_accepted=st.integers(0, 0xFFFF),
+    cmd_rejected=st.integers(0, 0xFFFF),
 )
 commands = st.builds(
     OperatorCommand,
     command=st.sampled_from(COMMANDS),
     target_id=st.none() | st.integers(0, MAX_AGENT_ID),
-    nonce=st.integers(0, 2**64 - 1),
+    counter=st.integers(0, 2**64 - 1),
     time_s=st.floats(0.0, 4e9),
+    operator_id=st.integers(0, 0xFFFF),
 )
 
 GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
@@ -50,7 +53,7 @@ GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == 51
+    assert len(b) == 55
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s
@@ -70,7 +73,7 @@ def test_state_without_reference_carries_nan_error() -> None:
 @given(commands)
 def test_command_round_trip(c: OperatorCommand) -> None:
     b = encode_command(c)
-    assert len(b) == 21
+    assert len(b) == 23
     assert decode_command(b) == c
 
 
@@ -102,6 +105,10 @@ def test_wire_error_is_a_value_error() -> None:
         ("n_live", 0),
         ("n_live", 0x10000),
         ("phase_rad", "1.0"),
+        ("phase_rad", 7.0),  # finite but impossible: beyond ±2π
+        ("phase_rate_rad_s", 51.0),
+        ("time_s", 2e10),
+        ("cmd_accepted", 0x10000),
     ],
 )
 def test_encode_state_rejects(field: str, value: object) -> None:
@@ -112,9 +119,10 @@ def test_encode_state_rejects(field: str, value: object) -> None:
 
 
 def _raw_state(**over: object) -> bytes:
-    v = dict(magic=0x53, version=1, agent_id=3, seq=7, time_s=1.7e9, phase=1.0, rate=0.5, fs=4, n=5)
+    v = dict(magic=0x53, version=2, agent_id=3, seq=7, time_s=1.7e9, phase=1.0, rate=0.5, fs=4,
+             n=5, err=0.0, north=0.0, east=0.0, down=-5.0, acc=0, rej=0)
     v.update(over)
-    return struct.pack("<BBHIdddBH", *v.values())
+    return struct.pack("<BBHIdddBHffffHH", *v.values())
 
 
 @pytest.mark.parametrize(
@@ -124,8 +132,13 @@ def _raw_state(**over: object) -> bytes:
         _raw_state()[:-1],
         _raw_state() + b"\0",
         _raw_state(magic=0x43),
-        _raw_state(version=2),
+        _raw_state(version=1),
         _raw_state(version=0),
+        _raw_state(phase=100.0),
+        _raw_state(rate=1e6),
+        _raw_state(time_s=1e12),
+        _raw_state(north=3e5),
+        _raw_state(err=-1.0),
         _raw_state(phase=math.nan),
         _raw_state(phase=math.inf),
         _raw_state(rate=math.nan),
@@ -149,7 +162,7 @@ def test_decode_state_rejects_a_command_and_vice_versa() -> None:
 
 def test_decode_rejects_non_bytes() -> None:
     with pytest.raises(WireError):
-        decode_state("x" * 51)  # type: ignore[arg-type]
+        decode_state("x" * 55)  # type: ignore[arg-type]
 
 
 @given(st.binary(max_size=64))
@@ -162,11 +175,13 @@ def test_decode_arbitrary_bytes_only_raises_wire_error(b: bytes) -> None:
 @pytest.mark.parametrize(
     "raw",
     [
-        struct.pack("<BBBHQd", 0x43, 1, 0, 1, 1, 1.0),  # code 0
-        struct.pack("<BBBHQd", 0x43, 1, 6, 1, 1, 1.0),  # code past "stop"
-        struct.pack("<BBBHQd", 0x43, 9, 1, 1, 1, 1.0),  # version
-        struct.pack("<BBBHQd", 0x43, 1, 1, 1, 1, math.nan),
-        struct.pack("<BBBHQd", 0x43, 1, 1, 1, 1, 1.0)[:-2],
+        struct.pack("<BBBHHQd", 0x43, 2, 0, 1, 0, 1, 1.0),  # code 0
+        struct.pack("<BBBHHQd", 0x43, 2, 6, 1, 0, 1, 1.0),  # code past "stop"
+        struct.pack("<BBBHHQd", 0x43, 9, 1, 1, 0, 1, 1.0),  # version
+        struct.pack("<BBBHHQd", 0x43, 1, 1, 1, 0, 1, 1.0),  # the old version 1
+        struct.pack("<BBBHHQd", 0x43, 2, 1, 1, 0, 1, math.nan),
+        struct.pack("<BBBHHQd", 0x43, 2, 1, 1, 0, 1, 1e12),  # time beyond 2286
+        struct.pack("<BBBHHQd", 0x43, 2, 1, 1, 0, 1, 1.0)[:-2],
     ],
 )
 def test_decode_command_rejects(raw: bytes) -> None:

@@ -1,0 +1,142 @@
+"""``companion keys``: a swarm's certificate authority and one certificate per drone and operator.
+
+Made with the ``cryptography`` package: ECDSA P-256 keys (PKCS#8 PEM), X.509 v3 certificates
+signed by the swarm's own CA, valid for :data:`VALID_DAYS`. Each leaf certificate's common name
+is its identity on the swarm link — ``drone-<id>`` or the operator's name — which Zenoh's
+access control matches (README "Security"). Leaves serve both ends of a TLS link (drones listen
+and dial), so they carry serverAuth and clientAuth, and ``localhost``/``127.0.0.1`` as names for
+loopback rehearsals (field links verify the chain and the name in the certificate, not the
+address). Private keys are written ``0600`` in a ``0700`` folder; the CA's key signs nothing
+after this command and should stay on the operator's laptop, never on a drone.
+
+Layout of ``--out DIR``::
+
+    ca.pem  ca.key                      the swarm's CA (ca.key: keep it off the drones)
+    drone-<id>.pem  drone-<id>.key      one pair per drone: copy ca.pem + its pair onto it
+    <operator>.pem  <operator>.key      one pair per operator (default: operator)
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import ipaddress
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from companion.errors import ConfigError
+
+VALID_DAYS = 825
+CA_NAME = "swarm-ca"
+
+
+def drone_name(drone_id: int) -> str:
+    """The certificate common name of drone ``drone_id``."""
+    return f"drone-{drone_id}"
+
+
+def _key() -> ec.EllipticCurvePrivateKey:
+    return ec.generate_private_key(ec.SECP256R1())
+
+
+def _name(cn: str, swarm: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, swarm),
+                      x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+
+def _builder(subject: x509.Name, issuer: x509.Name, key: ec.EllipticCurvePrivateKey
+             ) -> x509.CertificateBuilder:
+    now = dt.datetime.now(dt.timezone.utc)  # noqa: UP017 (datetime.UTC needs Python 3.11)
+    return (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer)
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - dt.timedelta(minutes=5))
+            .not_valid_after(now + dt.timedelta(days=VALID_DAYS)))
+
+
+def make_ca(swarm: str) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+    key = _key()
+    name = _name(CA_NAME, swarm)
+    cert = (_builder(name, name, key)
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True,
+                                         crl_sign=True, content_commitment=False,
+                                         key_encipherment=False, data_encipherment=False,
+                                         key_agreement=False, encipher_only=False,
+                                         decipher_only=False), critical=True)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
+                           critical=False)
+            .sign(key, hashes.SHA256()))
+    return key, cert
+
+
+def make_leaf(cn: str, swarm: str, ca_key: ec.EllipticCurvePrivateKey,
+              ca_cert: x509.Certificate) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+    key = _key()
+    san = x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.DNSName(cn),
+                                       x509.IPAddress(ipaddress.ip_address("127.0.0.1"))])
+    cert = (_builder(_name(cn, swarm), ca_cert.subject, key)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False,
+                                         key_cert_sign=False, crl_sign=False,
+                                         content_commitment=False, data_encipherment=False,
+                                         key_agreement=False, encipher_only=False,
+                                         decipher_only=False), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                  ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .add_extension(san, critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(
+                ca_key.public_key()), critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    return key, cert
+
+
+def _write(path: Path, data: bytes, mode: int) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.chmod(path, mode)  # also when the file was there before with other bits
+
+
+def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+
+
+def _pem_cert(cert: x509.Certificate) -> bytes:
+    return cert.public_bytes(serialization.Encoding.PEM)
+
+
+def write_swarm_keys(out: Path, swarm: str, drone_ids: Iterable[int],
+                     operators: Iterable[str]) -> list[Path]:
+    """Make the CA and every leaf in ``out`` (created ``0700``); the paths written."""
+    names = [drone_name(i) for i in drone_ids] + list(operators)
+    if len(set(names)) != len(names):
+        raise ConfigError("--operators", "an operator name repeats or clashes with a drone's")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        os.chmod(out, 0o700)
+    except OSError as exc:
+        raise ConfigError("--out", f"cannot create {out}: {exc.strerror or exc}") from None
+    ca_key, ca_cert = make_ca(swarm)
+    written = [out / "ca.pem", out / "ca.key"]
+    _write(written[0], _pem_cert(ca_cert), 0o644)
+    _write(written[1], _pem_key(ca_key), 0o600)
+    for cn in names:
+        key, cert = make_leaf(cn, swarm, ca_key, ca_cert)
+        _write(out / f"{cn}.pem", _pem_cert(cert), 0o644)
+        _write(out / f"{cn}.key", _pem_key(key), 0o600)
+        written += [out / f"{cn}.pem", out / f"{cn}.key"]
+    return written
+
+
+def common_name(cert_pem: bytes) -> str:
+    """The common name of a PEM certificate (what access control matches)."""
+    cert = x509.load_pem_x509_certificate(cert_pem)
+    attrs = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return str(attrs[0].value) if attrs else ""

@@ -1,0 +1,97 @@
+"""The link's defences, on the in-memory bus: replays, floods, strangers and impossible states."""
+
+from __future__ import annotations
+
+from companion.link.keys import SwarmKeys
+from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.testing.bus import InMemoryBus
+
+SWARM = "unit"
+KEYS = SwarmKeys(SWARM)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def state(i: int, t: float, pos=(0.0, 0.0, -5.0), seq: int = 0) -> AgentState:
+    return AgentState(i, seq, t, 0.0, 0.2, 6, 2, 0.0, pos)
+
+
+def test_a_captured_command_replayed_later_is_rejected():
+    bus = InMemoryBus()
+    me = bus.link(SWARM, 1)
+    hold = OperatorCommand("hold", None, 1_000, 1.7e9, operator_id=7)
+    land = OperatorCommand("land", None, 2_000, 1.7e9, operator_id=7)
+    bus.send_command(SWARM, hold)
+    bus.send_command(SWARM, land)
+    assert [c.command for c in me.poll_commands()] == ["hold", "land"]
+    for junk in range(300):  # no nonce memory to wash out any more
+        bus.send_command(SWARM, OperatorCommand("start", None, 3_000 + junk, 1.7e9, 9))
+    me.poll_commands()
+    bus.send_command(SWARM, hold)  # the capture, replayed
+    assert me.poll_commands() == []
+    assert me.counters().cmd_replayed == 1
+
+
+def test_a_flood_of_commands_in_one_tick_cannot_evict_a_land():
+    bus = InMemoryBus()
+    me = bus.link(SWARM, 1)
+    land = OperatorCommand("land", None, 10, 1.7e9, operator_id=1)
+    bus.send_command(SWARM, land)
+    for k in range(1000):
+        bus.send_command(SWARM, OperatorCommand("hold", None, 100 + k, 1.7e9, operator_id=2))
+    got = me.snapshot().commands
+    assert land in got and len(got) == 2  # land, and the newest hold: one slot per kind
+
+
+def test_roster_entries_only_from_live_members():
+    bus = InMemoryBus()
+    me = bus.link(SWARM, 1)
+    bus.inject(KEYS.roster(5), encode_state(state(5, 1.7e9)))  # nobody 5 is alive
+    assert 5 not in me.roster() and me.counters().roster_not_live == 1
+
+
+def test_a_far_future_timestamp_does_not_displace_the_real_neighbour():
+    clock = Clock()
+    bus = InMemoryBus(clock=clock)
+    me, real = bus.link(SWARM, 1), bus.link(SWARM, 3)
+    me.set_neighbours(3, None)
+    t = 1.7e9
+    for k in range(50):
+        real.publish_state(state(3, t + 0.02 * k, seq=k))
+        bus.inject(KEYS.state(3), encode_state(state(3, t + 3600.0, seq=9_999)))  # forged
+        clock.t += 0.02
+    got = me.latest(3)
+    assert got is not None and got.state.seq == 49
+    assert me.counters().state_implausible == 50
+
+
+def test_an_impossible_jump_of_position_is_ignored_and_counted():
+    clock = Clock()
+    bus = InMemoryBus(clock=clock)
+    me, other = bus.link(SWARM, 1), bus.link(SWARM, 2)
+    other.publish_roster(state(2, 1.7e9, (0.0, 0.0, -5.0)))
+    clock.t += 0.1
+    other.publish_roster(state(2, 1.7e9 + 0.1, (40.0, 0.0, -5.0)))  # 400 m/s
+    assert me.roster()[2].pos_ned_m == (0.0, 0.0, -5.0)
+    assert me.counters().roster_implausible == 1
+    clock.t += 1.0  # the held entry is stale now: a drone whose estimate reset recovers
+    other.publish_roster(state(2, 1.7e9 + 1.1, (40.0, 0.0, -5.0)))
+    assert me.roster()[2].pos_ned_m == (40.0, 0.0, -5.0)
+
+
+def test_command_counts_reach_the_snapshot():
+    bus = InMemoryBus()
+    me = bus.link(SWARM, 1)
+    c = OperatorCommand("hold", None, 5, 1.7e9)
+    bus.send_command(SWARM, c)
+    bus.send_command(SWARM, c)  # a repeat: neither accepted twice nor refused
+    bus.inject(KEYS.cmd(None), b"junk")
+    snap = me.snapshot()
+    assert (snap.cmd_accepted, snap.cmd_refused) == (1, 1)
+    assert encode_command(c)  # encodable, for the record
