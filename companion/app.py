@@ -18,6 +18,7 @@ import asyncio
 import math
 import signal
 import sys
+import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Protocol
@@ -29,7 +30,7 @@ from companion.errors import ConfigError, LinkError, ProtocolError
 from companion.flight.checks import preflight_problems
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
 from companion.flightlog import FlightLogWriter, LogRow, log_meta
-from companion.link.autopilot import Autopilot, AutopilotRefused
+from companion.link.autopilot import Autopilot, AutopilotRefused, GlobalOrigin
 from companion.link.neighbours import NeighbourLink
 from companion.pacing import TickClock
 
@@ -71,7 +72,7 @@ class DroneApp:
                  link: NeighbourLink, log: RowSink, *, autostart: bool = False,
                  clock: Clock | None = None, say: Callable[[str], None] | None = None) -> None:
         self.cfg, self.id = cfg, drone_id
-        self.core = DroneCore(cfg, drone_id, autostart)
+        self.core = DroneCore(cfg, drone_id, autostart, link.instance)
         self.autopilot, self.link, self.log = autopilot, link, log
         self.clock: Clock = clock or SystemClock()
         self.say = say or Say(drone_id)
@@ -154,8 +155,6 @@ class DroneApp:
         self.feed(Input.PREFLIGHT_FAILED if problems else Input.PREFLIGHT_OK)
         if not problems:
             self.say("ready" + ("" if self.core.autostart else ": waiting for 'start'"))
-            if self.core.autostart:
-                self.feed(Input.START)
 
     async def _arm(self) -> None:
         try:
@@ -317,12 +316,22 @@ class DroneApp:
 
 
 def log_path(cfg: SwarmConfig, drone_id: int, log_dir: Path | None) -> Path:
-    return (log_dir or Path(cfg.log.dir)) / f"agent-{drone_id:03d}.csv"
+    """A new file for this run, beside the old ones: ``agent-NNN-YYYYmmdd-HHMMSS[-k].csv``
+    (UTC start; a restart never overwrites the log of the run before, see :mod:`companion.runs`)."""
+    folder = log_dir or Path(cfg.log.dir)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    path = folder / f"agent-{drone_id:03d}-{stamp}.csv"
+    k = 1
+    while path.exists():
+        k += 1
+        path = folder / f"agent-{drone_id:03d}-{stamp}-{k}.csv"
+    return path
 
 
 async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: str | None,
                     log_dir: Path | None) -> int:
     """Fly drone ``drone_id`` with the real MAVSDK and Zenoh links; return the exit code."""
+    from companion.link.framed import FramedAutopilot
     from companion.link.mavsdk_autopilot import MavsdkAutopilot
     from companion.link.zenoh_link import ZenohNeighbourLink
 
@@ -334,9 +343,14 @@ async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: st
                           f"{getattr(exc, 'strerror', None) or exc}") from None
     with writer:
         link = ZenohNeighbourLink(zenoh_json5(cfg, drone_id), cfg.swarm.name, drone_id)
-        autopilot = MavsdkAutopilot(url or mavlink_url(cfg, drone_id))
+        say = Say(drone_id)
+        autopilot: Autopilot = MavsdkAutopilot(url or mavlink_url(cfg, drone_id),
+                                               system_id=cfg.mavlink.system_id, say=say)
+        origin = cfg.frame.origin if cfg.frame.mode == "geodetic" else None
+        if origin is not None:  # positions into the swarm frame (README "Frames")
+            autopilot = FramedAutopilot(autopilot, GlobalOrigin(*origin), say=say)
         try:
-            app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart)
+            app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart, say=say)
             await app.run()
             app.check_log()  # the log's last flush, when run() closed it, can fail too
             return app.exit_code

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from companion.flightlog import FlightLog
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+ACK_WAIT_S = 3.0  # companion swarm: how long to wait for the drones' acknowledgements
 PORT_MAX = 65535
 
 
@@ -150,9 +151,32 @@ def _write_plots(log: FlightLog, out: Path, flag: str, to_stderr: bool) -> None:
         print(f"figure: {path}", file=sys.stderr if to_stderr else sys.stdout)
 
 
+def ulog_id(text: str) -> tuple[str, int]:
+    """An argparse ``type=`` for ``--ulog-id NAME=ID`` (a .ulg file's name → its drone id)."""
+    name, sep, value = text.rpartition("=")
+    try:
+        drone_id = int(value)
+    except ValueError:
+        drone_id = 0
+    if not sep or not name or drone_id < 1:
+        raise ConfigError("--ulog-id", f"expected NAME=ID (e.g. log_3.ulg=2), got {text!r}")
+    return name, drone_id
+
+
 def _add_analyze(sub: Any) -> None:
     p = sub.add_parser("analyze", help="summarise a flight from its logs (sim or real)")
-    p.add_argument("log", type=Path, help="a flight-log .csv file or a folder of them")
+    p.add_argument("log", type=Path,
+                   help="a flight-log .csv, a PX4 .ulg, or a folder of either")
+    p.add_argument("--source", choices=("auto", "csv", "ulog"), default="auto",
+                   help="read the companion's CSVs or PX4 ULogs (auto: CSVs if any, else ULogs)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="swarm TOML whose curve ULogs are analysed on (default configs/sitl.toml)")
+    p.add_argument("--ulog-id", type=ulog_id, action="append", default=[], metavar="NAME=ID",
+                   help="drone id of a .ulg file not named vehicle-<id>.ulg (repeatable)")
+    p.add_argument("--run", metavar="NAME",
+                   help="the run to analyse in a folder of companion logs (default: the newest)")
+    p.add_argument("--list-runs", action="store_true",
+                   help="list the runs in the folder (name, files, span) and exit")
     p.add_argument("--plots", action="store_true", help="write PNG figures beside the logs")
     p.add_argument("--plots-dir", type=Path, help="where to write the figures")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -161,9 +185,16 @@ def _add_analyze(sub: Any) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from companion.analysis import format_summary, summarize
-    from companion.flightlog import read_flight_logs
+    from companion.ulog_reader import read_flight
 
-    log = read_flight_logs(args.log)
+    if args.list_runs:
+        from companion.flightlog import list_runs
+
+        for r in list_runs(args.log):
+            print(f"{r.name}  {len(r.files)} files  {r.end_s - r.start_s:7.1f} s  "
+                  + " ".join(f.name for f in r.files))
+        return EXIT_OK
+    log = read_flight(args.log, args.source, args.config, dict(args.ulog_id), args.run)
     summary = summarize(log)
     if args.json:
         print(json.dumps(summary.as_dict(), indent=2))
@@ -183,7 +214,7 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--id", type=int_in("--id", 1, MAX_AGENT_ID), required=True, dest="drone_id",
                    help=f"this drone's id (1..{MAX_AGENT_ID})")
     p.add_argument("--connect", help="MAVLink URL (overrides mavlink.url), e.g. "
-                   "udpin://0.0.0.0:14540 or serial:///dev/ttyAMA0:921600")
+                   "udpin://127.0.0.1:14540 or serial:///dev/ttyAMA0:921600")
     p.add_argument("--autostart", action="store_true",
                    help="arm and fly at once instead of waiting for 'companion swarm start'")
     p.add_argument("--log-dir", type=Path, help="flight log folder (overrides log.dir)")
@@ -232,11 +263,17 @@ def cmd_swarm(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     who = f"drone {args.drone_id}" if args.drone_id else f"swarm '{cfg.swarm.name}'"
-    if send_command(cfg, args.command, args.drone_id):
-        print(f"sent '{args.command}' to {who}")
-        return EXIT_OK
-    print(f"'{args.command}' sent, but no drone of {who} was listening", file=sys.stderr)
-    return EXIT_FAILED
+    sent = send_command(cfg, args.command, args.drone_id, wait_ack_s=ACK_WAIT_S)
+    if not sent.heard:
+        print(f"'{args.command}' sent, but no drone of {who} was listening", file=sys.stderr)
+        return EXIT_FAILED
+    acked = ", ".join(map(str, sorted(sent.acked))) or "none"
+    print(f"sent '{args.command}' to {who}; acknowledged by drones: {acked}")
+    if sent.missing:
+        print(f"not acknowledged within {ACK_WAIT_S:g} s by drones: "
+              f"{', '.join(map(str, sent.missing))}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
 
 
 def _add_status(sub: Any) -> None:
@@ -286,6 +323,8 @@ def _add_keys(sub: Any) -> None:
     p.add_argument("--drones", type=int, required=True, help="drones 1..N get drone-<id> keys")
     p.add_argument("--operators", nargs="+", default=["operator"], metavar="NAME",
                    help="operator certificate names (default: operator)")
+    p.add_argument("--routers", nargs="+", default=[], metavar="NAME",
+                   help="Zenoh router certificate names (companion router; default: none)")
     p.add_argument("--swarm", default="swarm", help="organisation name in the certificates")
     p.set_defaults(func=cmd_keys)
 
@@ -298,19 +337,39 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
     if not 1 <= args.drones <= MAX_AGENT_ID:
         raise ConfigError("--drones", f"must be 1..{MAX_AGENT_ID}, got {args.drones}")
-    for name in args.operators:
+    for flag, name in [("--operators", n) for n in args.operators] + [
+            ("--routers", n) for n in args.routers]:
         if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", name) or name.startswith("drone-"):
-            raise ConfigError("--operators", f"{name!r}: 1-32 letters, digits, '_' or '-', "
+            raise ConfigError(flag, f"{name!r}: 1-32 letters, digits, '_' or '-', "
                               "not starting with 'drone-'")
-    written = write_swarm_keys(args.out, args.swarm, range(1, args.drones + 1), args.operators)
+    written = write_swarm_keys(args.out, args.swarm, range(1, args.drones + 1), args.operators,
+                               args.routers)
     print(f"wrote {len(written)} files to {args.out}/: ca.pem (every drone and operator), "
           f"ca.key (keep it on this computer only), drone-1..{args.drones}, "
-          f"{', '.join(args.operators)} (.pem + .key each)")
+          f"{', '.join(args.operators + args.routers)} (.pem + .key each)")
     return EXIT_OK
+
+
+def _add_router(sub: Any) -> None:
+    p = sub.add_parser("router", help="the swarm's Zenoh router (ground station), until a signal")
+    p.add_argument("--config", type=Path, required=True,
+                   help="the swarm's TOML (zenoh.router_config_file, security.router)")
+    p.add_argument("--listen", nargs="+", metavar="ENDPOINT",
+                   help="listen here instead (e.g. tls/0.0.0.0:7447)")
+    p.set_defaults(func=cmd_router)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+    from companion.router import run_router
+
+    code: int = run_router(load_config(args.config), args.listen or ())
+    return code
 
 
 PARSERS: list[Callable[[Any], None]] = [
     _add_sim, _add_analyze, _add_run, _add_swarm, _add_status, _add_demo, _add_keys,
+    _add_router,
 ]
 
 

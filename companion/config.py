@@ -14,6 +14,7 @@ import functools
 import json
 import re
 import tomllib
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -67,8 +68,15 @@ class SwarmSection(_Model):
     drones: Annotated[tuple[Annotated[int, Field(ge=1, le=MAX_AGENT_ID)], ...],
                       BeforeValidator(_listy_to_tuple), Field(max_length=1000)] = ()
 
+    #: Fewest live members (itself included) a drone must see to take off; unset: all of
+    #: ``drones`` (1 when ``drones`` is empty).
+    min_members: Annotated[int, Field(ge=1, le=1000)] | None = None
+
     def drone_ids(self) -> tuple[int, ...]:
         return self.drones or tuple(range(1, DEFAULT_SPAN + 1))
+
+    def members_needed(self) -> int:
+        return self.min_members or max(1, len(self.drones))
 
 
 class CurveSection(_Model):
@@ -116,7 +124,9 @@ class SimSection(_Model):
 
 
 class MavlinkSection(_Model):
-    url: str = "udpin://0.0.0.0:{port}"
+    url: str = "udpin://127.0.0.1:{port}"
+    #: The autopilot's MAVLink system id to pin (unset: the first autopilot heard).
+    system_id: Annotated[int, Field(ge=1, le=255)] | None = None
     base_port: Annotated[int, Field(ge=1, le=65535)] = 14540
     connect_timeout_s: Timeout = 20.0
     takeoff_altitude_m: Altitude = 2.5
@@ -125,6 +135,8 @@ class MavlinkSection(_Model):
 class ZenohSection(_Model):
     config_file: str | None = None
     config: dict[str, Any] | None = None
+    #: The Zenoh JSON5 file of ``companion router`` (mode "router", on the ground station).
+    router_config_file: str | None = None
     lease_ms: Annotated[int, Field(ge=100, le=60_000)] = 500
     port_base: Annotated[int, Field(ge=1024, le=65000)] = 7447
 
@@ -163,6 +175,27 @@ class SecuritySection(_Model):
     #: Certificate names that may command the drones (Zenoh access control).
     operators: Annotated[tuple[OperatorName, ...], BeforeValidator(_listy_to_tuple),
                          Field(min_length=1, max_length=64)] = ("operator",)
+    #: The certificate of ``companion router`` when the drones are its clients: it enforces
+    #: the per-drone rules, and drones and tools take what it forwards (README "Field
+    #: networks"). Unset in a peer mesh.
+    router: OperatorName | None = None
+
+
+LatLonAlt = Annotated[tuple[Annotated[float, Field(ge=-90, le=90)],
+                            Annotated[float, Field(ge=-180, le=180)],
+                            Annotated[float, Field(ge=-1000, le=MAX_DISTANCE_M)]],
+                      BeforeValidator(_listy_to_tuple)]
+
+
+class FrameSection(_Model):
+    """The swarm frame (README "Frames, clocks and networks"): ``local`` = every drone's local
+    NED shares one origin (motion capture, the SITL's ``--local-origin shared``); ``geodetic``
+    = each drone converts its own local NED to the NED frame at ``origin`` (GPS: PX4 starts
+    every vehicle at its own EKF origin)."""
+
+    mode: Literal["local", "geodetic"] = "local"
+    #: ``[lat_deg, lon_deg, alt_m]`` of the swarm frame's origin, WGS-84, altitude AMSL.
+    origin: LatLonAlt | None = None
 
 
 class SwarmConfig(_Model):
@@ -179,12 +212,13 @@ class SwarmConfig(_Model):
     flight: FlightSection = FlightSection()
     log: LogSection = LogSection()
     security: SecuritySection = SecuritySection()
+    frame: FrameSection = FrameSection()
     drone: dict[str, dict[str, Any]] = {}
 
     def make_curve(self) -> Curve:
         return make_curve(self.curve.type, self.curve.radius_m)
 
-    def frame(self) -> CurveFrame:
+    def curve_frame(self) -> CurveFrame:
         c = self.curve
         return CurveFrame(c.centre_ned_m, c.yaw_deg, c.pitch_deg, c.roll_deg)
 
@@ -196,7 +230,7 @@ class SwarmConfig(_Model):
         return Limits(self.limits.accel_max_m_s2, self.limits.speed_max_m_s)
 
     def controller(self) -> Controller:
-        return Controller(self.make_curve(), self.frame(), self.gains(), self.limits_())
+        return Controller(self.make_curve(), self.curve_frame(), self.gains(), self.limits_())
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
@@ -215,18 +249,23 @@ def _dotted(loc: list[Any]) -> str:
     return ".".join(str(p) for p in parts)
 
 
+_NED = "[north, east, down]"
+_VEC3_NAMES = {"frame.origin": "[lat_deg, lon_deg, alt_m]"}  # the 3-vectors that are not NED
+
+
 def _describe(err: dict[str, Any]) -> tuple[str, str]:
     loc = list(err["loc"])
     kind = err["type"]
     if loc and isinstance(loc[-1], int):  # an item of a [north, east, down] list
         key = _dotted(loc[:-1])
         if kind in ("missing", "too_long"):
-            return key, "expected a list of 3 numbers [north, east, down]"
+            return key, f"expected a list of 3 numbers {_VEC3_NAMES.get(key, _NED)}"
         return key, f"item {loc[-1] + 1}: {err['msg']} (got {json.dumps(err.get('input'))})"
     key = _dotted(loc) or "(top level)"
     if kind == "too_long":  # a [north, east, down] vector, or a list of ids that is too long
         vec3 = (err.get("ctx") or {}).get("max_length") == 3
-        return key, "expected a list of 3 numbers [north, east, down]" if vec3 else err["msg"]
+        names = _VEC3_NAMES.get(key, _NED)
+        return key, f"expected a list of 3 numbers {names}" if vec3 else err["msg"]
     if kind == "extra_forbidden":
         return key, "unknown key (check the spelling; see README 'Configuration')"
     if kind == "missing":
@@ -245,7 +284,7 @@ def _self_separation_m(curve_type: str, radius_m: float) -> float:
 def _check_curve(cfg: SwarmConfig) -> list[tuple[str, str]]:
     """The curve against the safety distance, the lowest altitude and the ceiling."""
     problems: list[tuple[str, str]] = []
-    curve, frame = cfg.make_curve(), cfg.frame()
+    curve, frame = cfg.make_curve(), cfg.curve_frame()
     sep = _self_separation_m(curve.name, curve.radius_m)
     if sep < cfg.safety.min_self_separation_m:
         problems.append((
@@ -277,10 +316,19 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
     except ValueError as exc:
         problems.append(("control.k_v" if c.k_x > 0 else "control.k_x", str(exc)))
     problems += _check_curve(cfg)
+    sw = cfg.swarm
+    if len(set(sw.drones)) != len(sw.drones):
+        problems.append(("swarm.drones", "an id appears twice"))
+    if sw.min_members is not None and sw.drones and sw.min_members > len(sw.drones):
+        problems.append(("swarm.min_members", f"{sw.min_members} is more than the "
+                         f"{len(sw.drones)} drones in swarm.drones"))
     ceiling_m = cfg.limits.geofence_max_altitude_m
     if cfg.mavlink.takeoff_altitude_m > ceiling_m:
         problems.append(("mavlink.takeoff_altitude_m",
                          f"must not exceed limits.geofence_max_altitude_m = {ceiling_m:g}"))
+    if cfg.frame.mode == "geodetic" and cfg.frame.origin is None:
+        problems.append(("frame.origin", "required with frame.mode = \"geodetic\": "
+                         "[lat_deg, lon_deg, alt_m] of the swarm's origin (WGS-84, AMSL)"))
     if cfg.sim.log_rate_hz is not None and cfg.sim.log_rate_hz > c.rate_hz:
         problems.append(("sim.log_rate_hz", f"must not exceed control.rate_hz = {c.rate_hz:g}"))
     for drone_id in cfg.drone:
@@ -334,7 +382,8 @@ def load_config(
 
 
 #: Paths in the file that are taken relative to the file's own folder.
-RELATIVE_PATHS = (("zenoh", "config_file"), ("security", "keys_dir"))
+RELATIVE_PATHS = (("zenoh", "config_file"), ("zenoh", "router_config_file"),
+                  ("security", "keys_dir"))
 
 
 def resolve_relative_paths(data: dict[str, Any], folder: Path) -> None:
@@ -370,43 +419,79 @@ def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
     """
     z = cfg.zenoh
     if z.config_file:
-        try:
-            text = Path(z.config_file).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError("zenoh.config_file", f"cannot read {z.config_file}: {exc}") from None
-        return _secured(text, cfg, drone_id, "zenoh.config_file")
+        return _secured(_read(z.config_file, "zenoh.config_file"), cfg, drone_id,
+                        "zenoh.config_file")
     if z.config is not None:
         return _secured(json.dumps(z.config), cfg, drone_id, "zenoh.config")
     return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms,
                            secure=secure_session(cfg, drone_id, verify_names=True))
 
 
-def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool
-                   ) -> Secure | None:
+def _read(path: str, key: str) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(key, f"cannot read {path}: {exc}") from None
+
+
+def router_json5(cfg: SwarmConfig, listen: Sequence[str] = ()) -> str:
+    """The session config of ``companion router``: ``zenoh.router_config_file`` (mode
+    ``router``) with its listen endpoints replaced by ``listen`` if given, secured like
+    :func:`zenoh_json5` but with ``security.router``'s certificate and the router's access
+    control (:func:`~companion.link.zenoh_config.security_blocks` with ``router=True``)."""
+    key = "zenoh.router_config_file"
+    if not cfg.zenoh.router_config_file:
+        raise ConfigError(key, "companion router needs a Zenoh JSON5 file in mode \"router\" "
+                          "(e.g. configs/zenoh/field-router.json5)")
+    import zenoh
+
+    try:
+        zc = zenoh.Config.from_json5(_read(cfg.zenoh.router_config_file, key))
+        mode = json.loads(zc.get_json("mode") or "null")
+    except (zenoh.ZError, ValueError) as exc:
+        raise ConfigError(key, f"not a valid Zenoh config: {exc}") from None
+    if mode != "router":
+        raise ConfigError(key, f"mode must be \"router\", got {json.dumps(mode)}")
+    if listen:
+        try:
+            zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        except zenoh.ZError as exc:
+            raise ConfigError("--listen", f"{', '.join(listen)}: {exc}") from None
+    return _secured(str(zc), cfg, None, key, router=True)
+
+
+def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,
+                   router: bool = False) -> Secure | None:
     """The ``mtls`` profile's part of a session's config (``None`` with ``profile = "none"``).
 
-    Drones present ``drone-<id>``, tools ``security.operator``; every file must be there.
+    Drones present ``drone-<id>``, tools ``security.operator``, the router (``router``)
+    ``security.router``; every file must be there.
     """
     sec = cfg.security
     if sec.profile == "none":
         return None
-    cn = sec.operator if drone_id is None else f"drone-{drone_id}"
+    if router and sec.router is None:
+        raise ConfigError("security.router", "companion router needs the router's certificate "
+                          "name (make it with 'companion keys --routers NAME')")
+    cn = (sec.router if router else None) or (
+        sec.operator if drone_id is None else f"drone-{drone_id}")
     keys = Path(sec.keys_dir)
     missing = [f for f in ("ca.pem", f"{cn}.pem", f"{cn}.key") if not (keys / f).is_file()]
     if missing:
         raise ConfigError("security.keys_dir", f"{keys} lacks {', '.join(missing)} (make them "
                           "with 'companion keys', see README 'Security')")
     return Secure(str(keys.resolve()), cn, cfg.swarm.name, cfg.swarm.drone_ids(),
-                  sec.operators, verify_names)
+                  sec.operators, verify_names, router_cn=None if router else sec.router)
 
 
-def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str) -> str:
+def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str,
+             router: bool = False) -> str:
     """A user's Zenoh config with the ``mtls`` profile's TLS and access control put in.
 
     Its endpoints must be ``tls/`` (no plain listener may stay open); peer names are not
     verified against the addresses dialled (field addresses are in no certificate).
     """
-    sec = secure_session(cfg, drone_id, verify_names=False)
+    sec = secure_session(cfg, drone_id, verify_names=False, router=router)
     if sec is None:
         return json5
     import zenoh
@@ -422,7 +507,7 @@ def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str) -> st
     if plain:
         raise ConfigError(key, f"security.profile = \"mtls\" needs tls/ endpoints only, got "
                           f"{', '.join(map(str, plain))}")
-    tls, acl = security_blocks(sec, drone_id)
+    tls, acl = security_blocks(sec, drone_id, router=router)
     zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     zc.insert_json5("transport/link/tls", json.dumps(tls))
     zc.insert_json5("access_control", json.dumps(acl))

@@ -40,7 +40,8 @@ class SwarmRun:
 
     def __init__(self, config_path: Path, drones: int, out_dir: Path, *,
                  base_port: int | None = None, autostart: bool = True,
-                 sitl_args: Sequence[str] = (), companion_args: Sequence[str] = ()) -> None:
+                 sitl_args: Sequence[str] = (), companion_args: Sequence[str] = (),
+                 prefix: Callable[[int], list[str]] | None = None) -> None:
         self.config_path = Path(config_path)
         self.cfg: SwarmConfig = load_config(self.config_path)
         self.drones = drones
@@ -49,6 +50,7 @@ class SwarmRun:
         self.autostart = autostart
         self.sitl_args = list(sitl_args)
         self.companion_args = list(companion_args)
+        self.prefix = prefix  # per drone id: a command to run the companion under (faketime…)
         self.sitl: SitlProcess | None = None
         self.procs: dict[int, subprocess.Popen[bytes]] = {}
         self.watcher: RosterWatcher | None = None
@@ -70,9 +72,10 @@ class SwarmRun:
                            args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args])
         self.sitl = sitl.start()
         self.watcher = RosterWatcher(zenoh_json5(self.cfg, None), self.cfg.swarm.name)
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", DONT_FAKE_MONOTONIC="1")
         for i in range(1, self.drones + 1):
-            cmd = [sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
+            cmd = [*(self.prefix(i) if self.prefix else []),
+                   sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
                    "--id", str(i), "--connect", sitl.url(i), "--log-dir", str(self.log_dir),
                    *(["--autostart"] if self.autostart else []), *self.companion_args]
             with (self.out / f"companion-{i}.out").open("wb") as f:
@@ -94,7 +97,8 @@ class SwarmRun:
 
     def progress_line(self) -> str:
         assert self.watcher is not None
-        rows = swarm_rows(self.roster(), self.watcher.live_ids(), time.time())
+        rows = swarm_rows(self.watcher.roster_received(), self.watcher.live_ids(),
+                          time.monotonic())
         counts = Counter(r.state for r in rows)
         errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
         spacing = f", spacing error {max(errs):.1f} %" if errs else ""
@@ -124,7 +128,7 @@ class SwarmRun:
     def command(self, name: str, target_id: int | None = None) -> bool:
         from companion.operator import send_command
 
-        return send_command(self.cfg, name, target_id)
+        return send_command(self.cfg, name, target_id).heard
 
     def wait_exit(self, timeout_s: float) -> dict[int, int | None]:
         end = time.monotonic() + timeout_s

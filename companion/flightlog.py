@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import FlightLogError
+from companion.runs import Run, choose, group_runs, spans
 
 if TYPE_CHECKING:
     from companion.config import SwarmConfig
@@ -261,21 +262,30 @@ def _read_one(path: Path) -> tuple[dict[str, Any], list[list[Any]]]:
         raise FlightLogError(str(path), f"cannot read: {exc.strerror or exc}") from None
 
 
-def read_flight_logs(path: str | Path) -> FlightLog:
-    """Read one log file, or every ``*.csv`` flight log in a directory."""
-    p = Path(path)
+def list_runs(path: str | Path) -> list[Run]:
+    """The runs in a folder of logs (or the one file), oldest first (:mod:`companion.runs`)."""
+    return group_runs(spans(_read_all(Path(path))))
+
+
+def _read_all(p: Path) -> dict[Path, tuple[dict[str, Any], list[list[Any]]]]:
     files = sorted(p.glob("*.csv")) if p.is_dir() else [p]
     if not files or not all(f.is_file() for f in files):
         raise FlightLogError(str(p), "no flight log here (expected a .csv file or a folder of "
                              "them)")
+    return {f: _read_one(f) for f in files}
+
+
+def read_flight_logs(path: str | Path, run: str | None = None) -> FlightLog:
+    """Read one log file, or the newest run (or the run named ``run``) of a directory's logs."""
+    p = Path(path)
+    read = _read_all(p)
+    chosen = choose(group_runs(spans(read)), run, str(p))
     metas: dict[int, dict[str, Any]] = {}
     all_rows: list[list[Any]] = []
-    for f in files:
-        meta, rows = _read_one(f)
+    for f in chosen.files:
+        meta, rows = read[f]
         metas[meta["agent_id"]] = meta
         all_rows.extend(rows)
-    if not all_rows:
-        raise FlightLogError(str(p), "the flight log has no rows")
     cols = {name: np.array([r[j] for r in all_rows],
                            dtype=object if name in TEXT_COLUMNS else np.float64)
             for j, name in enumerate(COLUMNS)}

@@ -14,6 +14,8 @@ Layout of ``--out DIR``::
     ca.pem  ca.key                      the swarm's CA (ca.key: keep it off the drones)
     drone-<id>.pem  drone-<id>.key      one pair per drone: copy ca.pem + its pair onto it
     <operator>.pem  <operator>.key      one pair per operator (default: operator)
+    <router>.pem  <router>.key          one pair per Zenoh router (``--routers``, none by default):
+                                        copy ca.pem + its pair onto the ground station
 """
 
 from __future__ import annotations
@@ -113,11 +115,12 @@ def _pem_cert(cert: x509.Certificate) -> bytes:
 
 
 def write_swarm_keys(out: Path, swarm: str, drone_ids: Iterable[int],
-                     operators: Iterable[str]) -> list[Path]:
+                     operators: Iterable[str], routers: Iterable[str] = ()) -> list[Path]:
     """Make the CA and every leaf in ``out`` (created ``0700``); the paths written."""
-    names = [drone_name(i) for i in drone_ids] + list(operators)
+    names = [drone_name(i) for i in drone_ids] + list(operators) + list(routers)
     if len(set(names)) != len(names):
-        raise ConfigError("--operators", "an operator name repeats or clashes with a drone's")
+        raise ConfigError("--operators", "an operator or router name repeats or clashes with "
+                          "another certificate's")
     try:
         out.mkdir(parents=True, exist_ok=True)
         os.chmod(out, 0o700)

@@ -54,7 +54,7 @@ def initial_state(cfg: SwarmConfig, rng: np.random.Generator) -> tuple[NDArray[A
     n = cfg.sim.agents
     phases = rng.uniform(0.0, 2.0 * math.pi, n)
     pts = cfg.make_curve().points(phases) + rng.normal(0.0, cfg.sim.start_spread_m, (n, 3))
-    return cfg.frame().points_to_ned(pts), np.zeros((n, 3))
+    return cfg.curve_frame().points_to_ned(pts), np.zeros((n, 3))
 
 
 def simulate(

@@ -17,7 +17,7 @@ from companion.config import SwarmConfig
 from companion.core.ring import ring_neighbours, wrap_2pi
 from companion.flight.machine import IN_RING, State
 from companion.link.neighbours import RosterView
-from companion.link.wire import AgentState
+from companion.link.store import Received
 
 TWO_PI = 2.0 * math.pi
 
@@ -44,20 +44,26 @@ def _state_label(code: int) -> str:
         return f"?{code}"
 
 
-def swarm_rows(roster: dict[int, AgentState], live: frozenset[int], now_unix_s: float) -> list[Row]:
-    """One row per live drone; gaps are measured among the drones in the ring."""
+def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
+               expected: tuple[int, ...] = ()) -> list[Row]:
+    """One row per live drone, and one per expected drone that is not live ("missing").
+
+    ``now_s`` is this computer's monotonic time: ages and phases go by arrival time, so a
+    drone whose wall clock is off shows right. Gaps are measured among the drones in the ring.
+    """
     ring_codes = {int(s) for s in IN_RING}
-    states = {i: s for i, s in roster.items() if i in live}
-    ring = {i: s.phase_rad + s.phase_rate_rad_s * max(0.0, now_unix_s - s.time_s)
-            for i, s in states.items() if s.flight_state in ring_codes}
+    entries = {i: r for i, r in roster.items() if i in live}
+    ring = {i: r.state.phase_rad + r.state.phase_rate_rad_s * max(0.0, now_s - r.rx_mono_s)
+            for i, r in entries.items() if r.state.flight_state in ring_codes}
     target = TWO_PI / len(ring) if ring else None
     rows = []
-    for i in sorted(live):
-        s = states.get(i)
-        if s is None:
-            rows.append(Row(i, "alive, no roster yet", math.nan, None, None, None, math.nan, 0,
-                            math.nan))
+    for i in sorted(live | set(expected)):
+        r = entries.get(i)
+        if r is None:
+            label = "alive, no roster yet" if i in live else "missing"
+            rows.append(Row(i, label, math.nan, None, None, None, math.nan, 0, math.nan))
             continue
+        s = r.state
         ahead = behind = err = None
         if i in ring and len(ring) > 1 and target is not None:
             lead, lag = ring_neighbours(i, ring[i], ring)
@@ -65,7 +71,7 @@ def swarm_rows(roster: dict[int, AgentState], live: frozenset[int], now_unix_s: 
             behind = wrap_2pi(ring[i] - ring[lag])
             err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
         rows.append(Row(i, _state_label(s.flight_state), wrap_2pi(s.phase_rad), ahead, behind,
-                        err, s.pos_error_m, s.n_live, now_unix_s - s.time_s, s.cmd_accepted,
+                        err, s.pos_error_m, s.n_live, now_s - r.rx_mono_s, s.cmd_accepted,
                         s.cmd_rejected))
     return rows
 
@@ -76,7 +82,9 @@ def _num(v: float | None, fmt: str) -> str:
 
 def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
     n_ring = sum(1 for r in rows if r.gap_ahead_rad is not None)
-    title = (f"swarm '{cfg.swarm.name}': {len(rows)} live, {n_ring} in formation"
+    missing = [r.agent_id for r in rows if r.state == "missing"]
+    title = (f"swarm '{cfg.swarm.name}': {len(rows) - len(missing)} live, {n_ring} in formation"
+             + (f", MISSING {missing}" if missing else "")
              + (f", target gap {TWO_PI / n_ring:.3f} rad" if n_ring else ""))
     t = Table(title=title)
     for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
@@ -90,8 +98,8 @@ def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
     return t
 
 
-def _snapshot(view: RosterView) -> list[Row]:
-    return swarm_rows(view.roster(), view.live_ids(), time.time())
+def _snapshot(view: RosterView, expected: tuple[int, ...]) -> list[Row]:
+    return swarm_rows(view.roster_received(), view.live_ids(), time.monotonic(), expected)
 
 
 def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int:
@@ -105,13 +113,13 @@ def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int
     with RosterWatcher(zenoh_json5(cfg, None), cfg.swarm.name) as watcher:
         if once:
             time.sleep(wait_s)
-            rows = _snapshot(watcher)
+            rows = _snapshot(watcher, cfg.swarm.drones)
             console.print(render(cfg, rows))
-            return 0 if rows else 1
+            return 0 if any(r.state != "missing" for r in rows) else 1
         try:
             with Live(render(cfg, []), console=console, refresh_per_second=4) as live:
                 while True:
                     time.sleep(0.5)
-                    live.update(render(cfg, _snapshot(watcher)))
+                    live.update(render(cfg, _snapshot(watcher, cfg.swarm.drones)))
         except KeyboardInterrupt:
             return 0

@@ -52,6 +52,7 @@ class FleetConfig:
     physics_hz: float = 200.0
     truth_log: str | None = None
     truth_hz: float = 20.0
+    ulog_dir: str | None = None  # one PX4-style ULog per vehicle, DIR/vehicle-<sysid>.ulg
     faults: tuple[faults_mod.Fault, ...] = ()
     params: tuple[tuple[str, float], ...] = ()  # overrides of the vehicle parameter defaults
     lag_s: float = 0.0
@@ -129,6 +130,8 @@ def problems_of(cfg: FleetConfig) -> Problems:
         p.append(("physics_hz", f"must be {lo:g}..{hi:g}, got {cfg.physics_hz:g}"))
     if not 0 < cfg.truth_hz <= cfg.physics_hz:
         p.append(("truth_hz", "must be in (0, physics_hz]"))
+    if cfg.ulog_dir is not None and (not cfg.ulog_dir or Path(cfg.ulog_dir).is_file()):
+        p.append(("ulog_dir", f"must name a folder, got {cfg.ulog_dir!r}"))
     if count_ok:  # the spawn checks are meaningless (and slow) for an absurd count
         p += _spawn_problems(cfg)
     for f in cfg.faults:
@@ -161,7 +164,7 @@ _TOML_KEYS = {
     "count", "base_port", "gcs_port", "spawn", "local_origin", "home", "seed", "offboard_loss",
     "physics_hz", "truth_log", "truth_hz", "fault", "params", "lag_s", "pos_noise_m",
     "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "attitude_hz",
-    "duration_s",
+    "duration_s", "ulog_dir",
 }
 
 
@@ -171,7 +174,7 @@ _TOML_TYPES: dict[str, type] = {
     "offboard_loss": str, "physics_hz": float, "truth_log": str, "truth_hz": float,
     "lag_s": float, "pos_noise_m": float, "vel_noise_m_s": float, "wind_m_s2": float,
     "downwash_radius_m": float, "downwash_m_s2": float, "attitude_hz": float,
-    "duration_s": float,
+    "duration_s": float, "ulog_dir": str,
 }
 
 
@@ -242,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
       help="override a vehicle parameter at start (repeatable), e.g. MIS_TAKEOFF_ALT=3")
     a("--truth-log", metavar="PATH", help="CSV ground-truth log (+ PATH.summary.json)")
     a("--truth-hz", type=float, help="ground-truth log rate (default 20 Hz)")
+    a("--ulog-dir", metavar="DIR",
+      help="write a PX4-style ULog per vehicle, DIR/vehicle-<sysid>.ulg")
     a("--physics-hz", type=float, help="physics rate (default 200 Hz)")
     a("--attitude-hz", type=float, help="default ATTITUDE rate (default 50 Hz)")
     a("--lag", type=float, dest="lag_s", help="first-order acceleration lag, s (default 0)")
@@ -293,6 +298,7 @@ _SIMPLE_FLAGS = (
     "count", "base_port", "gcs_port", "host", "local_origin", "seed", "offboard_loss",
     "truth_log", "truth_hz", "physics_hz", "attitude_hz", "lag_s", "pos_noise_m",
     "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "duration_s",
+    "ulog_dir",
 )
 
 

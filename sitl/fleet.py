@@ -28,6 +28,7 @@ from . import faults as faults_mod
 from .config import FleetConfig, validate
 from .faults import ActiveFaults, Fault
 from .modes import State
+from .px4_ulog import FleetULog
 from .vehicle import Vehicle
 
 TRUTH_COLUMNS = (
@@ -110,6 +111,7 @@ class Fleet:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._truth: IO[str] | None = None
         self._truth_writer: Any = None
+        self._ulog: FleetULog | None = None
         self._downwash = [0.0] * len(self.vehicles)
         self.stopped = asyncio.Event()
 
@@ -202,6 +204,12 @@ class Fleet:
             self._truth_writer = csv.writer(self._truth)
             self._truth.write(f"# sitl ground truth: shared local NED frame, home={cfg.home}\n")
             self._truth_writer.writerow(TRUTH_COLUMNS)
+        if cfg.ulog_dir:
+            try:
+                self._ulog = FleetULog(cfg.ulog_dir, self.vehicles, cfg.physics_hz)
+            except OSError:
+                self._close_sockets()
+                raise
         self._t0 = loop.time()
         self._update_faults()
         for v in self.vehicles:
@@ -210,13 +218,16 @@ class Fleet:
         self._task = asyncio.create_task(self._run(), name="sitl-fleet")
 
     async def stop(self) -> None:
-        """Stop the simulation, close sockets, finish the ground-truth log. Idempotent."""
+        """Stop the simulation, close sockets, finish the ground-truth and ULogs. Idempotent."""
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
         self._close_sockets()
+        if self._ulog is not None:
+            self._ulog.close()
+            self._ulog = None
         if self._truth is not None:
             s = self.summary()
             self._truth.write("# summary " + json.dumps(s) + "\n")
@@ -266,6 +277,8 @@ class Fleet:
                 dw = self._downwash
                 for i, v in enumerate(self.vehicles):
                     v.tick(t_sim, dt, (0.0, 0.0, dw[i]) if dw[i] else (0.0, 0.0, 0.0))
+                if self._ulog is not None:
+                    self._ulog.tick(t_sim)
                 if self._truth_writer is not None and t_sim >= next_truth:
                     next_truth += truth_dt
                     self._log_truth(t_sim)

@@ -13,6 +13,8 @@ after PARAM_SET, which PX4 broadcasts on every link.
   and so is NaN/inf in a used field. The autopilot flies the last accepted setpoint.
 * COMMAND_LONG / COMMAND_INT go to ``sitl.commands`` (one COMMAND_ACK each).
 * PARAM_REQUEST_LIST / _READ / PARAM_SET: the table of ``sitl.params``.
+* SET_GPS_GLOBAL_ORIGIN moves the vehicle's local origin (an EKF origin reset, see
+  :meth:`~sitl.vehicle.Vehicle.set_origin`); GPS_GLOBAL_ORIGIN then goes out on every link.
 * PING and TIMESYNC requests are answered; HEARTBEAT of peers is accepted silently.
 
 Warnings (STATUSTEXT) about bad input are sent at most once a second per kind, so a bad stream
@@ -32,6 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import commands, physics
 from .autopilot import Setpoint
+from .geodesy import lla_to_ned
 from .link import COMPONENT_ID
 
 if TYPE_CHECKING:
@@ -231,6 +234,16 @@ class MavlinkIO:
         link.mav.param_value_send(p.name.encode(), p.wire_value, p.wire_type, len(self.v.params),
                                   i)
 
+    def _set_gps_global_origin(self, msg: Any, link: Link) -> None:
+        if not self._for_me(msg):
+            return
+        lat, lon = msg.latitude / 1e7, msg.longitude / 1e7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self.v.counters.ignored_message += 1
+            self.warn_limited("origin", "SET_GPS_GLOBAL_ORIGIN out of range", link)
+            return
+        self.v.set_origin(lla_to_ned((lat, lon, msg.altitude / 1000.0), self.v.home_lla))
+
     def _ping(self, msg: Any, link: Link) -> None:
         if msg.target_system == 0:  # a request (a reply names its target)
             link.mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(),
@@ -250,6 +263,7 @@ HANDLERS: dict[str, Callable[[MavlinkIO, Any, Link], None]] = {
     "PARAM_REQUEST_LIST": MavlinkIO._param_request_list,
     "PARAM_REQUEST_READ": MavlinkIO._param_request_read,
     "PARAM_SET": MavlinkIO._param_set,
+    "SET_GPS_GLOBAL_ORIGIN": MavlinkIO._set_gps_global_origin,
     "PING": MavlinkIO._ping,
     "TIMESYNC": MavlinkIO._timesync,
 }

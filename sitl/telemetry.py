@@ -9,8 +9,11 @@ fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
 (:func:`send_stream`), AUTOPILOT_VERSION only on request.
 
 Positions and velocities are the autopilot's *estimate* (with noise and faults), except
-GPS_RAW_INT, which reports the true position. Latitude/longitude come from the shared frame's
-origin ``home_lla`` by a flat-earth approximation; HOME_POSITION is the spawn point.
+GPS_RAW_INT, which reports the true position. Latitude/longitude/altitude come from the
+vehicle's own local origin (``Vehicle.origin_lla``, see ``sitl.geodesy``), as PX4 derives its
+global position from the EKF origin; HOME_POSITION is the spawn point. GPS_GLOBAL_ORIGIN (the
+origin itself) goes out on every link when the origin is set (:func:`send_due`, as PX4 does)
+and on REQUEST_MESSAGE, which is how MAVSDK's ``get_gps_global_origin`` asks for it.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+GPS_GLOBAL_ORIGIN = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
 
 SENSORS = (  # present, enabled and (unless unhealthy) healthy
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -57,7 +61,7 @@ CAPABILITIES = (  # AUTOPILOT_VERSION.capabilities: a PX4-like subset
     | mavlink.MAV_PROTOCOL_CAPABILITY_RESERVED2  # bit 16, always sent by this SITL
 )
 PX4_VERSION = (1, 15, 0)  # flight_sw_version reported: PX4 v1.15.0, official release
-EARTH_RADIUS_M = 6_378_137.0
+EARTH_RADIUS_M = 6_378_137.0  # spherical earth, for rough figures only (positions: sitl.geodesy)
 BATTERY_FULL_MV, BATTERY_EMPTY_MV = 16_800, 14_000
 BATTERY_CURRENT_ARMED_CA, BATTERY_CURRENT_IDLE_CA = 1500, 50  # BATTERY_STATUS, 10 mA units
 UNKNOWN_TEMPERATURE = 32767  # INT16_MAX: temperature not known
@@ -88,8 +92,12 @@ def gcs_rates() -> dict[int, float]:
 
 # ---------------------------------------------------------------- scheduling
 def send_due(v: Vehicle, now: float) -> None:
-    """Queue every stream message that is due at ``now`` on every link."""
+    """Queue every stream message that is due at ``now`` on every link (and a new origin)."""
     stopped = v.faults.telemetry_stopped
+    if v.origin_pending and not stopped:
+        v.origin_pending = False
+        for lk in v.links:
+            gps_global_origin(v, lk.mav)
     for lk in v.links:
         nd = lk.next_due
         for mid, iv in lk.intervals.items():
@@ -124,11 +132,9 @@ def _boot_ms(v: Vehicle) -> int:
 
 
 def _lla(v: Vehicle, p: physics.Vec3) -> tuple[int, int, int]:
-    """Shared-frame NED point → (lat 1e7 deg, lon 1e7 deg, alt mm AMSL)."""
-    lat0, lon0, alt0 = v.home_lla
-    lat = lat0 + math.degrees(p[0] / EARTH_RADIUS_M)
-    lon = lon0 + math.degrees(p[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-    return int(lat * 1e7), int(lon * 1e7), int((alt0 - p[2]) * 1000)
+    """Local-frame NED point → (lat 1e7 deg, lon 1e7 deg, alt mm AMSL)."""
+    lat, lon, alt = v.geo.lla(p)
+    return round(lat * 1e7), round(lon * 1e7), round(alt * 1000)
 
 
 def _attitude_now(v: Vehicle) -> physics.Vec3:
@@ -175,7 +181,7 @@ def odometry(v: Vehicle, m: Any) -> None:
 
 def global_position(v: Vehicle, m: Any) -> None:
     ps = v.shared(v.est_pos)
-    lat, lon, alt = _lla(v, ps)
+    lat, lon, alt = _lla(v, v.est_pos)
     vel = v.est_vel
     hdg_cdeg = int(math.degrees(v.body.yaw_rad) % 360 * 100)
     m.global_position_int_send(_boot_ms(v), lat, lon, alt, int(-ps[2] * 1000),
@@ -184,7 +190,7 @@ def global_position(v: Vehicle, m: Any) -> None:
 
 def gps_raw(v: Vehicle, m: Any) -> None:
     b = v.body.pos
-    lat, lon, alt = _lla(v, (b[0], b[1], b[2]))
+    lat, lon, alt = _lla(v, v.local(b))
     vel = v.body.vel
     m.gps_raw_int_send(int(v.now * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, GPS_EPH_CM,
                        GPS_EPV_CM, int(math.hypot(vel[0], vel[1]) * 100), 0, GPS_SATELLITES)
@@ -209,10 +215,17 @@ def battery(v: Vehicle, m: Any) -> None:
 
 
 def home_position(v: Vehicle, m: Any) -> None:
-    lat, lon, alt = _lla(v, v.spawn)
     h = v.local(v.spawn)
+    lat, lon, alt = _lla(v, h)
     m.home_position_send(lat, lon, alt, h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
                          0.0, 0.0, 0.0, int(v.now * 1e6))
+
+
+def gps_global_origin(v: Vehicle, m: Any) -> None:
+    """The local frame's origin (PX4: the EKF origin), rounded to the message's units."""
+    lat, lon, alt = v.origin_lla
+    m.gps_global_origin_send(round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                             int(v.now * 1e6))
 
 
 def autopilot_version(v: Vehicle, m: Any) -> None:
@@ -230,4 +243,5 @@ ENCODERS: dict[int, Encoder] = {
     ATTITUDE: attitude, GLOBAL_POSITION_INT: global_position, SYS_STATUS: sys_status,
     EXTENDED_SYS_STATE: extended_sys_state, HOME_POSITION: home_position,
     BATTERY_STATUS: battery, GPS_RAW_INT: gps_raw, AUTOPILOT_VERSION: autopilot_version,
+    GPS_GLOBAL_ORIGIN: gps_global_origin,
 }

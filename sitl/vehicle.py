@@ -17,7 +17,9 @@ fleet's clock (boot = 0).
 
 Frames: the body lives in the fleet's *shared* local NED frame; the vehicle reports positions
 in its own local frame, whose origin is ``origin`` in the shared frame (:meth:`Vehicle.local`,
-:meth:`Vehicle.shared`). ``home_lla`` is the latitude/longitude/altitude of the shared origin.
+:meth:`Vehicle.shared`). ``home_lla`` is the latitude/longitude/altitude of the shared origin,
+``origin_lla`` that of the vehicle's own origin (its GPS_GLOBAL_ORIGIN, ``sitl.geodesy``);
+:meth:`Vehicle.set_origin` moves it as an EKF origin reset does (SET_GPS_GLOBAL_ORIGIN).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from . import modes, physics
 from .autopilot import Autopilot
 from .config import DEFAULT_HOME
 from .faults import ActiveFaults
+from .geodesy import GeoRef, ned_to_lla
 from .link import Link
 from .mavlink_io import MavlinkIO
 from .modes import Input, State
@@ -79,8 +82,8 @@ class Vehicle:
     ) -> None:
         self.sysid = sysid
         self.spawn: physics.Vec3 = (spawn_ne[0], spawn_ne[1], 0.0)
-        self.origin = origin_ned  # reported local frame origin, in the shared frame
         self.home_lla = home_lla  # lat/lon/alt of the shared frame origin
+        self.set_origin(origin_ned)
         self.rng = random.Random(seed * 7919 + sysid)
         self.body = physics.Body(pos=[spawn_ne[0], spawn_ne[1], 0.0])
         self.healthy = True
@@ -103,6 +106,15 @@ class Vehicle:
         self.io = MavlinkIO(self)
 
     # ---------------------------------------------------------------- frames and params
+    def set_origin(self, origin_ned: physics.Vec3) -> None:
+        """Put the reported local frame's origin at ``origin_ned`` (shared frame). Like an EKF
+        origin reset: reported positions jump, the vehicle does not move (its targets are kept
+        in the shared frame), and GPS_GLOBAL_ORIGIN goes out with the next telemetry."""
+        self.origin = origin_ned
+        self.origin_lla = ned_to_lla(origin_ned, self.home_lla)
+        self.geo = GeoRef(self.origin_lla)
+        self.origin_pending = True
+
     def local(self, p: list[float] | physics.Vec3) -> physics.Vec3:
         """Shared-frame point → this vehicle's reported local frame."""
         o = self.origin

@@ -29,9 +29,11 @@ from companion.drone.guard import NO_PUSH, SeparationGuard
 from companion.drone.leaving import LEAVE_TIMEOUT_S, LeavePlan, transit_altitude_m
 from companion.drone.observation import Observation, Setpoint, TickOut
 from companion.drone.setpoints import ZERO, floats, shape
+from companion.drone.swarm_clock import SwarmClock
 from companion.drone.watch import FlightWatch, JoinSettle
 from companion.flight.checks import position_valid
 from companion.flight.machine import (
+    AIRBORNE,
     IN_RING,
     OPERATOR_COMMANDS,
     STREAMING,
@@ -43,9 +45,15 @@ from companion.flight.machine import (
 )
 from companion.flightlog import COLUMNS, NAN, LogRow
 from companion.link.autopilot import PositionSample, SetpointKind, Vec3
+from companion.link.store import Received
 from companion.link.wire import MAX_SEQ, MAX_U16, AgentState
 
 ROSTER_PERIOD_S = 0.5
+#: A duplicate of my id heard within this long (local arrival) counts.
+DUPLICATE_FRESH_S = 3.0
+#: A drone takes off only after listening this long: three roster periods, time enough to
+#: hear another process that already announces its id.
+LISTEN_BEFORE_START_S = 3 * ROSTER_PERIOD_S
 
 
 class _Decision:
@@ -59,8 +67,10 @@ class _Decision:
 class DroneCore:
     """The flight of drone ``drone_id`` under ``cfg``. Times: monotonic s and UNIX s."""
 
-    def __init__(self, cfg: SwarmConfig, drone_id: int, autostart: bool = False) -> None:
-        self.cfg, self.id, self.autostart = cfg, drone_id, autostart
+    def __init__(self, cfg: SwarmConfig, drone_id: int, autostart: bool = False,
+                 instance: int = 0) -> None:
+        self.cfg, self.id, self.autostart, self.instance = cfg, drone_id, autostart, instance
+        self.started_s: float | None = None
         self.machine = FlightMachine()
         self.ctl = cfg.controller()
         self.join_ctl = replace(self.ctl, limits=Limits(cfg.limits.accel_max_m_s2,
@@ -70,6 +80,7 @@ class DroneCore:
         self.guard = SeparationGuard(drone_id, cfg.safety.separation_guard_m,
                                      cfg.safety.avoid_speed_m_s)
         self.watch = FlightWatch(cfg)
+        self.clock = SwarmClock()
         self.settle = JoinSettle()
         self.leave = LeavePlan()
         self.seq = 0
@@ -79,6 +90,8 @@ class DroneCore:
         self.last_roster_s = -math.inf
         self.n_live = 1
         self.exit_code: int | None = None
+        self._waiting_note = False
+        self._dup_warned = False
 
     @property
     def state(self) -> State:
@@ -128,11 +141,18 @@ class DroneCore:
     # --- one tick ------------------------------------------------------------------------
     def tick(self, obs: Observation) -> TickOut:
         now, d = obs.now_s, _Decision()
+        if self.started_s is None:
+            self.started_s = now
+        self._identity(obs, d)
         for cmd in obs.link.commands:
             inp = OPERATOR_COMMANDS.get(cmd.command)
             if inp is not None:
                 d.notes.append(f"operator: {cmd.command}")
+                if inp is Input.START and not self._members_ok(obs, d):
+                    continue
                 self._try(inp, now, d)
+        if self.autostart and self.state is State.READY and self._members_ok(obs, d, quiet=True):
+            self._try(Input.START, now, d)
         inp, note = self.watch.check(self.state, self.entered_s, now, obs.sample, obs.status,
                                      self.home_ned_m, self.offboard_since_s)
         if note:
@@ -148,8 +168,11 @@ class DroneCore:
     def _fly(self, obs: Observation, sample: PositionSample, d: _Decision) -> TickOut:
         pos, vel = sample.pos_ned_m, sample.vel_ned_m_s
         phase = float(self.ctl.phase(*pos, xp=SCALAR))
-        others = ring_view.newest_others(obs.link, self.id, obs.unix_s)
+        others = ring_view.newest_others(obs.link, self.id, obs.now_s)
         airborne = ring_view.airborne_positions(others)
+        clock_note = self.clock.update(others, obs.now_s, obs.unix_s)
+        if clock_note:
+            d.notes.append(clock_note)
         lead_id, lag_id, lead_ph, lag_ph = self._ring(obs, phase, others)
         push = NO_PUSH
         if self.state in STREAMING:
@@ -178,11 +201,11 @@ class DroneCore:
         n_live = max(1, self.n_live)
         msg = AgentState(self.id, self.seq & MAX_SEQ, obs.unix_s, phase, rate, int(self.state),
                          n_live, pos_err, pos, min(obs.link.cmd_accepted, MAX_U16),
-                         min(obs.link.cmd_refused, MAX_U16))
+                         min(obs.link.cmd_refused, MAX_U16), self.instance, self.uptime_s(obs))
         roster_due = obs.now_s - self.last_roster_s >= ROSTER_PERIOD_S
         if roster_due:
             self.last_roster_s = obs.now_s
-        row.t_s, row.id, row.state = obs.unix_s, self.id, self.state.label
+        row.t_s, row.id, row.state = self.clock.swarm_unix_s(obs.unix_s), self.id, self.state.label
         row.phase_rad, row.phase_rate_rad_s, row.n_live = phase, rate, n_live
         row.lead_id = lead_id if lead_id is not None else -1
         row.lag_id = lag_id if lag_id is not None else -1
@@ -192,18 +215,62 @@ class DroneCore:
         return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, roster_due,
                        (lead_id, lag_id), row)
 
-    def _ring(self, obs: Observation, phase: float, others: dict[int, AgentState]
+    def uptime_s(self, obs: Observation) -> float:
+        return obs.now_s - (self.started_s if self.started_s is not None else obs.now_s)
+
+    def _members_ok(self, obs: Observation, d: _Decision, quiet: bool = False) -> bool:
+        """May take off: listened to the swarm long enough to hear a duplicate of its id
+        (:data:`LISTEN_BEFORE_START_S`), and enough of it is live (``swarm.min_members``)."""
+        if self.uptime_s(obs) < LISTEN_BEFORE_START_S:
+            if not quiet:
+                d.notes.append(f"start refused: started {self.uptime_s(obs):.1f} s ago, "
+                               f"listening to the swarm for {LISTEN_BEFORE_START_S:g} s first")
+            return False
+        sw = self.cfg.swarm
+        expected = set(sw.drones) if sw.drones else None
+        seen = obs.link.live if expected is None else obs.link.live & expected
+        if len(seen | {self.id}) >= sw.members_needed():
+            self._waiting_note = False
+            return True
+        if not (quiet and self._waiting_note):
+            missing = sorted(expected - seen - {self.id}) if expected else []
+            d.notes.append(f"{'waiting' if quiet else 'start refused'}: sees "
+                           f"{len(seen | {self.id})} of {sw.members_needed()} drones needed "
+                           f"(swarm.min_members)" + (f", missing {missing}" if missing else ""))
+            self._waiting_note = quiet
+        return False
+
+    def _identity(self, obs: Observation, d: _Decision) -> None:
+        """Another process announcing my id: the newcomer refuses to fly, the other flies on."""
+        dup = obs.link.duplicate
+        if dup is None or obs.now_s - dup.rx_mono_s > DUPLICATE_FRESH_S:
+            return
+        other = dup.state
+        other_up = other.flight_state in ring_view.AIRBORNE_CODES
+        newcomer = self.state not in AIRBORNE and (
+            other_up or (other.uptime_s, other.instance) > (self.uptime_s(obs), self.instance))
+        if newcomer:
+            d.notes.append(f"identity: another companion already flies as drone {self.id} "
+                           f"(instance {other.instance:08x}, {other.uptime_s:.0f} s up, state "
+                           f"{_label(other.flight_state)}): refusing to fly with this id")
+            self._try(Input.DUPLICATE_ID, obs.now_s, d)
+        elif not self._dup_warned:
+            self._dup_warned = True
+            d.notes.append(f"identity: a second companion (instance {other.instance:08x}) "
+                           f"announces drone {self.id}; it is the newcomer and must stop")
+
+    def _ring(self, obs: Observation, phase: float, others: dict[int, Received]
               ) -> tuple[int | None, int | None, float, float]:
         """My ring neighbours and their phases now (NaN: fly at the nominal rate)."""
-        phases = ring_view.ring_phases(others, obs.unix_s)
+        phases = ring_view.ring_phases(others, obs.now_s)
         in_ring = self.state in IN_RING
         self.n_live = len(phases) + (1 if in_ring else 0)
         if not (in_ring and phases):
             return None, None, math.nan, math.nan
         lead_id, lag_id = ring_neighbours(self.id, phase, phases)
         timeout = self.cfg.flight.neighbour_timeout_s
-        lead_ph, lag_ph = (ring_view.fresh_phase(obs.link, i, self.id, obs.now_s, obs.unix_s,
-                                                 timeout, phases) for i in (lead_id, lag_id))
+        lead_ph, lag_ph = (ring_view.fresh_phase(obs.link, i, self.id, obs.now_s, timeout,
+                                                 phases) for i in (lead_id, lag_id))
         if math.isnan(lead_ph) or math.isnan(lag_ph):
             lead_ph = lag_ph = math.nan  # half a ring is no ring: fly at the nominal rate
         return lead_id, lag_id, lead_ph, lag_ph
@@ -230,3 +297,10 @@ def _reference_cells(row: LogRow[float], step: StepOut) -> None:
     row.vxd_m_s, row.vyd_m_s, row.vzd_m_s = floats(step.vel_ref_ned_m_s)
     row.ax_cmd_m_s2, row.ay_cmd_m_s2, row.az_cmd_m_s2 = floats(step.acc_cmd_ned_m_s2)
     row.saturated = int(step.saturation)
+
+
+def _label(code: int) -> str:
+    try:
+        return State(code).label
+    except ValueError:
+        return f"?{code}"

@@ -1,10 +1,13 @@
 """Who is in the ring, from one link snapshot: the others' newest states and phases now.
 
-Pure functions of a :class:`~companion.link.store.LinkSnapshot` and the tick's times. A drone
-knows the others two ways: everyone's low-rate roster entry (~2 Hz) and, for its two ring
-neighbours, the full-rate state. The newer of the two counts; entries older than
-:data:`ROSTER_MAX_AGE_S` are dropped. Phases are extrapolated to now by their phase rates
-(:func:`companion.core.ring.extrapolate_phase`).
+Pure functions of a :class:`~companion.link.store.LinkSnapshot` and the tick's monotonic time.
+A drone knows the others two ways: everyone's low-rate roster entry (~2 Hz) and, for its two
+ring neighbours, the full-rate state; the newer of the two counts (compared by the sender's own
+clock, which is one clock for both). **Ages are measured by local arrival time**, never by the
+sender's wall clock — drones' clocks need not agree (README "Frames, clocks and networks"):
+news that arrived more than :data:`ROSTER_MAX_AGE_S` ago is dropped, and a phase is
+extrapolated to now by its rate over the time since it arrived (the network's own delay, a few
+ms, is not corrected: at 0.2 rad/s it is 0.001 rad).
 """
 
 from __future__ import annotations
@@ -14,58 +17,59 @@ import math
 from companion.core.ring import extrapolate_phase
 from companion.flight.machine import AIRBORNE, IN_RING
 from companion.link.autopilot import Vec3
-from companion.link.store import LinkSnapshot
-from companion.link.wire import AgentState
+from companion.link.store import LinkSnapshot, Received
 
-#: Others' news older than this (by their send time) is dropped from ring and guard.
+#: Others' news that arrived longer ago than this is dropped from ring and guard.
 ROSTER_MAX_AGE_S = 3.0
 RING_CODES = frozenset(int(s) for s in IN_RING)
 AIRBORNE_CODES = frozenset(int(s) for s in AIRBORNE)
 
 
-def newest_others(link: LinkSnapshot, own_id: int, unix_s: float) -> dict[int, AgentState]:
-    """Every other live drone's newest state (full-rate if newer than the roster's)."""
+def newest_others(link: LinkSnapshot, own_id: int, now_s: float) -> dict[int, Received]:
+    """Every other live drone's newest news (full-rate if newer than the roster's)."""
     newest = {}
-    for agent_id, st in link.roster.items():
+    for agent_id, rx in link.roster.items():
         if agent_id == own_id:
             continue
         latest = link.latest.get(agent_id)
-        if latest is not None and latest.state.time_s > st.time_s:
-            st = latest.state
-        if unix_s - st.time_s <= ROSTER_MAX_AGE_S:
-            newest[agent_id] = st
+        if latest is not None and latest.state.time_s > rx.state.time_s:
+            rx = latest
+        if now_s - rx.rx_mono_s <= ROSTER_MAX_AGE_S:
+            newest[agent_id] = rx
     return newest
 
 
-def ring_phases(others: dict[int, AgentState], unix_s: float) -> dict[int, float]:
+def phase_now(rx: Received, now_s: float, max_age_s: float) -> float:
+    """The phase of ``rx`` extrapolated to ``now_s`` by its rate (NaN if older than the max)."""
+    st = rx.state
+    return extrapolate_phase(st.phase_rad, st.phase_rate_rad_s, rx.rx_mono_s, now_s, max_age_s)
+
+
+def ring_phases(others: dict[int, Received], now_s: float) -> dict[int, float]:
     """Phases now of the other drones that take part in the ring."""
-    return {
-        agent_id: extrapolate_phase(st.phase_rad, st.phase_rate_rad_s, st.time_s, unix_s,
-                                    ROSTER_MAX_AGE_S)
-        for agent_id, st in others.items() if st.flight_state in RING_CODES
-    }
+    return {agent_id: phase_now(rx, now_s, ROSTER_MAX_AGE_S)
+            for agent_id, rx in others.items() if rx.state.flight_state in RING_CODES}
 
 
-def airborne_positions(others: dict[int, AgentState]) -> list[tuple[int, Vec3]]:
-    """``(id, local NED position)`` of the others that are in the air."""
-    return [(i, st.pos_ned_m) for i, st in others.items() if st.flight_state in AIRBORNE_CODES]
+def airborne_positions(others: dict[int, Received]) -> list[tuple[int, Vec3]]:
+    """``(id, swarm-frame NED position)`` of the others that are in the air."""
+    return [(i, rx.state.pos_ned_m) for i, rx in others.items()
+            if rx.state.flight_state in AIRBORNE_CODES]
 
 
-def fresh_phase(link: LinkSnapshot, agent_id: int, own_id: int, now_s: float, unix_s: float,
+def fresh_phase(link: LinkSnapshot, agent_id: int, own_id: int, now_s: float,
                 timeout_s: float, phases: dict[int, float]) -> float:
-    """A neighbour's phase extrapolated to now, or NaN if its news is older than ``timeout_s``.
+    """A neighbour's phase now, or NaN if its news arrived longer than ``timeout_s`` ago.
 
-    Full-rate news is aged by its local arrival time (``now_s``, monotonic); a neighbour not
-    subscribed yet (just re-linked) counts by its roster entry if that is recent enough.
+    Its full-rate state counts first; a neighbour not subscribed yet (just re-linked) counts by
+    its roster entry if that is recent enough.
     """
     if agent_id == own_id:
         return math.nan
     latest = link.latest.get(agent_id)
     if latest is not None and now_s - latest.rx_mono_s <= timeout_s:
-        st = latest.state
-        return extrapolate_phase(st.phase_rad, st.phase_rate_rad_s, st.time_s, unix_s,
-                                 timeout_s)
+        return phase_now(latest, now_s, timeout_s)
     roster = link.roster.get(agent_id)
-    if roster is not None and unix_s - roster.time_s <= timeout_s:
+    if roster is not None and now_s - roster.rx_mono_s <= timeout_s:
         return phases[agent_id]
     return math.nan

@@ -6,7 +6,7 @@ import math
 
 from companion.config import SwarmConfig
 from companion.core.safety import horizontal_extent_m, lowest_altitude_m
-from companion.link.autopilot import AutopilotStatus, PositionSample
+from companion.link.autopilot import NO_GLOBAL_ORIGIN, AutopilotStatus, PositionSample
 
 
 def preflight_problems(
@@ -20,6 +20,8 @@ def preflight_problems(
         problems.append("autopilot reports not armable (health checks)")
     if not status.local_position_ok:
         problems.append("autopilot reports no valid local position")
+    if cfg.frame.mode == "geodetic" and not status.global_origin_ok:
+        problems.append(NO_GLOBAL_ORIGIN)
     if sample is None:
         problems.append("no position received")
     else:
@@ -29,7 +31,7 @@ def preflight_problems(
             problems.append(f"position is stale ({now_s - sample.arrival_s:.1f} s old)")
         elif outside_geofence(cfg, sample.pos_ned_m):
             problems.append("drone is outside the geofence")
-    curve, frame = cfg.make_curve(), cfg.frame()
+    curve, frame = cfg.make_curve(), cfg.curve_frame()
     reach = horizontal_extent_m(curve, frame)
     if reach > cfg.limits.geofence_radius_m:
         problems.append(f"curve reaches {reach:.1f} m from the origin, beyond "
@@ -40,7 +42,8 @@ def preflight_problems(
 
 
 def outside_geofence(cfg: SwarmConfig, pos_ned_m: tuple[float, float, float]) -> bool:
-    """Beyond ``geofence_radius_m`` horizontally from the local origin, or above the ceiling."""
+    """Beyond ``geofence_radius_m`` horizontally from the swarm frame's origin, or above the
+    ceiling."""
     lim = cfg.limits
     return (math.hypot(pos_ned_m[0], pos_ned_m[1]) > lim.geofence_radius_m
             or -pos_ned_m[2] > lim.geofence_max_altitude_m)

@@ -76,6 +76,7 @@ class Input(Enum):
     OFFBOARD_LOST = "offboard_lost"  # the autopilot left offboard by itself
     LINK_LOST = "link_lost"  # the autopilot stopped talking
     GEOFENCE = "geofence"
+    DUPLICATE_ID = "duplicate_id"  # another process flies under this id: the newcomer stops
 
 
 class Action(Enum):
@@ -117,6 +118,8 @@ def _table() -> _T:
         add(ground, inp, S.DONE, A.EXIT_OK)
     add((S.PREFLIGHT, S.READY), I.LINK_LOST, S.DONE, A.EXIT_FAILED)
     add((S.READY,), I.START, S.ARMING, A.ARM)
+    add((S.PREFLIGHT, S.READY), I.DUPLICATE_ID, S.DONE, A.EXIT_FAILED)
+    add((S.ARMING,), I.DUPLICATE_ID, S.LANDING, A.LAND)
 
     add((S.ARMING,), I.ARMED, S.TAKING_OFF, A.TAKEOFF)
     add((S.ARMING,), I.ARM_FAILED, S.DONE, A.EXIT_FAILED)

@@ -2,13 +2,16 @@
 
 Two implementations: :class:`companion.link.mavsdk_autopilot.MavsdkAutopilot` (the only module
 importing mavsdk) and :class:`companion.testing.autopilot.FakeAutopilot` (in memory, for the
-app's unit tests). Telemetry is always the *latest* sample with its arrival time, never a queue.
+app's unit tests); :class:`companion.link.framed.FramedAutopilot` wraps either to put its
+positions into the swarm frame (``frame.mode = "geodetic"``). Telemetry is always the *latest*
+sample with its arrival time, never a queue.
 Commands that the autopilot can refuse raise :class:`AutopilotRefused`; a lost or unreachable
 autopilot raises :class:`companion.errors.LinkError`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -16,6 +19,8 @@ from companion.errors import LinkError
 
 SetpointKind = Literal["acceleration", "velocity", "pva"]
 Vec3 = tuple[float, float, float]
+#: Why a drone in ``frame.mode = "geodetic"`` may not fly yet (preflight, arming).
+NO_GLOBAL_ORIGIN = "no GPS global origin (frame.mode = geodetic): wait for a GPS fix"
 
 
 class AutopilotRefused(LinkError):
@@ -32,6 +37,23 @@ class PositionSample:
 
 
 @dataclass(frozen=True, slots=True)
+class GlobalOrigin:
+    """Where the autopilot's local NED frame has its origin: WGS-84 latitude and longitude (°)
+    and altitude AMSL (m) — PX4's EKF origin, MAVLink ``GPS_GLOBAL_ORIGIN``."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    def valid(self) -> bool:
+        """Finite and on the earth; (0, 0) — what an unset origin reads as — is not valid."""
+        lat, lon, alt = self.lat_deg, self.lon_deg, self.alt_m
+        return (all(math.isfinite(x) for x in (lat, lon, alt)) and -90.0 <= lat <= 90.0
+                and -180.0 <= lon <= 180.0 and abs(alt) < 100_000.0
+                and not (lat == 0.0 and lon == 0.0))
+
+
+@dataclass(frozen=True, slots=True)
 class AutopilotStatus:
     connected: bool = False
     armed: bool = False
@@ -39,6 +61,9 @@ class AutopilotStatus:
     flight_mode: str = "UNKNOWN"  # MAVSDK's FlightMode names: OFFBOARD, HOLD, LAND, …
     armable: bool = False
     local_position_ok: bool = False
+    #: The swarm frame is known (``frame.mode = "geodetic"``: a valid GPS global origin;
+    #: set by :class:`companion.link.framed.FramedAutopilot`).
+    global_origin_ok: bool = False
 
 
 class Autopilot(Protocol):
@@ -51,6 +76,10 @@ class Autopilot(Protocol):
     def latest(self) -> PositionSample | None: ...
 
     def status(self) -> AutopilotStatus: ...
+
+    async def global_origin(self) -> GlobalOrigin | None:
+        """The GPS global origin of the local frame (asked for, not streamed); ``None`` if the
+        autopilot has none (no GPS fix yet); ``LinkError`` if it did not answer."""
 
     async def arm(self) -> None: ...
 

@@ -9,8 +9,10 @@ plugin too (about 0.2 ms), from the control loop itself, so their send time is k
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -19,15 +21,18 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
+from mavsdk.plugins.telemetry import TelemetryError, TelemetryResult
 
 from companion.errors import LinkError
 from companion.link.autopilot import (
     AutopilotRefused,
     AutopilotStatus,
+    GlobalOrigin,
     PositionSample,
     SetpointKind,
     Vec3,
 )
+from companion.link.mavlink_pin import PinnedUdp, bound_socket, udpin_address
 
 
 def _sync(plugin: Any) -> Any:
@@ -37,11 +42,15 @@ def _sync(plugin: Any) -> Any:
 
 
 class MavsdkAutopilot:
-    """:class:`companion.link.autopilot.Autopilot` over MAVSDK. ``url`` e.g. ``udpin://0.0.0.0:14540``."""
+    """:class:`companion.link.autopilot.Autopilot` over MAVSDK. ``url`` e.g. ``udpin://127.0.0.1:14540``."""
 
-    def __init__(self, url: str, yaw_deg: float = 0.0) -> None:
+    def __init__(self, url: str, yaw_deg: float = 0.0, system_id: int | None = None,
+                 say: Callable[[str], None] = print) -> None:
         self.url = url
         self.yaw_deg = yaw_deg
+        self.system_id = system_id
+        self.say = say
+        self.pin: PinnedUdp | None = None
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._latest: PositionSample | None = None
@@ -52,8 +61,8 @@ class MavsdkAutopilot:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(cfg)
         try:
-            await self._mavsdk.add_any_connection(self.url)
-        except MavsdkError as exc:
+            await self._open(self._mavsdk)
+        except (MavsdkError, OSError) as exc:
             raise LinkError(f"cannot open MAVLink connection {self.url}: {exc}") from None
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
@@ -69,6 +78,21 @@ class MavsdkAutopilot:
         tel.subscribe_flight_mode(self._on_mode)
         tel.subscribe_health(self._on_health)
         self._offboard_sync = _sync(self._offboard)
+
+    async def _open(self, m: Mavsdk) -> None:
+        """``udpin://``: our own socket, pinned to the autopilot (:mod:`.mavlink_pin`)."""
+        address = udpin_address(self.url)
+        if address is None:
+            await m.add_any_connection(self.url)
+            return
+        raw = m._mavsdk  # the synchronous binding: raw bytes in and out
+        await m.add_any_connection("raw://")
+        sock = bound_socket(address)
+        loop = asyncio.get_running_loop()
+        _, self.pin = await loop.create_datagram_endpoint(
+            lambda: PinnedUdp(sock, raw.pass_received_raw_bytes, self.system_id, self.say),
+            sock=sock)
+        raw.subscribe_raw_bytes_to_be_sent(self.pin.send)
 
     # --- callbacks on MAVSDK's thread: store, never block ---------------------------------
     def _on_position(self, pv: Any, _ud: Any = None) -> None:
@@ -97,6 +121,20 @@ class MavsdkAutopilot:
         connected = bool(self._system is not None and self._system._system.is_connected())
         return AutopilotStatus(connected, self._armed, self._in_air, self._mode, self._armable,
                                self._local_ok)
+
+    async def global_origin(self) -> GlobalOrigin | None:
+        """MAVSDK's ``get_gps_global_origin``: REQUEST_MESSAGE (512) for GPS_GLOBAL_ORIGIN (49)
+        and its answer. Refused (PX4 has no origin yet) → ``None``; no answer → ``LinkError``."""
+        try:
+            o = await self._telemetry.get_gps_global_origin()
+        except TelemetryError as exc:
+            if exc.result in (TelemetryResult.COMMAND_DENIED, TelemetryResult.UNSUPPORTED):
+                return None
+            raise LinkError(f"GPS global origin not answered: {exc.result.name}") from None
+        except MavsdkError as exc:
+            raise LinkError(f"GPS global origin not answered: {exc}") from None
+        origin = GlobalOrigin(o.latitude_deg, o.longitude_deg, o.altitude_m)
+        return origin if origin.valid() else None
 
     async def set_position_rate(self, rate_hz: float) -> None:
         await self._call(self._telemetry.set_rate_position_velocity_ned(rate_hz), "set rate")
@@ -147,3 +185,5 @@ class MavsdkAutopilot:
         m, self._mavsdk = self._mavsdk, None
         if m is not None:
             m.destroy()
+        if self.pin is not None:
+            self.pin.close()

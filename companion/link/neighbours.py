@@ -25,6 +25,10 @@ class RosterView(Protocol):
         """Ids whose liveliness token is up."""
         ...
 
+    def roster_received(self) -> dict[int, Received]:
+        """:meth:`roster` with each entry's local arrival time (``time.monotonic()``)."""
+        ...
+
     def roster(self) -> dict[int, AgentState]:
         """Latest roster entry per *live* id (ids without an entry yet are absent)."""
         ...
@@ -45,6 +49,11 @@ class NeighbourLink(RosterView, Protocol):
 
     @property
     def agent_id(self) -> int: ...
+
+    @property
+    def instance(self) -> int:
+        """This process's random instance number (tells two processes of one id apart)."""
+        ...
 
     def publish_state(self, state: AgentState) -> None:
         """Send my full-rate state on ``agent/<me>/state`` (call at the control rate)."""

@@ -56,6 +56,7 @@ class LinkCounters:
     roster_not_live: int = 0
     roster_out_of_order: int = 0
     roster_implausible: int = 0
+    roster_duplicate_id: int = 0
     cmd_received: int = 0
     cmd_rejected: int = 0
     cmd_duplicate: int = 0
@@ -90,16 +91,19 @@ class LinkSnapshot:
     """Everything one control tick needs from the swarm link, read at once under one lock.
 
     ``live`` includes the drone itself; ``roster`` holds the newest low-rate entry of each
-    live id; ``latest`` the newest full-rate state of each subscribed neighbour with its local
+    live id, with its local arrival time (ages are measured by arrival, never by the sender's
+    clock); ``latest`` the newest full-rate state of each subscribed neighbour with its local
     arrival time; ``commands`` the operator commands received since the previous snapshot.
     """
 
     live: frozenset[int] = frozenset()
-    roster: Mapping[int, AgentState] = field(default_factory=dict)
+    roster: Mapping[int, Received] = field(default_factory=dict)
     latest: Mapping[int, Received] = field(default_factory=dict)
     commands: tuple[OperatorCommand, ...] = ()
     cmd_accepted: int = 0
     cmd_refused: int = 0
+    #: the newest state of *another* process announcing this drone's id, if any was heard
+    duplicate: Received | None = None
 
 
 def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
@@ -113,6 +117,7 @@ def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
 _COUNTERS = (
     "state_received", "state_rejected", "state_out_of_order", "state_implausible",
     "roster_received", "roster_rejected", "roster_not_live", "roster_out_of_order",
+    "roster_duplicate_id",
     "roster_implausible", "cmd_received", "cmd_rejected", "cmd_duplicate", "cmd_replayed",
 )
 
@@ -129,9 +134,12 @@ class LinkStore:
         keys: SwarmKeys,
         own_id: int | None,
         clock: Callable[[], float] = time.monotonic,
+        own_instance: int | None = None,
     ) -> None:
         self._keys = keys
         self._own = own_id
+        self._own_instance = own_instance
+        self._duplicate: Received | None = None
         self._clock = clock
         self._lock = threading.Lock()
         self._wanted: frozenset[int] = frozenset()
@@ -163,6 +171,11 @@ class LinkStore:
         with self._lock:
             if s is None or key_id is None:
                 self._c["roster_rejected"] += 1
+                return
+            if (key_id == self._own and self._own_instance is not None
+                    and s.instance != self._own_instance):  # another process with my id
+                self._c["roster_duplicate_id"] += 1
+                self._duplicate = Received(s, now)
                 return
             if key_id not in self._live and key_id != self._own:
                 self._c["roster_not_live"] += 1
@@ -243,6 +256,12 @@ class LinkStore:
             live = frozenset(self._live)
         return live if self._own is None else live | {self._own}
 
+    def roster_received(self) -> dict[int, Received]:
+        """Like :meth:`roster`, with each entry's local arrival time."""
+        with self._lock:
+            live = self._live if self._own is None else self._live | {self._own}
+            return {i: r for i, r in self._roster.items() if i in live}
+
     def roster(self) -> dict[int, AgentState]:
         with self._lock:
             live = self._live if self._own is None else self._live | {self._own}
@@ -258,11 +277,12 @@ class LinkStore:
             live = frozenset(self._live if self._own is None else self._live | {self._own})
             snap = LinkSnapshot(
                 live,
-                MappingProxyType({i: r.state for i, r in self._roster.items() if i in live}),
+                MappingProxyType({i: r for i, r in self._roster.items() if i in live}),
                 MappingProxyType(dict(self._latest)),
                 self._gate.drain(),
                 self._c["cmd_received"] - self._c["cmd_duplicate"] - self._c["cmd_replayed"],
                 self._c["cmd_rejected"] + self._c["cmd_replayed"],
+                self._duplicate,
             )
             return snap
 

@@ -5,12 +5,13 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (55 bytes, magic ``b"S"``, version 2)::
+``AgentState`` (63 bytes, magic ``b"S"``, version 2)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
     f north_m  f east_m  f down_m (local NED position, NaN = unknown; for separation)
     H cmd_accepted  H cmd_rejected (operator commands this drone took / refused, saturating)
+    I instance (random per companion process)  f uptime_s (seconds since that process started)
 
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 2)::
 
@@ -69,10 +70,11 @@ MAX_TIME_S: Final = 1e10  # UNIX seconds (the year 2286); 0 is allowed (a board 
 MAX_PHASE_RAD: Final = 2.0 * math.pi
 MAX_PHASE_RATE_RAD_S: Final = 50.0
 MAX_POS_M: Final = 1e5
+MAX_UPTIME_S: Final = 1e8  # three years of one process
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffffHH")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHHIf")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
@@ -112,6 +114,10 @@ class AgentState:
     """Operator commands this drone has taken since it started (saturates at 65535)."""
     cmd_rejected: int = 0
     """Operator commands it refused: malformed, replayed, not for it (saturates at 65535)."""
+    instance: int = 0
+    """Random per companion process: two processes announcing one id tell each other apart."""
+    uptime_s: float = 0.0
+    """Seconds since that process started (float32): the newcomer of two is the younger."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -168,6 +174,8 @@ def _check_state(s: AgentState) -> None:
                         f"got {s.pos_ned_m!r}")
     _check_int("cmd_accepted", s.cmd_accepted, 0, MAX_U16)
     _check_int("cmd_rejected", s.cmd_rejected, 0, MAX_U16)
+    _check_int("instance", s.instance, 0, MAX_SEQ)
+    _check_within("uptime_s", s.uptime_s, 0.0, MAX_UPTIME_S)
 
 
 def _check_command(c: OperatorCommand) -> None:
@@ -196,7 +204,7 @@ def _check_header(raw: bytes, magic: int, size: int, what: str) -> None:
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 51 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 63 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
@@ -212,6 +220,8 @@ def encode_state(s: AgentState) -> bytes:
         *(float(v) for v in s.pos_ned_m),
         s.cmd_accepted,
         s.cmd_rejected,
+        s.instance,
+        float(s.uptime_s),
     )
 
 
@@ -219,10 +229,10 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     """Decode an :class:`AgentState`; raise :class:`WireError` for anything malformed."""
     raw = _as_bytes(data)
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state")
-    _, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej = (
-        _STATE.unpack(raw))
+    (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
+     instance, uptime) = _STATE.unpack(raw)
     s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d),
-                   acc, rej)
+                   acc, rej, instance, uptime)
     _check_state(s)
     return s
 

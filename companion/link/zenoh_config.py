@@ -96,7 +96,9 @@ class Secure:
     ``operators`` the certificate names allowed to command them; ``verify_names``: check the
     peer certificate's name against the address dialled (loopback certificates carry
     127.0.0.1; field links dial addresses no certificate names, and rely on the CA and the
-    access control by common name instead).
+    access control by common name instead). ``router_cn``: the certificate of the swarm's Zenoh
+    router (``companion router``), whose forwarding this session trusts (see
+    :func:`security_blocks`); ``None`` in a peer mesh.
     """
 
     keys_dir: str
@@ -105,9 +107,11 @@ class Secure:
     drone_ids: tuple[int, ...]
     operators: tuple[str, ...]
     verify_names: bool = True
+    router_cn: str | None = None
 
 
-def security_blocks(sec: Secure, agent_id: int | None) -> tuple[dict[str, Any], dict[str, Any]]:
+def security_blocks(sec: Secure, agent_id: int | None, *, router: bool = False
+                    ) -> tuple[dict[str, Any], dict[str, Any]]:
     """``transport/link/tls`` and ``access_control`` for drone ``agent_id`` or a tool (None).
 
     Mutual TLS against the swarm's CA. Access control is enforced on what each session
@@ -116,6 +120,13 @@ def security_blocks(sec: Secure, agent_id: int | None) -> tuple[dict[str, Any], 
     token ``alive/<j>`` only from ``drone-<j>``; a put on ``cmd/**`` only from an operator. What
     a session may send itself is allowed explicitly (``default_permission`` is deny): a drone
     its own keys and token, an operator's tool commands. Subscriptions flow both ways.
+
+    Behind a router (``sec.router_cn``) a client's one link is to the router, so everything it
+    receives carries the router's name: the session then also takes everything on the swarm's
+    keys from ``router_cn`` and sends to it what it would send to a drone. ``router=True`` is
+    that router (``agent_id`` None, ``sec.cn`` its certificate): the per-drone and operator
+    rules above on its ingress — on every link, so a drone's certificate still cannot speak
+    for another drone or command — and everything it took forwarded on egress.
     """
     keys = Path(sec.keys_dir)
     key, cert = str(keys / f"{sec.cn}.key"), str(keys / f"{sec.cn}.pem")
@@ -131,21 +142,30 @@ def security_blocks(sec: Secure, agent_id: int | None) -> tuple[dict[str, Any], 
         {"id": "drones", "cert_common_names": [f"drone-{j}" for j in sec.drone_ids]},
         {"id": "operators", "cert_common_names": list(sec.operators)},
     ]
+    via = [] if sec.router_cn is None or router else ["router"]  # a router we send through
     rules: list[dict[str, Any]] = [
         _rule("subs", ["ingress", "egress"], ["declare_subscriber",
               "declare_liveliness_subscriber", "liveliness_query"], [f"{p}/**"]),
         _rule("cmd_in", ["ingress"], ["put"], [f"{p}/cmd/**"]),
     ]
-    policies = [_policy("p_subs", ["subs"], ["drones", "operators"]),
+    policies = [_policy("p_subs", ["subs"], ["drones", "operators", *via]),
                 _policy("p_cmd_in", ["cmd_in"], ["operators"])]
     if agent_id is not None:
         rules += [_rule("own_out", ["egress"], ["put", "delete"],
                         [f"{p}/agent/{agent_id}/**", f"{p}/roster/{agent_id}"]),
                   _rule("own_token", ["egress"], ["liveliness_token"], [f"{p}/alive/{agent_id}"])]
-        policies.append(_policy("p_own", ["own_out", "own_token"], ["drones", "operators"]))
+        policies.append(_policy("p_own", ["own_out", "own_token"],
+                                ["drones", "operators", *via]))
     elif sec.cn in sec.operators:
         rules.append(_rule("cmd_out", ["egress"], ["put"], [f"{p}/cmd/**"]))
-        policies.append(_policy("p_cmd_out", ["cmd_out"], ["drones"]))
+        policies.append(_policy("p_cmd_out", ["cmd_out"], ["drones", *via]))
+    if via:
+        subjects.append({"id": "router", "cert_common_names": [sec.router_cn]})
+        rules.append(_rule("from_router", ["ingress"], _FORWARDED, [f"{p}/**"]))
+        policies.append(_policy("p_router", ["from_router"], ["router"]))
+    if router:
+        rules.append(_rule("forward", ["egress"], _FORWARDED, [f"{p}/**"]))
+        policies.append(_policy("p_forward", ["forward"], ["drones", "operators"]))
     for j in sec.drone_ids:
         if j == agent_id:
             continue
@@ -157,6 +177,10 @@ def security_blocks(sec: Secure, agent_id: int | None) -> tuple[dict[str, Any], 
     acl = {"enabled": True, "default_permission": "deny", "rules": rules,
            "subjects": subjects, "policies": policies}
     return tls, acl
+
+
+#: What a router forwards: every publication and liveliness token of the swarm.
+_FORWARDED = ["put", "delete", "liveliness_token"]
 
 
 def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]

@@ -17,6 +17,7 @@ The loopback discovery recipe is built by :func:`companion.link.zenoh_config.loo
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -85,9 +86,9 @@ class _SwarmSession:
     """What watchers and links share: one session, a store, liveliness + roster subscribers."""
 
     def __init__(self, zenoh_config_json5: str, swarm: str, own_id: int | None,
-                 clock: Callable[[], float]) -> None:
+                 clock: Callable[[], float], instance: int | None = None) -> None:
         self.keys = SwarmKeys(swarm)
-        self.store = LinkStore(self.keys, own_id, clock=clock)
+        self.store = LinkStore(self.keys, own_id, clock=clock, own_instance=instance)
         self.closed = False
         self.session = _open(zenoh_config_json5)
         try:
@@ -133,6 +134,9 @@ class RosterWatcher:
     def roster(self) -> dict[int, AgentState]:
         return self._s.store.roster()
 
+    def roster_received(self) -> dict[int, Received]:
+        return self._s.store.roster_received()
+
     def counters(self) -> LinkCounters:
         return self._s.store.counters()
 
@@ -152,9 +156,10 @@ class ZenohNeighbourLink:
     def __init__(self, zenoh_config_json5: str, swarm: str, agent_id: int, *,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self._id = check_id(agent_id)
+        self.instance = secrets.randbits(32)
         self._lock = threading.Lock()  # serialises set_neighbours / close
         self._state_subs: dict[int, Any] = {}
-        self._s = s = _SwarmSession(zenoh_config_json5, swarm, agent_id, clock)
+        self._s = s = _SwarmSession(zenoh_config_json5, swarm, agent_id, clock, self.instance)
         self.keys = keys = s.keys
         store = s.store
         try:
@@ -220,6 +225,9 @@ class ZenohNeighbourLink:
 
     def roster(self) -> dict[int, AgentState]:
         return self._s.store.roster()
+
+    def roster_received(self) -> dict[int, Received]:
+        return self._s.store.roster_received()
 
     def latest(self, agent_id: int) -> Received | None:
         return self._s.store.latest(agent_id)

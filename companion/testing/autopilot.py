@@ -19,6 +19,7 @@ from companion.errors import LinkError
 from companion.link.autopilot import (
     AutopilotRefused,
     AutopilotStatus,
+    GlobalOrigin,
     PositionSample,
     SetpointKind,
     Vec3,
@@ -41,6 +42,10 @@ class FakeAutopilot:
     link_up: bool = True
     connected_: bool = False
     setpoints_sent: int = 0
+    #: What :meth:`global_origin` answers (``None``: no GPS fix yet); ``origin_answers``
+    #: ``False``: it does not answer at all (``LinkError``, as a lost request).
+    origin: GlobalOrigin | None = None
+    origin_answers: bool = True
 
     def __post_init__(self) -> None:
         self.pos = list(self.home_ned_m)
@@ -113,6 +118,20 @@ class FakeAutopilot:
     def status(self) -> AutopilotStatus:
         return AutopilotStatus(self.connected_ and self.link_up, self.armed, self.in_air,
                                self.mode, True, True)
+
+    async def global_origin(self) -> GlobalOrigin | None:
+        if not (self.link_up and self.origin_answers):
+            raise LinkError("GPS global origin not answered (fake)")
+        return self.origin
+
+    def move_origin(self, origin: GlobalOrigin, shift_ned_m: Vec3) -> None:
+        """An EKF origin reset: the new origin, and the estimate shifted by ``shift_ned_m``
+        (the vehicle itself does not move; its local coordinates do, as PX4's do)."""
+        self.origin = origin
+        for k in range(3):
+            self.pos[k] += shift_ned_m[k]
+        h = self.home_ned_m
+        self.home_ned_m = (h[0] + shift_ned_m[0], h[1] + shift_ned_m[1], h[2] + shift_ned_m[2])
 
     async def _check(self, what: str) -> None:
         self.calls.append(what)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import heapq
 import random
+import secrets
 import time
 from collections.abc import Callable
 
@@ -130,8 +131,9 @@ class InMemoryBus:
 
     # ---- for tests
 
-    def link(self, swarm: str, agent_id: int) -> FakeNeighbourLink:
-        return FakeNeighbourLink(self, swarm, agent_id)
+    def link(self, swarm: str, agent_id: int, instance: int | None = None
+             ) -> FakeNeighbourLink:
+        return FakeNeighbourLink(self, swarm, agent_id, instance)
 
     def watcher(self, swarm: str) -> FakeRosterWatcher:
         return FakeRosterWatcher(self, swarm)
@@ -198,10 +200,11 @@ class InMemoryBus:
 class _Member:
     """What watchers and links share on the bus: keys, a store, liveliness + roster handles."""
 
-    def __init__(self, bus: InMemoryBus, swarm: str, own_id: int | None) -> None:
+    def __init__(self, bus: InMemoryBus, swarm: str, own_id: int | None,
+                 instance: int | None = None) -> None:
         self.bus = bus
         self.keys = SwarmKeys(swarm)
-        self.store = LinkStore(self.keys, own_id, clock=bus.clock)
+        self.store = LinkStore(self.keys, own_id, clock=bus.clock, own_instance=instance)
         self.handles = [
             bus.subscribe_alive(self.keys.alive_all, self.store.on_alive),
             bus.subscribe(self.keys.roster_all, self.store.on_roster),
@@ -236,6 +239,9 @@ class FakeRosterWatcher:
     def roster(self) -> dict[int, AgentState]:
         return self._m.read().roster()
 
+    def roster_received(self) -> dict[int, Received]:
+        return self._m.read().roster_received()
+
     def counters(self) -> LinkCounters:
         return self._m.read().counters()
 
@@ -246,9 +252,11 @@ class FakeRosterWatcher:
 class FakeNeighbourLink:
     """:class:`~companion.link.neighbours.NeighbourLink` on an :class:`InMemoryBus`."""
 
-    def __init__(self, bus: InMemoryBus, swarm: str, agent_id: int) -> None:
+    def __init__(self, bus: InMemoryBus, swarm: str, agent_id: int,
+                 instance: int | None = None) -> None:
         self._id = check_id(agent_id)
-        self._m = m = _Member(bus, swarm, agent_id)
+        self.instance = secrets.randbits(32) if instance is None else instance
+        self._m = m = _Member(bus, swarm, agent_id, self.instance)
         self.keys = m.keys
         m.handles += [
             bus.subscribe(self.keys.cmd(None), m.store.on_command),
@@ -288,6 +296,9 @@ class FakeNeighbourLink:
 
     def roster(self) -> dict[int, AgentState]:
         return self._m.read().roster()
+
+    def roster_received(self) -> dict[int, Received]:
+        return self._m.read().roster_received()
 
     def latest(self, agent_id: int) -> Received | None:
         return self._m.read().latest(agent_id)

@@ -73,29 +73,70 @@ class FakeDrone:
         return self.app.core.state
 
 
+class SkewedClock:
+    """A drone's clocks on the shared timeline, its wall clock ``skew_s`` off."""
+
+    def __init__(self, base: ManualClock, skew_s: float) -> None:
+        self.base, self.skew_s = base, skew_s
+
+    def monotonic(self) -> float:
+        return self.base.monotonic()
+
+    def unix(self) -> float:
+        return self.base.unix() + self.skew_s
+
+    async def sleep(self, seconds: float) -> None:
+        await self.base.sleep(seconds)
+
+
 def grid_homes(n: int) -> list[Vec3]:
     """One row of take-off spots 2.5 m apart, 5 m south of the origin."""
     return [(-5.0, (i - (n - 1) / 2) * 2.5, 0.0) for i in range(n)]
 
 
 class FakeSwarm:
+    """Drones ``1..n`` (more with :meth:`spawn`) on one bus and one simulated timeline.
+
+    ``clock_skews_s[i - 1]`` shifts drone *i*'s wall clock (its ``unix()``) by that many
+    seconds, as on a field where companions boot without network time; monotonic time is one.
+    """
+
     def __init__(self, cfg: SwarmConfig, n: int, *, autostart: bool = True,
                  homes: list[Vec3] | None = None, clock: ManualClock | None = None,
-                 autopilot: Callable[[int, Vec3], FakeAutopilot] | None = None) -> None:
+                 autopilot: Callable[[int, Vec3], FakeAutopilot] | None = None,
+                 clock_skews_s: list[float] | None = None, ids: list[int] | None = None) -> None:
         self.cfg = cfg
         self.clock = clock or ManualClock()
         self.bus = InMemoryBus(clock=self.clock.monotonic)
         self.drones: dict[int, FakeDrone] = {}
+        self.extra: list[FakeDrone] = []
         self._counter = 0
-        for i, home in enumerate(homes or grid_homes(n), start=1):
-            ap = (autopilot(i, home) if autopilot else FakeAutopilot(home_ned_m=home))
-            ap.now_s, ap.sleep = self.clock.now_s, self.clock.sleep
-            self.clock.on_advance.append(ap.step)
-            link = self.bus.link(SWARM, i)
-            log, lines = RowList(), list[str]()
-            app = DroneApp(cfg, i, ap, link, log, autostart=autostart, clock=self.clock,
-                           say=lines.append)
-            self.drones[i] = FakeDrone(app, ap, link, log, lines)
+        self._autostart, self._autopilot = autostart, autopilot
+        homes = homes or grid_homes(n)
+        skews = clock_skews_s or [0.0] * len(homes)
+        for i, home, skew in zip(ids or range(1, len(homes) + 1), homes, skews, strict=True):
+            self.drones[i] = self._make(i, home, skew)
+
+    def _make(self, drone_id: int, home: Vec3, skew_s: float) -> FakeDrone:
+        make = self._autopilot
+        ap = make(drone_id, home) if make else FakeAutopilot(home_ned_m=home)
+        ap.now_s, ap.sleep = self.clock.now_s, self.clock.sleep
+        self.clock.on_advance.append(ap.step)
+        link = self.bus.link(SWARM, drone_id)
+        log, lines = RowList(), list[str]()
+        clock = self.clock if skew_s == 0.0 else SkewedClock(self.clock, skew_s)
+        app = DroneApp(self.cfg, drone_id, ap, link, log, autostart=self._autostart,
+                       clock=clock, say=lines.append)
+        return FakeDrone(app, ap, link, log, lines)
+
+    def spawn(self, drone_id: int, home: Vec3, skew_s: float = 0.0) -> FakeDrone:
+        """Another drone process (e.g. a second one with an id already flying), started now
+        if the swarm is already playing, else with the others."""
+        d = self._make(drone_id, home, skew_s)
+        self.extra.append(d)
+        if self._running:
+            self._tasks.append(asyncio.create_task(self._fly(d)))
+        return d
 
     # --- running ---------------------------------------------------------------------------
     def play(self, scenario: Callable[[FakeSwarm], Awaitable[None]],
@@ -103,19 +144,25 @@ class FakeSwarm:
         """Run every drone's shell and ``scenario`` on simulated time until the scenario ends."""
         asyncio.run(self._play(scenario, limit_s, handle_signals))
 
+    _running = False
+    _handle_signals = False
+
+    async def _fly(self, d: FakeDrone) -> None:
+        d.exit_code = await d.app.run(handle_signals=self._handle_signals)
+
     async def _play(self, scenario: Callable[[FakeSwarm], Awaitable[None]], limit_s: float,
                     handle_signals: bool) -> None:
-        async def fly(d: FakeDrone) -> None:
-            d.exit_code = await d.app.run(handle_signals=handle_signals)
-
-        tasks = [asyncio.create_task(fly(d)) for d in self.drones.values()]
+        self._handle_signals, self._running = handle_signals, True
+        everyone = [*self.drones.values(), *self.extra]
+        self._tasks = [asyncio.create_task(self._fly(d)) for d in everyone]
         try:
             await self.clock.run(scenario(self), limit_s)
         finally:
-            for t in tasks:
+            self._running = False
+            for t in self._tasks:
                 t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            for d in self.drones.values():
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+            for d in [*self.drones.values(), *self.extra]:
                 d.link.close()
 
     async def until(self, done: Callable[[], bool], timeout_s: float) -> bool:

@@ -80,7 +80,7 @@ def test_run_refuses_an_unwritable_log_dir_before_connecting(tmp_path, capsys, m
     blocker.write_text("a file, not a folder")
     log_dir = log_dir.replace("FILE", str(blocker))
     line = one_config_error(capsys, [*RUN, "--id", "1", "--log-dir", log_dir], "log.dir")
-    assert f"cannot write {log_dir}/agent-001.csv" in line
+    assert f"cannot write {log_dir}/agent-001-" in line  # agent-001-<UTC start>.csv
 
 
 @pytest.mark.parametrize("drone_id", ["-1", "0", "70000"])

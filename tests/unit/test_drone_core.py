@@ -13,7 +13,7 @@ from companion.drone.setpoints import CARROT_M, shape
 from companion.drone.watch import JOIN_SETTLE_S, JoinSettle
 from companion.flight.machine import Action, Input, State
 from companion.link.autopilot import AutopilotStatus, PositionSample
-from companion.link.store import LinkSnapshot
+from companion.link.store import LinkSnapshot, Received
 from companion.link.wire import AgentState, OperatorCommand
 
 FLYING = AutopilotStatus(connected=True, armed=True, in_air=True, flight_mode="OFFBOARD",
@@ -52,7 +52,7 @@ def test_guard_pushes_away_from_an_intruder():
                           (2.3, 0.0, -5.0))
     alone, guarded = core_in(TO_FORMATION, cfg), core_in(TO_FORMATION, cfg)
     plain = alone.tick(obs(1.0, pos)).setpoint
-    out = guarded.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, 2}), {2: intruder})))
+    out = guarded.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, 2}), {2: Received(intruder, 1.0)})))
     away = out.setpoint.vel_ned_m_s[0] - plain.vel_ned_m_s[0]
     assert away < -0.1  # m/s more away (north is towards the intruder)
     assert guarded.nearest_m == pytest.approx(0.3)
@@ -105,6 +105,7 @@ def test_guard_push_is_bounded_under_a_flood_of_fake_neighbours():
                            (pos[0] + 0.05, pos[1] + 0.001 * i, pos[2]))  # all on one side
              for i in range(2, 42)}
     core = core_in(TO_FORMATION, cfg)
-    out = core.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, *fakes}), fakes)))
+    rx = {i: Received(f, 1.0) for i, f in fakes.items()}
+    out = core.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, *fakes}), rx)))
     speed = math.hypot(*out.setpoint.vel_ned_m_s)
     assert speed <= cfg.limits.speed_max_m_s + cfg.safety.avoid_speed_m_s + 1e-9

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from companion.errors import LinkError
@@ -89,8 +91,9 @@ def test_roster_shows_everyone_live_and_drops_the_gone() -> None:
     links = ring(bus, 3)
     watcher = bus.watcher(SWARM)
     for link in links:
-        link.publish_roster(st(link.agent_id, phase=link.agent_id))
-    assert set(links[0].roster()) == {0, 1, 2}
+        link.publish_roster(replace(st(link.agent_id, phase=link.agent_id),
+                                    instance=link.instance))
+    assert set(links[0].roster()) == {0, 1, 2}  # its own entry too (same instance)
     assert set(watcher.roster()) == {0, 1, 2}
     assert watcher.live_ids() == {0, 1, 2}
     bus.drop_liveliness(SWARM, 2)

@@ -31,7 +31,7 @@ def test_corrected_law_converges_to_even_spacing(n):
 
 def test_printed_sign_bunches_agents():
     c = cfg(agents=10, duration_s=40.0)
-    printed = Controller(c.make_curve(), c.frame(), Gains(consensus_sign=-1), c.limits_())
+    printed = Controller(c.make_curve(), c.curve_frame(), Gains(consensus_sign=-1), c.limits_())
     gaps = gaps_at_end(simulate(c, controller=printed))
     # agents bunch: most gaps collapse and one grows towards the whole circle
     assert np.sort(gaps)[-1] > 4.0

@@ -1,12 +1,15 @@
 import math
 
 from companion.flight.machine import State
+from companion.link.store import Received
 from companion.link.wire import AgentState
 from companion.status import swarm_rows
 
 
 def st(i, phase, state=State.FORMATION, t=100.0, err=0.01):
-    return AgentState(i, 1, t, phase, 0.0, int(state), 3, err, (0.0, 0.0, -5.0))
+    # arrived at local monotonic time t; the sender's wall clock is far off (it must not matter)
+    return Received(AgentState(i, 1, t + 3600.0, phase, 0.0, int(state), 3, err,
+                               (0.0, 0.0, -5.0)), t)
 
 
 def test_rows_gaps_and_spacing_error():
@@ -32,10 +35,16 @@ def test_command_counts_are_shown_per_drone():
     from companion.status import render
 
     s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.READY), 1, math.nan, (0.0, 0.0, 0.0), 4, 2)
-    rows = swarm_rows({1: s}, frozenset({1}), 100.0)
+    rows = swarm_rows({1: Received(s, 100.0)}, frozenset({1}), 100.0)
     assert (rows[0].cmd_accepted, rows[0].cmd_refused) == (4, 2)
     from rich.console import Console
 
     console = Console(width=160, record=True)
     console.print(render(parse_config({}), rows))
     assert "4/2" in console.export_text()
+
+
+def test_expected_drones_that_are_not_live_are_listed_missing():
+    rows = swarm_rows({1: st(1, 0.0)}, frozenset({1}), 100.0, expected=(1, 2, 3))
+    assert [(r.agent_id, r.state) for r in rows] == [(1, "formation"), (2, "missing"),
+                                                     (3, "missing")]

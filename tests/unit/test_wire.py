@@ -37,6 +37,8 @@ states = st.builds(
     pos_ned_m=st.tuples(*[st.floats(-1e5, 1e5, width=32)] * 3),
     cmd_accepted=st.integers(0, 0xFFFF),
     cmd_rejected=st.integers(0, 0xFFFF),
+    instance=st.integers(0, 2**32 - 1),
+    uptime_s=st.floats(0.0, 1e6, width=32),
 )
 commands = st.builds(
     OperatorCommand,
@@ -53,7 +55,7 @@ GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == 55
+    assert len(b) == 63
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s
@@ -120,9 +122,9 @@ def test_encode_state_rejects(field: str, value: object) -> None:
 
 def _raw_state(**over: object) -> bytes:
     v = dict(magic=0x53, version=2, agent_id=3, seq=7, time_s=1.7e9, phase=1.0, rate=0.5, fs=4,
-             n=5, err=0.0, north=0.0, east=0.0, down=-5.0, acc=0, rej=0)
+             n=5, err=0.0, north=0.0, east=0.0, down=-5.0, acc=0, rej=0, inst=7, up=1.0)
     v.update(over)
-    return struct.pack("<BBHIdddBHffffHH", *v.values())
+    return struct.pack("<BBHIdddBHffffHHIf", *v.values())
 
 
 @pytest.mark.parametrize(
@@ -139,6 +141,8 @@ def _raw_state(**over: object) -> bytes:
         _raw_state(time_s=1e12),
         _raw_state(north=3e5),
         _raw_state(err=-1.0),
+        _raw_state(up=-1.0),
+        _raw_state(up=math.nan),
         _raw_state(phase=math.nan),
         _raw_state(phase=math.inf),
         _raw_state(rate=math.nan),
@@ -162,7 +166,7 @@ def test_decode_state_rejects_a_command_and_vice_versa() -> None:
 
 def test_decode_rejects_non_bytes() -> None:
     with pytest.raises(WireError):
-        decode_state("x" * 55)  # type: ignore[arg-type]
+        decode_state("x" * 63)  # type: ignore[arg-type]
 
 
 @given(st.binary(max_size=64))

@@ -1,0 +1,110 @@
+"""Companions whose wall clocks disagree by up to a minute fly as synchronised ones.
+
+Real processes on the real stack; each companion's wall clock is shifted with ``faketime``
+(``DONT_FAKE_MONOTONIC=1``: its monotonic clock untouched, as on a computer that booted
+without network time). Spacing is judged from the SITL's ground truth (phases of the true
+positions), and the flight logs of the skewed swarm must analyse across drones.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+import shutil
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import load_config
+from companion.core.ops import ARRAY
+from companion.demo import SwarmRun
+from companion.flight.machine import State
+from swarm_sitl.testing import free_tcp_base
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow,
+              pytest.mark.skipif(shutil.which("faketime") is None,
+                                 reason="faketime is not installed (apt-get install faketime)")]
+OFFSETS_S = {1: 0.0, 2: -60.0, 3: -2.0, 4: 2.0, 5: 60.0}
+
+
+def write_config(tmp_path: Path) -> Path:
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    cfg = tmp_path / "swarm.toml"
+    cfg.write_text(f'[swarm]\nname = "c{uuid.uuid4().hex[:10]}"\n'
+                   f"[zenoh]\nport_base = {free_tcp_base(17)}\n")
+    return cfg
+
+
+def truth_spacing_error_pct(run: SwarmRun, t0_s: float, t1_s: float) -> float:
+    """Largest |gap − 2π/N| / (2π/N) of the true positions' phases over [t0, t1] (median
+    over time of the per-sample worst gap)."""
+    ctl = load_config(run.config_path).controller()
+    by_t: dict[float, dict[int, tuple[float, float, float]]] = {}
+    with (run.out / "truth.csv").open() as f:
+        rows = csv.DictReader(line for line in f if not line.startswith("#"))
+        for r in rows:
+            t = float(r["t_s"])
+            if t0_s <= t <= t1_s:
+                by_t.setdefault(round(t, 2), {})[int(r["sysid"])] = (
+                    float(r["n_m"]), float(r["e_m"]), float(r["d_m"]))
+    n = run.drones
+    target = 2 * math.pi / n
+    worst = []
+    for pos in by_t.values():
+        if len(pos) != n:
+            continue
+        p = np.array(list(pos.values()))
+        ph = np.sort(np.mod(ctl.phase(p[:, 0], p[:, 1], p[:, 2], ARRAY), 2 * math.pi))
+        gaps = np.diff(np.append(ph, ph[0] + 2 * math.pi))
+        worst.append(float(np.max(np.abs(gaps - target)) / target * 100.0))
+    return float(np.median(worst))
+
+
+def fly(tmp_path: Path, offsets: dict[int, float]) -> tuple[SwarmRun, float, dict]:
+    def prefix(i: int) -> list[str]:
+        off = offsets.get(i, 0.0)
+        return ["faketime", "-f", f"{off:+g}s"] if off else []
+
+    run = SwarmRun(write_config(tmp_path), len(offsets), tmp_path / "run", prefix=prefix)
+    try:
+        run.start()
+        assert run.sitl is not None
+        ready = run.sitl.ready_monotonic
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
+        time.sleep(25.0)
+        t1 = time.monotonic() - ready
+        assert run.all_in(State.FORMATION)
+        assert all(s.n_live == len(offsets) for s in run.roster().values())  # nobody dropped
+        assert run.command("land")
+        codes = run.wait_exit(90.0)
+    finally:
+        run.stop()
+    assert codes == dict.fromkeys(offsets, 0)
+    return run, truth_spacing_error_pct(run, t1 - 10.0, t1), run.sitl_exit
+
+
+@pytest.mark.timeout(420)
+def test_clocks_a_minute_apart_fly_as_synchronised_ones(tmp_path):
+    _, synced_err, synced_exit = fly(tmp_path / "synced", dict.fromkeys(OFFSETS_S, 0.0))
+    skewed, skewed_err, skewed_exit = fly(tmp_path / "skewed", OFFSETS_S)
+    print(f"\ntruth spacing error over the last 10 s of formation: synchronised "
+          f"{synced_err:.2f} %, clocks offset {sorted(OFFSETS_S.values())} s: {skewed_err:.2f} %"
+          f"; min airborne separation {synced_exit['min_separation_airborne_m']:.2f} / "
+          f"{skewed_exit['min_separation_airborne_m']:.2f} m")
+    assert skewed_err < 5.0 and skewed_err == pytest.approx(synced_err, abs=2.0)
+    assert skewed_exit["min_separation_airborne_m"] > 0.5
+    # the logs of the skewed swarm analyse across drones (one swarm clock in every file)
+    s = skewed.summary()
+    assert s.agents == len(OFFSETS_S) and s.final_spacing_error_pct is not None
+    assert s.final_spacing_error_pct < 5.0, s
+    def last_clock_note(i: int) -> str:  # while drones join, the majority can move once
+        lines = (skewed.out / f"companion-{i}.out").read_text().splitlines()
+        return ([x for x in lines if ": clock: " in x] or [""])[-1]
+
+    assert re.search(r"wall clock is \+(59|60|61)\.\d s off", last_clock_note(5))
+    assert re.search(r"wall clock is -(59|60|61)\.\d s off", last_clock_note(2))
+    assert "wall clock is" not in last_clock_note(1)

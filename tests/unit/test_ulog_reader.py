@@ -1,0 +1,185 @@
+"""``companion analyze`` on PX4 ULogs: a simulated flight written as real ``.ulg`` files (the
+SITL's PX4 topic definitions, :mod:`sitl.ulog`) analyses like its own CSV flight log; ids,
+clocks, sources and malformed files."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.analysis import summarize
+from companion.cli import main
+from companion.config import load_config
+from companion.errors import FlightLogError
+from companion.flightlog import FlightLog
+from companion.sim import simulate, write_sim_log
+from companion.ulog_reader import read_flight, read_ulogs
+from swarm_sitl.px4_ulog import TOPICS
+from swarm_sitl.ulog import ULogWriter, px4_layout
+
+BOOT_S = 20.0  # offboard starts this long after boot
+GPS = ("uint64_t timestamp", "uint64_t time_utc_usec")
+
+
+@pytest.fixture(scope="module")
+def sim_log() -> FlightLog:
+    cfg = load_config(None, overrides={"sim": {"agents": 3, "duration_s": 30.0}})
+    log = simulate(cfg)
+    assert log is not None
+    return log
+
+
+def _flat(fields: list[str], values: dict[str, Any]) -> list[Any]:
+    out: list[Any] = []
+    for text in fields:
+        type_, name = text.split()
+        if name.startswith("_padding"):
+            continue
+        n = int(type_.partition("[")[2].rstrip("]") or 0)
+        v = values.get(name, (0,) * n if n else 0)
+        out += list(v) if n else [v]
+    return out
+
+
+def write_ulog(path: Path, log: FlightLog, agent: int, boot_shift_s: float = 0.0,
+               sysid: int | None = None, utc_s: float | None = None) -> None:
+    """Agent ``agent`` of a simulated flight as a PX4 ULog: disarmed, takeoff, offboard for
+    the flight, land. Its boot clock starts ``boot_shift_s`` after the others'."""
+    c = log.columns
+    m = c["id"] == agent
+    t = c["t_s"][m] + BOOT_S - boot_shift_s
+    w = ULogWriter(path.open("wb"))
+    topics = dict(TOPICS, vehicle_gps_position=GPS)
+    layout = {name: px4_layout(list(f)) for name, f in topics.items()}
+    for name, fields in layout.items():
+        w.add_format(name, fields)
+    w.add_info("sys_name", "PX4")
+    w.add_parameter("MAV_SYS_ID", sysid if sysid is not None else agent)
+    ids = {name: w.subscribe(name) for name in layout}
+
+    def put(name: str, t_s: float, **values: Any) -> None:
+        w.write(ids[name], *_flat(layout[name], {"timestamp": round(t_s * 1e6), **values}))
+
+    for t_s, nav, arming in ((BOOT_S - 10, 4, 1), (BOOT_S - 5, 17, 2), (BOOT_S, 14, 2)):
+        put("vehicle_status", t_s - boot_shift_s, nav_state=nav, arming_state=arming)
+    nan3 = (np.nan,) * 3
+    for k in np.flatnonzero(m):
+        ts = c["t_s"][k] + BOOT_S - boot_shift_s
+        put("vehicle_local_position", ts, xy_valid=True, z_valid=True,
+            **{f: c[col][k] for f, col in zip(("x", "y", "z", "vx", "vy", "vz"),
+               ("x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s"), strict=True)})
+        acc = (c["ax_cmd_m_s2"][k], c["ay_cmd_m_s2"][k], c["az_cmd_m_s2"][k])
+        put("trajectory_setpoint", ts, position=nan3, velocity=nan3, acceleration=acc,
+            jerk=nan3, yaw=np.nan, yawspeed=np.nan)
+        if utc_s is not None and round(ts * 50) % 50 == 0:
+            put("vehicle_gps_position", ts, time_utc_usec=round((utc_s + ts) * 1e6))
+    put("vehicle_status", t[-1] + 0.01, nav_state=18, arming_state=2)
+    w.close()
+
+
+def test_a_flight_as_ulogs_analyses_like_its_csv(tmp_path: Path, sim_log: FlightLog) -> None:
+    for agent in (1, 2, 3):
+        write_ulog(tmp_path / f"vehicle-{agent}.ulg", sim_log, agent)
+    log = read_ulogs(tmp_path)
+    c = log.columns
+    assert log.agent_ids() == [1, 2, 3] and log.meta[1]["clock"] == "boot"
+    assert set(np.unique(c["state"])) == {"joining", "formation"}  # positions: offboard only
+    ring = c["state"] == "formation"
+    assert set(c["n_live"][ring]) == {3} and set(c["lead_id"][ring]) == {1.0, 2.0, 3.0}
+    assert np.all(c["lead_id"][ring] != c["id"][ring])
+    a, b = summarize(sim_log), summarize(log)
+    assert b.time_to_spacing_5pct_s == pytest.approx(a.time_to_spacing_5pct_s, abs=0.2)
+    assert b.time_to_spacing_1pct_s == pytest.approx(a.time_to_spacing_1pct_s, abs=0.2)
+    assert b.final_spacing_error_pct == pytest.approx(a.final_spacing_error_pct, abs=0.5)
+    assert b.min_separation_m == pytest.approx(a.min_separation_m, abs=1e-3)
+    assert b.decay_rate_theory_per_s == a.decay_rate_theory_per_s
+    for agent, r in a.rmse_m.items():  # the same order: the ULog's formation starts after the
+        for ax in "xyz":                # companion's 1 s settle rule, the simulation's at once
+            assert b.rmse_m[agent][ax] == pytest.approx(r[ax], rel=0.5, abs=1e-4)
+
+
+def test_gps_time_aligns_vehicles_that_booted_apart(tmp_path: Path, sim_log: FlightLog) -> None:
+    for agent, shift in ((1, 0.0), (2, 7.3), (3, -2.1)):  # real vehicles boot when powered
+        write_ulog(tmp_path / f"vehicle-{agent}.ulg", sim_log, agent, shift, utc_s=1.7e9 + shift)
+    log = read_ulogs(tmp_path)
+    assert log.meta[2]["clock"] == "utc" and log.columns["t_s"].min() > 1.7e9
+    a, b = summarize(sim_log), summarize(log)
+    assert b.time_to_spacing_5pct_s == pytest.approx(a.time_to_spacing_5pct_s, abs=0.2)
+    assert b.final_spacing_error_pct == pytest.approx(a.final_spacing_error_pct, abs=0.5)
+
+
+def test_ids_from_name_parameter_or_mapping(tmp_path: Path, sim_log: FlightLog) -> None:
+    write_ulog(tmp_path / "log_0_2024-5-1.ulg", sim_log, 1, sysid=7)  # PX4's own file name
+    write_ulog(tmp_path / "vehicle-2.ulg", sim_log, 2, sysid=1)
+    assert read_ulogs(tmp_path).agent_ids() == [2, 7]
+    assert read_ulogs(tmp_path, ids={"log_0_2024-5-1.ulg": 4}).agent_ids() == [2, 4]
+    with pytest.raises(FlightLogError, match="also"):
+        read_ulogs(tmp_path, ids={"log_0_2024-5-1.ulg": 2})
+    write_ulog(tmp_path / "log_1.ulg", sim_log, 3, sysid=0)
+    with pytest.raises(FlightLogError, match="--ulog-id"):
+        read_ulogs(tmp_path / "log_1.ulg")
+
+
+def test_source_auto_prefers_csv_and_cli_reads_ulogs(tmp_path: Path, sim_log: FlightLog,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    for agent in (1, 2, 3):
+        write_ulog(tmp_path / f"vehicle-{agent}.ulg", sim_log, agent)
+    assert read_flight(tmp_path).meta[1]["source"] == "ulog"
+    write_sim_log(sim_log, tmp_path)
+    assert read_flight(tmp_path).meta[1]["source"] == "sim"
+    assert read_flight(tmp_path, "ulog").meta[1]["source"] == "ulog"
+    assert read_flight(tmp_path / "vehicle-1.ulg").agent_ids() == [1]
+    cfg = tmp_path / "swarm.toml"
+    cfg.write_text('[curve]\ntype = "dumbbell"\n')
+    assert main(["analyze", "--json", "--source", "ulog", "--config", str(cfg), str(tmp_path),
+                 "--plots", "--plots-dir", str(tmp_path / "fig")]) == 0
+    out = capsys.readouterr().out
+    assert json.loads(out[: out.rindex("}") + 1])["agents"] == 3
+    assert (tmp_path / "fig" / "phase_separation.png").is_file()
+    assert main(["analyze", "--ulog-id", "nonsense", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith("config error: --ulog-id:")
+
+
+@pytest.mark.parametrize("damage", ["random", "header", "no_position", "zeroed"])
+def test_a_malformed_ulog_is_one_error_line_exit_2(tmp_path: Path, sim_log: FlightLog,
+                                                    capsys: pytest.CaptureFixture[str],
+                                                    damage: str) -> None:
+    good = tmp_path / "good.ulg"
+    write_ulog(good, sim_log, 1)
+    data = bytearray(good.read_bytes())
+    bad = tmp_path / "vehicle-1.ulg"
+    if damage == "random":
+        data = bytearray(os.urandom(4000))
+    elif damage == "header":
+        data = data[:10]
+    elif damage == "no_position":
+        w = ULogWriter(bad.open("wb"))
+        w.add_format("vehicle_status", px4_layout(list(TOPICS["vehicle_status"])))
+        w.subscribe("vehicle_status")
+        w.close()
+        data = bytearray(bad.read_bytes())
+    else:
+        data[len(data) // 2 : len(data) // 2 + 200] = bytes(200)
+    bad.write_bytes(bytes(data))
+    with pytest.raises(FlightLogError):
+        read_ulogs(bad)
+    assert main(["analyze", str(bad)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"flight log error: {bad}"), captured
+    assert captured.out == ""
+
+
+def test_a_log_cut_short_by_a_crash_is_read_up_to_the_cut(tmp_path: Path,
+                                                         sim_log: FlightLog) -> None:
+    path = tmp_path / "vehicle-1.ulg"
+    write_ulog(path, sim_log, 1)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2 + 5])  # a torn last message
+    log = read_ulogs(path)
+    assert 0 < len(log) < np.count_nonzero(sim_log.columns["id"] == 1)
