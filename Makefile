@@ -1,19 +1,31 @@
 # Two commands are all a fresh clone needs:  `make demo`  and  `make test`.
 # Each (re)creates the virtual environment in .venv when pyproject.toml is newer than it.
-PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
-	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' && { echo $$p; break; }; done)
+# `make install` is the runtime install of a companion computer (no test or lint tools).
+PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3.10 python3; do \
+	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 10))' 2>/dev/null && { echo $$p; break; }; done)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo sim test lint bench sitl clean
+.PHONY: demo sim test lint bench sitl clean install
 
-$(STAMP): pyproject.toml
-	@test -n "$(PYTHON)" || { echo "error: Python >= 3.11 not found (set PYTHON=/path/to/python3.11)"; exit 1; }
-	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+$(BIN)/python:
+	@test -n "$(PYTHON)" || { echo "error: Python >= 3.10 not found (set PYTHON=/path/to/python3)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+
+# The development install: editable, with the test and lint tools.
+$(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
+
+# The runtime install (what `pip install .` installs): the companion and the SITL, no dev tools.
+# VENV=/opt/companion installs elsewhere. The next `make test` puts the development install back.
+install: | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet .
+	@rm -f $(STAMP)
+	@$(BIN)/companion --version
 
 demo: $(STAMP)
 	$(BIN)/companion demo
@@ -27,6 +39,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check companion sitl bench tests
 	$(BIN)/mypy companion sitl
+	$(BIN)/mypy --python-version 3.10 companion sitl
 
 bench: $(STAMP)
 	$(BIN)/python -m bench core

@@ -15,6 +15,7 @@ clock and where lines are said — so the unit tests run this very shell against
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import signal
 import sys
@@ -27,18 +28,21 @@ from companion.clock import Clock, SystemClock, wait_for
 from companion.config import SwarmConfig, mavlink_url, zenoh_json5
 from companion.drone import DroneCore, Observation, TickOut
 from companion.errors import ConfigError, LinkError, ProtocolError
-from companion.flight.checks import preflight_problems
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
+from companion.flight.preflight import Verdict, failed, summary
 from companion.flightlog import FlightLogWriter, LogRow, log_meta
 from companion.link.autopilot import Autopilot, AutopilotRefused, GlobalOrigin
 from companion.link.neighbours import NeighbourLink
 from companion.pacing import TickClock
+from companion.preflight import checklist, log_dir_facts, swarm_facts
+from companion.sdnotify import SdNotify
 
 PREFLIGHT_WAIT_S = 20.0
-PREFLIGHT_RETRY_S = 0.2
 FINAL_LAND_TIMEOUT_S = 3.0
 #: Extra time the connect call gets beyond ``mavlink.connect_timeout_s`` before it is cut.
 CONNECT_SLACK_S = 2.0
+#: Exit code after a signal ended the companion before it was connected.
+EXIT_INTERRUPTED = 130
 #: Exit code after a normal ending whose flight log is incomplete (it could not be written).
 EXIT_LOG_INCOMPLETE = 3
 ZERO = (0.0, 0.0, 0.0)
@@ -70,12 +74,14 @@ class DroneApp:
 
     def __init__(self, cfg: SwarmConfig, drone_id: int, autopilot: Autopilot,
                  link: NeighbourLink, log: RowSink, *, autostart: bool = False,
-                 clock: Clock | None = None, say: Callable[[str], None] | None = None) -> None:
+                 clock: Clock | None = None, say: Callable[[str], None] | None = None,
+                 notifier: SdNotify | None = None) -> None:
         self.cfg, self.id = cfg, drone_id
         self.core = DroneCore(cfg, drone_id, autostart, link.instance)
         self.autopilot, self.link, self.log = autopilot, link, log
         self.clock: Clock = clock or SystemClock()
         self.say = say or Say(drone_id)
+        self.notifier = notifier or SdNotify(None)  # systemd's READY/WATCHDOG (sdnotify.py)
         self.actions: asyncio.Queue[Action] = asyncio.Queue()
         self.signals = 0
         self.shutdown_deadline_s = math.inf
@@ -84,6 +90,9 @@ class DroneApp:
         self.ticks = 0
         self.publish_errors = 0
         self.log_warned = False
+        #: Where the flight log is written (preflight checks its disk); ``None``: not a file.
+        self.log_dir: Path | None = None
+        self._signalled = asyncio.Event()
         self._perform: dict[Action, Callable[[], Awaitable[None]]] = {
             Action.PREFLIGHT: self._preflight, Action.ARM: self._arm,
             Action.TAKEOFF: self._takeoff, Action.START_OFFBOARD: self._start_offboard,
@@ -114,6 +123,7 @@ class DroneApp:
 
     def on_signal(self) -> None:
         self.signals += 1
+        self._signalled.set()
         if self.signals == 1:
             land = self.cfg.flight.on_signal == "land"
             self.say(f"signal: {'leaving formation to land' if land else 'holding'} "
@@ -142,19 +152,22 @@ class DroneApp:
             await run()
 
     async def _preflight(self) -> None:
-        ap, problems = self.autopilot, ["not checked"]
-        deadline = self.clock.monotonic() + PREFLIGHT_WAIT_S
-        while self.clock.monotonic() < deadline:
-            problems = preflight_problems(self.cfg, ap.latest(), ap.status(),
-                                          self.clock.monotonic())
-            if not problems:
-                break
-            await self.clock.sleep(PREFLIGHT_RETRY_S)
-        for p in problems:
-            self.say(f"preflight: {p}")
+        """The checklist of ``companion preflight`` (:mod:`companion.preflight`), waiting up to
+        ``PREFLIGHT_WAIT_S`` for the autopilot, with PX4's geofence uploaded first; a fail
+        refuses to arm. Says the fence, every warn and fail, and the count."""
+        lines = await checklist(self.cfg, self.id, self.autopilot, self.clock,
+                                lambda: swarm_facts(self.link, self.clock),
+                                log_dir_facts(self.log_dir), wait_s=PREFLIGHT_WAIT_S,
+                                upload=True)
+        for line in lines:
+            if line.verdict is not Verdict.PASS or line.name == "px4.geofence":
+                self.say(f"preflight: {line}")
+        self.say(f"preflight: {summary(lines)}")
+        problems = failed(lines)
         self.feed(Input.PREFLIGHT_FAILED if problems else Input.PREFLIGHT_OK)
         if not problems:
             self.say("ready" + ("" if self.core.autostart else ": waiting for 'start'"))
+            self.notifier.ready()
 
     async def _arm(self) -> None:
         try:
@@ -246,6 +259,7 @@ class DroneApp:
             sample = self.autopilot.latest()
             pace.observe(sample.arrival_s if sample is not None else None)
             now = clock.monotonic()
+            self.notifier.watchdog(now)
             why = self._why_give_up(now)
             if why:
                 await self.give_up(why)
@@ -271,18 +285,36 @@ class DroneApp:
                 self.say(f"land failed: {exc}")
         self.gave_up = True
 
-    async def _connect(self) -> bool:
+    async def _connect(self) -> int | None:
+        """Connect; ``None`` when connected, else the exit code (1 failed, 130 a signal)."""
         timeout = self.cfg.mavlink.connect_timeout_s
         self.say(f"connecting to the autopilot (timeout {timeout:g} s)")
-        try:
-            await wait_for(self.clock, self.autopilot.connect(timeout), timeout + CONNECT_SLACK_S)
+
+        async def connect() -> None:
+            await self.autopilot.connect(timeout)
             await self.autopilot.set_position_rate(self.cfg.control.rate_hz)
+
+        attempt = asyncio.ensure_future(wait_for(self.clock, connect(),
+                                                 timeout + CONNECT_SLACK_S))
+        signalled = asyncio.ensure_future(self._signalled.wait())
+        try:
+            await asyncio.wait({attempt, signalled}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            signalled.cancel()
+        if not attempt.done():  # a signal while connecting ends the wait at once
+            attempt.cancel()
+            with contextlib.suppress(asyncio.CancelledError, LinkError, TimeoutError):
+                await attempt
+            self.say("interrupted while connecting")
+            return EXIT_INTERRUPTED
+        try:
+            attempt.result()
         except (LinkError, TimeoutError) as exc:
             self.say(f"cannot connect: {exc or 'timed out'}")
             self.feed(Input.CONNECT_FAILED)
-            return False
+            return 1
         self.feed(Input.CONNECTED)
-        return True
+        return None
 
     async def run(self, handle_signals: bool = True) -> int:
         """Connect, fly until done, return the exit code. Closes the flight log.
@@ -296,8 +328,9 @@ class DroneApp:
             loop.add_signal_handler(sig, self.on_signal)
         worker = asyncio.create_task(self.worker())
         try:
-            if not await self._connect():
-                return 1
+            failed = await self._connect()
+            if failed is not None:
+                return failed
             await self.control_loop()
             try:  # let the last actions (a hold on SIGTERM, say) reach the autopilot
                 await wait_for(self.clock, self.actions.join(), FINAL_LAND_TIMEOUT_S)
@@ -307,6 +340,7 @@ class DroneApp:
             return self.exit_code
         finally:
             worker.cancel()
+            self.notifier.stopping()
             for sig in signals:
                 loop.remove_signal_handler(sig)
             self.log.close()
@@ -328,11 +362,25 @@ def log_path(cfg: SwarmConfig, drone_id: int, log_dir: Path | None) -> Path:
     return path
 
 
+def real_autopilot(cfg: SwarmConfig, drone_id: int, url: str | None,
+                   say: Callable[[str], None], *, forward: bool = True) -> Autopilot:
+    """MAVSDK to drone ``drone_id``'s autopilot (``url`` overrides ``mavlink.url``), in the
+    swarm frame (README "Frames"); ``forward``: to ``mavlink.forward_url`` too, if set."""
+    from companion.link.framed import FramedAutopilot
+    from companion.link.mavsdk_autopilot import MavsdkAutopilot
+
+    autopilot: Autopilot = MavsdkAutopilot(
+        url or mavlink_url(cfg, drone_id), system_id=cfg.mavlink.system_id, say=say,
+        forward_url=cfg.mavlink.forward_url if forward else None)
+    origin = cfg.frame.origin if cfg.frame.mode == "geodetic" else None
+    if origin is not None:  # positions into the swarm frame
+        autopilot = FramedAutopilot(autopilot, GlobalOrigin(*origin), say=say)
+    return autopilot
+
+
 async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: str | None,
                     log_dir: Path | None) -> int:
     """Fly drone ``drone_id`` with the real MAVSDK and Zenoh links; return the exit code."""
-    from companion.link.framed import FramedAutopilot
-    from companion.link.mavsdk_autopilot import MavsdkAutopilot
     from companion.link.zenoh_link import ZenohNeighbourLink
 
     path = log_path(cfg, drone_id, log_dir)
@@ -344,13 +392,11 @@ async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: st
     with writer:
         link = ZenohNeighbourLink(zenoh_json5(cfg, drone_id), cfg.swarm.name, drone_id)
         say = Say(drone_id)
-        autopilot: Autopilot = MavsdkAutopilot(url or mavlink_url(cfg, drone_id),
-                                               system_id=cfg.mavlink.system_id, say=say)
-        origin = cfg.frame.origin if cfg.frame.mode == "geodetic" else None
-        if origin is not None:  # positions into the swarm frame (README "Frames")
-            autopilot = FramedAutopilot(autopilot, GlobalOrigin(*origin), say=say)
+        autopilot = real_autopilot(cfg, drone_id, url, say)
         try:
-            app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart, say=say)
+            app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart, say=say,
+                           notifier=SdNotify.from_env())
+            app.log_dir = path.parent
             await app.run()
             app.check_log()  # the log's last flush, when run() closed it, can fail too
             return app.exit_code

@@ -246,6 +246,30 @@ def check_ports(cfg: SwarmConfig, drone_id: int, connect: str | None) -> None:
         raise ConfigError(problems)
 
 
+def _add_preflight(sub: Any) -> None:
+    from companion.link.wire import MAX_AGENT_ID
+    from companion.preflight import DEFAULT_WAIT_S
+
+    p = sub.add_parser("preflight", help="one drone's checklist (pass/warn/fail), nothing armed")
+    p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
+    p.add_argument("--id", type=int_in("--id", 1, MAX_AGENT_ID), required=True, dest="drone_id",
+                   help=f"the drone's id (1..{MAX_AGENT_ID})")
+    p.add_argument("--connect", help="MAVLink URL (overrides mavlink.url)")
+    p.add_argument("--wait", type=seconds_in("--wait", 600.0), default=DEFAULT_WAIT_S,
+                   help=f"seconds to wait for the autopilot (default {DEFAULT_WAIT_S:g})")
+    p.add_argument("--json", action="store_true", help="print the lines as JSON")
+    p.set_defaults(func=cmd_preflight)
+
+
+def cmd_preflight(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+    from companion.preflight import main_preflight
+
+    cfg = load_config(args.config, drone_id=args.drone_id)
+    check_ports(cfg, args.drone_id, args.connect)
+    return main_preflight(cfg, args.drone_id, args.connect, args.wait, args.json)
+
+
 def _add_swarm(sub: Any) -> None:
     p = sub.add_parser("swarm", help="send an operator command to one drone or the whole swarm")
     from companion.link.wire import COMMANDS, MAX_AGENT_ID
@@ -367,9 +391,54 @@ def cmd_router(args: argparse.Namespace) -> int:
     return code
 
 
+def _add_service(sub: Any) -> None:
+    from companion.link.wire import MAX_AGENT_ID
+
+    p = sub.add_parser("service", help="the systemd unit that runs a drone's companion at boot")
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    q = actions.add_parser("install", help="write companion@<id>.service (or --print it)")
+    q.add_argument("--id", type=int_in("--id", 1, MAX_AGENT_ID), required=True, dest="drone_id",
+                   help=f"the drone's id (1..{MAX_AGENT_ID}), the unit's instance")
+    q.add_argument("--config", type=Path, required=True, help="the drone's swarm TOML")
+    q.add_argument("--user", help="who runs the companion (default: $SUDO_USER, else you)")
+    q.add_argument("--workdir", type=Path,
+                   help="its working directory (a relative log.dir is in it; default: here)")
+    q.add_argument("--unit-dir", type=Path, default=Path("/etc/systemd/system"),
+                   help="where the unit goes (default /etc/systemd/system)")
+    q.add_argument("--print", action="store_true", dest="print_only",
+                   help="print the unit on stdout instead of writing it")
+    q.set_defaults(func=cmd_service)
+
+
+def cmd_service(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+    from companion.service import make_spec, render_unit, write_unit
+
+    cfg = load_config(args.config, drone_id=args.drone_id)
+    check_ports(cfg, args.drone_id, None)
+    text = render_unit(make_spec(cfg, args.drone_id, args.config, args.user, args.workdir))
+    if args.print_only:
+        print(text, end="")
+        return EXIT_OK
+    path = write_unit(text, args.unit_dir, args.drone_id)
+    print(f"wrote {path}; to start it now and at every boot: sudo systemctl daemon-reload "
+          f"&& sudo systemctl enable --now {path.name}")
+    return EXIT_OK
+
+
+def package_version() -> str:
+    """This installation's version, from the package metadata."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("swarm-companion")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 PARSERS: list[Callable[[Any], None]] = [
-    _add_sim, _add_analyze, _add_run, _add_swarm, _add_status, _add_demo, _add_keys,
-    _add_router,
+    _add_sim, _add_analyze, _add_run, _add_preflight, _add_swarm, _add_status, _add_demo, _add_keys,
+    _add_router, _add_service,
 ]
 
 
@@ -378,6 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="companion",
         description="Flight companion for self-organising drone swarms (see README.md).",
     )
+    parser.add_argument("--version", action="version", version=f"companion {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in PARSERS:
         add(sub)

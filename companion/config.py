@@ -12,8 +12,9 @@ from __future__ import annotations
 import copy
 import functools
 import json
+import math
 import re
-import tomllib
+import sys
 from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
@@ -24,10 +25,20 @@ from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fie
 from companion.core.control import Controller, Gains, Limits, validate_gains
 from companion.core.curves import Curve, make_curve
 from companion.core.frame import CurveFrame
-from companion.core.safety import highest_altitude_m, lowest_altitude_m, min_self_separation_m
+from companion.core.safety import (
+    formation_min_separation_m,
+    highest_altitude_m,
+    lowest_altitude_m,
+    min_self_separation_m,
+)
 from companion.errors import ConfigError
 from companion.link.wire import MAX_AGENT_ID
 from companion.link.zenoh_config import DEFAULT_SPAN, Secure, loopback_config, security_blocks
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as a package
+    import tomli as tomllib
 
 #: The default swarm (``configs/sitl.toml`` in a checkout), found as package data so that it is
 #: there in an installed wheel too.
@@ -111,6 +122,13 @@ class SafetySection(_Model):
     min_self_separation_m: Annotated[float, Field(gt=0, le=100)] = 1.0
     separation_guard_m: Annotated[float, Field(gt=0, le=100)] = 0.8
     avoid_speed_m_s: Speed = 2.0
+    #: No two drones of the steady formation of ``swarm.drones`` may come closer than this.
+    min_separation_m: Annotated[float, Field(gt=0, le=100)] = 1.0
+    #: An airborne drone lost from the swarm is an obstacle for this long (README "Faults").
+    orphan_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
+    #: What PX4 does with a drone whose companion died (its COM_OBL_RC_ACT): "land" lets the
+    #: swarm fly on after ``orphan_timeout_s``; "hold" (PX4's default) lands the swarm then.
+    orphan_action: Literal["hold", "land"] = "hold"
 
 
 class SimSection(_Model):
@@ -123,8 +141,16 @@ class SimSection(_Model):
     log_rate_hz: Annotated[float, Field(gt=0, le=500)] | None = None
 
 
+#: A MAVSDK connection URL to forward the autopilot's MAVLink to (a ground station).
+ForwardUrl = Annotated[str, Field(pattern=r"^(udpin|udpout|tcpin|tcpout|serial)://[^\s]+$",
+                                  max_length=256)]
+
+
 class MavlinkSection(_Model):
     url: str = "udpin://127.0.0.1:{port}"
+    #: Forward the autopilot's MAVLink both ways to this ground station (QGroundControl,
+    #: MAVProxy), e.g. ``udpout://192.168.1.10:14550``; unset: no forwarding.
+    forward_url: ForwardUrl | None = None
     #: The autopilot's MAVLink system id to pin (unset: the first autopilot heard).
     system_id: Annotated[int, Field(ge=1, le=255)] | None = None
     base_port: Annotated[int, Field(ge=1, le=65535)] = 14540
@@ -308,6 +334,21 @@ def _check_curve(cfg: SwarmConfig) -> list[tuple[str, str]]:
     return problems
 
 
+def _check_formation(cfg: SwarmConfig) -> list[tuple[str, str]]:
+    """Separation by design: the steady formation of ``swarm.drones`` keeps drones apart."""
+    n, want = len(cfg.swarm.drones), cfg.safety.min_separation_m
+    if n < 2:
+        return []
+    curve = cfg.make_curve()
+    d = formation_min_separation_m(curve, n)
+    if d >= want:
+        return []
+    fits = math.ceil(curve.radius_m * want / d * 10.0) / 10.0  # distances scale with r_d
+    return [("curve.radius_m", f"{n} drones evenly spaced on the {curve.name} of radius "
+             f"{curve.radius_m:g} m come {d:.2f} m apart, below safety.min_separation_m = "
+             f"{want:g} m; a radius of {fits:g} m would fit")]
+
+
 def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
     problems: list[tuple[str, str]] = []
     c = cfg.control
@@ -317,6 +358,7 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
         problems.append(("control.k_v" if c.k_x > 0 else "control.k_x", str(exc)))
     problems += _check_curve(cfg)
     sw = cfg.swarm
+    problems += _check_formation(cfg)
     if len(set(sw.drones)) != len(sw.drones):
         problems.append(("swarm.drones", "an id appears twice"))
     if sw.min_members is not None and sw.drones and sw.min_members > len(sw.drones):

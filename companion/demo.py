@@ -178,12 +178,15 @@ def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
 
     Writes ``out/swarm-secure.toml`` (relative paths of ``config`` made absolute) and returns it.
     """
-    import tomllib
-
     import tomli_w
 
     from companion.config import resolve_relative_paths
     from companion.keys import write_swarm_keys
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # Python 3.10: the same parser, as a package
+        import tomli as tomllib
 
     data = tomllib.loads(config.read_text(encoding="utf-8"))
     resolve_relative_paths(data, config.resolve().parent)

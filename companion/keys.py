@@ -53,7 +53,7 @@ def _name(cn: str, swarm: str) -> x509.Name:
 
 def _builder(subject: x509.Name, issuer: x509.Name, key: ec.EllipticCurvePrivateKey
              ) -> x509.CertificateBuilder:
-    now = dt.datetime.now(dt.timezone.utc)  # noqa: UP017 (datetime.UTC needs Python 3.11)
+    now = dt.datetime.now(dt.timezone.utc)  # not datetime.UTC: that needs Python 3.11
     return (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer)
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
             .not_valid_before(now - dt.timedelta(minutes=5))

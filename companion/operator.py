@@ -6,7 +6,8 @@ is this process's :func:`~companion.link.zenoh_link.next_counter` (UNIX µs, nev
 its operator id that of ``security.operator`` (with ``mtls`` also the certificate the session
 presents), so the drones can refuse replays (:mod:`companion.link.commands`). A drone
 *acknowledges* a command by counting it as accepted in its roster entry (``cmd_accepted``),
-which :func:`send_command` watches for when asked to (``wait_ack_s``).
+which :func:`send_command` watches for when asked to (``wait_ack_s``), sending the same
+command again (the same counter: each drone takes it once) until every expected drone has.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from companion.link.wire import OperatorCommand, operator_id
 
 #: How long the tool listens to the roster before sending (two roster periods).
 BASELINE_S = 1.0
+#: Not acknowledged by everyone yet: the same command (same counter: taken once) again after.
+RESEND_S = 0.7
 
 
 @dataclass(frozen=True)
@@ -52,10 +55,14 @@ def send_command(cfg: SwarmConfig, command: str, target_id: int | None = None,
         heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd)
         end = time.monotonic() + wait_ack_s
         acked: frozenset[int] = frozenset()
+        resend_s = time.monotonic() + RESEND_S
         while time.monotonic() < end:
             acked = frozenset(i for i, s in watcher.roster().items()
                               if i in before and s.cmd_accepted > before[i])
             if expected <= acked:
                 break
+            if time.monotonic() >= resend_s:  # lost on a lossy link: the same counter again
+                heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd) or heard
+                resend_s = time.monotonic() + RESEND_S
             time.sleep(0.05)
     return Sent(heard, acked, expected)

@@ -33,7 +33,7 @@ class Run:
 
 
 def run_name(start_unix_s: float) -> str:
-    t = dt.datetime.fromtimestamp(start_unix_s, tz=dt.timezone.utc)  # noqa: UP017 (3.10)
+    t = dt.datetime.fromtimestamp(start_unix_s, tz=dt.timezone.utc)  # not datetime.UTC (3.11+)
     return "run-" + t.strftime("%Y%m%d-%H%M%S")
 
 

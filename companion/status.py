@@ -18,6 +18,7 @@ from companion.core.ring import ring_neighbours, wrap_2pi
 from companion.flight.machine import IN_RING, State
 from companion.link.neighbours import RosterView
 from companion.link.store import Received
+from companion.link.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES, UNKNOWN_U8, AgentState
 
 TWO_PI = 2.0 * math.pi
 
@@ -35,6 +36,7 @@ class Row:
     age_s: float
     cmd_accepted: int = 0
     cmd_refused: int = 0
+    autopilot: str = "–"  # the autopilot's own view: mode, armed, battery, GPS/EKF
 
 
 def _state_label(code: int) -> str:
@@ -72,8 +74,24 @@ def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
             err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
         rows.append(Row(i, _state_label(s.flight_state), wrap_2pi(s.phase_rad), ahead, behind,
                         err, s.pos_error_m, s.n_live, now_s - r.rx_mono_s, s.cmd_accepted,
-                        s.cmd_rejected))
+                        s.cmd_rejected, autopilot_view(s)))
     return rows
+
+
+GPS_FIX = {0: "no GPS", 1: "no fix", 2: "2D", 3: "3D", 4: "DGPS", 5: "RTK float",
+           6: "RTK fixed", 7: "static", 8: "PPP"}
+
+
+def autopilot_view(s: AgentState) -> str:
+    """``OFFBOARD armed 87% 3D EKF ok`` — the autopilot's mode, armed state, battery and GPS/EKF."""
+    mode = FLIGHT_MODES[s.flight_mode] if s.flight_mode < len(FLIGHT_MODES) else "?"
+    parts = [mode, "armed" if s.autopilot_flags & AP_ARMED else "disarmed"]
+    if s.battery_pct != UNKNOWN_U8:
+        parts.append(f"{s.battery_pct}%")
+    if s.gps_fix != UNKNOWN_U8:
+        parts.append(GPS_FIX.get(s.gps_fix, f"fix {s.gps_fix}"))
+    parts.append("EKF ok" if s.autopilot_flags & AP_LOCAL_OK else "EKF not ok")
+    return " ".join(parts)
 
 
 def _num(v: float | None, fmt: str) -> str:
@@ -88,13 +106,13 @@ def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
              + (f", target gap {TWO_PI / n_ring:.3f} rad" if n_ring else ""))
     t = Table(title=title)
     for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
-                "pos err m", "N_live", "age s", "cmds ok/refused"):
+                "pos err m", "N_live", "age s", "cmds ok/refused", "autopilot"):
         t.add_column(col, justify="left" if col == "state" else "right", no_wrap=True)
     for r in rows:
         t.add_row(str(r.agent_id), r.state, _num(r.phase_rad, ".3f"), _num(r.gap_ahead_rad, ".3f"),
                   _num(r.gap_behind_rad, ".3f"), _num(r.spacing_error_pct, ".1f"),
                   _num(r.pos_error_m, ".3f"), str(r.n_live) if r.n_live else "–",
-                  _num(r.age_s, ".1f"), f"{r.cmd_accepted}/{r.cmd_refused}")
+                  _num(r.age_s, ".1f"), f"{r.cmd_accepted}/{r.cmd_refused}", r.autopilot)
     return t
 
 

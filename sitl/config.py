@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import tomllib
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -20,6 +20,11 @@ from typing import Any
 from companion.errors import ConfigError
 
 from . import faults as faults_mod
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as a package
+    import tomli as tomllib
 
 __all__ = ["DEFAULT_HOME", "ConfigError", "FleetConfig", "from_args", "from_toml", "validate"]
 
@@ -63,6 +68,7 @@ class FleetConfig:
     downwash_m_s2: float = 3.0
     attitude_hz: float = 50.0  # PX4 onboard default is 100 Hz; SET_MESSAGE_INTERVAL overrides
     duration_s: float | None = None  # stop by itself after this long (benchmarks, rehearsals)
+    battery_pct: float = 100.0  # every vehicle's charge at start (preflight rehearsals)
     quiet: bool = False
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
@@ -130,6 +136,8 @@ def problems_of(cfg: FleetConfig) -> Problems:
         p.append(("physics_hz", f"must be {lo:g}..{hi:g}, got {cfg.physics_hz:g}"))
     if not 0 < cfg.truth_hz <= cfg.physics_hz:
         p.append(("truth_hz", "must be in (0, physics_hz]"))
+    if not 0.0 <= cfg.battery_pct <= 100.0:
+        p.append(("battery_pct", f"must be 0..100 %, got {cfg.battery_pct:g}"))
     if cfg.ulog_dir is not None and (not cfg.ulog_dir or Path(cfg.ulog_dir).is_file()):
         p.append(("ulog_dir", f"must name a folder, got {cfg.ulog_dir!r}"))
     if count_ok:  # the spawn checks are meaningless (and slow) for an absurd count
@@ -164,7 +172,7 @@ _TOML_KEYS = {
     "count", "base_port", "gcs_port", "spawn", "local_origin", "home", "seed", "offboard_loss",
     "physics_hz", "truth_log", "truth_hz", "fault", "params", "lag_s", "pos_noise_m",
     "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "attitude_hz",
-    "duration_s", "ulog_dir",
+    "duration_s", "ulog_dir", "battery_pct",
 }
 
 
@@ -174,7 +182,7 @@ _TOML_TYPES: dict[str, type] = {
     "offboard_loss": str, "physics_hz": float, "truth_log": str, "truth_hz": float,
     "lag_s": float, "pos_noise_m": float, "vel_noise_m_s": float, "wind_m_s2": float,
     "downwash_radius_m": float, "downwash_m_s2": float, "attitude_hz": float,
-    "duration_s": float, "ulog_dir": str,
+    "duration_s": float, "ulog_dir": str, "battery_pct": float,
 }
 
 
@@ -256,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--downwash-radius", type=float, dest="downwash_radius_m", help="m (default 0.6)")
     a("--downwash", type=float, dest="downwash_m_s2", help="m/s^2 (default 3; 0 off)")
     a("--duration", type=float, dest="duration_s", help="exit by itself after this many s")
+    a("--battery", type=float, dest="battery_pct",
+      help="every vehicle's battery charge at start, %% (default 100)")
     a("--quiet", action="store_true", help="no exit summary on stderr")
     return p
 
@@ -298,7 +308,7 @@ _SIMPLE_FLAGS = (
     "count", "base_port", "gcs_port", "host", "local_origin", "seed", "offboard_loss",
     "truth_log", "truth_hz", "physics_hz", "attitude_hz", "lag_s", "pos_noise_m",
     "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "duration_s",
-    "ulog_dir",
+    "ulog_dir", "battery_pct",
 )
 
 

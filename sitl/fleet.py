@@ -97,7 +97,7 @@ class Fleet:
             self.vehicles.append(Vehicle(
                 i + 1, (n, e), origin, cfg.home, cfg.seed, cfg.offboard_loss,
                 dict(cfg.params), cfg.attitude_hz, cfg.lag_s, cfg.pos_noise_m,
-                cfg.vel_noise_m_s, cfg.wind_m_s2, links,
+                cfg.vel_noise_m_s, cfg.wind_m_s2, links, cfg.battery_pct,
             ))
         self.faults: list[Fault] = list(cfg.faults)
         self._fault_times: list[float] = faults_mod.transitions(self.faults)

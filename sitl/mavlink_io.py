@@ -13,6 +13,8 @@ after PARAM_SET, which PX4 broadcasts on every link.
   and so is NaN/inf in a used field. The autopilot flies the last accepted setpoint.
 * COMMAND_LONG / COMMAND_INT go to ``sitl.commands`` (one COMMAND_ACK each).
 * PARAM_REQUEST_LIST / _READ / PARAM_SET: the table of ``sitl.params``.
+* MISSION_COUNT / _ITEM_INT / _REQUEST(_INT) / _REQUEST_LIST / _CLEAR_ALL / _ACK: the
+  geofence's mission protocol (:class:`~sitl.fence.Geofence`, ``mission_type`` FENCE).
 * SET_GPS_GLOBAL_ORIGIN moves the vehicle's local origin (an EKF origin reset, see
   :meth:`~sitl.vehicle.Vehicle.set_origin`); GPS_GLOBAL_ORIGIN then goes out on every link.
 * PING and TIMESYNC requests are answered; HEARTBEAT of peers is accepted silently.
@@ -34,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import commands, physics
 from .autopilot import Setpoint
+from .fence import Geofence
 from .geodesy import lla_to_ned
 from .link import COMPONENT_ID
 
@@ -244,6 +247,10 @@ class MavlinkIO:
             return
         self.v.set_origin(lla_to_ned((lat, lon, msg.altitude / 1000.0), self.v.home_lla))
 
+    def _mission(self, msg: Any, link: Link) -> None:
+        if self._for_me(msg):
+            MISSION_HANDLERS[msg.get_type()](self.v.fence, msg, link)
+
     def _ping(self, msg: Any, link: Link) -> None:
         if msg.target_system == 0:  # a request (a reply names its target)
             link.mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(),
@@ -253,6 +260,17 @@ class MavlinkIO:
         if msg.tc1 == 0:  # a request (a reply carries our time in tc1)
             link.mav.timesync_send(int(self.v.now * 1e9), msg.ts1)
 
+
+# mission-protocol message type -> the geofence's handler (MISSION_ACK of a download: nothing)
+MISSION_HANDLERS: dict[str, Callable[[Geofence, Any, Link], None]] = {
+    "MISSION_COUNT": Geofence.on_count,
+    "MISSION_ITEM_INT": Geofence.on_item,
+    "MISSION_REQUEST_LIST": Geofence.on_request_list,
+    "MISSION_REQUEST_INT": Geofence.on_request,
+    "MISSION_REQUEST": Geofence.on_request,
+    "MISSION_CLEAR_ALL": Geofence.on_clear,
+    "MISSION_ACK": lambda fence, msg, link: None,
+}
 
 # message type -> handler; any other type is counted as ignored_message
 HANDLERS: dict[str, Callable[[MavlinkIO, Any, Link], None]] = {
@@ -266,4 +284,5 @@ HANDLERS: dict[str, Callable[[MavlinkIO, Any, Link], None]] = {
     "SET_GPS_GLOBAL_ORIGIN": MavlinkIO._set_gps_global_origin,
     "PING": MavlinkIO._ping,
     "TIMESYNC": MavlinkIO._timesync,
+    **{name: MavlinkIO._mission for name in MISSION_HANDLERS},
 }

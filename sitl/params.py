@@ -30,6 +30,8 @@ INT32: int = mavlink.MAV_PARAM_TYPE_INT32
 # PX4 COM_OBL_RC_ACT values (offboard-loss action); the others behave as Hold here
 PX4_OBL_ACT_LAND = 4
 PX4_OBL_ACT_HOLD = 5
+# GF_ACTION the vehicle starts with: Hold (older PX4 releases default to 1, warning only)
+PX4_GF_ACTION_HOLD = 2
 
 
 @dataclass
@@ -84,6 +86,11 @@ def default_params(sysid: int, offboard_loss: str) -> list[Param]:
         Param("MPC_LAND_SPEED", 0.7, minimum=0.2, maximum=3.0),
         Param("RTL_RETURN_ALT", 5.0, minimum=0.0, maximum=150.0),
         Param("MAV_SYS_ID", float(sysid), True, True, 1, 254),
+        # geofence (sitl.fence): breach action (0 none, 1 warning, 2 hold, 3 return,
+        # 4 terminate, 5 land) and PX4's distance limits from home (0 = off)
+        Param("GF_ACTION", float(PX4_GF_ACTION_HOLD), True, False, 0, 5),
+        Param("GF_MAX_HOR_DIST", 0.0, minimum=0.0, maximum=10_000.0),
+        Param("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10_000.0),
     ]
 
 

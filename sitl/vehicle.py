@@ -8,7 +8,8 @@ is composed of
   controller, RTL;
 * :class:`~sitl.mavlink_io.MavlinkIO` — MAVLink input (dispatch, setpoints, parameters; the
   commands in ``sitl.commands``), STATUSTEXT and acks;
-* ``sitl.telemetry`` — the streams and their encoders.
+* ``sitl.telemetry`` — the streams and their encoders;
+* :class:`~sitl.fence.Geofence` — the uploaded fence (mission protocol) and its breach check.
 
 The fleet (``sitl.fleet``) feeds it received datagrams with :meth:`Vehicle.receive`, advances it
 with :meth:`Vehicle.tick`, queues due telemetry with :meth:`Vehicle.telemetry`, and drains
@@ -32,6 +33,7 @@ from . import modes, physics
 from .autopilot import Autopilot
 from .config import DEFAULT_HOME
 from .faults import ActiveFaults
+from .fence import Geofence
 from .geodesy import GeoRef, ned_to_lla
 from .link import Link
 from .mavlink_io import MavlinkIO
@@ -79,6 +81,7 @@ class Vehicle:
         vel_noise_m_s: float = 0.0,
         wind_m_s2: float = 0.0,
         links: tuple[str, ...] = ("offboard", "gcs"),
+        battery_pct: float = 100.0,
     ) -> None:
         self.sysid = sysid
         self.spawn: physics.Vec3 = (spawn_ne[0], spawn_ne[1], 0.0)
@@ -98,12 +101,13 @@ class Vehicle:
             Link(n, onboard_rates(attitude_hz) if n == "offboard" else gcs_rates(), sysid)
             for n in links
         ]
-        self.battery_pct = 100.0
+        self.battery_pct = battery_pct
         self.now = 0.0
         self.events: list[tuple[float, str]] = []  # (t, text) of mode changes and failsafes
         self.on_statustext: Callable[[int, str], None] | None = None
         self.autopilot = Autopilot(self)
         self.io = MavlinkIO(self)
+        self.fence = Geofence(self)
 
     # ---------------------------------------------------------------- frames and params
     def set_origin(self, origin_ned: physics.Vec3) -> None:
@@ -174,6 +178,7 @@ class Vehicle:
         """Advance the vehicle by ``dt``: failsafes, mode logic, controller, physics."""
         self.now = now
         ap = self.autopilot
+        self.fence.check()
         acc, lim = ap.update()
         gust = self.gust.step(self.rng, dt)
         dist = (gust[0] + external_acc[0], gust[1] + external_acc[1],

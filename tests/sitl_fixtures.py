@@ -56,12 +56,14 @@ class RawPeer:
 
     async def wait_for(self, pred: Callable[[Any], bool], timeout_s: float) -> Any:
         """Poll until a received message satisfies ``pred``; TimeoutError otherwise."""
-        async with asyncio.timeout(timeout_s):
+        async def poll_until() -> Any:
             while True:
                 for m in self.poll():
                     if pred(m):
                         return m
                 await asyncio.sleep(0.01)
+
+        return await asyncio.wait_for(poll_until(), timeout_s)  # not asyncio.timeout (3.11+)
 
     def send(self, sysid: int, msg: Any) -> None:
         self.sock.sendto(msg.pack(self.mav), self.addr[sysid])
@@ -85,8 +87,11 @@ async def mavsdk_system(url: str, timeout_s: float = 15.0) -> AsyncIterator[tupl
 
 async def first(agen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: float) -> T:
     """First item of a MAVSDK subscription satisfying ``pred``, within ``timeout_s``."""
-    async with aclosing(agen) as it, asyncio.timeout(timeout_s):  # type: ignore[type-var]
-        async for x in it:
-            if pred(x):
-                return x
-    raise AssertionError("subscription ended")
+    async def scan() -> T:
+        async with aclosing(agen) as it:  # type: ignore[type-var]
+            async for x in it:
+                if pred(x):
+                    return x
+        raise AssertionError("subscription ended")
+
+    return await asyncio.wait_for(scan(), timeout_s)  # not asyncio.timeout (3.11+)

@@ -28,9 +28,10 @@ from companion.drone import ring_view
 from companion.drone.guard import NO_PUSH, SeparationGuard
 from companion.drone.leaving import LEAVE_TIMEOUT_S, LeavePlan, transit_altitude_m
 from companion.drone.observation import Observation, Setpoint, TickOut
+from companion.drone.obstacles import ObstacleWatch, Picture
 from companion.drone.setpoints import ZERO, floats, shape
 from companion.drone.swarm_clock import SwarmClock
-from companion.drone.watch import FlightWatch, JoinSettle
+from companion.drone.watch import JUMP_FAILSAFE_M, FlightWatch, JoinSettle, JumpWatch
 from companion.flight.checks import position_valid
 from companion.flight.machine import (
     AIRBORNE,
@@ -44,11 +45,27 @@ from companion.flight.machine import (
     TransitionRefused,
 )
 from companion.flightlog import COLUMNS, NAN, LogRow
-from companion.link.autopilot import PositionSample, SetpointKind, Vec3
+from companion.link.autopilot import AutopilotStatus, PositionSample, SetpointKind, Vec3
 from companion.link.store import Received
-from companion.link.wire import MAX_SEQ, MAX_U16, AgentState
+from companion.link.wire import (
+    AP_ARMED,
+    AP_IN_AIR,
+    AP_LOCAL_OK,
+    AP_ORIGIN_OK,
+    FLIGHT_MODES,
+    MAX_SEQ,
+    MAX_U16,
+    UNKNOWN_U8,
+    AgentState,
+)
 
 ROSTER_PERIOD_S = 0.5
+#: What each state wants the autopilot to do, and the flight mode that shows it is done.
+WANTED_MODE = {State.LANDING: Action.LAND, State.FAILSAFE: Action.LAND,
+               State.HOLDING: Action.HOLD, State.RETURNING: Action.RETURN}
+MODE_OF = {Action.LAND: "LAND", Action.HOLD: "HOLD", Action.RETURN: "RETURN_TO_LAUNCH"}
+#: An unconfirmed mode command is sent again after this long.
+MODE_RETRY_S = 2.0
 #: A duplicate of my id heard within this long (local arrival) counts.
 DUPLICATE_FRESH_S = 3.0
 #: A drone takes off only after listening this long: three roster periods, time enough to
@@ -80,6 +97,12 @@ class DroneCore:
         self.guard = SeparationGuard(drone_id, cfg.safety.separation_guard_m,
                                      cfg.safety.avoid_speed_m_s)
         self.watch = FlightWatch(cfg)
+        self.jumps = JumpWatch()
+        self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, cfg.safety.orphan_action)
+        still = replace(self.ctl.gains, k_phi=0.0, phase_rate_rad_s=0.0)
+        self.hold_ctl = replace(self.ctl, gains=still)  # the formation holds: φ̇ = 0
+        self.hold_join_ctl = replace(self.join_ctl, gains=still)
+        self.holding_for: str | None = None
         self.clock = SwarmClock()
         self.settle = JoinSettle()
         self.leave = LeavePlan()
@@ -88,10 +111,13 @@ class DroneCore:
         self.home_ned_m: Vec3 | None = None
         self.offboard_since_s: float | None = None
         self.last_roster_s = -math.inf
+        self.rostered_state: State | None = None
         self.n_live = 1
         self.exit_code: int | None = None
         self._waiting_note = False
         self._dup_warned = False
+        self.commanded_s = -math.inf  # when LAND/HOLD/RETURN was last commanded
+        self.confirmed = False
 
     @property
     def state(self) -> State:
@@ -113,6 +139,8 @@ class DroneCore:
             if self.machine.state is State.LEAVING:
                 self.leave = LeavePlan()
         for a in actions:
+            if a in MODE_OF:
+                self.commanded_s = now_s
             if a is Action.START_OFFBOARD:
                 self.offboard_since_s = None  # until the shell reports the switch
             elif a is Action.EXIT_OK:
@@ -159,6 +187,12 @@ class DroneCore:
             d.notes.append(note)
         if inp is not None:
             self._try(inp, now, d)
+        self._confirm_mode(obs, d)
+        jump, note = self.jumps.check(obs.sample)
+        if note:
+            d.notes.append(note)
+            if jump > JUMP_FAILSAFE_M and self.state in AIRBORNE:
+                self._try(Input.POSITION_LOST, now, d)
         sample = obs.sample
         if sample is None or not position_valid(sample):
             # nothing to steer by (streaming states have just failed safe)
@@ -173,10 +207,11 @@ class DroneCore:
         clock_note = self.clock.update(others, obs.now_s, obs.unix_s)
         if clock_note:
             d.notes.append(clock_note)
+        pic = self._obstacles(obs, others, d)
         lead_id, lag_id, lead_ph, lag_ph = self._ring(obs, phase, others)
         push = NO_PUSH
         if self.state in STREAMING:
-            push, note = self.guard.push(pos, [p for _, p in airborne],
+            push, note = self.guard.push(pos, [p for _, p in airborne] + pic.positions,
                                          joining=self.state is State.JOINING)
             if note:
                 d.notes.append(note)
@@ -185,7 +220,11 @@ class DroneCore:
         row = _empty_row()
         rate, pos_err = 0.0, math.nan
         if self.state in (State.JOINING, State.FORMATION):
-            ctl = self.join_ctl if self.state is State.JOINING else self.ctl
+            held = self.holding_for is not None
+            if self.state is State.JOINING:
+                ctl = self.hold_join_ctl if held else self.join_ctl
+            else:
+                ctl = self.hold_ctl if held else self.ctl
             step: StepOut = ctl.step(pos, vel, lead_ph, lag_ph, SCALAR, push)
             rate = float(step.phase_rate_rad_s)
             setpoint = shape(self.kind, pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
@@ -201,10 +240,14 @@ class DroneCore:
         n_live = max(1, self.n_live)
         msg = AgentState(self.id, self.seq & MAX_SEQ, obs.unix_s, phase, rate, int(self.state),
                          n_live, pos_err, pos, min(obs.link.cmd_accepted, MAX_U16),
-                         min(obs.link.cmd_refused, MAX_U16), self.instance, self.uptime_s(obs))
-        roster_due = obs.now_s - self.last_roster_s >= ROSTER_PERIOD_S
+                         min(obs.link.cmd_refused, MAX_U16), self.instance, self.uptime_s(obs),
+                         *autopilot_cells(obs.status))
+        # the roster goes out every ROSTER_PERIOD_S, and at once when the state changed (the
+        # others must see a drone's last state — landed, done — before it goes away)
+        roster_due = (obs.now_s - self.last_roster_s >= ROSTER_PERIOD_S
+                      or self.state is not self.rostered_state)
         if roster_due:
-            self.last_roster_s = obs.now_s
+            self.last_roster_s, self.rostered_state = obs.now_s, self.state
         row.t_s, row.id, row.state = self.clock.swarm_unix_s(obs.unix_s), self.id, self.state.label
         row.phase_rad, row.phase_rate_rad_s, row.n_live = phase, rate, n_live
         row.lead_id = lead_id if lead_id is not None else -1
@@ -214,6 +257,41 @@ class DroneCore:
         row.vx_m_s, row.vy_m_s, row.vz_m_s = vel
         return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, roster_due,
                        (lead_id, lag_id), row)
+
+    def _obstacles(self, obs: Observation, others: dict[int, Received], d: _Decision
+                   ) -> Picture:
+        """Airborne drones out of the formation: hold the formation, or land (obstacles.py)."""
+        pic, notes = self.obstacles.update(obs.link, others, obs.now_s)
+        d.notes.extend(notes)
+        flying = self.state in (State.JOINING, State.FORMATION)
+        if pic.land_reason and flying:
+            d.notes.append(f"obstacle: {pic.land_reason}: leaving to land")
+            self._try(Input.LAND, obs.now_s, d)
+        reason = pic.hold_reason if flying else None
+        if reason != self.holding_for:
+            d.notes.append(f"formation holds: {reason}" if reason else "formation flies on")
+            self.holding_for = reason
+        return pic
+
+    def _confirm_mode(self, obs: Observation, d: _Decision) -> None:
+        """A failsafe, land, hold or return is retried until the autopilot is seen in its mode
+        (or on the ground and disarmed): a command lost with the link is sent again."""
+        want = WANTED_MODE.get(self.state)
+        st = obs.status
+        if want is None or not st.connected or (not st.armed and not st.in_air):
+            self.confirmed = False
+            return
+        if st.flight_mode == MODE_OF[want]:
+            if not self.confirmed:
+                self.confirmed = True
+                d.notes.append(f"autopilot in {st.flight_mode}, as commanded")
+            return
+        self.confirmed = False
+        if obs.now_s - self.commanded_s >= MODE_RETRY_S:
+            d.notes.append(f"{want.value} not confirmed (autopilot in {st.flight_mode}): "
+                           "sending it again")
+            d.actions.append(want)
+            self.commanded_s = obs.now_s
 
     def uptime_s(self, obs: Observation) -> float:
         return obs.now_s - (self.started_s if self.started_s is not None else obs.now_s)
@@ -304,3 +382,15 @@ def _label(code: int) -> str:
         return State(code).label
     except ValueError:
         return f"?{code}"
+
+
+def autopilot_cells(st: AutopilotStatus) -> tuple[int, int, int, int]:
+    """The autopilot's own view for the roster: flags, battery %, GPS fix, flight-mode code."""
+    flags = ((AP_ARMED if st.armed else 0) | (AP_IN_AIR if st.in_air else 0)
+             | (AP_LOCAL_OK if st.local_position_ok else 0)
+             | (AP_ORIGIN_OK if st.global_origin_ok else 0))
+    battery = (UNKNOWN_U8 if not math.isfinite(st.battery_pct)
+               else round(min(max(st.battery_pct, 0.0), 100.0)))
+    gps = st.gps_fix if 0 <= st.gps_fix <= 8 else UNKNOWN_U8
+    mode = FLIGHT_MODES.index(st.flight_mode) if st.flight_mode in FLIGHT_MODES else 0
+    return flags, battery, gps, mode

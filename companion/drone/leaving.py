@@ -18,7 +18,9 @@ from companion.core.control import Gains, Limits, goto_step
 from companion.core.ops import SCALAR
 from companion.link.autopilot import Vec3
 
-LAYER_GAP_M = 1.0
+LAYER_GAP_M = 1.25  # a quarter above the 1 m separation: a climb settles into its layer
+#: Heights closer than this count as the same when layers are handed out (ties go by id).
+SAME_HEIGHT_M = 0.3
 CEILING_MARGIN_M = 1.0
 #: A leg is done within this distance of its end, slower than :data:`ARRIVED_SPEED_M_S`.
 LEAVE_TOLERANCE_M = 0.4
@@ -32,9 +34,18 @@ def transit_altitude_m(pos_ned_m: Vec3, drone_id: int, others: list[tuple[int, V
     """My layer's altitude: by my height's rank among the airborne drones (ties by id)."""
     base = curve_top_m + LAYER_GAP_M
     layers = max(1, int((ceiling_m - CEILING_MARGIN_M - base) // LAYER_GAP_M) + 1)
-    me = (-pos_ned_m[2], drone_id)
-    rank = sum(1 for i, p in others if math.isfinite(p[2]) and (-p[2], i) < me)
+    rank = sum(1 for i, p in others if math.isfinite(p[2]) and _below(p[2], i, pos_ned_m[2],
+                                                                    drone_id))
     return base + LAYER_GAP_M * (rank % layers)
+
+
+def _below(other_down_m: float, other_id: int, my_down_m: float, my_id: int) -> bool:
+    """The other drone ranks below me: lower by more than :data:`SAME_HEIGHT_M`, or as high
+    within it and of a lower id (two drones that start leaving a tick apart, one already
+    climbing, still rank each other the same way)."""
+    lower_by_m = other_down_m - my_down_m  # down is positive: > 0 means the other is lower
+    return lower_by_m > SAME_HEIGHT_M or (abs(lower_by_m) <= SAME_HEIGHT_M
+                                          and other_id < my_id)
 
 
 @dataclass

@@ -10,6 +10,7 @@ formation time up, landed. :class:`JoinSettle` says when a joining drone is on t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.config import SwarmConfig
@@ -91,3 +92,37 @@ class JoinSettle:
 
     def reset(self) -> None:
         self.since_s = None
+
+
+#: An estimate this far from where its last position and velocity predicted has jumped
+#: (an EKF reset, a GPS glitch): it is noted ...
+JUMP_NOTE_M = 0.5
+#: ... and beyond this it is not trusted: a position loss (failsafe land).
+JUMP_FAILSAFE_M = 3.0
+
+
+@dataclass
+class JumpWatch:
+    """Jumps of the position estimate, from consecutive samples (no reset counter needed)."""
+
+    last: PositionSample | None = None
+    jumps: int = 0
+
+    def check(self, sample: PositionSample | None) -> tuple[float, str | None]:
+        """The jump of this sample (m; 0 for none or an old sample) and a note if it is one."""
+        last, self.last = self.last, sample
+        if sample is None or last is None or sample.arrival_s <= last.arrival_s:
+            if sample is not None and last is not None and sample.arrival_s <= last.arrival_s:
+                self.last = last  # the same sample again
+            return 0.0, None
+        if not (position_valid(sample) and position_valid(last)):
+            return 0.0, None
+        dt = sample.arrival_s - last.arrival_s
+        predicted = [p + v * dt for p, v in zip(last.pos_ned_m, last.vel_ned_m_s, strict=True)]
+        jump = math.dist(predicted, sample.pos_ned_m)
+        if jump < JUMP_NOTE_M:
+            return jump, None
+        self.jumps += 1
+        verdict = ("not trusted: failsafe" if jump > JUMP_FAILSAFE_M
+                   else "flown on (the drone moves back at its limits)")
+        return jump, f"position estimate jumped {jump:.2f} m: {verdict}"

@@ -7,11 +7,18 @@ positions into the swarm frame (``frame.mode = "geodetic"``). Telemetry is alway
 sample with its arrival time, never a queue.
 Commands that the autopilot can refuse raise :class:`AutopilotRefused`; a lost or unreachable
 autopilot raises :class:`companion.errors.LinkError`.
+
+For preflight (:mod:`companion.preflight`) the seam also reads PX4 parameters
+(:meth:`Autopilot.params`), PX4's own reasons not to arm (:meth:`Autopilot.health_reasons`),
+who is at the other end of the link (:meth:`Autopilot.link_info`), and hands PX4 the fence it
+enforces by itself (:meth:`Autopilot.upload_geofence`, a :class:`Geofence`), so a companion
+that dies in the air still cannot let its vehicle fly away.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -64,6 +71,34 @@ class AutopilotStatus:
     #: The swarm frame is known (``frame.mode = "geodetic"``: a valid GPS global origin;
     #: set by :class:`companion.link.framed.FramedAutopilot`).
     global_origin_ok: bool = False
+    #: Battery charge, 0..100 % (NaN: not reported).
+    battery_pct: float = math.nan
+    #: GPS fix type as MAVLink's GPS_FIX_TYPE (0 none, 3 3D, 4 DGPS, 5/6 RTK; -1 unknown).
+    gps_fix: int = -1
+
+
+@dataclass(frozen=True, slots=True)
+class LinkInfo:
+    """The MAVLink link and the autopilot at its other end (``None``: not known yet)."""
+
+    url: str
+    system_id: int | None = None
+    #: ``HOST:PORT`` the autopilot's datagrams come from (``udpin://``; ``None`` otherwise).
+    address: str | None = None
+    #: Datagrams from other senders, dropped by the pin (:mod:`companion.link.mavlink_pin`).
+    foreign_datagrams: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Geofence:
+    """What PX4 is given to enforce: an inclusion circle of ``radius_m`` around ``centre``
+    (WGS-84; its altitude unused, PX4's fences are 2D; ``None``: no circle, the fence on the
+    vehicle is cleared), and the ceiling as PX4's ``GF_MAX_VER_DIST``, metres above home
+    (``None``: not set)."""
+
+    centre: GlobalOrigin | None
+    radius_m: float
+    max_above_home_m: float | None
 
 
 class Autopilot(Protocol):
@@ -97,5 +132,19 @@ class Autopilot(Protocol):
     def send_setpoint(self, kind: SetpointKind, pos_ned_m: Vec3, vel_ned_m_s: Vec3,
                       acc_ned_m_s2: Vec3) -> None:
         """Send one offboard setpoint now (non-blocking, well under a millisecond)."""
+
+    def link_info(self) -> LinkInfo:
+        """The link's URL, and the autopilot's system id and address once it is pinned."""
+
+    async def params(self, names: Sequence[str]) -> dict[str, float]:
+        """PX4 parameters by name (integers as floats); a name PX4 does not answer for is
+        left out."""
+
+    async def health_reasons(self) -> list[str]:
+        """PX4's own words for what stops it arming (its arming-check report, else its recent
+        warnings); empty when it reports none."""
+
+    async def upload_geofence(self, fence: Geofence) -> None:
+        """Upload ``fence`` and set its ceiling; ``AutopilotRefused`` if PX4 refuses either."""
 
     async def close(self) -> None: ...

@@ -53,7 +53,7 @@ import asyncio
 import contextlib
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import pymap3d
 
@@ -250,6 +250,19 @@ class FramedAutopilot:
 
     async def start_offboard(self) -> None:
         await self.inner.start_offboard()
+
+    def link_info(self) -> ap.LinkInfo:
+        return self.inner.link_info()
+
+    async def params(self, names: Sequence[str]) -> dict[str, float]:
+        return await self.inner.params(names)
+
+    async def health_reasons(self) -> list[str]:
+        return await self.inner.health_reasons()
+
+    async def upload_geofence(self, fence: ap.Geofence) -> None:
+        """The fence is in WGS-84 already: the same for every frame."""
+        await self.inner.upload_geofence(fence)
 
     async def close(self) -> None:
         task, self._task = self._task, None

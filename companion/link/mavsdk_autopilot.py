@@ -5,34 +5,49 @@ executor. Telemetry uses the synchronous plugins' callbacks directly: they run o
 thread and only store the newest sample with its arrival time (a plain attribute assignment), so
 nothing queues up and the arrival time is the real one. Setpoints are sent with the synchronous
 plugin too (about 0.2 ms), from the control loop itself, so their send time is known exactly.
+With ``mavlink.forward_url`` MAVSDK also forwards the autopilot's MAVLink to a ground station
+and back (QGroundControl, MAVProxy; :meth:`MavsdkAutopilot._open_forward`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
+import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio import ComponentType, Configuration, ForwardingOption, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.events import EventsAsync
+from mavsdk.asyncio.plugins.geofence import GeofenceAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.exceptions import MavsdkError
+from mavsdk.plugins.events import EventsError
+from mavsdk.plugins.geofence import Circle, FenceType, GeofenceData, Point
 from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
-from mavsdk.plugins.telemetry import TelemetryError, TelemetryResult
+from mavsdk.plugins.param import ParamError, ParamResult
+from mavsdk.plugins.telemetry import StatusTextType, TelemetryError, TelemetryResult
 
 from companion.errors import LinkError
 from companion.link.autopilot import (
     AutopilotRefused,
     AutopilotStatus,
+    Geofence,
     GlobalOrigin,
+    LinkInfo,
     PositionSample,
     SetpointKind,
     Vec3,
 )
 from companion.link.mavlink_pin import PinnedUdp, bound_socket, udpin_address
+
+#: PX4 warnings remembered for :meth:`MavsdkAutopilot.health_reasons`.
+WARNINGS_KEPT = 8
 
 
 def _sync(plugin: Any) -> Any:
@@ -45,8 +60,9 @@ class MavsdkAutopilot:
     """:class:`companion.link.autopilot.Autopilot` over MAVSDK. ``url`` e.g. ``udpin://127.0.0.1:14540``."""
 
     def __init__(self, url: str, yaw_deg: float = 0.0, system_id: int | None = None,
-                 say: Callable[[str], None] = print) -> None:
+                 say: Callable[[str], None] = print, forward_url: str | None = None) -> None:
         self.url = url
+        self.forward_url = forward_url  # mavlink.forward_url: a ground station, both ways
         self.yaw_deg = yaw_deg
         self.system_id = system_id
         self.say = say
@@ -56,6 +72,10 @@ class MavsdkAutopilot:
         self._latest: PositionSample | None = None
         self._armed = self._in_air = self._armable = self._local_ok = False
         self._mode = "UNKNOWN"
+        self._battery_pct, self._gps_fix, self._sysid = math.nan, -1, None
+        #: PX4's recent warnings (STATUSTEXT, warning or worse), newest last: health reasons
+        #: where PX4 sends no arming-check report (events).
+        self._warnings: collections.deque[str] = collections.deque(maxlen=WARNINGS_KEPT)
 
     async def connect(self, timeout_s: float) -> None:
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -67,6 +87,7 @@ class MavsdkAutopilot:
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             raise LinkError(f"no autopilot heartbeat on {self.url} within {timeout_s:g} s")
+        await self._open_forward(self._mavsdk)
         self._system = system
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
@@ -77,22 +98,40 @@ class MavsdkAutopilot:
         tel.subscribe_in_air(self._on_in_air)
         tel.subscribe_flight_mode(self._on_mode)
         tel.subscribe_health(self._on_health)
+        tel.subscribe_battery(self._on_battery)
+        tel.subscribe_gps_info(self._on_gps_info)
+        tel.subscribe_status_text(self._on_status_text)
+        self._param, self._events = ParamAsync(system), EventsAsync(system)
+        self._geofence = GeofenceAsync(system)
+        self._sysid = await system.get_system_id()
         self._offboard_sync = _sync(self._offboard)
 
     async def _open(self, m: Mavsdk) -> None:
         """``udpin://``: our own socket, pinned to the autopilot (:mod:`.mavlink_pin`)."""
+        forward = ForwardingOption.ON if self.forward_url else ForwardingOption.OFF
         address = udpin_address(self.url)
         if address is None:
-            await m.add_any_connection(self.url)
+            await m.add_any_connection(self.url, forward)
             return
         raw = m._mavsdk  # the synchronous binding: raw bytes in and out
-        await m.add_any_connection("raw://")
+        await m.add_any_connection("raw://", forward)  # forwarding works on raw:// too
         sock = bound_socket(address)
         loop = asyncio.get_running_loop()
         _, self.pin = await loop.create_datagram_endpoint(
             lambda: PinnedUdp(sock, raw.pass_received_raw_bytes, self.system_id, self.say),
             sock=sock)
         raw.subscribe_raw_bytes_to_be_sent(self.pin.send)
+
+    async def _open_forward(self, m: Mavsdk) -> None:
+        """``mavlink.forward_url``: MAVSDK forwards between the two connections, both ways.
+        Opened once the autopilot is found, so no system on the ground link can be taken for it."""
+        if self.forward_url is None:
+            return
+        try:
+            await m.add_any_connection(self.forward_url, ForwardingOption.ON)
+        except MavsdkError as exc:
+            raise LinkError(f"cannot open MAVLink forwarding {self.forward_url}: {exc}") from None
+        self.say(f"mavlink: forwarding the autopilot to {self.forward_url} (both ways)")
 
     # --- callbacks on MAVSDK's thread: store, never block ---------------------------------
     def _on_position(self, pv: Any, _ud: Any = None) -> None:
@@ -113,6 +152,16 @@ class MavsdkAutopilot:
         self._armable = bool(health.is_armable)
         self._local_ok = bool(health.is_local_position_ok)
 
+    def _on_battery(self, battery: Any, _ud: Any = None) -> None:
+        self._battery_pct = float(battery.remaining_percent)
+
+    def _on_gps_info(self, gps: Any, _ud: Any = None) -> None:
+        self._gps_fix = int(gps.fix_type)
+
+    def _on_status_text(self, st: Any, _ud: Any = None) -> None:
+        if st.type >= StatusTextType.WARNING:
+            self._warnings.append(str(st.text))
+
     # --- the Protocol -----------------------------------------------------------------------
     def latest(self) -> PositionSample | None:
         return self._latest
@@ -120,7 +169,54 @@ class MavsdkAutopilot:
     def status(self) -> AutopilotStatus:
         connected = bool(self._system is not None and self._system._system.is_connected())
         return AutopilotStatus(connected, self._armed, self._in_air, self._mode, self._armable,
-                               self._local_ok)
+                               self._local_ok, battery_pct=self._battery_pct,
+                               gps_fix=self._gps_fix)
+
+    def link_info(self) -> LinkInfo:
+        pin = self.pin
+        if pin is None:
+            return LinkInfo(self.url, self._sysid)
+        addr = f"{pin.pinned[0]}:{pin.pinned[1]}" if pin.pinned is not None else None
+        return LinkInfo(self.url, pin.pinned_sysid or self._sysid, addr, pin.foreign)
+
+    async def params(self, names: Sequence[str]) -> dict[str, float]:
+        """Each name as a float, else as an integer (MAVSDK wants the type PX4 gives it)."""
+        out: dict[str, float] = {}
+        for name in names:
+            try:
+                out[name] = float(await self._param.get_param_float(name))
+            except ParamError as exc:
+                if exc.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
+                    continue  # not there (a timeout), or not readable
+                with contextlib.suppress(ParamError):
+                    out[name] = float(await self._param.get_param_int(name))
+        return out
+
+    async def health_reasons(self) -> list[str]:
+        """PX4's arming-check report (MAVSDK ``events``: PX4 ≥ 1.14), else its recent
+        warnings."""
+        try:
+            report = await self._events.get_health_and_arming_checks_report()
+        except EventsError:  # NOT_AVAILABLE: an autopilot without the events protocol
+            return list(self._warnings)
+        mode = report.current_mode_intention
+        problems = mode.problems if not mode.can_arm_or_run else []
+        return [p.message for p in problems or report.all_problems]
+
+    async def upload_geofence(self, fence: Geofence) -> None:
+        """MAVSDK's geofence upload (the mission protocol, ``mission_type`` FENCE), then the
+        ceiling as a parameter."""
+        c = fence.centre
+        if c is None:
+            await self._call(self._geofence.clear_geofence(), "geofence clear")
+        else:
+            data = GeofenceData(circles=[Circle(Point(c.lat_deg, c.lon_deg), fence.radius_m,
+                                                FenceType.INCLUSION)])
+            await self._call(self._geofence.upload_geofence(data), "geofence upload")
+        if fence.max_above_home_m is not None:
+            await self._call(self._param.set_param_float("GF_MAX_VER_DIST",
+                                                         fence.max_above_home_m),
+                             "GF_MAX_VER_DIST")
 
     async def global_origin(self) -> GlobalOrigin | None:
         """MAVSDK's ``get_gps_global_origin``: REQUEST_MESSAGE (512) for GPS_GLOBAL_ORIGIN (49)

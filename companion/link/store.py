@@ -104,6 +104,8 @@ class LinkSnapshot:
     cmd_refused: int = 0
     #: the newest state of *another* process announcing this drone's id, if any was heard
     duplicate: Received | None = None
+    #: the last news of drones whose liveliness went away (kept until they come back)
+    lost: Mapping[int, Received] = field(default_factory=dict)
 
 
 def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
@@ -113,6 +115,9 @@ def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
     if state.agent_id != own_id:
         raise ValueError(f"link {own_id} cannot publish agent {state.agent_id}'s state")
 
+
+#: Lost drones remembered at most (the oldest forgotten first).
+MAX_LOST = 1000
 
 _COUNTERS = (
     "state_received", "state_rejected", "state_out_of_order", "state_implausible",
@@ -140,6 +145,7 @@ class LinkStore:
         self._own = own_id
         self._own_instance = own_instance
         self._duplicate: Received | None = None
+        self._lost: dict[int, Received] = {}
         self._clock = clock
         self._lock = threading.Lock()
         self._wanted: frozenset[int] = frozenset()
@@ -230,9 +236,17 @@ class LinkStore:
         with self._lock:
             if present:
                 self._live.add(key_id)
+                self._lost.pop(key_id, None)
             else:
                 self._live.discard(key_id)
-                self._roster.pop(key_id, None)
+                last = self._roster.pop(key_id, None)
+                latest = self._latest.get(key_id)
+                if latest is not None and (last is None or latest.state.time_s > last.state.time_s):
+                    last = latest
+                if last is not None and key_id != self._own:
+                    self._lost[key_id] = last
+                    while len(self._lost) > MAX_LOST:
+                        del self._lost[next(iter(self._lost))]
 
     def set_wanted(self, ids: frozenset[int]) -> None:
         with self._lock:
@@ -283,6 +297,7 @@ class LinkStore:
                 self._c["cmd_received"] - self._c["cmd_duplicate"] - self._c["cmd_replayed"],
                 self._c["cmd_rejected"] + self._c["cmd_replayed"],
                 self._duplicate,
+                MappingProxyType(dict(self._lost)),
             )
             return snap
 

@@ -5,13 +5,17 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (63 bytes, magic ``b"S"``, version 2)::
+``AgentState`` (67 bytes, magic ``b"S"``, version 2)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
     f north_m  f east_m  f down_m (local NED position, NaN = unknown; for separation)
     H cmd_accepted  H cmd_rejected (operator commands this drone took / refused, saturating)
     I instance (random per companion process)  f uptime_s (seconds since that process started)
+    B autopilot flags (bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok)
+    B battery % (255 = unknown)  B GPS fix type (MAVLink GPS_FIX_TYPE, 255 = unknown)
+    B the autopilot's flight mode (index in :data:`FLIGHT_MODES`)
+    — the autopilot's own view, for ``companion status``
 
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 2)::
 
@@ -71,10 +75,16 @@ MAX_PHASE_RAD: Final = 2.0 * math.pi
 MAX_PHASE_RATE_RAD_S: Final = 50.0
 MAX_POS_M: Final = 1e5
 MAX_UPTIME_S: Final = 1e8  # three years of one process
+UNKNOWN_U8: Final = 0xFF
+AP_ARMED, AP_IN_AIR, AP_LOCAL_OK, AP_ORIGIN_OK = 1, 2, 4, 8
+#: Autopilot flight modes by wire code (MAVSDK's FlightMode names, in its order).
+FLIGHT_MODES: Final[tuple[str, ...]] = (
+    "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD",
+    "FOLLOW_ME", "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE")
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffffHHIf")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBB")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
@@ -118,6 +128,14 @@ class AgentState:
     """Random per companion process: two processes announcing one id tell each other apart."""
     uptime_s: float = 0.0
     """Seconds since that process started (float32): the newcomer of two is the younger."""
+    autopilot_flags: int = 0
+    """Bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok (see :data:`AP_ARMED`)."""
+    battery_pct: int = UNKNOWN_U8
+    """The autopilot's battery charge, 0..100 %, or 255 when not reported."""
+    gps_fix: int = UNKNOWN_U8
+    """MAVLink GPS_FIX_TYPE (0 none … 6 RTK fixed), or 255 when not reported."""
+    flight_mode: int = 0
+    """The autopilot's flight mode: an index in :data:`FLIGHT_MODES` (0 unknown)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,6 +193,12 @@ def _check_state(s: AgentState) -> None:
     _check_int("cmd_accepted", s.cmd_accepted, 0, MAX_U16)
     _check_int("cmd_rejected", s.cmd_rejected, 0, MAX_U16)
     _check_int("instance", s.instance, 0, MAX_SEQ)
+    _check_int("autopilot_flags", s.autopilot_flags, 0, 0x0F)
+    if s.battery_pct != UNKNOWN_U8:
+        _check_int("battery_pct", s.battery_pct, 0, 100)
+    if s.gps_fix != UNKNOWN_U8:
+        _check_int("gps_fix", s.gps_fix, 0, 8)
+    _check_int("flight_mode", s.flight_mode, 0, len(FLIGHT_MODES) - 1)
     _check_within("uptime_s", s.uptime_s, 0.0, MAX_UPTIME_S)
 
 
@@ -204,7 +228,7 @@ def _check_header(raw: bytes, magic: int, size: int, what: str) -> None:
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 63 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 67 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
@@ -222,6 +246,10 @@ def encode_state(s: AgentState) -> bytes:
         s.cmd_rejected,
         s.instance,
         float(s.uptime_s),
+        s.autopilot_flags,
+        s.battery_pct,
+        s.gps_fix,
+        s.flight_mode,
     )
 
 
@@ -230,9 +258,9 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     raw = _as_bytes(data)
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state")
     (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
-     instance, uptime) = _STATE.unpack(raw)
+     instance, uptime, flags, battery, gps, mode) = _STATE.unpack(raw)
     s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d),
-                   acc, rej, instance, uptime)
+                   acc, rej, instance, uptime, flags, battery, gps, mode)
     _check_state(s)
     return s
 

@@ -6,24 +6,35 @@ It copies the PX4 behaviour the companion relies on — takeoff climbs and holds
 setpoint first and falls back to Hold when setpoints stop for ``offboard_loss_s``, land descends
 and disarms on touchdown — and can be told to fail: refuse a command, stop sending position,
 drop the link, or answer slowly (``delay_s`` per command name, waited with ``sleep``, e.g. the
-manual clock's).
+manual clock's). For preflight it answers PX4 parameters (:data:`PX4_DEFAULTS`, change
+``param_values``), reports ``battery_pct``, ``gps_fix``, ``armable`` and ``reasons`` as told, and
+keeps every geofence uploaded (``fences``; refuse ``"geofence"`` to play a refusal).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 
 from companion.errors import LinkError
 from companion.link.autopilot import (
     AutopilotRefused,
     AutopilotStatus,
+    Geofence,
     GlobalOrigin,
+    LinkInfo,
     PositionSample,
     SetpointKind,
     Vec3,
 )
+
+#: The PX4 parameters the fake answers, at PX4's (and the bundled SITL's) values.
+PX4_DEFAULTS: dict[str, float] = {
+    "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MPC_XY_VEL_MAX": 12.0,
+    "MPC_ACC_HOR_MAX": 5.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
+    "GF_ACTION": 2.0, "GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0,
+}
 
 
 @dataclass
@@ -34,6 +45,7 @@ class FakeAutopilot:
     takeoff_speed_m_s: float = 2.0
     land_speed_m_s: float = 1.0
     offboard_loss_s: float = 1.0
+    offboard_loss_mode: str = "HOLD"  # PX4's COM_OBL_RC_ACT: "HOLD" (default) or "LAND"
     now_s: float = 0.0
     refuse: set[str] = field(default_factory=set)  # command names to refuse
     delay_s: dict[str, float] = field(default_factory=dict)  # command name → answer time
@@ -46,6 +58,12 @@ class FakeAutopilot:
     #: ``False``: it does not answer at all (``LinkError``, as a lost request).
     origin: GlobalOrigin | None = None
     origin_answers: bool = True
+    battery_pct: float = 100.0
+    gps_fix: int = 3
+    armable: bool = True
+    reasons: list[str] = field(default_factory=list)  # what health_reasons() answers
+    param_values: dict[str, float] = field(default_factory=lambda: dict(PX4_DEFAULTS))
+    fences: list[Geofence] = field(default_factory=list)  # every fence uploaded, in order
 
     def __post_init__(self) -> None:
         self.pos = list(self.home_ned_m)
@@ -66,7 +84,7 @@ class FakeAutopilot:
         self.now_s += dt
         p, v = self.pos, self.vel
         if self.mode == "OFFBOARD" and self.now_s - self._sp_time > self.offboard_loss_s:
-            self.mode = "HOLD"
+            self.mode = self.offboard_loss_mode
         acc = [0.0, 0.0, 0.0]
         if self.mode == "OFFBOARD" and self._sp is not None:
             kind, sp_p, sp_v, sp_a = self._sp
@@ -117,7 +135,29 @@ class FakeAutopilot:
 
     def status(self) -> AutopilotStatus:
         return AutopilotStatus(self.connected_ and self.link_up, self.armed, self.in_air,
-                               self.mode, True, True)
+                               self.mode, self.armable, True, battery_pct=self.battery_pct,
+                               gps_fix=self.gps_fix)
+
+    def link_info(self) -> LinkInfo:
+        return LinkInfo("fake://", 1, "fake" if self.connected_ else None)
+
+    async def params(self, names: Sequence[str]) -> dict[str, float]:
+        if not self.link_up:
+            raise LinkError("parameters: autopilot link down (fake)")
+        return {n: self.param_values[n] for n in names if n in self.param_values}
+
+    async def health_reasons(self) -> list[str]:
+        return list(self.reasons) if self.link_up else []
+
+    async def upload_geofence(self, fence: Geofence) -> None:
+        """Not in ``calls`` (they list the flight's commands); refuse ``"geofence"``."""
+        if not self.link_up:
+            raise LinkError("geofence upload: autopilot link down (fake)")
+        if "geofence" in self.refuse:
+            raise AutopilotRefused("geofence upload refused by the autopilot (fake)")
+        self.fences.append(fence)
+        if fence.max_above_home_m is not None:
+            self.param_values["GF_MAX_VER_DIST"] = fence.max_above_home_m
 
     async def global_origin(self) -> GlobalOrigin | None:
         if not (self.link_up and self.origin_answers):

@@ -76,26 +76,30 @@ class InMemoryBus:
         self._queue: list[tuple[float, int, Callable[[], None]]] = []
         self._seq = 0
         self._crashed: set[int] = set()
+        self._owner: dict[int, int | None] = {}  # subscription handle → receiving agent
+        self._split: tuple[frozenset[int], frozenset[int]] | None = None
         self.sent = 0
         self.lost = 0
 
     # ---- for links
 
-    def subscribe(self, pattern: str, cb: _Sub) -> int:
+    def subscribe(self, pattern: str, cb: _Sub, owner: int | None = None) -> int:
         self._next_handle += 1
         self._subs[self._next_handle] = (pattern, cb)
+        self._owner[self._next_handle] = owner
         return self._next_handle
 
     def unsubscribe(self, handle: int) -> None:
         self._subs.pop(handle, None)
         self._alive_subs.pop(handle, None)
 
-    def subscribe_alive(self, pattern: str, cb: _AliveSub) -> int:
+    def subscribe_alive(self, pattern: str, cb: _AliveSub, owner: int | None = None) -> int:
         """Subscribe to liveliness with history: current tokens are reported at once."""
         self._next_handle += 1
         self._alive_subs[self._next_handle] = (pattern, cb)
+        self._owner[self._next_handle] = owner
         for tok in sorted(self._tokens):
-            if _matches(pattern, tok):
+            if _matches(pattern, tok) and not self._cut(_token_id(tok), owner):
                 cb(tok, True)
         return self._next_handle
 
@@ -105,7 +109,7 @@ class InMemoryBus:
         self.pump()
         loss = self._loss_from.get(sender, self._loss) if sender is not None else self._loss
         for handle, (pattern, _) in list(self._subs.items()):
-            if not _matches(pattern, key):
+            if not _matches(pattern, key) or self._cut(sender, self._owner.get(handle)):
                 continue
             self.sent += 1
             if loss > 0.0 and self._rng.random() < loss:
@@ -165,6 +169,35 @@ class InMemoryBus:
     def restore_liveliness(self, swarm: str, agent_id: int) -> None:
         self.declare_token(SwarmKeys(swarm).alive(agent_id))
 
+    def partition(self, side_a: set[int], side_b: set[int], swarm: str) -> None:
+        """Split the network: nothing passes between the two sides, and each side sees the
+        other's liveliness tokens go (as when their leases expire)."""
+        self._split = (frozenset(side_a), frozenset(side_b))
+        self._announce(swarm, present=False)
+
+    def heal(self, swarm: str) -> None:
+        """Join the two sides again: the tokens still declared come back on each side."""
+        if self._split is not None:
+            self._announce(swarm, present=True)
+            self._split = None
+
+    def _cut(self, sender: int | None, receiver: int | None) -> bool:
+        if self._split is None or sender is None or receiver is None:
+            return False
+        a, b = self._split
+        return (sender in a and receiver in b) or (sender in b and receiver in a)
+
+    def _announce(self, swarm: str, present: bool) -> None:
+        assert self._split is not None
+        keys = SwarmKeys(swarm)
+        for handle, (pattern, cb) in list(self._alive_subs.items()):
+            owner = self._owner.get(handle)
+            for tok in sorted(self._tokens):
+                sender = _token_id(tok)
+                if _matches(pattern, tok) and tok.startswith(keys.prefix) and (
+                        self._cut(sender, owner)):
+                    cb(tok, present)
+
     def is_crashed(self, agent_id: int) -> bool:
         return agent_id in self._crashed
 
@@ -192,9 +225,16 @@ class InMemoryBus:
             self._tokens.add(key)
         else:
             self._tokens.discard(key)
-        for pattern, cb in list(self._alive_subs.values()):
-            if _matches(pattern, key):
+        sender = _token_id(key)
+        for handle, (pattern, cb) in list(self._alive_subs.items()):
+            if _matches(pattern, key) and not self._cut(sender, self._owner.get(handle)):
                 cb(key, present)
+
+
+def _token_id(key: str) -> int | None:
+    """The agent id at the end of a liveliness key ``swarm/<s>/alive/<id>``."""
+    tail = key.rsplit("/", 1)[-1]
+    return int(tail) if tail.isdigit() else None
 
 
 class _Member:
@@ -206,8 +246,8 @@ class _Member:
         self.keys = SwarmKeys(swarm)
         self.store = LinkStore(self.keys, own_id, clock=bus.clock, own_instance=instance)
         self.handles = [
-            bus.subscribe_alive(self.keys.alive_all, self.store.on_alive),
-            bus.subscribe(self.keys.roster_all, self.store.on_roster),
+            bus.subscribe_alive(self.keys.alive_all, self.store.on_alive, own_id),
+            bus.subscribe(self.keys.roster_all, self.store.on_roster, own_id),
         ]
         self.closed = False
 
@@ -259,8 +299,8 @@ class FakeNeighbourLink:
         self._m = m = _Member(bus, swarm, agent_id, self.instance)
         self.keys = m.keys
         m.handles += [
-            bus.subscribe(self.keys.cmd(None), m.store.on_command),
-            bus.subscribe(self.keys.cmd(agent_id), m.store.on_command),
+            bus.subscribe(self.keys.cmd(None), m.store.on_command, agent_id),
+            bus.subscribe(self.keys.cmd(agent_id), m.store.on_command, agent_id),
         ]
         self._state_subs: dict[int, int] = {}
         bus.declare_token(self.keys.alive(agent_id))
@@ -286,7 +326,8 @@ class FakeNeighbourLink:
             m.bus.unsubscribe(self._state_subs.pop(i))
         m.store.set_wanted(want)
         for i in want - self._state_subs.keys():
-            self._state_subs[i] = m.bus.subscribe(self.keys.state(i), m.store.on_state)
+            self._state_subs[i] = m.bus.subscribe(self.keys.state(i), m.store.on_state,
+                                                  self._id)
 
     def neighbours(self) -> frozenset[int]:
         return frozenset(self._state_subs)

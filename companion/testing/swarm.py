@@ -110,6 +110,10 @@ class FakeSwarm:
         self.bus = InMemoryBus(clock=self.clock.monotonic)
         self.drones: dict[int, FakeDrone] = {}
         self.extra: list[FakeDrone] = []
+        self._vehicles: list[FakeAutopilot] = []
+        #: the closest two airborne vehicles came, from their true positions (every time step)
+        self.min_airborne_separation_m = math.inf
+        self.clock.on_advance.append(self._separation)
         self._counter = 0
         self._autostart, self._autopilot = autostart, autopilot
         homes = homes or grid_homes(n)
@@ -122,6 +126,7 @@ class FakeSwarm:
         ap = make(drone_id, home) if make else FakeAutopilot(home_ned_m=home)
         ap.now_s, ap.sleep = self.clock.now_s, self.clock.sleep
         self.clock.on_advance.append(ap.step)
+        self._vehicles.append(ap)
         link = self.bus.link(SWARM, drone_id)
         log, lines = RowList(), list[str]()
         clock = self.clock if skew_s == 0.0 else SkewedClock(self.clock, skew_s)
@@ -129,13 +134,29 @@ class FakeSwarm:
                        clock=clock, say=lines.append)
         return FakeDrone(app, ap, link, log, lines)
 
+    def _separation(self, _dt_s: float) -> None:
+        up = [ap.pos for ap in self._vehicles if ap.in_air]
+        for i, a in enumerate(up):
+            for b in up[i + 1:]:
+                self.min_airborne_separation_m = min(self.min_airborne_separation_m,
+                                                     math.dist(a, b))
+
+    def kill(self, drone_id: int) -> None:
+        """The companion dies (SIGKILL): its task ends, its vehicle is left to PX4's own
+        offboard-loss action, its liveliness goes."""
+        d = self.drones[drone_id]
+        for t in self._tasks:
+            if t.get_name() == f"drone-{id(d)}":
+                t.cancel()
+        self.bus.crash(SWARM, drone_id)
+
     def spawn(self, drone_id: int, home: Vec3, skew_s: float = 0.0) -> FakeDrone:
         """Another drone process (e.g. a second one with an id already flying), started now
         if the swarm is already playing, else with the others."""
         d = self._make(drone_id, home, skew_s)
         self.extra.append(d)
         if self._running:
-            self._tasks.append(asyncio.create_task(self._fly(d)))
+            self._tasks.append(asyncio.create_task(self._fly(d), name=f"drone-{id(d)}"))
         return d
 
     # --- running ---------------------------------------------------------------------------
@@ -154,7 +175,8 @@ class FakeSwarm:
                     handle_signals: bool) -> None:
         self._handle_signals, self._running = handle_signals, True
         everyone = [*self.drones.values(), *self.extra]
-        self._tasks = [asyncio.create_task(self._fly(d)) for d in everyone]
+        self._tasks = [asyncio.create_task(self._fly(d), name=f"drone-{id(d)}")
+                       for d in everyone]
         try:
             await self.clock.run(scenario(self), limit_s)
         finally:

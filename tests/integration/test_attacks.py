@@ -10,12 +10,10 @@ limit plus the guard's cap. Every safety claim is read from the SITL's ground-tr
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import threading
 import time
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,24 +34,14 @@ from companion.link.wire import (
 )
 from companion.link.zenoh_config import loopback_config
 from companion.link.zenoh_link import next_counter, send_command
-from swarm_sitl.testing import free_tcp_base
+from tests.swarm_fixtures import truth_rows, write_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def base_config(tmp_path: Path) -> Path:
-    cfg = tmp_path / "base.toml"
-    cfg.write_text(f"""
-[swarm]
-name = "a{uuid.uuid4().hex[:10]}"
-[zenoh]
-port_base = {free_tcp_base(17)}
-[flight]
-shutdown_timeout_s = 40.0
-[security]
-operators = ["operator", "flooder"]
-""")
-    return cfg
+    return write_config(tmp_path, '[flight]\nshutdown_timeout_s = 40.0\n'
+                        '[security]\noperators = ["operator", "flooder"]\n', name="base.toml")
 
 
 def wait_for(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
@@ -63,12 +51,6 @@ def wait_for(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
             return False
         time.sleep(0.05)
     return True
-
-
-def truth_rows(run: SwarmRun) -> list[dict[str, float]]:
-    with (run.out / "truth.csv").open() as f:
-        lines = [ln for ln in f if not ln.startswith("#")]
-    return [{k: float(v) for k, v in r.items() if k != "mode"} for r in csv.DictReader(lines)]
 
 
 def keep_forging(stop: threading.Event, session: zenoh.Session, keys: SwarmKeys,
@@ -172,7 +154,7 @@ def test_secure_swarm_ignores_strangers_and_impostors(tmp_path):
         run.stop()
     assert codes == {1: 0, 2: 0, 3: 0}
     rows = truth_rows(run)
-    assert not any(r["armed"] == 1 and r["t_s"] < legit_start_s - 0.5 for r in rows)
+    assert not any(r["armed"] == "1" and float(r["t_s"]) < legit_start_s - 0.5 for r in rows)
     assert run.sitl_exit["min_separation_airborne_m"] > 0.5, run.sitl_exit
 
 
@@ -218,6 +200,6 @@ def test_insecure_guard_stays_bounded_under_a_flood_of_fake_neighbours(tmp_path)
         run.stop()
     assert codes == {1: 0, 2: 0}
     lim = run.cfg.limits.speed_max_m_s + run.cfg.safety.avoid_speed_m_s
-    speeds = [math.sqrt(r["vn_m_s"] ** 2 + r["ve_m_s"] ** 2 + r["vd_m_s"] ** 2)
-              for r in truth_rows(run) if r["sysid"] == 1 and t0 <= r["t_s"] <= t1]
+    speeds = [math.sqrt(sum(float(r[k]) ** 2 for k in ("vn_m_s", "ve_m_s", "vd_m_s")))
+              for r in truth_rows(run) if r["sysid"] == "1" and t0 <= float(r["t_s"]) <= t1]
     assert speeds and max(speeds) <= lim + 0.5, max(speeds)

@@ -8,12 +8,10 @@ positions), and the flight logs of the skewed swarm must analyse across drones.
 
 from __future__ import annotations
 
-import csv
 import math
 import re
 import shutil
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +21,7 @@ from companion.config import load_config
 from companion.core.ops import ARRAY
 from companion.demo import SwarmRun
 from companion.flight.machine import State
-from swarm_sitl.testing import free_tcp_base
+from tests.swarm_fixtures import truth_rows, write_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow,
               pytest.mark.skipif(shutil.which("faketime") is None,
@@ -31,26 +29,16 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow,
 OFFSETS_S = {1: 0.0, 2: -60.0, 3: -2.0, 4: 2.0, 5: 60.0}
 
 
-def write_config(tmp_path: Path) -> Path:
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    cfg = tmp_path / "swarm.toml"
-    cfg.write_text(f'[swarm]\nname = "c{uuid.uuid4().hex[:10]}"\n'
-                   f"[zenoh]\nport_base = {free_tcp_base(17)}\n")
-    return cfg
-
-
 def truth_spacing_error_pct(run: SwarmRun, t0_s: float, t1_s: float) -> float:
     """Largest |gap − 2π/N| / (2π/N) of the true positions' phases over [t0, t1] (median
     over time of the per-sample worst gap)."""
     ctl = load_config(run.config_path).controller()
     by_t: dict[float, dict[int, tuple[float, float, float]]] = {}
-    with (run.out / "truth.csv").open() as f:
-        rows = csv.DictReader(line for line in f if not line.startswith("#"))
-        for r in rows:
-            t = float(r["t_s"])
-            if t0_s <= t <= t1_s:
-                by_t.setdefault(round(t, 2), {})[int(r["sysid"])] = (
-                    float(r["n_m"]), float(r["e_m"]), float(r["d_m"]))
+    for r in truth_rows(run):
+        t = float(r["t_s"])
+        if t0_s <= t <= t1_s:
+            by_t.setdefault(round(t, 2), {})[int(r["sysid"])] = (
+                float(r["n_m"]), float(r["e_m"]), float(r["d_m"]))
     n = run.drones
     target = 2 * math.pi / n
     worst = []

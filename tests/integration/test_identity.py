@@ -9,8 +9,6 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
-from pathlib import Path
 
 import pytest
 
@@ -20,15 +18,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.demo import SwarmRun
 from companion.flight.machine import State
 from swarm_sitl.testing import SitlProcess, free_tcp_base
+from tests.swarm_fixtures import write_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-
-
-def write_config(tmp_path: Path) -> Path:
-    cfg = tmp_path / "swarm.toml"
-    cfg.write_text(f'[swarm]\nname = "i{uuid.uuid4().hex[:10]}"\n'
-                   f"[zenoh]\nport_base = {free_tcp_base(17)}\n")
-    return cfg
 
 
 def rogue_heartbeats(port: int, stop: threading.Event) -> int:

@@ -150,9 +150,11 @@ def test_setpoints_and_commands_for_another_system_are_ignored() -> None:
     with SitlProcess(count=2, gcs_port=None) as sitl:
         async def main() -> None:
             async with mavsdk_system(sitl.gcs_url()) as (m, _, _):
-                async with asyncio.timeout(10):
+                async def both_seen() -> None:
                     while len(await m.get_systems()) < 2:
                         await asyncio.sleep(0.1)
+
+                await asyncio.wait_for(both_seen(), 10)
                 systems = {await s.get_system_id(): s for s in await m.get_systems()}
                 tel2, _, off2 = await take_off(systems[2])
                 await off2.set_velocity_ned(VelocityNedYaw(0.5, 0.0, 0.0, 0.0))

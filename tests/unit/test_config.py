@@ -71,3 +71,16 @@ def test_file_errors(tmp_path):
     bad.write_text("[curve\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(bad)
+
+
+def test_a_swarm_packed_closer_than_the_minimum_separation_is_refused_with_a_radius_that_fits():
+    import re
+
+    ten = {"swarm": {"drones": list(range(1, 11))}}
+    with pytest.raises(ConfigError) as info:
+        parse_config(ten)
+    (line,) = str(info.value).splitlines()
+    assert line.startswith("curve.radius_m: 10 drones evenly spaced on the dumbbell")
+    fits = float(re.search(r"a radius of ([\d.]+) m would fit", line).group(1))
+    parse_config({**ten, "curve": {"radius_m": fits}})  # and it does
+    parse_config({"swarm": {"drones": [1, 2, 3, 4, 5]}})  # 5 on the default curve: 1.65 m

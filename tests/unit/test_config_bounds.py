@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
+import sys
 from pathlib import Path
 from typing import Any, get_args, get_origin
 
@@ -21,6 +21,11 @@ from pydantic import BaseModel
 
 from companion.config import DEFAULT_CONFIG, SwarmConfig, parse_config
 from companion.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as a package
+    import tomli as tomllib
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 ROW = re.compile(r"^\| `([a-z_]+\.[a-z0-9_]+)` \| ([^|]+) \|")

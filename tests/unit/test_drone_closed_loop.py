@@ -356,3 +356,21 @@ def test_return_command_hands_over_to_the_autopilots_rtl():
     s.play(scenario)
     assert s.exit_codes() == [0] and not d.autopilot.armed
     assert math.dist(d.autopilot.pos[:2], d.autopilot.home_ned_m[:2]) < 0.1
+
+
+def test_a_signal_while_connecting_ends_the_wait_at_once_with_130():
+    class Silent(FakeAutopilot):
+        async def connect(self, timeout_s: float) -> None:
+            assert self.sleep is not None
+            await self.sleep(1e6)  # no heartbeat, ever (the connect timeout is 20 s)
+
+    s = FakeSwarm(config(), 1, autopilot=lambda i, home: Silent(home_ned_m=home))
+
+    async def scenario(s: FakeSwarm) -> None:
+        await s.wait(1.0)
+        s.drones[1].app.on_signal()
+        assert await s.until(s.all_exited, 0.2)
+
+    s.play(scenario)
+    assert s.exit_codes() == [130]
+    assert "interrupted while connecting" in s.drones[1].lines

@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 from companion.analysis import summarize
 from companion.config import parse_config
-from companion.flight.checks import preflight_problems
 from companion.flight.machine import State
+from companion.flight.preflight import preflight_problems
 from companion.link.autopilot import NO_GLOBAL_ORIGIN, AutopilotRefused, GlobalOrigin
 from companion.link.framed import (
     ORIGIN_SHIFT_MAX_M,

@@ -47,10 +47,11 @@ def f32(x: float) -> float:
 
 
 state_bytes = st.builds(
-    lambda aid, seq, t, ph, rate, fs, n, err, p, acc, rej, inst, up: struct.pack(
-        "<BBHIdddBHffffHHIf", 0x53, 2, aid, seq, t, ph, rate, fs, n, f32(err),
-        *(f32(x) for x in p), acc, rej, inst, f32(up)),
+    lambda aid, seq, t, ph, rate, fs, n, err, p, acc, rej, inst, up, fl, bat, gps, mode:
+    struct.pack("<BBHIdddBHffffHHIfBBBB", 0x53, 2, aid, seq, t, ph, rate, fs, n, f32(err),
+                *(f32(x) for x in p), acc, rej, inst, f32(up), fl, bat, gps, mode),
     u16, u32, wild, wild, wild, u8, u16, wild, st.tuples(wild, wild, wild), u16, u16, u32, wild,
+    u8, u8, u8, u8,
 ) | st.binary(max_size=80)
 command_bytes = st.builds(
     lambda code, target, op, counter, t: struct.pack("<BBBHHQd", 0x43, 2, code, target, op,

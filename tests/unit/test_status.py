@@ -48,3 +48,14 @@ def test_expected_drones_that_are_not_live_are_listed_missing():
     rows = swarm_rows({1: st(1, 0.0)}, frozenset({1}), 100.0, expected=(1, 2, 3))
     assert [(r.agent_id, r.state) for r in rows] == [(1, "formation"), (2, "missing"),
                                                      (3, "missing")]
+
+
+def test_the_autopilots_own_view_is_shown():
+    from companion.link.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES
+    from companion.status import autopilot_view
+
+    s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.FORMATION), 1, 0.0, (0.0, 0.0, -5.0),
+                   autopilot_flags=AP_ARMED | AP_LOCAL_OK, battery_pct=87, gps_fix=3,
+                   flight_mode=FLIGHT_MODES.index("OFFBOARD"))
+    assert autopilot_view(s) == "OFFBOARD armed 87% 3D EKF ok"
+    assert autopilot_view(AgentState(2, 1, 100.0, 0.0, 0.0, 2, 1)) == "UNKNOWN disarmed EKF not ok"

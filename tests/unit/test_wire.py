@@ -39,6 +39,10 @@ states = st.builds(
     cmd_rejected=st.integers(0, 0xFFFF),
     instance=st.integers(0, 2**32 - 1),
     uptime_s=st.floats(0.0, 1e6, width=32),
+    autopilot_flags=st.integers(0, 15),
+    battery_pct=st.integers(0, 100) | st.just(255),
+    gps_fix=st.integers(0, 8) | st.just(255),
+    flight_mode=st.integers(0, 14),
 )
 commands = st.builds(
     OperatorCommand,
@@ -55,7 +59,7 @@ GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == 63
+    assert len(b) == 67
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s
@@ -122,9 +126,10 @@ def test_encode_state_rejects(field: str, value: object) -> None:
 
 def _raw_state(**over: object) -> bytes:
     v = dict(magic=0x53, version=2, agent_id=3, seq=7, time_s=1.7e9, phase=1.0, rate=0.5, fs=4,
-             n=5, err=0.0, north=0.0, east=0.0, down=-5.0, acc=0, rej=0, inst=7, up=1.0)
+             n=5, err=0.0, north=0.0, east=0.0, down=-5.0, acc=0, rej=0, inst=7, up=1.0,
+             flags=0, battery=255, gps=255, mode=0)
     v.update(over)
-    return struct.pack("<BBHIdddBHffffHHIf", *v.values())
+    return struct.pack("<BBHIdddBHffffHHIfBBBB", *v.values())
 
 
 @pytest.mark.parametrize(
@@ -143,6 +148,9 @@ def _raw_state(**over: object) -> bytes:
         _raw_state(err=-1.0),
         _raw_state(up=-1.0),
         _raw_state(up=math.nan),
+        _raw_state(battery=101),
+        _raw_state(flags=16),
+        _raw_state(mode=15),
         _raw_state(phase=math.nan),
         _raw_state(phase=math.inf),
         _raw_state(rate=math.nan),
@@ -166,7 +174,7 @@ def test_decode_state_rejects_a_command_and_vice_versa() -> None:
 
 def test_decode_rejects_non_bytes() -> None:
     with pytest.raises(WireError):
-        decode_state("x" * 63)  # type: ignore[arg-type]
+        decode_state("x" * 67)  # type: ignore[arg-type]
 
 
 @given(st.binary(max_size=64))

@@ -1,0 +1,106 @@
+"""Obstacles: drones that are in the air but no longer fly the formation.
+
+A drone that leaves the ring while airborne is still there: its companion died or froze (its
+liveliness went away: an **orphan**, flown now by PX4's offboard-loss action, hold or land, at
+its last known position), or it is live but holding, returning or in failsafe. The formation
+must never fly a lap through it. The rule, from every drone's own picture:
+
+- while any obstacle is known, the **formation holds**: the phase consensus stops (φ̇ = 0) and
+  every drone stays at its point of the curve, so nobody moves into the obstacle's slot (the
+  separation guard still pushes off anything that comes close, orphans included);
+- an orphan is forgotten when it is live again (it rejoins), when its last news was on the
+  ground, or after ``safety.orphan_timeout_s``; then, with ``safety.orphan_action = "land"``
+  (every vehicle's COM_OBL_RC_ACT lands it) the formation flies on around the empty slot; with
+  ``"hold"`` (PX4's default: the orphan hovers where it was) the swarm lands instead;
+- a **partition** — two or more drones lost within :data:`PARTITION_WINDOW_S` of each other,
+  as when the network splits and each side loses the other — may still be flying a formation
+  of its own: if it does not heal within the timeout, the swarm lands whatever
+  ``orphan_action`` says.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from companion.flight.machine import AIRBORNE, State
+from companion.link.autopilot import Vec3
+from companion.link.store import LinkSnapshot, Received
+
+#: Drones lost within this long of each other count as one partition.
+PARTITION_WINDOW_S = 1.0
+AIRBORNE_CODES = frozenset(int(s) for s in AIRBORNE)
+#: Live drones in these states are obstacles, not formation members.
+OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE))
+
+
+@dataclass
+class Orphan:
+    pos_ned_m: Vec3
+    lost_s: float  # local monotonic time it was noticed lost
+    partition: bool = False
+
+
+@dataclass
+class Picture:
+    """This tick's obstacles and what to do about them."""
+
+    positions: list[Vec3] = field(default_factory=list)
+    hold_reason: str | None = None
+    #: set once, when an orphan was forgotten that may still be flying: the swarm lands
+    land_reason: str | None = None
+
+
+@dataclass
+class ObstacleWatch:
+    timeout_s: float
+    orphan_action: str
+    orphans: dict[int, Orphan] = field(default_factory=dict)
+    land_after_timeout: str | None = None
+    forgotten: set[int] = field(default_factory=set)  # timed out; ignored until seen again
+
+    def update(self, link: LinkSnapshot, others: dict[int, Received], now_s: float
+               ) -> tuple[Picture, list[str]]:
+        notes = self._track(link, now_s)
+        pic = Picture(land_reason=self.land_after_timeout)
+        self.land_after_timeout = None
+        for i, o in sorted(self.orphans.items()):
+            pic.positions.append(o.pos_ned_m)
+            pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
+        for i, rx in sorted(others.items()):
+            if rx.state.flight_state in OBSTACLE_STATES:
+                pic.positions.append(rx.state.pos_ned_m)  # also in the guard's picture
+                pic.hold_reason = pic.hold_reason or f"drone {i} is out of formation in the air"
+        return pic, notes
+
+    def _track(self, link: LinkSnapshot, now_s: float) -> list[str]:
+        notes: list[str] = []
+        self.forgotten &= set(link.lost)  # seen again: a later loss counts anew
+        fresh = [i for i, rx in link.lost.items() if i not in self.orphans
+                 and i not in self.forgotten and rx.state.flight_state in AIRBORNE_CODES]
+        for i in fresh:
+            self.orphans[i] = Orphan(link.lost[i].state.pos_ned_m, now_s)
+            notes.append(f"obstacle: drone {i} lost in the air at "
+                         f"{_fmt(self.orphans[i].pos_ned_m)}; the formation holds")
+        recent = [o for o in self.orphans.values() if now_s - o.lost_s <= PARTITION_WINDOW_S]
+        if len(recent) >= 2:
+            for o in recent:
+                o.partition = True
+        for i in list(self.orphans):
+            back = i not in link.lost or i in link.live
+            expired = now_s - self.orphans[i].lost_s > self.timeout_s
+            if back:
+                del self.orphans[i]
+                notes.append(f"obstacle: drone {i} is back")
+            elif expired:
+                o = self.orphans.pop(i)
+                self.forgotten.add(i)
+                notes.append(f"obstacle: drone {i} forgotten after {self.timeout_s:g} s")
+                if o.partition or self.orphan_action == "hold":
+                    self.land_after_timeout = (
+                        "the partition did not heal" if o.partition else
+                        f"drone {i} may still hover there (safety.orphan_action = hold)")
+        return notes
+
+
+def _fmt(p: Vec3) -> str:
+    return f"({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) m"

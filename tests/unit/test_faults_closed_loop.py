@@ -1,0 +1,168 @@
+"""Faults in closed loop (the real shell on fakes and simulated time): a companion that dies
+in the air leaves an obstacle the others never fly through; a network that splits."""
+
+from __future__ import annotations
+
+import math
+
+from companion.analysis import summarize
+from companion.config import parse_config
+from companion.flight.machine import State
+from companion.testing.autopilot import FakeAutopilot
+from companion.testing.swarm import FakeSwarm
+
+
+def config(extra: dict | None = None):
+    base = {"curve": {"type": "circle", "radius_m": 2.0}, "limits": {"join_speed_m_s": 2.0},
+            "safety": {"orphan_timeout_s": 8.0}}
+    for k, v in (extra or {}).items():
+        base.setdefault(k, {}).update(v)
+    return parse_config(base)
+
+
+def orphan_flight(action: str) -> FakeSwarm:
+    mode = "LAND" if action == "land" else "HOLD"
+    s = FakeSwarm(config({"safety": {"orphan_action": action}}), 4,
+                  autopilot=lambda i, home: FakeAutopilot(home_ned_m=home,
+                                                          offboard_loss_mode=mode))
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(10.0)
+        s.min_airborne_separation_m = math.inf  # from the kill on
+        s.kill(2)
+        await s.wait(1.0)
+        for i in (1, 3, 4):
+            assert s.drones[i].app.core.holding_for is not None
+        await s.wait(30.0)
+
+    s.play(scenario)
+    return s
+
+
+def test_an_orphan_that_hovers_holds_the_formation_then_lands_the_swarm():
+    s = orphan_flight("hold")
+    assert s.drones[2].autopilot.in_air  # PX4 holds it where it was
+    assert [s.drones[i].exit_code for i in (1, 3, 4)] == [0, 0, 0]  # the others landed
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    lines = s.drones[1].lines
+    assert any("obstacle: drone 2 lost in the air" in x for x in lines)
+    assert any("may still hover there" in x for x in lines)
+
+
+def test_an_orphan_that_lands_holds_the_formation_then_the_rest_fly_on():
+    s = orphan_flight("land")
+    assert not s.drones[2].autopilot.in_air  # PX4 landed it
+    for i in (1, 3, 4):
+        d = s.drones[i]
+        assert d.state is State.FORMATION and d.app.core.holding_for is None
+        assert d.app.core.n_live == 3
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    last = [r for r in s.rows() if r.state == "formation" and r.t_s > s.rows()[-1].t_s - 5]
+    log = s.log()
+    assert summarize(log.select(log.columns["t_s"] > last[0].t_s)).final_spacing_error_pct < 5
+
+
+def test_a_held_drone_is_an_obstacle_the_formation_waits_for():
+    s = FakeSwarm(config(), 3)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        s.min_airborne_separation_m = math.inf
+        s.command("hold", target=2)
+        await s.wait(20.0)
+        assert s.drones[2].state is State.HOLDING
+        assert all(s.drones[i].app.core.holding_for for i in (1, 3))
+        s.command("start", target=2)
+        assert await s.until(lambda: s.all_in(State.FORMATION), 30.0)
+        await s.wait(2.0)
+        assert not any(s.drones[i].app.core.holding_for for i in (1, 3))
+
+    s.play(scenario)
+    assert s.min_airborne_separation_m > 1.0
+
+
+def test_a_partition_that_does_not_heal_lands_both_sides():
+    s = FakeSwarm(config({"safety": {"orphan_action": "land"}}), 6)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 90.0)
+        s.bus.partition({1, 2, 3}, {4, 5, 6}, SWARM_NAME)
+        await s.wait(2.0)
+        assert all(d.app.core.holding_for for d in s.drones.values())
+        assert await s.until(s.all_exited, 60.0)
+
+    s.play(scenario)
+    assert s.exit_codes() == [0] * 6
+    assert any("the partition did not heal" in x for x in s.drones[1].lines)
+
+
+def test_a_partition_that_heals_flies_on():
+    s = FakeSwarm(config(), 6)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 90.0)
+        s.bus.partition({1, 2, 3}, {4, 5, 6}, SWARM_NAME)
+        await s.wait(3.0)
+        s.bus.heal(SWARM_NAME)
+        await s.wait(15.0)
+        assert s.all_in(State.FORMATION)
+        assert not any(d.app.core.holding_for for d in s.drones.values())
+
+    s.play(scenario)
+
+
+SWARM_NAME = "unit"
+
+
+def test_a_failsafe_land_lost_with_the_link_is_sent_again_until_it_lands():
+    s = FakeSwarm(config(), 1)
+    d = s.drones[1]
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        d.autopilot.link_up = False  # a 3 s MAVLink cut: the land cannot get through
+        await s.wait(3.0)
+        assert d.state is State.FAILSAFE and d.autopilot.mode != "LAND"
+        d.autopilot.link_up = True
+        assert await s.until(s.all_exited, 30.0)
+
+    s.play(scenario)
+    assert s.exit_codes() == [1] and not d.autopilot.armed
+    assert any("land not confirmed" in x and "sending it again" in x for x in d.lines)
+    assert any(x == "autopilot in LAND, as commanded" for x in d.lines)
+
+
+def test_a_refused_land_is_retried():
+    s = FakeSwarm(config(), 1)
+    d = s.drones[1]
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        d.autopilot.refuse.add("land")
+        s.command("land")
+        await s.wait(12.0)  # leaving, then land refused twice or more
+        assert d.state is State.LANDING
+        d.autopilot.refuse.discard("land")
+        assert await s.until(s.all_exited, 30.0)
+
+    s.play(scenario)
+    assert s.exit_codes() == [0] and d.autopilot.calls.count("land") >= 3
+
+
+def test_a_jump_of_the_position_estimate_is_noticed_and_a_large_one_fails_safe():
+    s = FakeSwarm(config(), 1)
+    d = s.drones[1]
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        d.autopilot.pos[0] += 1.0  # a 1 m EKF reset: noted, flown on
+        await s.wait(2.0)
+        assert d.state is State.FORMATION
+        d.autopilot.pos[0] += 5.0  # 5 m: not trusted
+        await s.wait(1.0)
+        assert d.state is State.FAILSAFE
+
+    s.play(scenario)
+    notes = [x for x in d.lines if x.startswith("position estimate jumped")]
+    assert len(notes) == 2 and "flown on" in notes[0] and "failsafe" in notes[1]
