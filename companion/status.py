@@ -127,7 +127,7 @@ def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int
 
     console = Console()
     if not console.is_terminal:  # piped into a file or a script: do not squeeze the columns
-        console = Console(width=120)
+        console = Console(width=200)
     with RosterWatcher(zenoh_json5(cfg, None), cfg.swarm.name) as watcher:
         if once:
             time.sleep(wait_s)

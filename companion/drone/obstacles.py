@@ -22,13 +22,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from companion.flight.machine import AIRBORNE, State
+from companion.flight.machine import State
 from companion.link.autopilot import Vec3
 from companion.link.store import LinkSnapshot, Received
 
 #: Drones lost within this long of each other count as one partition.
 PARTITION_WINDOW_S = 1.0
-AIRBORNE_CODES = frozenset(int(s) for s in AIRBORNE)
+#: Lost in these states, a drone is an orphan in the formation's way. Not when leaving,
+#: landing or taking off: those fly above the curve or over their take-off spot, and PX4
+#: finishes a landing by itself.
+ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State.HOLDING,
+                                           State.RETURNING, State.FAILSAFE))
 #: Live drones in these states are obstacles, not formation members.
 OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE))
 
@@ -76,7 +80,7 @@ class ObstacleWatch:
         notes: list[str] = []
         self.forgotten &= set(link.lost)  # seen again: a later loss counts anew
         fresh = [i for i, rx in link.lost.items() if i not in self.orphans
-                 and i not in self.forgotten and rx.state.flight_state in AIRBORNE_CODES]
+                 and i not in self.forgotten and rx.state.flight_state in ORPHAN_STATES]
         for i in fresh:
             self.orphans[i] = Orphan(link.lost[i].state.pos_ned_m, now_s)
             notes.append(f"obstacle: drone {i} lost in the air at "
