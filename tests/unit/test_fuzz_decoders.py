@@ -29,7 +29,7 @@ from companion.link.wire import (
     decode_state,
 )
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]  # ~1 min each on 3.11, 2+ on 3.10
 EXAMPLES = 50_000  # per test; two tests: 100 000 messages
 KEYS = SwarmKeys("fuzz")
 
