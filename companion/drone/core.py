@@ -68,6 +68,9 @@ MODE_OF = {Action.LAND: "LAND", Action.HOLD: "HOLD", Action.RETURN: "RETURN_TO_L
 MODE_RETRY_S = 2.0
 #: A duplicate of my id heard within this long (local arrival) counts.
 DUPLICATE_FRESH_S = 3.0
+#: The newcomer of two drones with one id stays this long (on the ground, announcing itself)
+#: before it exits, so that the other one hears it too.
+DUPLICATE_LINGER_S = 4 * ROSTER_PERIOD_S
 #: A drone takes off only after listening this long: three roster periods, time enough to
 #: hear another process that already announces its id.
 LISTEN_BEFORE_START_S = 3 * ROSTER_PERIOD_S
@@ -116,6 +119,7 @@ class DroneCore:
         self.exit_code: int | None = None
         self._waiting_note = False
         self._dup_warned = False
+        self.dup_since_s: float | None = None  # when this drone found it is the newcomer
         self.commanded_s = -math.inf  # when LAND/HOLD/RETURN was last commanded
         self.confirmed = False
 
@@ -299,6 +303,10 @@ class DroneCore:
     def _members_ok(self, obs: Observation, d: _Decision, quiet: bool = False) -> bool:
         """May take off: listened to the swarm long enough to hear a duplicate of its id
         (:data:`LISTEN_BEFORE_START_S`), and enough of it is live (``swarm.min_members``)."""
+        if self.dup_since_s is not None:
+            if not quiet:
+                d.notes.append("start refused: another companion flies as this drone")
+            return False
         if self.uptime_s(obs) < LISTEN_BEFORE_START_S:
             if not quiet:
                 d.notes.append(f"start refused: started {self.uptime_s(obs):.1f} s ago, "
@@ -320,6 +328,10 @@ class DroneCore:
 
     def _identity(self, obs: Observation, d: _Decision) -> None:
         """Another process announcing my id: the newcomer refuses to fly, the other flies on."""
+        if (self.dup_since_s is not None and not self.machine.done
+                and obs.now_s - self.dup_since_s >= DUPLICATE_LINGER_S):
+            self._try(Input.DUPLICATE_ID, obs.now_s, d)  # announced long enough: go
+            return
         dup = obs.link.duplicate
         if dup is None or obs.now_s - dup.rx_mono_s > DUPLICATE_FRESH_S:
             return
@@ -327,11 +339,14 @@ class DroneCore:
         other_up = other.flight_state in ring_view.AIRBORNE_CODES
         newcomer = self.state not in AIRBORNE and (
             other_up or (other.uptime_s, other.instance) > (self.uptime_s(obs), self.instance))
-        if newcomer:
+        if newcomer and self.state is State.ARMING:
+            self._try(Input.DUPLICATE_ID, obs.now_s, d)  # land at once
+        elif newcomer and self.dup_since_s is None:
+            self.dup_since_s = obs.now_s  # stay on the ground a moment, so the other hears us
             d.notes.append(f"identity: another companion already flies as drone {self.id} "
                            f"(instance {other.instance:08x}, {other.uptime_s:.0f} s up, state "
                            f"{_label(other.flight_state)}): refusing to fly with this id")
-            self._try(Input.DUPLICATE_ID, obs.now_s, d)
+
         elif not self._dup_warned:
             self._dup_warned = True
             d.notes.append(f"identity: a second companion (instance {other.instance:08x}) "
