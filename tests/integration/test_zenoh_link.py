@@ -12,6 +12,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -79,7 +80,8 @@ def test_peers_find_each_other_and_the_roster_shows_everyone(base: int, swarm: s
 
             def all_rostered() -> bool:
                 for link in links:
-                    link.publish_roster(state(link.agent_id, phase=link.agent_id, n=4))
+                    link.publish_roster(replace(state(link.agent_id, phase=link.agent_id, n=4),
+                                                instance=link.instance))  # its own, not a twin
                 return all(set(x.roster()) == {0, 1, 2, 3} for x in [*links, watcher])
 
             wait_until(all_rostered, step_s=0.05)
