@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import csv
 import math
+import time
 import uuid
+from collections.abc import Iterable
 from pathlib import Path
+
+import numpy as np
 
 from companion.demo import SwarmRun
 from swarm_sitl.testing import free_tcp_base
@@ -29,10 +33,39 @@ def truth_rows(run: SwarmRun) -> list[dict[str, str]]:
 
 def closest_airborne_m(run: SwarmRun, since_s: float = 0.0) -> float:
     """Closest approach of two airborne vehicles in the truth log from ``since_s`` on."""
+    return _closest(r for r in truth_rows(run) if float(r["t_s"]) >= since_s)
+
+
+def _closest(rows: Iterable[dict[str, str]]) -> float:
     by_t: dict[str, list[tuple[float, float, float]]] = {}
-    for r in truth_rows(run):
-        if float(r["t_s"]) >= since_s and r["landed"] == "0":
+    for r in rows:
+        if r["landed"] == "0":
             by_t.setdefault(r["t_s"], []).append(
                 (float(r["n_m"]), float(r["e_m"]), float(r["d_m"])))
     return min((math.dist(a, b) for pts in by_t.values() for i, a in enumerate(pts)
                 for b in pts[i + 1:]), default=math.inf)
+
+def truth_time_s(run: SwarmRun) -> float:
+    """Now on the SITL's truth-log clock (seconds since its ready line)."""
+    assert run.sitl is not None
+    return time.monotonic() - run.sitl.ready_monotonic
+
+
+def closest_airborne_between_m(run: SwarmRun, from_s: float, to_s: float) -> float:
+    """Closest approach of two airborne vehicles in the truth log within [from_s, to_s)."""
+    return _closest(r for r in truth_rows(run) if from_s <= float(r["t_s"]) < to_s)
+
+
+def spacing_error_pct(run: SwarmRun, from_unix_s: float, to_unix_s: float) -> float | None:
+    """The formation's worst relative gap error (%), median over [from_unix_s, to_unix_s) of
+    wall time, from the companions' flight logs (None: no formation rows in it)."""
+    from companion.analysis import spacing_series, time_zero
+    from companion.flightlog import read_flight_logs
+
+    log = read_flight_logs(run.log_dir)
+    series = spacing_series(log)
+    if series is None:
+        return None
+    t_unix = time_zero(log) + series.t_s
+    inside = (t_unix >= from_unix_s) & (t_unix < to_unix_s)
+    return float(np.median(series.error_frac[inside])) * 100.0 if inside.any() else None

@@ -25,7 +25,14 @@ from companion.core.ops import SCALAR
 from companion.core.ring import ring_neighbours
 from companion.core.safety import highest_altitude_m
 from companion.drone import ring_view
-from companion.drone.guard import NO_PUSH, SeparationGuard
+from companion.drone.guard import (
+    ASIDE_KEEP,
+    COLUMN_CLEAR_FACTOR,
+    NO_PUSH,
+    SeparationGuard,
+    clear_of_columns,
+    column_yield_m,
+)
 from companion.drone.leaving import LEAVE_TIMEOUT_S, LeavePlan, transit_altitude_m
 from companion.drone.observation import Observation, Setpoint, TickOut
 from companion.drone.obstacles import ObstacleWatch, Picture
@@ -122,6 +129,8 @@ class DroneCore:
         self.dup_since_s: float | None = None  # when this drone found it is the newcomer
         self.commanded_s = -math.inf  # when LAND/HOLD/RETURN was last commanded
         self.confirmed = False
+        self.ref_ned_m: Vec3 = (NAN, NAN, NAN)  # the last tick's reference on the curve
+        self.aside_spot: Vec3 | None = None  # where it steps aside to, from a column
 
     @property
     def state(self) -> State:
@@ -219,6 +228,9 @@ class DroneCore:
                                          joining=self.state is State.JOINING)
             if note:
                 d.notes.append(note)
+            if self.state in (State.JOINING, State.FORMATION):
+                push = self._step_aside(push, pic.columns,
+                                        [p for _, p in airborne] + pic.positions, d)
 
         setpoint: Setpoint | None = None
         row = _empty_row()
@@ -234,6 +246,7 @@ class DroneCore:
             setpoint = shape(self.kind, pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
                              step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2)
             _reference_cells(row, step)
+            self.ref_ned_m = floats(step.pos_ref_ned_m)
             pos_err = math.dist(pos, floats(step.pos_ref_ned_m))
             if self.state is State.JOINING and self.settle.on_curve(pos_err, obs.now_s):
                 self._try(Input.ON_CURVE, obs.now_s, d)
@@ -277,12 +290,35 @@ class DroneCore:
             self.holding_for = reason
         return pic
 
+    def _step_aside(self, push: Vec3, columns: list[Vec3], others: list[Vec3], d: _Decision
+                    ) -> Vec3:
+        """``push`` plus the velocity that moves this drone's reference (the last one: the
+        formation holds while anything descends) to a spot out of every descending drone's
+        column; the spot is kept while it stays clear (it must not swap sides halfway)."""
+        clear_m = COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m
+        ref = self.ref_ned_m
+        spot = self.aside_spot
+        if clear_of_columns(ref, columns, clear_m):
+            spot = None
+        elif spot is None or not clear_of_columns(spot, columns, ASIDE_KEEP * clear_m):
+            shift = column_yield_m(ref, columns, clear_m, others, tie_north=self.id % 2 == 1)
+            spot = (ref[0] + shift[0], ref[1] + shift[1], ref[2])
+            d.notes.append(f"stepping {math.hypot(shift[0], shift[1]):.2f} m aside from a "
+                           "descending drone's path")
+        if spot is None and self.aside_spot is not None:
+            d.notes.append("back from stepping aside")
+        self.aside_spot = spot
+        if spot is None:
+            return push
+        kp = self.ctl.gains.k_x / self.ctl.gains.k_v
+        return (push[0] + kp * (spot[0] - ref[0]), push[1] + kp * (spot[1] - ref[1]), push[2])
+
     def _confirm_mode(self, obs: Observation, d: _Decision) -> None:
         """A failsafe, land, hold or return is retried until the autopilot is seen in its mode
         (or on the ground and disarmed): a command lost with the link is sent again."""
         want = WANTED_MODE.get(self.state)
         st = obs.status
-        if want is None or not st.connected or (not st.armed and not st.in_air):
+        if want is None or not st.connected or not st.armed:  # disarmed: nothing left to do
             self.confirmed = False
             return
         if st.flight_mode == MODE_OF[want]:

@@ -6,6 +6,14 @@ contact; the push is added after the speed limit so the limit cannot squash it. 
 cross the swarm on paths nobody planned, so they keep :data:`JOIN_GUARD_FACTOR` times the
 distance. Odd ids part upwards from a drone at the very same spot, even ids downwards.
 
+A drone that may be descending — in failsafe (PX4 lands it where it is), landing, or lost in
+the air (its offboard-loss action may land it) — threatens the whole column below it, not just
+its point: :func:`column_yield_m` moves a drone whose reference lies under such a column (or
+less than the clearance above its top) sideways until it is clear by ``clear_m``, as a shift of
+its reference (the velocity loop's ``k_x/k_v`` times the shift, added like the push), so the
+formation holding below a failing drone steps aside before it comes down (measured: 0.45 m
+from a failsafe landing above a drone holding at the dumbbell's crossing, before this).
+
 The total push is capped at ``safety.avoid_speed_m_s`` however many drones are near (one real
 neighbour at contact already gets the full push), so the commanded speed never exceeds
 ``limits.speed_max_m_s + safety.avoid_speed_m_s``: a flood of fake neighbours cannot throw the
@@ -23,6 +31,15 @@ from companion.link.autopilot import Vec3
 #: Guard distance while joining, as a multiple of ``safety.separation_guard_m``.
 JOIN_GUARD_FACTOR = 1.5
 NO_PUSH: Vec3 = (0.0, 0.0, 0.0)
+#: Sideways clearance from a descending drone's column, as a multiple of
+#: ``safety.min_separation_m`` (PX4's land holds its horizontal position only roughly).
+COLUMN_CLEAR_FACTOR = 1.5
+#: The sides a drone may step aside to, in eighths of a half turn from straight away from the
+#: column (straight first: it wins ties).
+ASIDE_TURNS = (0, 1, -1, 2, -2, 3, -3, 4, -4)
+#: The spot stepped aside to is kept while it is this much of the clearance from every
+#: column (a column drifting as it comes down does not swap the side).
+ASIDE_KEEP = 0.8
 
 
 @dataclass
@@ -47,6 +64,50 @@ class SeparationGuard:
         note = (f"separation guard: another drone {self.nearest_m:.2f} m away"
                 if self.active and not was else None)
         return push, note
+
+
+def column_yield_m(ref_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float,
+                   others_ned_m: list[Vec3], tie_north: bool) -> Vec3:
+    """The horizontal shift of a reference at ``ref_ned_m`` that takes it ``clear_m`` away from
+    the path to the ground of every drone in ``columns_ned_m`` that is above it or less than
+    ``clear_m`` below it (NED: larger down is lower). Of the spots ``clear_m`` from the column
+    on the side away from it, the one farthest from ``others_ned_m`` (the formation, holding)
+    is taken, the straight one first on a tie; directly under it the side is north
+    (``tie_north``) or south."""
+    sn = se = 0.0
+    for c, dn, de, h in _in_the_way(ref_ned_m, columns_ned_m, clear_m):
+        away = math.atan2(de, dn) if h >= 1e-2 else (0.0 if tie_north else math.pi)
+        best_n, best_e, best_room = 0.0, 0.0, -math.inf
+        for k in ASIDE_TURNS:
+            a = away + k * math.pi / 8.0
+            n, e = c[0] + clear_m * math.cos(a), c[1] + clear_m * math.sin(a)
+            room = min((math.dist((n, e, ref_ned_m[2]), o) for o in others_ned_m
+                        if math.isfinite(o[0] + o[1] + o[2])), default=math.inf)
+            if room > best_room + 1e-6:
+                best_n, best_e, best_room = n, e, room
+        sn, se = sn + best_n - ref_ned_m[0], se + best_e - ref_ned_m[1]
+    return (sn, se, 0.0)
+
+
+def clear_of_columns(point_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float) -> bool:
+    """Whether ``point_ned_m`` is out of the way of every column (within ``clear_m``)."""
+    return not any(_in_the_way(point_ned_m, columns_ned_m, clear_m))
+
+
+def _in_the_way(point_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float
+                ) -> list[tuple[Vec3, float, float, float]]:
+    """The columns ``point_ned_m`` is in the way of: ``(column, Δn, Δe, horizontal distance)``
+    for each one above it or less than ``clear_m`` below it and closer than ``clear_m``
+    sideways (NED: larger down is lower; a NaN position is in nobody's way)."""
+    out = []
+    for c in columns_ned_m:
+        if not point_ned_m[2] > c[2] - clear_m:  # well above its top (or unknown)
+            continue
+        dn, de = point_ned_m[0] - c[0], point_ned_m[1] - c[1]
+        h = math.hypot(dn, de)
+        if h < clear_m:
+            out.append((c, dn, de, h))
+    return out
 
 
 def cap_norm(v: Vec3, limit: float) -> Vec3:

@@ -35,6 +35,9 @@ ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State
                                            State.RETURNING, State.FAILSAFE))
 #: Live drones in these states are obstacles, not formation members.
 OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE))
+#: Live drones in these states may come straight down where they are (PX4's land): the column
+#: below them is in the way too (guard.column_yield_m); so may every orphan.
+DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
 
 
 @dataclass
@@ -49,6 +52,8 @@ class Picture:
     """This tick's obstacles and what to do about them."""
 
     positions: list[Vec3] = field(default_factory=list)
+    #: the ones that may descend where they are (their column below is in the way)
+    columns: list[Vec3] = field(default_factory=list)
     hold_reason: str | None = None
     #: set once, when an orphan was forgotten that may still be flying: the swarm lands
     land_reason: str | None = None
@@ -69,8 +74,11 @@ class ObstacleWatch:
         self.land_after_timeout = None
         for i, o in sorted(self.orphans.items()):
             pic.positions.append(o.pos_ned_m)
+            pic.columns.append(o.pos_ned_m)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for i, rx in sorted(others.items()):
+            if rx.state.flight_state in DESCENDING_STATES:
+                pic.columns.append(rx.state.pos_ned_m)
             if rx.state.flight_state in OBSTACLE_STATES:
                 pic.positions.append(rx.state.pos_ned_m)  # also in the guard's picture
                 pic.hold_reason = pic.hold_reason or f"drone {i} is out of formation in the air"

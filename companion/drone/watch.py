@@ -99,6 +99,9 @@ class JoinSettle:
 JUMP_NOTE_M = 0.5
 #: ... and beyond this it is not trusted: a position loss (failsafe land).
 JUMP_FAILSAFE_M = 3.0
+#: Samples further apart than this are not compared: after a gap in the telemetry (a link
+#: dropout) the prediction means nothing, and the position timeout has judged the gap.
+JUMP_MAX_GAP_S = 0.25
 
 
 @dataclass
@@ -118,6 +121,8 @@ class JumpWatch:
         if not (position_valid(sample) and position_valid(last)):
             return 0.0, None
         dt = sample.arrival_s - last.arrival_s
+        if dt > JUMP_MAX_GAP_S:
+            return 0.0, None
         predicted = [p + v * dt for p, v in zip(last.pos_ned_m, last.vel_ned_m_s, strict=True)]
         jump = math.dist(predicted, sample.pos_ned_m)
         if jump < JUMP_NOTE_M:

@@ -11,7 +11,13 @@ import pytest
 from companion.config import load_config
 from companion.demo import SwarmRun
 from companion.flight.machine import State
-from tests.swarm_fixtures import closest_airborne_m, write_config
+from tests.swarm_fixtures import (
+    closest_airborne_between_m,
+    closest_airborne_m,
+    spacing_error_pct,
+    truth_time_s,
+    write_config,
+)
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -68,3 +74,45 @@ def test_a_mavlink_cut_ends_in_a_landing_that_is_retried_until_it_happens(tmp_pa
     out = (run.out / "companion-1.out").read_text()
     assert "sending it again" in out and "autopilot in LAND, as commanded" in out
     assert run.sitl_exit["min_separation_airborne_m"] >= 1.0, run.sitl_exit
+
+
+@pytest.mark.timeout(300)
+def test_telemetry_stopped_then_a_position_jump(tmp_path):
+    """Vehicle 1's telemetry stops for 3 s at 40 s (its companion loses its position: failsafe
+    land, the others hold while it is in the air, then fly on as three); vehicle 3's estimate
+    jumps 1 m at 62 s (noted and flown on: the vehicle itself moves 1 m)."""
+    run = SwarmRun(write_config(tmp_path), 4, tmp_path / "run",
+                   sitl_args=["--fault", "vehicle=1 at=40 telemetry=stop for=3",
+                              "--fault", "vehicle=3 at=62 jump=1.0,0.0,0.0"])
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 39.0), run.progress_line()
+        assert run.procs[1].wait(60) == 1  # failsafe: landed, exit 1
+        time.sleep(max(0.0, 62.0 - truth_time_s(run)))  # (wait_until stops at an exit 1)
+        wall_62 = time.time()
+        time.sleep(max(0.0, 75.0 - truth_time_s(run)))
+        wall_75 = time.time()
+        states = run.states()
+        assert all(states.get(i) is State.FORMATION for i in (2, 3, 4)), states
+        assert run.command("land")
+        codes = run.wait_exit(60.0)
+    finally:
+        run.stop()
+    assert codes == {1: 1, 2: 0, 3: 0, 4: 0}, codes
+    out1 = (run.out / "companion-1.out").read_text()
+    assert "autopilot in LAND, as commanded" in out1
+    assert "jumped" not in out1 and "LAND not allowed" not in out1  # not after the gap/landing
+    out2 = (run.out / "companion-2.out").read_text()
+    assert "formation holds: drone 1 is out of formation in the air" in out2, out2
+    assert "position estimate jumped 1.0" in (run.out / "companion-3.out").read_text()
+    want = load_config(run.config_path).safety.min_separation_m
+    telemetry = closest_airborne_between_m(run, 40.0, 62.0)
+    jump = closest_airborne_between_m(run, 62.0, 75.0)
+    after_telemetry = spacing_error_pct(run, wall_62 - 5.0, wall_62)
+    after_jump = spacing_error_pct(run, wall_75 - 5.0, wall_75)
+    print(f"\ntelemetry stopped: closest {telemetry:.2f} m, spacing error after "
+          f"{after_telemetry:.2f} %; position jump 1 m: closest {jump:.2f} m, spacing error "
+          f"after {after_jump:.2f} % (truth)")
+    assert min(telemetry, jump) >= want, (telemetry, jump)
+    assert after_telemetry is not None and after_telemetry < 5.0
+    assert after_jump is not None and after_jump < 5.0

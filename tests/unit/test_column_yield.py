@@ -1,0 +1,57 @@
+"""A descending drone's column: the formation below it steps aside (guard.column_yield_m)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.drone.guard import clear_of_columns, column_yield_m
+
+NAN = math.nan
+
+
+def test_a_reference_under_a_descending_drone_steps_aside_to_the_clearance():
+    shift = column_yield_m((0.0, 0.13, -3.3), [(0.0, -0.06, -4.25)], 1.5, [], tie_north=True)
+    assert shift[2] == 0.0 and shift[0] == pytest.approx(0.0)
+    assert 0.13 + shift[1] == pytest.approx(-0.06 + 1.5)  # east, away from it, 1.5 m clear
+
+
+def test_directly_under_it_odd_ids_step_north_even_south():
+    north = column_yield_m((1.0, 2.0, -3.0), [(1.0, 2.0, -5.0)], 1.5, [], tie_north=True)
+    south = column_yield_m((1.0, 2.0, -3.0), [(1.0, 2.0, -5.0)], 1.5, [], tie_north=False)
+    assert north == pytest.approx((1.5, 0.0, 0.0)) and south == pytest.approx((-1.5, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("column", [
+    (0.0, 2.0, -4.0),      # clear already (2 m sideways)
+    (0.0, 0.5, -1.0),      # it is well below us: its path does not cross ours
+    (NAN, NAN, NAN),       # unknown position: nothing to step aside from
+])
+def test_nothing_to_do(column):
+    assert column_yield_m((0.0, 0.0, -3.0), [column], 1.5, [], tie_north=True) == (0.0, 0.0, 0.0)
+
+
+def test_level_with_it_within_the_clearance_counts():
+    shift = column_yield_m((0.0, 1.0, -3.0), [(0.0, 0.0, -2.0)], 1.5, [], tie_north=True)
+    assert shift == pytest.approx((0.0, 0.5, 0.0))
+
+
+def test_it_steps_to_the_side_with_the_most_room_from_the_others():
+    # straight away (east) would bring it next to a holding neighbour; it turns away from it
+    ref, column, neighbour = (0.0, 0.1, -3.0), (0.0, 0.0, -5.0), (0.0, 1.8, -3.0)
+    straight = column_yield_m(ref, [column], 1.5, [], tie_north=True)
+    turned = column_yield_m(ref, [column], 1.5, [neighbour], tie_north=True)
+    assert straight == pytest.approx((0.0, 1.4, 0.0))
+    spot = (ref[0] + turned[0], ref[1] + turned[1], ref[2])
+    assert math.hypot(spot[0], spot[1]) == pytest.approx(1.5)  # clear of the column
+    assert math.dist(spot, neighbour) > 1.5 and spot[1] >= -1e-9  # not back through it
+
+
+def test_clear_of_columns_is_what_column_yield_aims_at():
+    column = (0.0, 0.0, -5.0)
+    ref = (0.2, 0.0, -3.0)
+    shift = column_yield_m(ref, [column], 1.5, [], tie_north=True)
+    spot = (ref[0] + shift[0], ref[1] + shift[1], ref[2])
+    assert not clear_of_columns(ref, [column], 1.5)
+    assert clear_of_columns(spot, [column], 1.5 - 1e-9) and clear_of_columns(spot, [column], 1.2)
