@@ -170,6 +170,12 @@ class DroneApp:
             self.notifier.ready()
 
     async def _arm(self) -> None:
+        st = self.autopilot.status()
+        if st.armed and st.in_air:  # a restarted companion: its vehicle kept flying
+            self.say("the vehicle is armed and in the air already: rejoining the formation")
+            self.core.on_rejoin(self.autopilot.latest())
+            self.feed(Input.ARMED)
+            return
         try:
             await self.autopilot.arm()
         except AutopilotRefused as exc:
@@ -180,6 +186,9 @@ class DroneApp:
         self.feed(Input.ARMED)
 
     async def _takeoff(self) -> None:
+        if self.autopilot.status().in_air:  # rejoining: no take-off
+            self.feed(Input.TAKEOFF_DONE)
+            return
         try:
             await self.autopilot.takeoff(self.cfg.mavlink.takeoff_altitude_m)
         except AutopilotRefused as exc:
@@ -346,7 +355,8 @@ class DroneApp:
             self.log.close()
             c = self.link.counters()
             self.say(f"link: {c.received} messages received, {c.rejected} rejected; "
-                     f"{self.overruns} control overruns in {self.ticks} ticks")
+                     f"{self.overruns} control overruns in {self.ticks} ticks; separation "
+                     f"guard active {self.core.guard.activations} times")
 
 
 def log_path(cfg: SwarmConfig, drone_id: int, log_dir: Path | None) -> Path:

@@ -72,16 +72,21 @@ class SwarmRun:
                            args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args])
         self.sitl = sitl.start()
         self.watcher = RosterWatcher(zenoh_json5(self.cfg, None), self.cfg.swarm.name)
-        env = dict(os.environ, PYTHONUNBUFFERED="1", DONT_FAKE_MONOTONIC="1")
         for i in range(1, self.drones + 1):
-            cmd = [*(self.prefix(i) if self.prefix else []),
-                   sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
-                   "--id", str(i), "--connect", sitl.url(i), "--log-dir", str(self.log_dir),
-                   *(["--autostart"] if self.autostart else []), *self.companion_args]
-            with (self.out / f"companion-{i}.out").open("wb") as f:
-                self.procs[i] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
-                                                 env=env)
+            self.spawn(i)
         return self
+
+    def spawn(self, i: int) -> subprocess.Popen[bytes]:
+        """Start drone ``i``'s companion (again: a restart appends to its output file)."""
+        assert self.sitl is not None
+        env = dict(os.environ, PYTHONUNBUFFERED="1", DONT_FAKE_MONOTONIC="1")
+        cmd = [*(self.prefix(i) if self.prefix else []),
+               sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
+               "--id", str(i), "--connect", self.sitl.url(i), "--log-dir", str(self.log_dir),
+               *(["--autostart"] if self.autostart else []), *self.companion_args]
+        with (self.out / f"companion-{i}.out").open("ab" if i in self.procs else "wb") as f:
+            self.procs[i] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+        return self.procs[i]
 
     # --- watching ----------------------------------------------------------------------
     def roster(self) -> dict[int, AgentState]:

@@ -160,7 +160,9 @@ async def checklist(cfg: SwarmConfig, drone_id: int, ap: Autopilot, clock: Clock
             break
         await clock.sleep(RETRY_S)
     fence = None
-    if upload and facts.status.connected:
+    # in the air (a restarted companion) the fence uploaded before take-off stays: a new one
+    # would take its ceiling from the height the drone is at now
+    if upload and facts.status.connected and not (facts.status.armed and facts.status.in_air):
         try:
             fence = await wait_for(clock, upload_fence(cfg, ap), READ_TIMEOUT_S)
         except TimeoutError:

@@ -111,6 +111,7 @@ class NsProcess:
         path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
         env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=path)
         self.lines: list[str] = []
+        self.ready_monotonic = 0.0  # set by who reads its ready line (a SITL's truth-log zero)
         self._file: IO[bytes] | None = out.open("wb") if out is not None else None
         self.proc = subprocess.Popen(["ip", "netns", "exec", ns, *cmd], env=env,
                                      stdout=self._file or subprocess.PIPE,
@@ -200,10 +201,11 @@ class NsWatcher:
 
 
 def profile_copy(name: str, out: Path, *, swarm: str, drones: Sequence[int], keys: Path,
-                 replace: dict[str, str]) -> Path:
+                 replace: dict[str, str], tables: dict[str, dict[str, Any]] | None = None
+                 ) -> Path:
     """A per-test copy of ``configs/<name>.toml`` and of the Zenoh JSON5 files it names, in
     ``out``: each JSON5 text with ``replace`` applied (interface names, addresses), the swarm
-    renamed, its drones and keys set; the TOML's path."""
+    renamed, its drones and keys set, and the keys of ``tables`` set; the TOML's path."""
     import tomli_w
 
     from companion.config import resolve_relative_paths
@@ -227,6 +229,8 @@ def profile_copy(name: str, out: Path, *, swarm: str, drones: Sequence[int], key
             Path(zenoh[key]).write_text(text, encoding="utf-8")
     data["swarm"].update(name=swarm, drones=list(drones))
     data["security"]["keys_dir"] = str(keys)
+    for table, keys_set in (tables or {}).items():
+        data.setdefault(table, {}).update(keys_set)
     path = out / f"{name}.toml"
     path.write_text(tomli_w.dumps(data), encoding="utf-8")
     return path
@@ -235,7 +239,8 @@ def profile_copy(name: str, out: Path, *, swarm: str, drones: Sequence[int], key
 class Lab:
     """The namespaces of one test run (see the module docstring); ``with Lab(...) as lab``."""
 
-    def __init__(self, drones: int, loss_pct: float, delay_ms: float, out: Path) -> None:
+    def __init__(self, drones: int, loss_pct: float, delay_ms: float, out: Path,
+                 partitions: bool = False) -> None:
         tag = f"{os.getpid()}x{next(_LABS)}"  # unique per run and per lab
         self.drones = drones
         self.loss_pct, self.delay_ms = loss_pct, delay_ms
@@ -245,6 +250,9 @@ class Lab:
         self.made: list[str] = []
         self.switch: NsProcess | None = None
         self.impairment = ""
+        #: the userspace bridge even where netem exists: only it can split the Wi-Fi
+        self.partitions = partitions
+        self.rules = out / "switch-rules.json"
 
     def namespaces(self) -> list[str]:
         return [self.sw, self.gs, *self.drone_ns.values()]
@@ -274,7 +282,7 @@ class Lab:
             for where, dev, addr in ((self.gs, f"mav{i}", gs_end), (ns, CABLE_IF, drone_end)):
                 ip("-n", where, "addr", "add", f"{addr}/24", "dev", dev)
                 ip("-n", where, "link", "set", dev, "up")
-        if not self._kernel_bridge():
+        if self.partitions or not self._kernel_bridge():
             self._userspace_bridge()
 
     def _wifi_port(self, port: str, ns: str, addr: str) -> None:
@@ -316,10 +324,23 @@ class Lab:
         self.switch = NsProcess(self.sw, [
             sys.executable, "-m", "tests.netns", "switch", "--ports", ports,
             "--impair", ",".join(self.drone_ports()), "--loss-pct", f"{self.loss_pct:g}",
-            "--delay-ms", f"{self.delay_ms:g}"])
+            "--delay-ms", f"{self.delay_ms:g}", "--rules", str(self.rules)])
         self.switch.line("switch: ready", 15.0)
         self.impairment = (f"userspace bridge (no netem in this kernel): loss "
                            f"{self.loss_pct:g} %, delay {self.delay_ms:g} ms")
+
+    def split(self, *sides: Sequence[int]) -> None:
+        """Cut the Wi-Fi between groups of computers (drone ids; 0 is the ground station):
+        ``split([0, 1, 2, 3], [4, 5, 6])``; ``split()`` heals. Needs ``partitions=True``."""
+        assert self.switch is not None and self.partitions, "Lab(..., partitions=True)"
+        self.rules.write_text(json.dumps({"groups": [[f"p{i}" for i in side] for side in sides]}))
+        seen = len([ln for ln in self.switch.lines if ln.startswith("switch: groups")])
+        os.kill(self.switch.pid, signal.SIGUSR1)
+        end = time.monotonic() + 5.0
+        while len([ln for ln in self.switch.lines if ln.startswith("switch: groups")]) == seen:
+            if time.monotonic() > end:
+                raise RuntimeError("the switch did not take its new rules")
+            time.sleep(0.02)
 
     def down(self) -> None:
         """Stop the userspace bridge and delete every namespace made (their links go too)."""
@@ -335,10 +356,12 @@ class Lab:
 # --- helpers that run inside a namespace (python -m tests.netns …) -----------------------------
 
 def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: float,
-               seed: int = 1) -> dict[str, int]:
+               seed: int = 1, rules: Path | None = None) -> dict[str, int]:
     """The userspace bridge: learn source MACs, forward (or flood) frames between ``ports``;
     a frame leaving through an ``impaired`` port is dropped with ``loss_pct`` % probability and
-    otherwise sent ``delay_ms`` later. Runs until SIGTERM/SIGINT; returns its counters."""
+    otherwise sent ``delay_ms`` later. On SIGUSR1 it reads ``rules`` (JSON: ``{"groups":
+    [[port, …], …]}``) and from then on drops every frame between ports of different groups
+    (a partition; ``[]`` heals it). Runs until SIGTERM/SIGINT; returns its counters."""
     socks = {}
     for port in ports:
         s = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(ETH_P_ALL))
@@ -348,7 +371,16 @@ def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: 
     loop = asyncio.new_event_loop()
     rng = random.Random(seed)
     where: dict[bytes, str] = {}
-    stats = {"frames": 0, "dropped": 0, "delayed": 0, "late_5ms": 0, "max_late_ms": 0}
+    stats = {"frames": 0, "dropped": 0, "delayed": 0, "late_5ms": 0, "max_late_ms": 0,
+             "cut": 0}
+    group_of: dict[str, int] = {}
+
+    def reload_rules() -> None:
+        assert rules is not None
+        groups = json.loads(rules.read_text())["groups"]
+        group_of.clear()
+        group_of.update({port: g for g, members in enumerate(groups) for port in members})
+        print(f"switch: groups {groups}", flush=True)
 
     def tx(port: str, frame: bytes, due_s: float | None = None) -> None:
         if due_s is not None:  # how late the event loop delivers (CPU starvation shows here)
@@ -370,7 +402,9 @@ def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: 
             where[frame[6:12]] = port
             dst = where.get(frame[0:6]) if not frame[0] & 1 else None
             for out in [dst] if dst is not None else [p for p in ports if p != port]:
-                if out not in impaired:
+                if group_of.get(out, -1) != group_of.get(port, -1):
+                    stats["cut"] += 1
+                elif out not in impaired:
                     tx(out, frame)
                 elif rng.random() * 100.0 < loss_pct:
                     stats["dropped"] += 1
@@ -384,6 +418,8 @@ def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: 
         loop.add_reader(socks[port], on_readable, port)
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
+    if rules is not None:
+        loop.add_signal_handler(signal.SIGUSR1, reload_rules)
     print("switch: ready " + ",".join(ports), flush=True)
     loop.run_until_complete(stop.wait())
     loop.close()
@@ -420,12 +456,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     sw.add_argument("--impair", default="")
     sw.add_argument("--loss-pct", type=float, default=0.0)
     sw.add_argument("--delay-ms", type=float, default=0.0)
+    sw.add_argument("--rules", type=Path, default=None)
     watch = sub.add_parser("watch")
     watch.add_argument("--config", type=Path, required=True)
     args = parser.parse_args(argv)
     if args.what == "switch":
         stats = run_switch(args.ports.split(","), set(filter(None, args.impair.split(","))),
-                           args.loss_pct, args.delay_ms)
+                           args.loss_pct, args.delay_ms, rules=args.rules)
         print("switch: exit " + json.dumps(stats), flush=True)
     else:
         run_watch(args.config)

@@ -33,6 +33,7 @@ from companion.drone.guard import (
     clear_of_columns,
     column_yield_m,
 )
+from companion.drone.joining import JoinPlan, in_layers, join_slots
 from companion.drone.leaving import LEAVE_TIMEOUT_S, LeavePlan, transit_altitude_m
 from companion.drone.observation import Observation, Setpoint, TickOut
 from companion.drone.obstacles import ObstacleWatch, Picture
@@ -116,6 +117,12 @@ class DroneCore:
         self.clock = SwarmClock()
         self.settle = JoinSettle()
         self.leave = LeavePlan()
+        drones = cfg.swarm.drones
+        self.slots = (join_slots(drones, self.ctl.curve, self.ctl.frame, self.curve_top_m,
+                                 cfg.limits.geofence_max_altitude_m)
+                      if drone_id in drones else None)
+        self.join_plan: JoinPlan | None = None
+        self.join_decided = False  # whether this join is deconflicted was decided
         self.seq = 0
         self.entered_s = 0.0
         self.home_ned_m: Vec3 | None = None
@@ -151,6 +158,8 @@ class DroneCore:
             self.settle.reset()
             if self.machine.state is State.LEAVING:
                 self.leave = LeavePlan()
+            if self.machine.state is State.JOINING:
+                self.join_plan, self.join_decided = None, False
         for a in actions:
             if a in MODE_OF:
                 self.commanded_s = now_s
@@ -166,6 +175,12 @@ class DroneCore:
         """Armed: where it stands now is where it will come back to land."""
         if sample is not None:
             self.home_ned_m = sample.pos_ned_m
+
+    def on_rejoin(self, sample: PositionSample | None) -> None:
+        """Started with the vehicle in the air: it will land below where it is now (the frame's
+        zero height: PX4's land finds the ground)."""
+        if sample is not None:
+            self.home_ned_m = (sample.pos_ned_m[0], sample.pos_ned_m[1], 0.0)
 
     def on_offboard_started(self, now_s: float) -> None:
         self.offboard_since_s = now_s
@@ -225,7 +240,7 @@ class DroneCore:
         push = NO_PUSH
         if self.state in STREAMING:
             push, note = self.guard.push(pos, [p for _, p in airborne] + pic.positions,
-                                         joining=self.state is State.JOINING)
+                                         joining=self._crossing())
             if note:
                 d.notes.append(note)
             if self.state in (State.JOINING, State.FORMATION):
@@ -235,7 +250,15 @@ class DroneCore:
         setpoint: Setpoint | None = None
         row = _empty_row()
         rate, pos_err = 0.0, math.nan
-        if self.state in (State.JOINING, State.FORMATION):
+        if self.state is State.JOINING and self._join_legs(obs, others):
+            assert self.join_plan is not None
+            target, vcmd, acmd = self.join_plan.step(obs.now_s, pos, vel, _states(others),
+                                                     self.ctl.gains, self.join_ctl.limits, push)
+            d.notes.extend(self.join_plan.notes)
+            self.join_plan.notes.clear()
+            setpoint = shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd)
+            pos_err = math.dist(pos, target)
+        elif self.state in (State.JOINING, State.FORMATION):
             held = self.holding_for is not None
             if self.state is State.JOINING:
                 ctl = self.hold_join_ctl if held else self.join_ctl
@@ -275,6 +298,22 @@ class DroneCore:
         return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, roster_due,
                        (lead_id, lag_id), row)
 
+    def _crossing(self) -> bool:
+        """Joining on paths nobody planned (the guard keeps more distance): by the formation
+        law, not on the deconflicted legs or at its slot after them."""
+        return self.state is State.JOINING and self.join_plan is None
+
+    def _join_legs(self, obs: Observation, others: dict[int, Received]) -> bool:
+        """Whether this join flies the deconflicted legs now (joining.py): decided on its first
+        tick — with slots, and no other drone on the curve already — and until entered."""
+        if not self.join_decided:
+            self.join_decided = True
+            flying = any(rx.state.flight_state in ON_CURVE_CODES for rx in others.values())
+            if self.slots is not None and not flying:
+                self.join_plan = JoinPlan(self.id, self.slots, obs.now_s)
+                self.join_plan.begin()
+        return self.join_plan is not None and not self.join_plan.entered
+
     def _obstacles(self, obs: Observation, others: dict[int, Received], d: _Decision
                    ) -> Picture:
         """Airborne drones out of the formation: hold the formation, or land (obstacles.py)."""
@@ -285,6 +324,10 @@ class DroneCore:
             d.notes.append(f"obstacle: {pic.land_reason}: leaving to land")
             self._try(Input.LAND, obs.now_s, d)
         reason = pic.hold_reason if flying else None
+        if flying and reason is None and self.slots is not None:
+            joining = in_layers(self.slots, self.curve_top_m, _states(others))
+            if joining is not None:
+                reason = f"drone {joining} is joining above the curve"
         if reason != self.holding_for:
             d.notes.append(f"formation holds: {reason}" if reason else "formation flies on")
             self.holding_for = reason
@@ -415,6 +458,14 @@ class DroneCore:
         if done or now_s - self.entered_s > LEAVE_TIMEOUT_S:
             self._try(Input.LEFT, now_s, d)
         return shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd)
+
+
+#: Drones of a formation already flying: a drone joining it joins by the formation law.
+ON_CURVE_CODES = frozenset(int(s) for s in (State.FORMATION, State.HOLDING))
+
+
+def _states(others: dict[int, Received]) -> dict[int, tuple[int, Vec3]]:
+    return {i: (rx.state.flight_state, rx.state.pos_ned_m) for i, rx in others.items()}
 
 
 def _empty_row() -> LogRow[float]:

@@ -51,6 +51,7 @@ class SeparationGuard:
     avoid_speed_m_s: float
     nearest_m: float = math.inf
     active: bool = False
+    activations: int = 0  # onsets, reported at exit (a deconflicted join needs none)
 
     def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool
              ) -> tuple[Vec3, str | None]:
@@ -61,6 +62,7 @@ class SeparationGuard:
                                                tie_up=self.drone_id % 2 == 1)
         push = cap_norm(push, self.avoid_speed_m_s)
         was, self.active = self.active, push != NO_PUSH
+        self.activations += self.active and not was
         note = (f"separation guard: another drone {self.nearest_m:.2f} m away"
                 if self.active and not was else None)
         return push, note

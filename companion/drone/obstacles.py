@@ -22,9 +22,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from companion.flight.machine import State
+from companion.flight.machine import AIRBORNE, State
 from companion.link.autopilot import Vec3
 from companion.link.store import LinkSnapshot, Received
+from companion.link.wire import AP_IN_AIR
 
 #: Drones lost within this long of each other count as one partition.
 PARTITION_WINDOW_S = 1.0
@@ -38,6 +39,9 @@ OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, Sta
 #: Live drones in these states may come straight down where they are (PX4's land): the column
 #: below them is in the way too (guard.column_yield_m); so may every orphan.
 DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
+#: A live drone in none of the flying states whose autopilot says it is in the air (a
+#: restarted companion whose vehicle kept flying, before it rejoins) is an obstacle too.
+FLYING_STATES = frozenset(int(s) for s in AIRBORNE)
 
 
 @dataclass
@@ -79,7 +83,9 @@ class ObstacleWatch:
         for i, rx in sorted(others.items()):
             if rx.state.flight_state in DESCENDING_STATES:
                 pic.columns.append(rx.state.pos_ned_m)
-            if rx.state.flight_state in OBSTACLE_STATES:
+            if rx.state.flight_state in OBSTACLE_STATES or (
+                    rx.state.flight_state not in FLYING_STATES
+                    and rx.state.autopilot_flags & AP_IN_AIR):
                 pic.positions.append(rx.state.pos_ned_m)  # also in the guard's picture
                 pic.hold_reason = pic.hold_reason or f"drone {i} is out of formation in the air"
         return pic, notes

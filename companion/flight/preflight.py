@@ -222,7 +222,7 @@ def link_line(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[Li
 def health_problems(status: AutopilotStatus, reasons: tuple[str, ...] = ()) -> list[str]:
     if not status.connected:
         return ["autopilot not connected"]
-    if status.armable:
+    if status.armable or (status.armed and status.in_air):  # (in the air: rejoining)
         return []
     why = f": {'; '.join(reasons)}" if reasons else ""
     return [f"autopilot reports not armable (health checks){why}"]
@@ -252,7 +252,9 @@ def vehicle_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> lis
     where = ("" if sample is None else "N {:.2f} E {:.2f} D {:.2f} m".format(*sample.pos_ned_m))
     origin = ", GPS global origin valid" if cfg.frame.mode == "geodetic" else ""
     return [
-        _line("px4.health", health_problems(st, facts.health_reasons), [], "armable"),
+        _line("px4.health", health_problems(st, facts.health_reasons), [],
+              "armed and in the air: rejoining (no arming, no take-off)"
+              if st.armed and st.in_air else "armable"),
         _battery_line(st.battery_pct),
         _gps_line(cfg, st.gps_fix),
         _line("px4.ekf", ekf_problems(cfg, sample, st, facts.now_s), [],

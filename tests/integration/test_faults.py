@@ -3,7 +3,11 @@ ground truth: no two airborne vehicles closer than ``safety.min_separation_m``."
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
 import signal
+import subprocess
 import time
 
 import pytest
@@ -11,6 +15,7 @@ import pytest
 from companion.config import load_config
 from companion.demo import SwarmRun
 from companion.flight.machine import State
+from companion.status import swarm_rows
 from tests.swarm_fixtures import (
     closest_airborne_between_m,
     closest_airborne_m,
@@ -36,8 +41,7 @@ def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_
         t_fault = time.monotonic() - ready
         run.procs[2].send_signal(signal.SIGKILL if how == "SIGKILL" else signal.SIGSTOP)
         time.sleep(3.0)
-        holding = [i for i, s in run.roster().items() if i != 2]
-        assert holding == [1, 3, 4] or sorted(holding) == [1, 3, 4]
+        assert sorted(i for i in run.roster() if i != 2) == [1, 3, 4]
         # the others hold the formation, then (the orphan hovers: orphan_action = hold) land
         codes = {i: run.procs[i].wait(60) for i in (1, 3, 4)}
     finally:
@@ -116,3 +120,89 @@ def test_telemetry_stopped_then_a_position_jump(tmp_path):
     assert min(telemetry, jump) >= want, (telemetry, jump)
     assert after_telemetry is not None and after_telemetry < 5.0
     assert after_jump is not None and after_jump < 5.0
+
+
+@pytest.mark.timeout(300)
+def test_a_killed_companion_restarted_in_the_air_rejoins_the_formation(tmp_path):
+    """SIGKILL drone 2's companion mid-formation (its vehicle hovers: PX4's offboard loss),
+    start it again 3 s later: it finds its vehicle armed and in the air, skips arming and
+    take-off and rejoins; the others hold while it is out, then fly on as four."""
+    run = SwarmRun(write_config(tmp_path), 4, tmp_path / "run")
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
+        time.sleep(5.0)
+        t_fault = truth_time_s(run)
+        run.procs[2].send_signal(signal.SIGKILL)
+        run.procs[2].wait(10)
+        time.sleep(3.0)
+        run.spawn(2)
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 60.0), run.progress_line()
+        t_back = truth_time_s(run)
+        time.sleep(10.0)
+        wall_end = time.time()
+        assert run.command("land")
+        codes = run.wait_exit(60.0)
+    finally:
+        run.stop()
+    assert codes == {1: 0, 2: 0, 3: 0, 4: 0}, codes
+    out2 = (run.out / "companion-2.out").read_text()
+    assert "armed and in the air already: rejoining the formation" in out2, out2
+    out1 = (run.out / "companion-1.out").read_text()
+    assert "obstacle: drone 2 lost in the air" in out1 and "obstacle: drone 2 is back" in out1
+    want = load_config(run.config_path).safety.min_separation_m
+    closest = closest_airborne_between_m(run, t_fault, truth_time_s(run))
+    after = spacing_error_pct(run, wall_end - 5.0, wall_end)
+    print(f"\nrestart: back in formation {t_back - t_fault:.1f} s after the kill; closest "
+          f"{closest:.2f} m (truth), spacing error after {after} %")
+    assert closest >= want, closest
+    assert after is not None and after < 5.0, after
+
+
+@pytest.mark.timeout(300)
+def test_a_full_disk_in_flight_stops_the_log_not_the_flight(tmp_path):
+    """The companions' log folder is a 120 MB tmpfs of the test's own (preflight wants 100 MB
+    free); in formation it is filled to the last byte: each companion says once that its log
+    stopped, flies on, lands on the operator's command and exits 3 (log incomplete). Root only
+    (mount)."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("needs root to mount a small tmpfs")
+    run = SwarmRun(write_config(tmp_path), 3, tmp_path / "run")
+    run.log_dir.mkdir(parents=True)
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=120m", "tmpfs",
+                              str(run.log_dir)], capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        try:
+            run.start()
+            assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), \
+                run.progress_line()
+            time.sleep(3.0)
+            t_full = truth_time_s(run)
+            with contextlib.suppress(OSError), (run.log_dir / "filler").open("wb") as f:
+                while True:
+                    f.write(b"\0" * (1 << 20))
+            time.sleep(10.0)
+            rows = swarm_rows(run.watcher.roster_received(), run.watcher.live_ids(),
+                              time.monotonic()) if run.watcher else []
+            assert run.all_in(State.FORMATION), run.progress_line()
+            assert run.command("land")
+            codes = run.wait_exit(60.0)
+        finally:
+            run.stop()
+        logs = [p.stat().st_size for p in run.log_dir.glob("agent-*.csv")]
+    finally:
+        subprocess.run(["umount", "-l", str(run.log_dir)], capture_output=True)
+    assert codes == {1: 3, 2: 3, 3: 3}, codes
+    assert len(logs) == 3 and all(size > 0 for size in logs)
+    for i in (1, 2, 3):
+        out = (run.out / f"companion-{i}.out").read_text()
+        assert out.count("warning: flight log stopped, flying on") == 1, out
+    want = load_config(run.config_path).safety.min_separation_m
+    closest = closest_airborne_m(run, t_full)
+    errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
+    print(f"\ndisk full: closest {closest:.2f} m after it (truth), spacing error "
+          f"{max(errs):.2f} % 10 s later (roster)")
+    assert closest >= want, closest
+    assert errs and max(errs) < 5.0, errs

@@ -1,4 +1,5 @@
-"""A descending drone's column: the formation below it steps aside (guard.column_yield_m)."""
+"""The separation guard and a descending drone's column: the formation below it steps aside
+(guard.column_yield_m); the guard's onsets are counted."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import math
 
 import pytest
 
-from companion.drone.guard import clear_of_columns, column_yield_m
+from companion.drone.guard import SeparationGuard, clear_of_columns, column_yield_m
 
 NAN = math.nan
 
@@ -55,3 +56,12 @@ def test_clear_of_columns_is_what_column_yield_aims_at():
     spot = (ref[0] + shift[0], ref[1] + shift[1], ref[2])
     assert not clear_of_columns(ref, [column], 1.5)
     assert clear_of_columns(spot, [column], 1.5 - 1e-9) and clear_of_columns(spot, [column], 1.2)
+
+
+def test_the_guard_counts_its_onsets_not_its_ticks():
+    g = SeparationGuard(1, guard_m=0.8, avoid_speed_m_s=2.0)
+    far, near = [(0.0, 5.0, -3.0)], [(0.0, 0.3, -3.0)]
+    pos = (0.0, 0.0, -3.0)
+    pushes = [g.push(pos, o, joining=False) for o in (far, near, near, near, far, near)]
+    assert g.activations == 2
+    assert [note is not None for _, note in pushes] == [False, True, False, False, False, True]

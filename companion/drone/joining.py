@@ -1,0 +1,161 @@
+"""Joining from the ground, deconflicted: nobody's path crosses anybody else's.
+
+With ``swarm.drones`` known, every drone knows every drone's **slot** (the k-th of the sorted
+ids takes phase ``2πk/N`` on the curve, its *entry point*) and **layer** (its own altitude
+above the curve's top, :data:`~companion.drone.leaving.LAYER_GAP_M` apart, the lowest entry
+point getting the lowest layer). A drone that takes off with the others flies three legs:
+
+1. **climb** straight up from its take-off spot to its layer (the take-off spots are apart);
+2. once every other joining drone is at its layer too, **cross** at its layer to above its
+   entry point (the layers are apart: no two crossings meet);
+3. once every other one is above its entry point too, **descend** straight onto it. Two entry
+   points above one another have their layers in the same order, so the lower drone always
+   stays below the upper one; then the formation law takes over (the slots are evenly spaced:
+   there is nothing left to converge).
+
+While anyone is still on these legs (taking off, or joining above the curve), drones already
+on the curve hold (φ̇ = 0), so the slots stay where the others are heading. Each wait ends
+after :data:`BARRIER_TIMEOUT_S` (a drone that never took off): then the drone flies on, with
+the separation guard. A drone that joins a formation already flying, or a swarm without
+``swarm.drones``, joins by the formation law alone (as the paper's drones do).
+
+The others' progress is read from their positions (the roster carries no leg): a drone is at
+its layer when within :data:`AT_M` of its layer's height (or below it, over its entry point)
+and over its entry point when within :data:`AT_M` of it horizontally.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from companion.core.control import Gains, Limits, goto_step
+from companion.core.curves import Curve
+from companion.core.frame import CurveFrame
+from companion.core.ops import SCALAR
+from companion.drone.leaving import ARRIVED_SPEED_M_S, CEILING_MARGIN_M
+from companion.flight.machine import State
+from companion.link.autopilot import Vec3
+
+#: Layers this far apart: past the joining guard's reach (1.5 × ``safety.separation_guard_m``
+#: = 1.2 m by default), so crossings one above the other never wake it.
+JOIN_LAYER_GAP_M = 1.5
+#: Near enough to a layer's height or above an entry point, for the others' progress.
+AT_M = 0.4
+#: A wait for the others ends after this long (one never took off): fly on with the guard.
+BARRIER_TIMEOUT_S = 30.0
+#: The legs, as the notes name them.
+LEGS = ("climb to its layer", "cross to above its slot", "descend onto its slot")
+_WAITING = frozenset(int(s) for s in (State.READY, State.ARMING, State.TAKING_OFF))
+_JOINING, _FORMATION = int(State.JOINING), int(State.FORMATION)
+
+
+@dataclass(frozen=True)
+class Slot:
+    entry_ned_m: Vec3
+    layer_down_m: float  # NED down of its layer (negative: above the origin)
+
+
+def join_slots(drones: tuple[int, ...], curve: Curve, frame: CurveFrame, curve_top_m: float,
+               ceiling_m: float) -> dict[int, Slot] | None:
+    """Every drone's slot and layer (module docstring); None when the layers do not fit under
+    ``ceiling_m`` or there are fewer than two drones."""
+    ids = sorted(drones)
+    n = len(ids)
+    if n < 2 or curve_top_m + JOIN_LAYER_GAP_M * n > ceiling_m - CEILING_MARGIN_M:
+        return None
+    import numpy as np  # (the companion's only numpy use on this path: once, at start)
+
+    phi = np.array([2.0 * math.pi * k / n for k in range(n)])
+    pts = frame.points_to_ned(curve.points(phi))
+    entries = {i: (float(pts[k, 0]), float(pts[k, 1]), float(pts[k, 2]))
+               for k, i in enumerate(ids)}
+    by_height = sorted(ids, key=lambda i: (-entries[i][2], i))  # lowest entry first
+    return {i: Slot(entries[i], -(curve_top_m + JOIN_LAYER_GAP_M * (1 + rank)))
+            for rank, i in enumerate(by_height)}
+
+
+def at_layer(slot: Slot, pos: Vec3) -> bool:
+    """At its layer, or past it (below it, over its entry point: descending)."""
+    return abs(pos[2] - slot.layer_down_m) <= AT_M or (over_entry(slot, pos)
+                                                       and pos[2] > slot.layer_down_m)
+
+
+def over_entry(slot: Slot, pos: Vec3) -> bool:
+    return math.hypot(pos[0] - slot.entry_ned_m[0], pos[1] - slot.entry_ned_m[1]) <= AT_M
+
+
+def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
+              others: Mapping[int, tuple[int, Vec3]]) -> int | None:
+    """A drone that is still on its join legs (taking off, or joining above the curve's
+    top), which drones on the curve hold for; ``others``: id → (flight state, position)."""
+    for i, (state, pos) in sorted(others.items()):
+        if i in slots and (state == int(State.TAKING_OFF) or (
+                state == _JOINING and -pos[2] > curve_top_m + AT_M)):
+            return i
+    return None
+
+
+@dataclass
+class JoinPlan:
+    """One drone's legs (module docstring); ``step`` until ``entered``."""
+
+    drone_id: int
+    slots: dict[int, Slot]
+    started_s: float
+    leg: int = 0  # an index of LEGS; 3: on the curve
+    waited_from_s: float | None = None
+    climb_to: Vec3 | None = None  # straight above where the climb began
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def entered(self) -> bool:
+        return self.leg >= 3
+
+    def begin(self) -> None:
+        self.notes.append(f"join: {LEGS[0]} (deconflicted, swarm.drones known)")
+
+    def step(self, now_s: float, pos: Vec3, vel: Vec3, others: Mapping[int, tuple[int, Vec3]],
+             gains: Gains, limits: Limits, push: Vec3) -> tuple[Vec3, Vec3, Vec3]:
+        """``(target, vel_cmd, acc_cmd)`` for this tick; ``others``: id → (state, position)."""
+        slot = self.slots[self.drone_id]
+        e = slot.entry_ned_m
+        if self.climb_to is None:
+            self.climb_to = (pos[0], pos[1], slot.layer_down_m)
+        target = (self.climb_to, (e[0], e[1], slot.layer_down_m), e)[self.leg]
+        vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
+        arrived = (math.dist(pos, target) < AT_M and math.hypot(*vel) < ARRIVED_SPEED_M_S)
+        if arrived and self._others_ready(now_s, others):
+            self.leg += 1
+            self.waited_from_s = None
+            self.notes.append(f"join: {LEGS[self.leg]}" if self.leg < len(LEGS)
+                              else "join: at its slot; the formation law takes over")
+        return target, vcmd, acmd
+
+    def _others_ready(self, now_s: float, others: Mapping[int, tuple[int, Vec3]]) -> bool:
+        if self.leg == 2:
+            return True  # descended: nothing to wait for
+        late = [i for i, (state, pos) in sorted(others.items())
+                if i in self.slots and i != self.drone_id and not self._ready(i, state, pos)]
+        if not late:
+            return True
+        if self.waited_from_s is None:
+            self.waited_from_s = now_s
+            self.notes.append(f"join: waiting for drone {late[0]} before the next leg")
+        if now_s - self.waited_from_s > BARRIER_TIMEOUT_S:
+            self.notes.append(f"join: drone {late[0]} not ready after {BARRIER_TIMEOUT_S:g} s: "
+                              "flying on (the separation guard watches)")
+            return True
+        return False
+
+    def _ready(self, i: int, state: int, pos: Vec3) -> bool:
+        """Drone ``i`` has done the leg this drone has just done (or is not joining)."""
+        if state == _FORMATION:
+            return True
+        if state in _WAITING:
+            return False
+        if state != _JOINING:
+            return True  # not joining (on the ground, leaving, …): not waited for
+        slot = self.slots[i]
+        return at_layer(slot, pos) if self.leg == 0 else over_entry(slot, pos)

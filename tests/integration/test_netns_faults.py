@@ -1,0 +1,101 @@
+"""Network faults on real traffic: six drones, each in its own network namespace, over a Wi-Fi
+with 20 % loss and 50 ms delay on every drone's link (the mesh profile, mutual TLS), split
+3 + 3 for 8 s and healed, then one drone's Wi-Fi cut for 6 s and healed.
+
+The rule being shown (README "Faults"): a drone that loses two or more others at once (a
+partition) holds the formation, and so does one that loses one (an orphan); when the picture
+is whole again within ``safety.orphan_timeout_s`` the formation flies on. Cuts are made in the
+userspace bridge the test owns (``Lab.split``), nothing else on the machine sees them. Judged
+from the SITL's ground truth: no two airborne vehicles closer than ``safety.min_separation_m``
+in any phase; the spacing error after each fault is printed. Under this loss TCP stalls for
+up to a second or two (retransmission back-off), so the profile's ``neighbour_timeout_s`` is
+2.5 s here (README "Field networks": a lossy Wi-Fi wants it longer).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.config import load_config
+from companion.flight.machine import State
+from tests.netns import Lab, unavailable_reason
+from tests.netns_swarm import field_swarm, land_everyone
+from tests.swarm_fixtures import closest_airborne_between_m, spacing_error_pct, truth_time_s
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+DRONES = 6
+LOSS_PCT, DELAY_MS = 20.0, 50.0
+SPLIT_S, CUT_S, SETTLE_S = 8.0, 6.0, 15.0
+
+
+@pytest.fixture
+def lab(tmp_path: Path):
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"cannot make network namespaces here: {reason}")
+    with Lab(DRONES, LOSS_PCT, DELAY_MS, tmp_path, partitions=True) as made:
+        print(f"netns lab: {made.impairment}")
+        yield made
+
+
+def settle(run, seconds: float) -> bool:
+    """Fly ``seconds``; whether everyone is in formation at the end (as the ground station
+    sees them: under this loss its roster may miss one for a moment)."""
+    time.sleep(seconds)
+    states = run.states()
+    return len(states) >= DRONES - 1 and all(s is State.FORMATION for s in states.values())
+
+
+@pytest.mark.timeout(600)
+def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_close(
+        lab, tmp_path):
+    run = field_swarm(lab, "field-mesh", tmp_path, {"flight": {"neighbour_timeout_s": 2.5}})
+    phases: dict[str, tuple[float, float, float]] = {}  # name: truth from, to; wall at end
+
+    def mark(name: str, t_from: float) -> None:
+        phases[name] = (t_from, truth_time_s(run), time.time())
+
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 240.0), run.progress_line()
+        assert settle(run, SETTLE_S), run.progress_line()
+        mark("loss 20 % + delay 50 ms", 0.0)
+
+        t = truth_time_s(run)
+        lab.split([0, 1, 2, 3], [4, 5, 6])
+        time.sleep(SPLIT_S)
+        lab.split()
+        whole = settle(run, SETTLE_S)
+        mark("partition 3 + 3 for 8 s", t)
+        assert whole, run.progress_line()
+
+        t = truth_time_s(run)
+        lab.split([0, 1, 3, 4, 5, 6], [2])
+        time.sleep(CUT_S)
+        lab.split()
+        whole = settle(run, SETTLE_S)
+        mark("drone 2's Wi-Fi cut for 6 s", t)
+        assert whole, run.progress_line()
+
+        land_everyone(run)
+        codes = run.wait_exit(90.0)
+    finally:
+        run.stop()
+    assert codes == dict.fromkeys(range(1, DRONES + 1), 0), codes
+    out = {i: (run.out / f"companion-{i}.out").read_text() for i in range(1, DRONES + 1)}
+    for i in (1, 4):  # each side of the split held
+        assert "formation holds" in out[i] and "formation flies on" in out[i], out[i]
+    assert "obstacle: drone 2 lost in the air" in out[1], out[1]
+    want = load_config(run.config_path).safety.min_separation_m
+    worst = []
+    for name, (t_from, t_to, wall_end) in phases.items():
+        closest = closest_airborne_between_m(run, t_from, t_to)
+        after = spacing_error_pct(run, wall_end - 5.0, wall_end)
+        print(f"\n{name}: closest approach {closest:.2f} m (SITL truth), spacing error after "
+              f"{after} %")
+        worst.append((closest, name))
+    assert min(worst)[0] >= want, worst

@@ -1,0 +1,112 @@
+"""Swarms flown with each computer in its own network namespace (:mod:`tests.netns`): the
+real SITL, companions, router and operator tools, as ``tests/integration/test_netns*.py`` fly
+them."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from companion.demo import SwarmRun
+from companion.flight.machine import State
+from tests.netns import GS_WIFI_ADDR, Lab, NsProcess, NsWatcher, cable_addrs, profile_copy
+
+LEFT = (State.LEAVING, State.LANDING, State.DONE)
+SITL_BASE_PORT = 14540  # each namespace has its own ports: the defaults are free
+
+
+class NetnsSwarmRun(SwarmRun):
+    """:class:`SwarmRun` with each computer in its own namespace of ``lab``: the SITL, the
+    router (``router=True``) and the roster watcher in the ground station's, companion *i* in
+    drone *i*'s, dialling its vehicle over the MAVLink cable (``udpout://``; the SITL replies
+    to whoever last sent). Stopping is SwarmRun's, by PID, plus the router's."""
+
+    def __init__(self, lab: Lab, config_path: Path, out_dir: Path, router: bool) -> None:
+        super().__init__(config_path, lab.drones, out_dir)
+        self.lab = lab
+        self.with_router = router
+        self.router: NsProcess | None = None
+        self.router_exit: int | None = None
+        self._outputs: list[NsProcess] = []
+
+    def start(self) -> NetnsSwarmRun:
+        py, gs = sys.executable, self.lab.gs
+        self.out.mkdir(parents=True, exist_ok=True)
+        sitl = NsProcess(gs, [py, "-m", "swarm_sitl", "--count", str(self.drones), "--host",
+                              GS_WIFI_ADDR, "--base-port", str(SITL_BASE_PORT), "--gcs-port",
+                              "0", "--truth-log", str(self.out / "truth.csv")])
+        self.sitl = sitl  # type: ignore[assignment]  # stop() and output, as SitlProcess
+        found = re.search(r"vehicle_local_ports=(\S+)", sitl.line("sitl: ready", 20.0))
+        sitl.ready_monotonic = time.monotonic()  # (within 50 ms) the truth log's zero
+        assert found is not None
+        vehicle_ports = found.group(1).split(",")
+        if self.with_router:
+            self.router = NsProcess(gs, [py, "-m", "companion", "router", "--config",
+                                         str(self.config_path)])
+            self.router.line("router: ready", 30.0)
+        self.watcher = NsWatcher(gs, self.config_path)  # type: ignore[assignment]
+        for i, ns in self.lab.drone_ns.items():
+            url = f"udpout://{cable_addrs(i)[0]}:{vehicle_ports[i - 1]}"
+            proc = NsProcess(ns, [py, "-m", "companion", "run", "--config",
+                                  str(self.config_path), "--id", str(i), "--connect", url,
+                                  "--log-dir", str(self.log_dir), "--autostart"],
+                             out=self.out / f"companion-{i}.out")
+            self._outputs.append(proc)
+            self.procs[i] = proc.proc
+        return self
+
+    def command(self, name: str, target_id: int | None = None) -> bool:
+        """``companion swarm NAME`` from the ground station's namespace; whether it was heard."""
+        cmd = ["ip", "netns", "exec", self.lab.gs, sys.executable, "-m", "companion", "swarm",
+               name, "--config", str(self.config_path),
+               *(["--id", str(target_id)] if target_id else [])]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        with (self.out / "operator.out").open("a") as log:
+            log.write(done.stdout + done.stderr)
+        return f"sent '{name}'" in done.stdout
+
+    def stop(self) -> None:
+        super().stop()
+        if self.router is not None:
+            self.router_exit = self.router.stop()
+            (self.out / "router.out").write_text("\n".join(self.router.lines) + "\n")
+            self.router = None
+        for proc in self._outputs:
+            proc.stop()
+
+
+def land_everyone(run: NetnsSwarmRun, rounds: int = 5) -> None:
+    """``land`` to the swarm, then — as an operator would, when ``companion swarm`` reports a
+    drone that did not acknowledge — ``land --id N`` to each drone not leaving yet. (In the
+    mesh under loss the tool's fresh session may put the command before it has linked to every
+    drone, and a per-drone command waits for that drone's subscription.)"""
+    assert run.command("land"), "nobody heard the land command"
+    for _ in range(rounds):
+        if run.wait_until(lambda: all(s in LEFT for s in run.states().values()), 3.0):
+            return
+        for i, state in run.states().items():
+            if state not in LEFT:
+                run.command("land", i)
+
+
+def field_swarm(lab: Lab, profile: str, tmp_path: Path,
+                tables: dict[str, dict[str, Any]] | None = None) -> NetnsSwarmRun:
+    """A :class:`NetnsSwarmRun` of ``profile`` (``field-mesh`` or ``field-router``) for every
+    drone of ``lab``, with fresh keys from ``companion keys`` and the keys of ``tables`` set in
+    the profile's copy. Not started."""
+    router = profile == "field-router"
+    keys = tmp_path / "keys"
+    made = subprocess.run([sys.executable, "-m", "companion", "keys", "--out", str(keys),
+                           "--drones", str(lab.drones),
+                           *(["--routers", "router"] if router else [])],
+                          capture_output=True, text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    cfg = profile_copy(profile, tmp_path / "profile", swarm=f"n{uuid.uuid4().hex[:8]}",
+                       drones=range(1, lab.drones + 1), keys=keys,
+                       replace={"192.168.1.10": GS_WIFI_ADDR}, tables=tables)
+    return NetnsSwarmRun(lab, cfg, tmp_path / "run", router)

@@ -1,0 +1,104 @@
+"""The deconflicted join from the ground (companion/drone/joining.py): slots and layers, the
+waits, and ten drones from one row of take-off spots in closed loop (fakes, simulated time)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+
+from companion.config import parse_config
+from companion.core.safety import highest_altitude_m
+from companion.drone.joining import JOIN_LAYER_GAP_M, JoinPlan, in_layers, join_slots
+from companion.flight.machine import State
+from companion.testing.swarm import FakeSwarm
+
+TEN = list(range(1, 11))
+
+
+def ten_drone_config(**swarm):
+    return parse_config({"curve": {"radius_m": 2.0}, "swarm": {"drones": TEN, **swarm}})
+
+
+def slots_of(cfg):
+    ctl = cfg.controller()
+    top = highest_altitude_m(ctl.curve, ctl.frame)
+    return join_slots(cfg.swarm.drones, ctl.curve, ctl.frame, top,
+                      cfg.limits.geofence_max_altitude_m), top
+
+
+def test_slots_are_evenly_spaced_and_layers_ordered_like_their_entry_points():
+    slots, top = slots_of(ten_drone_config())
+    assert slots is not None and sorted(slots) == TEN
+    layers = sorted(-s.layer_down_m for s in slots.values())
+    assert layers[0] == top + JOIN_LAYER_GAP_M
+    assert all(abs(b - a - JOIN_LAYER_GAP_M) < 1e-9 for a, b in itertools.pairwise(layers))
+    for i in TEN:  # an entry point above another: its layer is above that one's too
+        for j in TEN:
+            a, b = slots[i], slots[j]
+            if a.entry_ned_m[2] < b.entry_ned_m[2] - 1e-9:
+                assert a.layer_down_m < b.layer_down_m
+    pts = [s.entry_ned_m for s in slots.values()]
+    assert min(math.dist(p, q) for k, p in enumerate(pts) for q in pts[k + 1:]) >= 1.0
+
+
+def test_no_slots_when_the_layers_do_not_fit_under_the_ceiling_or_for_one_drone():
+    cfg = ten_drone_config()
+    ctl = cfg.controller()
+    top = highest_altitude_m(ctl.curve, ctl.frame)
+    assert join_slots(cfg.swarm.drones, ctl.curve, ctl.frame, top, top + 5.0) is None
+    assert join_slots((3,), ctl.curve, ctl.frame, top, 100.0) is None
+
+
+def test_a_leg_waits_for_the_others_then_gives_up_after_the_timeout():
+    slots, _ = slots_of(ten_drone_config())
+    assert slots is not None
+    plan = JoinPlan(1, slots, 0.0)
+    mine = slots[1]
+    at_layer = (-5.0, 0.0, mine.layer_down_m)
+    others = {2: (int(State.TAKING_OFF), (-5.0, 2.5, -2.5))}
+    cfg = ten_drone_config()
+    ctl = cfg.controller()
+    for t in (0.0, 10.0):
+        plan.step(t, at_layer, (0.0, 0.0, 0.0), others, ctl.gains, ctl.limits, (0.0, 0.0, 0.0))
+        assert plan.leg == 0
+    assert any("waiting for drone 2" in n for n in plan.notes)
+    plan.step(31.0, at_layer, (0.0, 0.0, 0.0), others, ctl.gains, ctl.limits, (0.0, 0.0, 0.0))
+    assert plan.leg == 1 and any("not ready after" in n for n in plan.notes)
+
+
+def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
+    slots, top = slots_of(ten_drone_config())
+    assert slots is not None
+    high = (0.0, 0.0, -(top + 3.0))
+    assert in_layers(slots, top, {4: (int(State.JOINING), high)}) == 4
+    assert in_layers(slots, top, {4: (int(State.FORMATION), high)}) is None
+    assert in_layers(slots, top, {4: (int(State.JOINING), slots[4].entry_ned_m)}) is None
+    assert in_layers(slots, top, {5: (int(State.TAKING_OFF), (0.0, 0.0, -1.0))}) == 5
+
+
+@pytest.mark.slow
+def test_ten_drones_join_from_one_row_without_the_guard_and_never_closer_than_1_m():
+    s = FakeSwarm(ten_drone_config(), 10)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 240.0)
+        await s.wait(10.0)
+
+    s.play(scenario, limit_s=400)
+    assert s.min_airborne_separation_m >= 1.0, s.min_airborne_separation_m
+    assert [d.app.core.guard.activations for d in s.drones.values()] == [0] * 10
+    for d in s.drones.values():
+        assert any("join: climb to its layer" in x for x in d.lines)
+        assert any("join: at its slot" in x for x in d.lines)
+
+
+def test_without_swarm_drones_the_join_is_the_formation_law_alone():
+    s = FakeSwarm(parse_config({"curve": {"radius_m": 2.0}}), 3)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 120.0)
+
+    s.play(scenario, limit_s=200)
+    assert not any("join:" in x for d in s.drones.values() for x in d.lines)
