@@ -36,3 +36,18 @@ def closest_airborne_m(run: SwarmRun, since_s: float = 0.0) -> float:
                 (float(r["n_m"]), float(r["e_m"]), float(r["d_m"])))
     return min((math.dist(a, b) for pts in by_t.values() for i, a in enumerate(pts)
                 for b in pts[i + 1:]), default=math.inf)
+
+
+def assert_ulog_and_csv_agree(csv: dict, px4: dict) -> None:
+    """``companion analyze --json`` of one flight's companion CSVs (``csv``) and of its PX4
+    ULogs (``px4``) tell the same story: drones, spacing times, separation and RMSE."""
+    assert px4["agents"] == csv["agents"] and px4["n_live"] == px4["agents"]
+    assert csv["time_to_spacing_5pct_s"] is not None and px4["time_to_spacing_5pct_s"] is not None
+    assert abs(px4["time_to_spacing_5pct_s"] - csv["time_to_spacing_5pct_s"]) < 2.0
+    assert abs(px4["final_spacing_error_pct"] - csv["final_spacing_error_pct"]) < 2.0
+    assert abs(px4["formation_duration_s"] - csv["formation_duration_s"]) < 2.0
+    assert abs(px4["min_separation_m"] - csv["min_separation_m"]) < 0.2
+    for agent, r in csv["rmse_m"].items():
+        for ax, v in r.items():
+            u = px4["rmse_m"][agent][ax]
+            assert u < 3 * v + 0.01 and v < 3 * u + 0.01, (agent, ax, v, u)

@@ -17,6 +17,7 @@ from pyulog import ULog
 from companion.demo import SwarmRun
 from companion.flight.machine import State
 from swarm_sitl.testing import free_tcp_base
+from tests.swarm_fixtures import assert_ulog_and_csv_agree
 
 pytestmark = pytest.mark.integration
 
@@ -59,13 +60,5 @@ def test_ulogs_and_companion_logs_of_one_flight_agree(tmp_path: Path) -> None:
     csv = analyze(str(run.log_dir))
     px4 = analyze("--config", str(cfg), str(ulogs))
     print("csv:", json.dumps(csv), "\nulog:", json.dumps(px4))
-    assert px4["agents"] == csv["agents"] == 2 and px4["n_live"] == 2
-    assert csv["time_to_spacing_5pct_s"] is not None and px4["time_to_spacing_5pct_s"] is not None
-    assert abs(px4["time_to_spacing_5pct_s"] - csv["time_to_spacing_5pct_s"]) < 2.0
-    assert abs(px4["final_spacing_error_pct"] - csv["final_spacing_error_pct"]) < 2.0
-    assert abs(px4["formation_duration_s"] - csv["formation_duration_s"]) < 2.0
-    assert abs(px4["min_separation_m"] - csv["min_separation_m"]) < 0.2
-    for agent, r in csv["rmse_m"].items():
-        for ax, v in r.items():
-            u = px4["rmse_m"][agent][ax]
-            assert u < 3 * v + 0.01 and v < 3 * u + 0.01, (agent, ax, v, u)
+    assert px4["agents"] == csv["agents"] == 2
+    assert_ulog_and_csv_agree(csv, px4)
