@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import pytest
 
 from companion.config import DEFAULT_CONFIG, load_config, parse_config
@@ -84,3 +86,35 @@ def test_a_swarm_packed_closer_than_the_minimum_separation_is_refused_with_a_rad
     fits = float(re.search(r"a radius of ([\d.]+) m would fit", line).group(1))
     parse_config({**ten, "curve": {"radius_m": fits}})  # and it does
     parse_config({"swarm": {"drones": [1, 2, 3, 4, 5]}})  # 5 on the default curve: 1.65 m
+
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+SHIPPED = sorted(CONFIGS.glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_every_shipped_config_loads_for_each_of_its_drones(path):
+    from companion.cli import check_ports
+    from companion.config import mavlink_url
+
+    cfg = load_config(path)
+    for drone_id in cfg.swarm.drones or (1,):
+        mine = load_config(path, drone_id=drone_id)
+        check_ports(mine, drone_id, None)
+        assert mavlink_url(mine, drone_id)
+
+
+def test_the_px4_gazebo_config_follows_px4s_instance_convention():
+    """PX4 instance i is MAV_SYS_ID i + 1 and sends its offboard link to 14540 + i (README
+    "PX4 SITL (Gazebo) recipe"); each drone takes only its own system id."""
+    from companion.config import mavlink_url
+
+    path = CONFIGS / "px4-gazebo.toml"
+    assert path in SHIPPED
+    cfg = load_config(path)
+    assert cfg.frame.mode == "geodetic"
+    for drone_id in cfg.swarm.drones:
+        mine = load_config(path, drone_id=drone_id)
+        instance = drone_id - 1
+        assert mavlink_url(mine, drone_id) == f"udpin://127.0.0.1:{14540 + instance}"
+        assert mine.mavlink.system_id == instance + 1
