@@ -279,10 +279,11 @@ class DroneCore:
 
     def _confirm_mode(self, obs: Observation, d: _Decision) -> None:
         """A failsafe, land, hold or return is retried until the autopilot is seen in its mode
-        (or on the ground and disarmed): a command lost with the link is sent again."""
+        (or disarmed: it refuses them then): a command lost with the link is sent again.
+        Disarmed is enough: at touchdown the in-air flag can lag the disarm by a second."""
         want = WANTED_MODE.get(self.state)
         st = obs.status
-        if want is None or not st.connected or (not st.armed and not st.in_air):
+        if want is None or not st.connected or not st.armed:
             self.confirmed = False
             return
         if st.flight_mode == MODE_OF[want]:

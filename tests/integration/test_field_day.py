@@ -284,6 +284,9 @@ def test_the_field_day_rehearsal_runs_as_written(tmp_path: Path) -> None:
     assert len(analyses) == 2, rehearsal.outputs.keys()
     csv, px4 = analyses  # the companion's logs first, then PX4's ULogs, as the block runs them
     print(f"wall {wall_s:.1f} s\ncsv: {json.dumps(csv)}\nulog: {json.dumps(px4)}")
+    for n in range(1, len(rehearsal.jobs) + 1):  # no autopilot action refused on the way
+        failed = re.findall(r"^drone \d+: \S+ failed: .*$", rehearsal.job_output(n), re.M)
+        assert not failed, failed
     assert csv["agents"] == 3
     assert csv["final_spacing_error_pct"] < 5.0
     assert_ulog_and_csv_agree(csv, px4)

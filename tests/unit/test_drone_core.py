@@ -109,3 +109,20 @@ def test_guard_push_is_bounded_under_a_flood_of_fake_neighbours():
     out = core.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, *fakes}), rx)))
     speed = math.hypot(*out.setpoint.vel_ned_m_s)
     assert speed <= cfg.limits.speed_max_m_s + cfg.safety.avoid_speed_m_s + 1e-9
+
+
+
+@pytest.mark.parametrize(("armed", "resent"), [(True, True), (False, False)])
+def test_a_landing_drone_sends_land_again_only_while_armed(armed, resent):
+    """Seen in the field-day rehearsal: touched down and disarmed (PX4's mode HOLD), the
+    in-air flag still set for a moment; a LAND sent then is refused (COMMAND_DENIED), so
+    it is not sent. Armed and in HOLD, it is sent again, as before."""
+    from dataclasses import replace
+
+    core = core_in([*TO_FORMATION, Input.LAND, Input.LEFT])
+    assert core.state is State.LANDING
+    st = replace(FLYING, armed=armed, in_air=True, flight_mode="HOLD")
+    out = core.tick(Observation(10.0, 1.7e9 + 10.0, PositionSample((2.0, 0.0, -1.0),
+                                (0.0, 0.0, 0.0), 10.0), st, LinkSnapshot(frozenset({1}))))
+    assert (Action.LAND in out.actions) is resent
+    assert any("land not confirmed" in n for n in out.notes) is resent
