@@ -69,3 +69,18 @@ def spacing_error_pct(run: SwarmRun, from_unix_s: float, to_unix_s: float) -> fl
     t_unix = time_zero(log) + series.t_s
     inside = (t_unix >= from_unix_s) & (t_unix < to_unix_s)
     return float(np.median(series.error_frac[inside])) * 100.0 if inside.any() else None
+
+
+def assert_ulog_and_csv_agree(csv: dict, px4: dict) -> None:
+    """``companion analyze --json`` of one flight's companion CSVs (``csv``) and of its PX4
+    ULogs (``px4``) tell the same story: drones, spacing times, separation and RMSE."""
+    assert px4["agents"] == csv["agents"] and px4["n_live"] == px4["agents"]
+    assert csv["time_to_spacing_5pct_s"] is not None and px4["time_to_spacing_5pct_s"] is not None
+    assert abs(px4["time_to_spacing_5pct_s"] - csv["time_to_spacing_5pct_s"]) < 2.0
+    assert abs(px4["final_spacing_error_pct"] - csv["final_spacing_error_pct"]) < 2.0
+    assert abs(px4["formation_duration_s"] - csv["formation_duration_s"]) < 2.0
+    assert abs(px4["min_separation_m"] - csv["min_separation_m"]) < 0.2
+    for agent, r in csv["rmse_m"].items():
+        for ax, v in r.items():
+            u = px4["rmse_m"][agent][ax]
+            assert u < 3 * v + 0.01 and v < 3 * u + 0.01, (agent, ax, v, u)
