@@ -15,12 +15,13 @@ from companion.demo import SwarmRun
 from swarm_sitl.testing import free_tcp_base
 
 
-def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml") -> Path:
+def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
+                 swarm: str = "") -> Path:
     """A swarm TOML with a unique swarm name and free Zenoh ports (tests can run side by side);
-    ``extra`` is appended (more tables)."""
+    ``swarm`` is added to its ``[swarm]`` table (lines), ``extra`` appended (more tables)."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     cfg = tmp_path / name
-    cfg.write_text(f'[swarm]\nname = "t{uuid.uuid4().hex[:10]}"\n'
+    cfg.write_text(f'[swarm]\nname = "t{uuid.uuid4().hex[:10]}"\n{swarm}'
                    f"[zenoh]\nport_base = {free_tcp_base(17)}\n{extra}")
     return cfg
 

@@ -127,6 +127,9 @@ class FakeSwarm:
         ap.now_s, ap.sleep = self.clock.now_s, self.clock.sleep
         self.clock.on_advance.append(ap.step)
         self._vehicles.append(ap)
+        return self._companion(drone_id, ap, skew_s)
+
+    def _companion(self, drone_id: int, ap: FakeAutopilot, skew_s: float) -> FakeDrone:
         link = self.bus.link(SWARM, drone_id)
         log, lines = RowList(), list[str]()
         clock = self.clock if skew_s == 0.0 else SkewedClock(self.clock, skew_s)
@@ -149,6 +152,15 @@ class FakeSwarm:
             if t.get_name() == f"drone-{id(d)}":
                 t.cancel()
         self.bus.crash(SWARM, drone_id)
+
+    def restart(self, drone_id: int) -> FakeDrone:
+        """A companion killed with :meth:`kill` started again on its vehicle (which may still
+        be flying); it replaces the dead one in :attr:`drones`."""
+        d = self._companion(drone_id, self.drones[drone_id].autopilot, 0.0)
+        self.drones[drone_id] = d
+        if self._running:
+            self._tasks.append(asyncio.create_task(self._fly(d), name=f"drone-{id(d)}"))
+        return d
 
     def spawn(self, drone_id: int, home: Vec3, skew_s: float = 0.0) -> FakeDrone:
         """Another drone process (e.g. a second one with an id already flying), started now

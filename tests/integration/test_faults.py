@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -151,7 +152,7 @@ def test_a_killed_companion_restarted_in_the_air_rejoins_the_formation(tmp_path)
     out1 = (run.out / "companion-1.out").read_text()
     assert "obstacle: drone 2 lost in the air" in out1 and "obstacle: drone 2 is back" in out1
     want = load_config(run.config_path).safety.min_separation_m
-    closest = closest_airborne_between_m(run, t_fault, truth_time_s(run))
+    closest = closest_airborne_m(run, t_fault)  # to the end: the landing included
     after = spacing_error_pct(run, wall_end - 5.0, wall_end)
     print(f"\nrestart: back in formation {t_back - t_fault:.1f} s after the kill; closest "
           f"{closest:.2f} m (truth), spacing error after {after} %")
@@ -206,3 +207,37 @@ def test_a_full_disk_in_flight_stops_the_log_not_the_flight(tmp_path):
           f"{max(errs):.2f} % 10 s later (roster)")
     assert closest >= want, closest
     assert errs and max(errs) < 5.0, errs
+
+
+@pytest.mark.timeout(420)
+def test_ten_drones_join_from_the_spawn_grid_without_the_guard(tmp_path):
+    """Ten drones take off together from the SITL's grid (two rows of five, 2.5 m apart) onto
+    a dumbbell sized for ten (radius 2 m: 1.2 m apart in formation) with ``swarm.drones``
+    known: the deconflicted join (climb to one's own layer, cross, descend onto one's slot)
+    never brings two closer than ``safety.min_separation_m`` and never wakes the guard."""
+    cfg = write_config(tmp_path, "[curve]\nradius_m = 2.0\n",
+                       swarm=f"drones = {list(range(1, 11))}\n")
+    run = SwarmRun(cfg, 10, tmp_path / "run")
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 240.0), run.progress_line()
+        t_formed = truth_time_s(run)
+        time.sleep(5.0)
+        assert run.command("land")
+        codes = run.wait_exit(120.0)
+    finally:
+        run.stop()
+    assert codes == dict.fromkeys(range(1, 11), 0), codes
+    guard = {}
+    for i in range(1, 11):
+        out = (run.out / f"companion-{i}.out").read_text()
+        assert "join: descend onto its slot" in out, out
+        found = re.search(r"separation guard active (\d+) times", out)
+        assert found is not None, out
+        guard[i] = int(found.group(1))
+    want = load_config(run.config_path).safety.min_separation_m
+    closest = closest_airborne_between_m(run, 0.0, t_formed)
+    print(f"\n10-drone join: in formation {t_formed:.1f} s after the SITL started; closest "
+          f"{closest:.2f} m (truth); guard activations {guard}")
+    assert closest >= want, closest
+    assert guard == dict.fromkeys(range(1, 11), 0), guard

@@ -166,3 +166,45 @@ def test_a_jump_of_the_position_estimate_is_noticed_and_a_large_one_fails_safe()
     s.play(scenario)
     notes = [x for x in d.lines if x.startswith("position estimate jumped")]
     assert len(notes) == 2 and "flown on" in notes[0] and "failsafe" in notes[1]
+
+
+def test_a_killed_companion_started_again_rejoins_its_flying_vehicle():
+    s = FakeSwarm(config(), 4, autopilot=lambda i, home: FakeAutopilot(
+        home_ned_m=home, offboard_loss_mode="HOLD"))
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(5.0)
+        s.min_airborne_separation_m = math.inf  # from the kill on
+        s.kill(2)
+        await s.wait(3.0)
+        assert s.drones[2].autopilot.in_air
+        s.restart(2)
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(10.0)
+        s.command("land")
+        assert await s.until(s.all_exited, 60.0)
+
+    s.play(scenario)
+    again = s.drones[2]
+    assert any("armed and in the air already: rejoining" in x for x in again.lines)
+    calls = again.autopilot.calls  # the vehicle's whole life: armed and took off once
+    assert (calls.count("arm"), calls.count("takeoff"), calls.count("start_offboard")) == (1, 1, 2)
+    assert again.exit_code == 0
+    assert any("obstacle: drone 2 is back" in x for x in s.drones[1].lines)
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+
+
+def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
+    from companion.drone.obstacles import ObstacleWatch
+    from companion.link.store import LinkSnapshot, Received
+    from companion.link.wire import AP_IN_AIR, AgentState
+
+    watch = ObstacleWatch(20.0, "hold")
+    ready = AgentState(2, 1, 0.0, 0.0, 0.0, int(State.READY), 4, 0.0, (1.0, 2.0, -5.0),
+                       autopilot_flags=AP_IN_AIR)
+    grounded = AgentState(3, 1, 0.0, 0.0, 0.0, int(State.READY), 4, 0.0, (1.0, 9.0, 0.0))
+    pic, _ = watch.update(LinkSnapshot(), {2: Received(ready, 0.0), 3: Received(grounded, 0.0)},
+                          0.0)
+    assert pic.positions == [(1.0, 2.0, -5.0)]
+    assert pic.hold_reason == "drone 2 is out of formation in the air"
