@@ -88,7 +88,7 @@ def column_yield_m(ref_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float,
             if room > best_room + 1e-6:
                 best_n, best_e, best_room = n, e, room
         sn, se = sn + best_n - ref_ned_m[0], se + best_e - ref_ned_m[1]
-    return (sn, se, 0.0)
+    return cap_norm((sn, se, 0.0), 2.0 * clear_m)  # several columns: bounded all the same
 
 
 def clear_of_columns(point_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float) -> bool:

@@ -37,7 +37,8 @@ ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State
 #: Live drones in these states are obstacles, not formation members.
 OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE))
 #: Live drones in these states may come straight down where they are (PX4's land): the column
-#: below them is in the way too (guard.column_yield_m); so may every orphan.
+#: below them is in the way too (guard.column_yield_m); so may every orphan when PX4's
+#: offboard-loss action lands it (``safety.orphan_action = "land"``; with "hold" it hovers).
 DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
 #: A live drone in none of the flying states whose autopilot says it is in the air (a
 #: restarted companion whose vehicle kept flying, before it rejoins) is an obstacle too.
@@ -78,7 +79,8 @@ class ObstacleWatch:
         self.land_after_timeout = None
         for i, o in sorted(self.orphans.items()):
             pic.positions.append(o.pos_ned_m)
-            pic.columns.append(o.pos_ned_m)
+            if self.orphan_action == "land":  # PX4 lands it where it is
+                pic.columns.append(o.pos_ned_m)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for i, rx in sorted(others.items()):
             if rx.state.flight_state in DESCENDING_STATES:
