@@ -78,6 +78,8 @@ def test_a_mavlink_cut_ends_in_a_landing_that_is_retried_until_it_happens(tmp_pa
     assert codes == {1: 1, 2: 0, 3: 0}
     out = (run.out / "companion-1.out").read_text()
     assert "sending it again" in out and "autopilot in LAND, as commanded" in out
+    print(f"\nMAVLink cut: closest {run.sitl_exit['min_separation_airborne_m']} m (truth, "
+          "whole flight)")
     assert run.sitl_exit["min_separation_airborne_m"] >= 1.0, run.sitl_exit
 
 
