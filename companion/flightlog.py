@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import io
 import json
 import math
@@ -38,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import FlightLogError
-from companion.runs import Run, choose, group_runs, spans
+from companion.runs import Run, choose, group_runs
 
 if TYPE_CHECKING:
     from companion.config import SwarmConfig
@@ -213,6 +214,9 @@ class FlightLog:
 
 _NUMERIC = tuple(j for j, c in enumerate(COLUMNS) if c not in TEXT_COLUMNS)
 
+#: One file's data: each column as a numpy array (numeric ones float64, empty cell NaN).
+Columns = dict[str, NDArray[Any]]
+
 
 def _meta(path: Path, first: str) -> dict[str, Any]:
     """The metadata of line 1, with an integer ``agent_id`` (−1 when absent)."""
@@ -226,6 +230,11 @@ def _meta(path: Path, first: str) -> dict[str, Any]:
     except (ValueError, TypeError, OverflowError) as exc:  # JSONDecodeError: a ValueError
         raise FlightLogError(str(path), f"line 1: bad metadata: {exc}") from None
     return meta
+
+
+def _check_header(path: Path, header: list[str] | None) -> None:
+    if header is None or tuple(header) != COLUMNS:
+        raise FlightLogError(str(path), "unexpected CSV header (not flight-log/1 columns)")
 
 
 def _rows(path: Path, reader: Any) -> list[list[Any]]:
@@ -244,16 +253,21 @@ def _rows(path: Path, reader: Any) -> list[list[Any]]:
     return rows
 
 
-def _read_one(path: Path) -> tuple[dict[str, Any], list[list[Any]]]:
+def _columns(rows: list[list[Any]]) -> Columns:
+    return {name: np.array([r[j] for r in rows],
+                           dtype=object if name in TEXT_COLUMNS else np.float64)
+            for j, name in enumerate(COLUMNS)}
+
+
+def _read_one_slowly(path: Path) -> tuple[dict[str, Any], Columns]:
+    """The reference reader, a Python loop over cells: it names the line and column of a bad
+    cell. :func:`_read_one` falls back to it whenever the fast reader refuses a file."""
     try:
         with path.open(encoding="utf-8", newline="") as f:
             meta = _meta(path, f.readline())
             reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None or tuple(header) != COLUMNS:
-                raise FlightLogError(str(path), "unexpected CSV header (not flight-log/1 "
-                                     "columns)")
-            return meta, _rows(path, reader)
+            _check_header(path, next(reader, None))
+            return meta, _columns(_rows(path, reader))
     except UnicodeDecodeError as exc:
         raise FlightLogError(str(path), f"not a text file ({exc.reason})") from None
     except csv.Error as exc:
@@ -262,12 +276,74 @@ def _read_one(path: Path) -> tuple[dict[str, Any], list[list[Any]]]:
         raise FlightLogError(str(path), f"cannot read: {exc.strerror or exc}") from None
 
 
+def _read_one(path: Path) -> tuple[dict[str, Any], Columns]:
+    """One file through pyarrow's CSV reader (C++, ~50× the Python loop); any file it refuses
+    (a bad cell, bad UTF-8, no rows) is read again by :func:`_read_one_slowly`, which reports the
+    error exactly or reads what pyarrow would not, so both give the same result."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FlightLogError(str(path), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        first_end = data.index(b"\n") + 1
+        body = data.index(b"\n", first_end) + 1
+        meta = _meta(path, data[:first_end].decode("utf-8"))
+        _check_header(path, next(csv.reader([data[first_end:body].decode("utf-8")]), None))
+        table = pacsv.read_csv(
+            pa.BufferReader(pa.py_buffer(data)[body:]),
+            read_options=pacsv.ReadOptions(column_names=list(COLUMNS), use_threads=False),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=_skip_torn_row),
+            convert_options=pacsv.ConvertOptions(column_types=_arrow_types(), null_values=[""],
+                                                 strings_can_be_null=False))
+    except (ValueError, pa.ArrowException):  # UnicodeDecodeError is a ValueError
+        return _read_one_slowly(path)
+    del data
+    if table.num_rows == 0:
+        return _read_one_slowly(path)
+    # Copied chunk by chunk into numpy's memory, so pyarrow's pool holds one file at a time.
+    cols = {name: np.concatenate([_numpy(c) for c in table.column(name).chunks])
+            for name in COLUMNS}
+    return meta, cols
+
+
+def _numpy(chunk: Any) -> NDArray[Any]:
+    if chunk.type.id == _arrow_types()["state"].id:  # one str object per label, not per row
+        return np.array(chunk.dictionary.to_pylist(), dtype=object)[chunk.indices.to_numpy()]
+    return np.array(chunk.to_numpy(zero_copy_only=False), dtype=np.float64)  # nulls: NaN
+
+
+def _skip_torn_row(_row: Any) -> str:
+    return "skip"  # fewer or more cells than columns: the last line after a crash
+
+
+@functools.cache
+def _arrow_types() -> dict[str, Any]:
+    """The column types (pyarrow is imported on the first read, not with this module)."""
+    import pyarrow as pa
+
+    return {c: pa.dictionary(pa.int32(), pa.string()) if c in TEXT_COLUMNS else pa.float64()
+            for c in COLUMNS}
+
+
+def _spans(read: dict[Path, tuple[dict[str, Any], Columns]]) -> list[tuple[Path, float, float]]:
+    """``(file, first t_s, last t_s)`` of every file with rows."""
+    out = []
+    for path, (_, cols) in read.items():
+        t = cols["t_s"][~np.isnan(cols["t_s"])]
+        if len(t):
+            out.append((path, float(t.min()), float(t.max())))
+    return out
+
+
 def list_runs(path: str | Path) -> list[Run]:
     """The runs in a folder of logs (or the one file), oldest first (:mod:`companion.runs`)."""
-    return group_runs(spans(_read_all(Path(path))))
+    return group_runs(_spans(_read_all(Path(path))))
 
 
-def _read_all(p: Path) -> dict[Path, tuple[dict[str, Any], list[list[Any]]]]:
+def _read_all(p: Path) -> dict[Path, tuple[dict[str, Any], Columns]]:
     files = sorted(p.glob("*.csv")) if p.is_dir() else [p]
     if not files or not all(f.is_file() for f in files):
         raise FlightLogError(str(p), "no flight log here (expected a .csv file or a folder of "
@@ -279,15 +355,14 @@ def read_flight_logs(path: str | Path, run: str | None = None) -> FlightLog:
     """Read one log file, or the newest run (or the run named ``run``) of a directory's logs."""
     p = Path(path)
     read = _read_all(p)
-    chosen = choose(group_runs(spans(read)), run, str(p))
-    metas: dict[int, dict[str, Any]] = {}
-    all_rows: list[list[Any]] = []
-    for f in chosen.files:
-        meta, rows = read[f]
-        metas[meta["agent_id"]] = meta
-        all_rows.extend(rows)
-    cols = {name: np.array([r[j] for r in all_rows],
-                           dtype=object if name in TEXT_COLUMNS else np.float64)
-            for j, name in enumerate(COLUMNS)}
+    chosen = choose(group_runs(_spans(read)), run, str(p))
+    metas = {read[f][0]["agent_id"]: read[f][0] for f in chosen.files}
+    parts = [read[f][1] for f in chosen.files]
+    del read
+    cols: Columns = {}
+    for name in COLUMNS:  # column by column, each file's part freed once copied: low peak memory
+        cols[name] = np.concatenate([part.pop(name) for part in parts])
     order = np.lexsort((cols["id"], cols["t_s"]))
-    return FlightLog({k: v[order] for k, v in cols.items()}, metas)
+    for name in COLUMNS:
+        cols[name] = cols[name][order]
+    return FlightLog(cols, metas)

@@ -16,7 +16,6 @@ import datetime as dt
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from companion.errors import FlightLogError
 
@@ -60,14 +59,3 @@ def choose(runs: list[Run], name: str | None, where: str) -> Run:
             return r
     raise FlightLogError(where, f"no run {name!r} here (runs: "
                          f"{', '.join(r.name for r in runs)})")
-
-
-def spans(read: dict[Path, tuple[dict[str, Any], list[list[Any]]]]
-          ) -> list[tuple[Path, float, float]]:
-    """``(file, first t_s, last t_s)`` of every file with rows (t_s is column 0)."""
-    out = []
-    for path, (_, rows) in read.items():
-        times = [r[0] for r in rows if r[0] == r[0]]  # NaN-free
-        if times:
-            out.append((path, min(times), max(times)))
-    return out
