@@ -1,16 +1,99 @@
-"""``python -m bench core|sitl|zenoh|profiles``: core speed, SITL CPU per vehicle, neighbour
-link, the cost of the secure profile."""
+"""``python -m bench all|loop|cost|link|scale|convergence|analysis|batch [--quick] [--json PATH]``:
+the performance benchmark (README.md, "Performance"); not part of the tests' pass/fail.
+
+``all`` runs every part in that order and prints one table; each part by name prints its rows.
+Both write JSON (default ``runs/bench/bench.json``). ``--quick`` runs each part's pure code on
+small or made-up inputs (the smoke test). The older commands keep their own options:
+``core`` (= the batch part's detail), ``zenoh`` (one link measurement), ``sitl`` (SITL CPU per
+vehicle), ``profiles`` (the mtls profile's cost).
+"""
 
 from __future__ import annotations
 
+import argparse
 import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from bench.common import Row, load_average, machine, now_utc
+
+PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch")
+OLD = ("core", "sitl", "zenoh", "profiles")
+
+Part = Callable[[bool], tuple[dict[str, Any], list[Row]]]
 
 
-def main() -> int:
-    if len(sys.argv) < 2 or sys.argv[1] not in ("core", "sitl", "zenoh", "profiles"):
-        print("usage: python -m bench {core,sitl,zenoh,profiles} [options]", file=sys.stderr)
+def part(name: str) -> Part:
+    if name in ("loop", "cost", "scale"):
+        from bench import stack
+
+        return {"loop": stack.run_loop, "cost": stack.run_cost, "scale": stack.run_scale}[name]
+    if name == "link":
+        from bench.zenoh_link import run
+    elif name == "convergence":
+        from bench.convergence import run
+    elif name == "analysis":
+        from bench.analysis import run
+    else:
+        from bench.core import run
+    return run
+
+
+def run_parts(names: list[str], quick: bool, json_path: Path | None) -> dict[str, Any]:
+    from bench.report import print_rows, write_json
+
+    doc: dict[str, Any] = {"machine": machine(), "date_utc": now_utc(), "quick": quick,
+                           "load_average_before": list(load_average()), "parts": {}, "rows": []}
+    rows: list[Row] = []
+    t0 = time.monotonic()
+    for name in names:
+        t = time.monotonic()
+        print(f"[bench {time.monotonic() - t0:6.1f} s] {name} …", file=sys.stderr, flush=True)
+        data, part_rows = part(name)(quick)
+        if quick:  # made-up or tiny inputs: no figure is held against its target
+            part_rows = [Row(r.part, r.what, r.value, r.target) for r in part_rows]
+        data["seconds"] = round(time.monotonic() - t, 1)
+        doc["parts"][name] = data
+        rows += part_rows
+    doc["rows"] = [r.as_dict() for r in rows]
+    doc["seconds"] = round(time.monotonic() - t0, 1)
+    doc["load_average_after"] = list(load_average())
+    if quick:
+        print("--quick: made-up flights and tiny inputs (a smoke test), not measurements")
+    print(f"machine: {doc['machine']}; {doc['date_utc']}; load average before "
+          f"{doc['load_average_before'][0]:.2f}, after {doc['load_average_after'][0]:.2f}; "
+          f"{doc['seconds']:.0f} s")
+    print_rows(rows)
+    if json_path is not None:
+        write_json(json_path, doc)
+        print(f"JSON: {json_path}")
+    return doc
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench.report import DEFAULT_JSON
+
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] not in ("all", *PARTS, *OLD):
+        print(f"usage: python -m bench {{all,{','.join(PARTS)}}} [--quick] [--json PATH]\n"
+              f"       python -m bench {{{','.join(OLD)}}} [options]", file=sys.stderr)
         return 2
-    which, rest = sys.argv[1], sys.argv[2:]
+    which, rest = args[0], args[1:]
+    if which in OLD:
+        return _old(which, rest)
+    ap = argparse.ArgumentParser(prog=f"python -m bench {which}")
+    ap.add_argument("--quick", action="store_true",
+                    help="small or made-up inputs, no real-stack flight (the smoke test)")
+    ap.add_argument("--json", type=Path, default=DEFAULT_JSON,
+                    help=f"write the results here (default {DEFAULT_JSON})")
+    a = ap.parse_args(rest)
+    run_parts(list(PARTS) if which == "all" else [which], a.quick, a.json)
+    return 0
+
+
+def _old(which: str, rest: list[str]) -> int:
     if which == "core":
         from bench.core import main as run
     elif which == "sitl":

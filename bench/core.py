@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from typing import Any
 
 import numpy as np
 
+from bench.common import Row, fmt
 from companion.config import parse_config
 from companion.core.ops import ARRAY, SCALAR
 
@@ -20,14 +19,9 @@ TARGET_THROUGHPUT_1000 = 5e6
 
 def machine() -> str:
     """CPU model, core count and the Python/numpy versions: quote it beside every figure."""
-    model = platform.processor() or "cpu"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            model = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return (f"{model}, {os.cpu_count()} cores, python {platform.python_version()}, "
-            f"numpy {np.__version__}")
+    from bench.common import machine as cpu
+
+    return f"{cpu()}, numpy {np.__version__}"
 
 
 def _percentiles(samples_s: list[float]) -> tuple[float, float]:
@@ -71,6 +65,24 @@ def bench_batch(n: int, min_time_s: float) -> dict[str, float]:
             "agent_steps_per_s": n / (med * 1e-6)}
 
 
+SIZES = (10, 100, 1_000, 10_000)
+
+
+def run(quick: bool) -> tuple[dict[str, Any], list[Row]]:
+    """The ``batch`` part of ``python -m bench all``: one agent's step and batch throughput."""
+    single = bench_single(2_000 if quick else 50_000)
+    batch = [bench_batch(n, 0.05 if quick else 1.0) for n in SIZES]
+    at_1000 = next(b for b in batch if b["agents"] == 1_000)["agent_steps_per_s"]
+    rows = [Row("batch", "one agent's step (median)", fmt(single["median_us"], 1, " µs"),
+                f"≤ {TARGET_STEP_US:g} µs", single["median_us"] <= TARGET_STEP_US)]
+    rows += [Row("batch", f"batch step, N = {b['agents']}",
+                 f"{b['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s",
+                 "≥ 5 M" if b["agents"] == 1_000 else "",
+                 at_1000 >= TARGET_THROUGHPUT_1000 if b["agents"] == 1_000 else None)
+             for b in batch]
+    return {"single_step": single, "batch": batch}, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench core", description=__doc__)
     parser.add_argument("--reps", type=int, default=50_000, help="single-agent steps to time")
@@ -78,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     single = bench_single(args.reps)
-    batch = [bench_batch(n, args.seconds) for n in (10, 100, 1_000, 10_000)]
+    batch = [bench_batch(n, args.seconds) for n in SIZES]
     result: dict[str, Any] = {
         "machine": machine(),
         "single_step": single, "batch": batch,

@@ -12,14 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import random
 import statistics
 import subprocess
 import sys
 import tempfile
 import uuid
 from pathlib import Path
+from typing import Any
+
+from bench.common import Row, fmt, percentile, tcp_base
 
 AGENT = r"""
 import json, math, sys, time
@@ -79,6 +80,69 @@ finally:
 """
 
 
+NS = (3, 10, 20, 30)
+
+
+def measure(n: int, seconds: float, rate: float = 50.0, roster_hz: float = 2.0
+            ) -> dict[str, Any]:
+    """N agent processes for ``seconds`` (after a 2 s warm-up): latency and message rates."""
+    repo = str(Path(__file__).resolve().parent.parent)
+    base = tcp_base(max(n, 16))
+    swarm = f"b{uuid.uuid4().hex[:8]}"
+    with tempfile.TemporaryDirectory() as d:
+        procs = [
+            subprocess.Popen([sys.executable, "-c", AGENT, str(base), swarm, str(i), str(n),
+                              str(seconds), f"{d}/{i}.json", repo, str(rate), str(roster_hz)])
+            for i in range(n)
+        ]
+        try:
+            for p in procs:
+                p.wait(timeout=seconds + 40)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        res = []
+        for i in range(n):
+            with open(f"{d}/{i}.json", encoding="utf-8") as f:
+                res.append(json.load(f))
+    return summarize(n, rate, roster_hz, seconds, res)
+
+
+def summarize(n: int, rate: float, roster_hz: float, seconds: float,
+              res: list[dict[str, Any]]) -> dict[str, Any]:
+    """The figures of one measurement from each agent's result (``lat`` in seconds)."""
+    lat = sorted(x * 1e3 for r in res for x in r["lat"])
+    rx = [r["rx_per_s"] for r in res]
+    return {"n": n, "rate_hz": rate, "roster_hz": roster_hz, "window_s": seconds,
+            "samples": len(lat), "latency_ms_median": statistics.median(lat) if lat else None,
+            "latency_ms_p99": percentile(lat, 99.0) if lat else None,
+            "latency_ms_max": lat[-1] if lat else None,
+            "rx_per_s_mean": statistics.mean(rx), "rx_per_s_min": min(rx),
+            "rx_per_s_max": max(rx),
+            "state_per_s_mean": statistics.mean(r["state_per_s"] for r in res),
+            "roster_per_s_mean": statistics.mean(r["roster_per_s"] for r in res),
+            "senders": {r["id"]: r["senders"] for r in res},
+            "rejected": sum(r["rejected"] for r in res)}
+
+
+def run(quick: bool) -> tuple[dict[str, Any], list[Row]]:
+    """The ``link`` part of ``python -m bench all`` (``quick``: the shaping only, no processes)."""
+    if quick:
+        fake = [{"id": i, "lat": [0.0004, 0.0006, 0.002], "rx_per_s": 100.0 + 2.0 * 3,
+                 "state_per_s": 100.0, "roster_per_s": 6.0, "senders": [], "rejected": 0}
+                for i in range(3)]
+        results = [summarize(3, 50.0, 2.0, 1.0, fake)]
+    else:
+        results = [measure(n, 8.0) for n in NS]
+    rows = [Row("link", f"N = {r['n']}: one-way state latency, msgs received per drone",
+                f"median {fmt(r['latency_ms_median'], 2)} ms, p99 {fmt(r['latency_ms_p99'], 2)}"
+                f" ms; {r['rx_per_s_mean']:.0f}/s (state {r['state_per_s_mean']:.0f}, roster "
+                f"{r['roster_per_s_mean']:.0f})") for r in results]
+    return {"runs": results}, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench zenoh")
     ap.add_argument("--n", type=int, default=5)
@@ -86,39 +150,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--roster-hz", type=float, default=2.0)
     a = ap.parse_args(argv)
-    repo = str(Path(__file__).resolve().parent.parent)
-    base = random.randrange(30000, 50000)
-    swarm = f"b{uuid.uuid4().hex[:8]}"
-    with tempfile.TemporaryDirectory() as d:
-        procs = [
-            subprocess.Popen([sys.executable, "-c", AGENT, str(base), swarm, str(i), str(a.n),
-                              str(a.seconds), f"{d}/{i}.json", repo, str(a.rate),
-                              str(a.roster_hz)])
-            for i in range(a.n)
-        ]
-        try:
-            for p in procs:
-                p.wait(timeout=a.seconds + 40)
-        finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.kill()
-                    p.wait()
-        res = []
-        for i in range(a.n):
-            with open(f"{d}/{i}.json", encoding="utf-8") as f:
-                res.append(json.load(f))
-    lat = sorted(x * 1e3 for r in res for x in r["lat"])
-    p99 = lat[min(len(lat) - 1, math.ceil(0.99 * len(lat)) - 1)]
-    rx = [r["rx_per_s"] for r in res]
+    r = measure(a.n, a.seconds, a.rate, a.roster_hz)
     print(f"N={a.n} rate={a.rate} Hz roster={a.roster_hz} Hz window={a.seconds} s")
-    print(f"one-way latency ms: n={len(lat)} median={statistics.median(lat):.3f} p99={p99:.3f} "
-          f"max={lat[-1]:.3f}")
-    print(f"received msgs/s per agent: mean={statistics.mean(rx):.1f} min={min(rx):.1f} "
-          f"max={max(rx):.1f}  (state {statistics.mean(r['state_per_s'] for r in res):.1f}, "
-          f"roster {statistics.mean(r['roster_per_s'] for r in res):.1f})")
-    print("full-rate senders heard per agent:", {r["id"]: r["senders"] for r in res})
-    print("rejected:", sum(r["rejected"] for r in res))
+    print(f"one-way latency ms: n={r['samples']} median={fmt(r['latency_ms_median'], 3)} "
+          f"p99={fmt(r['latency_ms_p99'], 3)} max={fmt(r['latency_ms_max'], 3)}")
+    print(f"received msgs/s per agent: mean={r['rx_per_s_mean']:.1f} min={r['rx_per_s_min']:.1f} "
+          f"max={r['rx_per_s_max']:.1f}  (state {r['state_per_s_mean']:.1f}, "
+          f"roster {r['roster_per_s_mean']:.1f})")
+    print("full-rate senders heard per agent:", r["senders"])
+    print("rejected:", r["rejected"])
     return 0
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from . import faults as faults_mod
 from .config import FleetConfig, validate
 from .faults import ActiveFaults, Fault
+from .intervals import IntervalHistogram
 from .modes import State
 from .px4_ulog import FleetULog
 from .vehicle import Vehicle
@@ -105,6 +106,9 @@ class Fleet:
         self.stats: dict[str, int] = {"send_errors": 0, "fault_dropped": 0, "ticks": 0,
                                       "overruns": 0}
         self.separation = Separation()
+        self.setpoint_intervals = IntervalHistogram()  # wall clock, as the vehicles see them
+        for v in self.vehicles:
+            v.setpoint_intervals = self.setpoint_intervals
         self._io: list[list[_LinkIO]] = []
         self._task: asyncio.Task[None] | None = None
         self._t0 = 0.0
@@ -169,7 +173,8 @@ class Fleet:
     def summary(self) -> dict[str, Any]:
         """Exit summary: duration, separation, counters (what is printed and logged)."""
         return {"duration_s": round(self.now_s, 3), "vehicles": len(self.vehicles),
-                **self.separation.as_dict(), "counters": self.counters()}
+                **self.separation.as_dict(), "counters": self.counters(),
+                "setpoint_interval_ms": self.setpoint_intervals.as_dict()}
 
     async def __aenter__(self) -> Fleet:
         await self.start()

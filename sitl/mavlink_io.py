@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -191,6 +192,8 @@ class MavlinkIO:
             self.warn_limited(sp.key, sp.text, link)
             return
         self.v.autopilot.offboard_setpoint(sp)
+        if self.v.setpoint_intervals is not None:
+            self.v.setpoint_intervals.event(self.v.sysid, time.monotonic())
 
     def _command(self, msg: Any, link: Link) -> None:
         if self._for_me(msg):

@@ -35,6 +35,7 @@ from .config import DEFAULT_HOME
 from .faults import ActiveFaults
 from .fence import Geofence
 from .geodesy import GeoRef, ned_to_lla
+from .intervals import IntervalHistogram
 from .link import Link
 from .mavlink_io import MavlinkIO
 from .modes import Input, State
@@ -105,6 +106,8 @@ class Vehicle:
         self.now = 0.0
         self.events: list[tuple[float, str]] = []  # (t, text) of mode changes and failsafes
         self.on_statustext: Callable[[int, str], None] | None = None
+        #: the fleet's setpoint-interval histogram (:mod:`sitl.intervals`), fed on arrival
+        self.setpoint_intervals: IntervalHistogram | None = None
         self.autopilot = Autopilot(self)
         self.io = MavlinkIO(self)
         self.fence = Geofence(self)

@@ -48,6 +48,10 @@ from companion.link.mavlink_pin import PinnedUdp, bound_socket, udpin_address
 
 #: PX4 warnings remembered for :meth:`MavsdkAutopilot.health_reasons`.
 WARNINGS_KEPT = 8
+#: Streams the companion never reads — ATTITUDE, ODOMETRY, GLOBAL_POSITION_INT, 30–100 Hz by
+#: default on PX4's onboard link — are slowed to this on our link (``set_position_rate``): each
+#: would cost a datagram through :mod:`.mavlink_pin` and MAVSDK's parser for nothing.
+UNUSED_STREAM_HZ = 1.0
 
 
 def _sync(plugin: Any) -> Any:
@@ -233,7 +237,13 @@ class MavsdkAutopilot:
         return origin if origin.valid() else None
 
     async def set_position_rate(self, rate_hz: float) -> None:
-        await self._call(self._telemetry.set_rate_position_velocity_ned(rate_hz), "set rate")
+        """The position stream at the control rate; the streams we never read slowed down (an
+        autopilot refusing that is no reason not to fly: the position rate is what matters)."""
+        tel = self._telemetry
+        await self._call(tel.set_rate_position_velocity_ned(rate_hz), "set rate")
+        for unused in (tel.set_rate_attitude_euler, tel.set_rate_odometry, tel.set_rate_position):
+            with contextlib.suppress(MavsdkError):
+                await unused(UNUSED_STREAM_HZ)
 
     async def arm(self) -> None:
         await self._call(self._action.arm(), "arm")

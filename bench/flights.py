@@ -1,0 +1,210 @@
+"""Real-stack flights for ``python -m bench loop|cost|scale``: the bundled SITL and N companion
+processes (:class:`companion.demo.SwarmRun`), or N bare MAVSDK baselines, on loopback ports in
+23000-23999.
+
+A swarm flight: take off, join a circle sized so that neighbours are ≥ 1.8 m apart on it, and
+once every drone is in formation sample each companion's CPU (``/proc/<pid>/stat``, % of one
+core) and resident memory over a window; then wait (up to a cap) for the spacing to settle
+within 5 %, land, and read the flight logs (latency, missed deadlines, convergence) and the
+SITL's exit summary (setpoint intervals as the vehicles saw them, ground-truth separation).
+Results are cached per (drones, rate), so ``bench all`` flies each swarm once.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.common import cpu_s, rss_mb, tcp_base, udp_base
+
+SPACING_M = 1.8  # arc length between neighbours on the circle
+SETTLE_S = 3.0  # after everyone is in formation, before sampling
+_cache: dict[tuple[int, float, float], dict[str, Any]] = {}
+
+
+def circle_radius_m(drones: int) -> float:
+    return max(2.0, SPACING_M * drones / (2.0 * math.pi))
+
+
+def theory_consensus_s(e0_frac: float, rate_per_s: float | None, within: float = 0.05
+                       ) -> float | None:
+    """Time for a spacing error ``e0_frac`` to decay to ``within`` at the theoretical rate."""
+    if rate_per_s is None or rate_per_s <= 0 or not math.isfinite(e0_frac):
+        return None
+    return max(0.0, math.log(max(e0_frac, within) / within) / rate_per_s)
+
+
+def missed_deadlines(t_s: np.ndarray, ids: np.ndarray, period_s: float) -> tuple[int, int]:
+    """(late ticks, ticks): a tick is late when it comes more than half a period after its
+    deadline, i.e. > 1.5 periods after the previous row of the same drone."""
+    late = total = 0
+    for i in np.unique(ids):
+        t = np.sort(t_s[ids == i])
+        if len(t) < 2:
+            continue
+        gaps = np.diff(t)
+        late += int(np.sum(gaps > 1.5 * period_s))
+        total += len(gaps)
+    return late, total
+
+
+def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Path:
+    r = circle_radius_m(drones)
+    path.write_text(
+        f'[swarm]\nname = "b{uuid.uuid4().hex[:8]}"\n'
+        f'[curve]\ntype = "circle"\nradius_m = {r:.3f}\ncentre_ned_m = [0.0, 0.0, -5.0]\n'
+        f"[control]\nrate_hz = {rate_hz:g}\n"
+        f"[zenoh]\nport_base = {zenoh_base}\n", encoding="utf-8")
+    return path
+
+
+def _spacing_error_pct(run: Any) -> float | None:
+    from companion.status import swarm_rows
+
+    rows = swarm_rows(run.watcher.roster_received(), run.watcher.live_ids(), time.monotonic())
+    errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
+    return max(errs) if len(errs) == run.drones else None
+
+
+def _sample(pids: list[int], seconds: float) -> tuple[list[float], list[float]]:
+    """CPU % of one core of each process over ``seconds``, and its peak RSS (MB)."""
+    c0, t0 = [cpu_s(p) for p in pids], time.monotonic()
+    peak = [rss_mb(p) for p in pids]
+    end = t0 + seconds
+    while time.monotonic() < end:
+        time.sleep(min(1.0, max(0.0, end - time.monotonic())))
+        peak = [max(a, rss_mb(p)) for a, p in zip(peak, pids, strict=True)]
+    c1, t1 = [cpu_s(p) for p in pids], time.monotonic()
+    return [100.0 * (b - a) / (t1 - t0) for a, b in zip(c0, c1, strict=True)], peak
+
+
+def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
+              converge_cap_s: float = 0.0) -> dict[str, Any]:
+    """One swarm flight (cached); ``converge_cap_s`` > 0 waits that long at most for 5 %."""
+    key = (drones, rate_hz, converge_cap_s)
+    if key not in _cache:
+        _cache[key] = _fly_swarm(drones, rate_hz, measure_s, converge_cap_s)
+    return _cache[key]
+
+
+def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
+               converge_cap_s: float) -> dict[str, Any]:
+    from companion.analysis import spacing_series, summarize
+    from companion.demo import SwarmRun
+    from companion.flight.machine import State
+    from companion.flightlog import read_flight_logs
+
+    out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz,
+                           "radius_m": round(circle_radius_m(drones), 3)}
+    with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
+        work = Path(tmp)
+        cfg = write_config(work / "swarm.toml", drones, rate_hz, tcp_base(max(drones, 16) + 1))
+        run = SwarmRun(cfg, drones, work / "run", base_port=udp_base(drones))
+        t_start = time.monotonic()
+        try:
+            run.start()
+            formed = run.wait_until(lambda: run.all_in(State.FORMATION), 60.0 + 3.0 * drones)
+            out["formed"] = formed
+            out["join_s"] = round(time.monotonic() - t_start, 1)
+            if formed:
+                time.sleep(SETTLE_S)
+                assert run.sitl is not None
+                pids = [p.pid for p in run.procs.values()]
+                cpu, rss = _sample([*pids, run.sitl.pid], measure_s)
+                out.update(companion_cpu_pct=cpu[:-1], companion_rss_mb=rss[:-1],
+                           sitl_cpu_pct=cpu[-1], sitl_rss_mb=rss[-1])
+                settled_since: float | None = None
+                end = time.monotonic() + converge_cap_s
+                while time.monotonic() < end:  # settle within 5 % for 3 s, or give up at the cap
+                    err = _spacing_error_pct(run)
+                    if err is not None and err <= 5.0:
+                        settled_since = settled_since or time.monotonic()
+                        if time.monotonic() - settled_since >= 3.0:
+                            break
+                    else:
+                        settled_since = None
+                    time.sleep(0.5)
+            run.command("land")
+            run.wait_exit(60.0)
+        finally:
+            run.stop()
+        out["wall_s"] = round(time.monotonic() - t_start, 1)
+        try:
+            log = read_flight_logs(run.log_dir)
+        except Exception as exc:
+            out["error"] = f"no flight logs: {exc}"
+            return out
+    s = summarize(log)
+    c = log.columns
+    form = c["state"] == "formation"
+    late, ticks = missed_deadlines(c["t_s"][form], c["id"][form], 1.0 / rate_hz)
+    series = spacing_series(log)
+    e0 = float(series.error_frac[0]) if series is not None and len(series.error_frac) else math.nan
+    t_theory = theory_consensus_s(e0, s.decay_rate_theory_per_s)
+    sitl = run.sitl_exit
+    out.update(
+        latency_ms_median=s.latency_ms_median, latency_ms_p99=s.latency_ms_p99,
+        missed_deadlines=late, ticks=ticks, missed_pct=100.0 * late / ticks if ticks else None,
+        setpoint_interval_ms=sitl.get("setpoint_interval_ms"),
+        min_separation_m=sitl.get("min_separation_airborne_m"),
+        time_to_spacing_5pct_s=s.time_to_spacing_5pct_s, initial_spacing_error_pct=100.0 * e0,
+        theory_time_to_5pct_s=t_theory,
+        decay_rate_measured_per_s=s.decay_rate_measured_per_s,
+        decay_rate_theory_per_s=s.decay_rate_theory_per_s,
+        final_spacing_error_pct=s.final_spacing_error_pct)
+    return out
+
+
+def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0) -> dict[str, Any]:
+    """``count`` bare MAVSDK baselines (:mod:`bench.baseline_mavsdk`) on one SITL fleet: their
+    CPU % of one core and resident memory while all stream, as :func:`fly_swarm` samples them."""
+    from swarm_sitl.testing import SitlProcess
+
+    key = (-count, rate_hz, 0.0)
+    if key in _cache:
+        return _cache[key]
+    script = str(Path(__file__).with_name("baseline_mavsdk.py"))
+    base = udp_base(count)
+    procs: list[subprocess.Popen[str]] = []
+    out: dict[str, Any] = {"processes": count, "rate_hz": rate_hz}
+    with SitlProcess(count=count, base_port=base, gcs_port=0) as sitl:
+        try:
+            for i in range(1, count + 1):
+                procs.append(subprocess.Popen(
+                    [sys.executable, script, "--url", sitl.url(i), "--rate", f"{rate_hz:g}",
+                     "--seconds", f"{measure_s + SETTLE_S + 5.0:g}"],
+                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
+            for p in procs:  # each prints one line once offboard
+                assert p.stdout is not None
+                line = p.stdout.readline()
+                if "streaming" not in line:
+                    out["error"] = f"a baseline did not stream: {line.strip()!r}"
+                    return out
+            time.sleep(SETTLE_S)
+            cpu, rss = _sample([p.pid for p in procs], measure_s)
+            out.update(cpu_pct=cpu, rss_mb=rss)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+            for p in procs:
+                try:
+                    p.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+    _cache[key] = out
+    return out
+
+
+def median(values: list[float] | None) -> float:
+    return statistics.median(values) if values else math.nan

@@ -1,0 +1,150 @@
+"""The real-stack parts: ``loop`` (control loop at 50 and 100 Hz), ``cost`` (CPU and memory of
+a companion beside the bare MAVSDK baseline) and ``scale`` (the largest swarm that flies in
+real time). Each part is ``run(quick) -> (results, rows)``; ``quick`` flies nothing and only
+checks the figures' shaping (:func:`loop_rows` …) on a made-up flight."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from bench.common import Row, fmt
+from bench.flights import fly_baselines, fly_swarm, median
+
+LOOP_DRONES = 10
+TARGET_LATENCY_MEDIAN_MS, TARGET_LATENCY_P99_MS = 0.5, 2.0
+TARGET_MISSED_PCT = 1.0
+TARGET_CPU_RATIO, TARGET_RSS_MB = 1.5, 60.0
+SCALE_NS = (10, 20, 30)
+TARGET_SCALE_N = 30
+TARGET_CONSENSUS_RATIO = 1.5
+MIN_SEPARATION_M = 1.0
+
+
+def _cap_s(drones: int) -> float:
+    """How long a scale flight waits for 5 %: 1.5× the theoretical time from 100 % + 10 s."""
+    from bench.flights import theory_consensus_s
+    from companion.analysis import theory_decay_rate
+
+    t = theory_consensus_s(1.0, theory_decay_rate(2.0, drones)) or 0.0
+    return TARGET_CONSENSUS_RATIO * t + 10.0
+
+
+def _le(v: float | None, limit: float) -> bool | None:
+    return None if v is None or v != v else v <= limit
+
+
+def loop_rows(rate_hz: float, f: dict[str, Any]) -> list[Row]:
+    sp = f.get("setpoint_interval_ms") or {}
+    n = f["drones"]
+    tag = f"{rate_hz:g} Hz, {n} drones"
+    return [
+        Row("loop", f"sample→setpoint median ({tag})", fmt(f.get("latency_ms_median"), 2, " ms"),
+            f"≤ {TARGET_LATENCY_MEDIAN_MS} ms", _le(f.get("latency_ms_median"),
+                                                    TARGET_LATENCY_MEDIAN_MS)),
+        Row("loop", f"sample→setpoint p99 ({tag})", fmt(f.get("latency_ms_p99"), 2, " ms"),
+            f"≤ {TARGET_LATENCY_P99_MS} ms", _le(f.get("latency_ms_p99"), TARGET_LATENCY_P99_MS)),
+        Row("loop", f"setpoint interval at the SITL ({tag})",
+            f"median {fmt(sp.get('median'), 1)} ms, p99 {fmt(sp.get('p99'), 1)} ms, "
+            f"σ {fmt(sp.get('std'), 2)} ms"),
+        Row("loop", f"missed deadlines ({tag})", fmt(f.get("missed_pct"), 2, " %"),
+            f"< {TARGET_MISSED_PCT} %", _le(f.get("missed_pct"), TARGET_MISSED_PCT)),
+    ]
+
+
+def run_loop(quick: bool) -> tuple[dict[str, Any], list[Row]]:
+    data: dict[str, Any] = {}
+    rows: list[Row] = []
+    for rate in (50.0, 100.0):
+        f = _fake_flight(LOOP_DRONES, rate) if quick else (
+            fly_swarm(LOOP_DRONES, rate, converge_cap_s=_cap_s(LOOP_DRONES)) if rate == 50.0
+            else fly_swarm(LOOP_DRONES, rate))
+        data[f"{rate:g}"] = f
+        rows += loop_rows(rate, f)
+    return data, rows
+
+
+def cost_rows(f: dict[str, Any], b: dict[str, Any]) -> tuple[dict[str, Any], list[Row]]:
+    comp, base = median(f.get("companion_cpu_pct")), median(b.get("cpu_pct"))
+    ratio = comp / base if base and base == base else None
+    rss = median(f.get("companion_rss_mb"))
+    data = {"drones": f["drones"], "rate_hz": f["rate_hz"],
+            "companion_cpu_pct_median": comp, "companion_cpu_pct_max": max(
+                f.get("companion_cpu_pct") or [float("nan")]),
+            "companion_rss_mb_median": rss, "baseline_cpu_pct_median": base,
+            "baseline_rss_mb_median": median(b.get("rss_mb")), "cpu_ratio": ratio,
+            "sitl_cpu_pct": f.get("sitl_cpu_pct")}
+    tag = f"{f['drones']} drones at {f['rate_hz']:g} Hz"
+    return data, [
+        Row("cost", f"companion CPU, % of one core ({tag})", fmt(comp, 1, " %")),
+        Row("cost", "bare MAVSDK baseline CPU (same run)", fmt(base, 1, " %")),
+        Row("cost", "companion / baseline CPU", fmt(ratio, 2, "×"), f"≤ {TARGET_CPU_RATIO}×",
+            _le(ratio, TARGET_CPU_RATIO)),
+        Row("cost", "companion resident memory", fmt(rss, 1, " MB"), f"≤ {TARGET_RSS_MB:g} MB",
+            _le(rss, TARGET_RSS_MB)),
+        Row("cost", "baseline resident memory", fmt(data["baseline_rss_mb_median"], 1, " MB")),
+    ]
+
+
+def run_cost(quick: bool) -> tuple[dict[str, Any], list[Row]]:
+    if quick:
+        f = _fake_flight(LOOP_DRONES, 50.0)
+        b = {"cpu_pct": [4.0] * LOOP_DRONES, "rss_mb": [40.0] * LOOP_DRONES}
+    else:
+        f = fly_swarm(LOOP_DRONES, 50.0, converge_cap_s=_cap_s(LOOP_DRONES))
+        b = fly_baselines(LOOP_DRONES, 50.0)
+    data, rows = cost_rows(f, b)
+    data["flight"], data["baseline"] = f, b
+    return data, rows
+
+
+def real_time(f: dict[str, Any]) -> bool:
+    """Flown in real time: formed, < 1 % missed deadlines, 5 % spacing within 1.5× theory,
+    nobody closer than 1 m (SITL ground truth)."""
+    t5, th = f.get("time_to_spacing_5pct_s"), f.get("theory_time_to_5pct_s")
+    return bool(f.get("formed") and f.get("missed_pct") is not None
+                and f["missed_pct"] < TARGET_MISSED_PCT
+                and t5 is not None and th is not None and t5 <= TARGET_CONSENSUS_RATIO * th + 1.0
+                and (f.get("min_separation_m") or 0.0) >= MIN_SEPARATION_M)
+
+
+def scale_rows(flights: list[dict[str, Any]]) -> tuple[dict[str, Any], list[Row]]:
+    ok = [f["drones"] for f in flights if real_time(f)]
+    best = max(ok) if ok else 0
+    rows = []
+    for f in flights:
+        rows.append(Row(
+            "scale", f"N = {f['drones']} (circle r = {f['radius_m']:.1f} m)",
+            f"{'real time' if real_time(f) else 'NOT real time'}: missed "
+            f"{fmt(f.get('missed_pct'), 2, ' %')}, 5 % in {fmt(f.get('time_to_spacing_5pct_s'), 1)}"
+            f" s (theory {fmt(f.get('theory_time_to_5pct_s'), 1)} s), min sep "
+            f"{fmt(f.get('min_separation_m'), 2, ' m')}, companion CPU "
+            f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
+            f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"))
+    rows.append(Row("scale", "largest N flown in real time", str(best), f"≥ {TARGET_SCALE_N}",
+                    best >= TARGET_SCALE_N))
+    return {"largest_real_time_n": best, "flights": flights}, rows
+
+
+def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
+    flights = []
+    for n in SCALE_NS:
+        f = _fake_flight(n, 50.0) if quick else fly_swarm(n, 50.0, converge_cap_s=_cap_s(n))
+        flights.append(f)
+        if not real_time(f):
+            break  # a larger swarm will not do better
+    return scale_rows(flights)
+
+
+def _fake_flight(drones: int, rate_hz: float) -> dict[str, Any]:
+    """A made-up flight with every key :func:`fly_swarm` fills (``--quick``: no processes)."""
+    from bench.flights import circle_radius_m
+
+    return {"drones": drones, "rate_hz": rate_hz, "radius_m": circle_radius_m(drones),
+            "formed": True, "companion_cpu_pct": [5.0] * drones,
+            "companion_rss_mb": [50.0] * drones, "sitl_cpu_pct": 30.0,
+            "latency_ms_median": 0.4, "latency_ms_p99": 1.5, "missed_pct": 0.1,
+            "setpoint_interval_ms": {"median": 1e3 / rate_hz, "p99": 1e3 / rate_hz + 1.0,
+                                     "std": 0.3},
+            "min_separation_m": 1.5, "time_to_spacing_5pct_s": 10.0,
+            "theory_time_to_5pct_s": 9.0, "decay_rate_measured_per_s": 0.25,
+            "decay_rate_theory_per_s": 0.25}

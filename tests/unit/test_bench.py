@@ -1,0 +1,72 @@
+"""``python -m bench all --quick``: every part's pure code runs in seconds; the figures'
+helpers compute what they say."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from bench.__main__ import PARTS, main
+from bench.flights import circle_radius_m, missed_deadlines, theory_consensus_s
+from bench.stack import real_time
+from swarm_sitl.intervals import IntervalHistogram
+
+
+def test_bench_all_quick_writes_every_part_and_its_rows(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["all", "--quick", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["parts"]) == set(PARTS)
+    assert {r["part"] for r in doc["rows"]} == set(PARTS)
+    assert all(r["met"] is None for r in doc["rows"])  # quick: nothing is held to a target
+    batch = doc["parts"]["batch"]["batch"]
+    assert [b["agents"] for b in batch] == [10, 100, 1_000, 10_000]
+    assert all(b["agent_steps_per_s"] > 0 for b in batch)
+    conv = doc["parts"]["convergence"]["runs"]
+    assert [c["n"] for c in conv] == [3, 10, 25]
+    assert doc["parts"]["analysis"]["peak_rss_mb"] > 10
+    table = capsys.readouterr().out
+    assert "companion / baseline CPU" in table and "largest N flown in real time" in table
+
+
+def test_missed_deadlines_counts_gaps_over_one_and_a_half_periods():
+    t = np.array([0.0, 0.02, 0.04, 0.10, 0.12, 0.0, 0.02, 0.031])
+    ids = np.array([1, 1, 1, 1, 1, 2, 2, 2])
+    assert missed_deadlines(t, ids, 0.02) == (1, 6)
+
+
+def test_theory_consensus_time_is_the_log_decay_to_five_percent():
+    assert math.isclose(theory_consensus_s(1.0, 0.5), math.log(20.0) / 0.5)
+    assert theory_consensus_s(0.01, 0.5) == 0.0  # already within 5 %
+    assert theory_consensus_s(1.0, None) is None
+
+
+def test_neighbours_on_the_bench_circle_are_far_enough_apart():
+    for n in (10, 20, 30):
+        chord = 2.0 * circle_radius_m(n) * math.sin(math.pi / n)
+        assert chord >= 1.7
+
+
+def test_real_time_needs_every_criterion():
+    good = {"formed": True, "missed_pct": 0.2, "time_to_spacing_5pct_s": 12.0,
+            "theory_time_to_5pct_s": 10.0, "min_separation_m": 1.4}
+    assert real_time(good)
+    assert not real_time({**good, "missed_pct": 1.5})
+    assert not real_time({**good, "time_to_spacing_5pct_s": 20.0})
+    assert not real_time({**good, "min_separation_m": 0.9})
+    assert not real_time({**good, "time_to_spacing_5pct_s": None})
+
+
+def test_setpoint_interval_histogram_per_source():
+    h = IntervalHistogram()
+    for k in range(101):
+        h.event(1, 0.02 * k)
+        h.event(2, 5.0 + 0.01 * k)
+    h.event(1, 100.0)  # a pause longer than the histogram: not part of the stream
+    d = h.as_dict()
+    assert d["count"] == 200
+    assert d["median"] is not None and 9.9 <= d["median"] <= 20.1
+    assert d["p99"] is not None and 19.9 <= d["p99"] <= 20.1
+    assert math.isclose(d["mean"], 15.0, abs_tol=0.01)
