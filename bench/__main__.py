@@ -51,7 +51,11 @@ def run_parts(names: list[str], quick: bool, json_path: Path | None) -> dict[str
     for name in names:
         t = time.monotonic()
         print(f"[bench {time.monotonic() - t0:6.1f} s] {name} …", file=sys.stderr, flush=True)
-        data, part_rows = part(name)(quick)
+        try:
+            data, part_rows = part(name)(quick)
+        except Exception as exc:  # one part failing (a flight that did not form…) ends no run
+            data, part_rows = {"error": f"{type(exc).__name__}: {exc}"}, [
+                Row(name, "FAILED", f"{type(exc).__name__}: {exc}"[:100])]
         if quick:  # made-up or tiny inputs: no figure is held against its target
             part_rows = [Row(r.part, r.what, r.value, r.target) for r in part_rows]
         data["seconds"] = round(time.monotonic() - t, 1)

@@ -1,13 +1,12 @@
 """``python -m bench analysis``: ``companion analyze`` time and peak memory on 10 drones ×
 10 min of flight logs (50 rows/s, written by the batch simulator into a temporary folder).
 
-The command runs as its own process; time is its wall time, memory its peak resident set
-(``ru_maxrss`` from ``wait4``), both as a user sees them."""
+The command runs as its own process; time is its wall time (start-up included), memory its
+peak resident set (``VmHWM``), both as a user sees them."""
 
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -32,17 +31,28 @@ def write_logs(out: Path, drones: int, minutes: float) -> int:
     return sum(p.stat().st_size for p in write_sim_log(log, out))
 
 
+#: ``companion analyze`` that prints its own peak resident memory (VmHWM) last on stderr. Not
+#: ``ru_maxrss`` from ``wait4``: Linux carries the forking parent's peak (this benchmark's,
+#: large after the simulator) across ``exec`` into it.
+ANALYZE = """
+import sys
+from companion.cli import main
+rc = main(sys.argv[1:])
+with open("/proc/self/status") as f:
+    print(next(ln for ln in f if ln.startswith("VmHWM:")), file=sys.stderr, end="")
+sys.exit(rc)
+"""
+
+
 def time_analyze(logs: Path) -> tuple[float, float]:
     """Wall seconds and peak RSS (MB) of ``companion analyze LOGS --json``."""
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-m", "companion", "analyze", str(logs), "--json"],
-                         stdout=subprocess.DEVNULL)
-    _, status, usage = os.wait4(p.pid, 0)
+    p = subprocess.run([sys.executable, "-c", ANALYZE, "analyze", str(logs), "--json"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False)
     wall = time.perf_counter() - t0
-    p.returncode = os.waitstatus_to_exitcode(status)
     if p.returncode != 0:
-        raise RuntimeError(f"companion analyze exited {p.returncode}")
-    return wall, usage.ru_maxrss / 1024.0
+        raise RuntimeError(f"companion analyze exited {p.returncode}: {p.stderr[-300:]}")
+    return wall, int(p.stderr.strip().splitlines()[-1].split()[1]) / 1024.0
 
 
 def run(quick: bool) -> tuple[dict[str, Any], list[Row]]:

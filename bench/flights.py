@@ -6,7 +6,8 @@ A swarm flight: take off, join a circle sized so that neighbours are ≥ 1.8 m a
 once every drone is in formation sample each companion's CPU (``/proc/<pid>/stat``, % of one
 core) and resident memory over a window; then wait (up to a cap) for the spacing to settle
 within 5 %, land, and read the flight logs (latency, missed deadlines, convergence) and the
-SITL's exit summary (setpoint intervals as the vehicles saw them, ground-truth separation).
+SITL's exit summary (setpoint intervals as the vehicles saw them; the ground-truth separation
+over the whole flight, take-off and joining included, beside the formation's from the logs).
 Results are cached per (drones, rate), so ``bench all`` flies each swarm once.
 """
 
@@ -98,7 +99,7 @@ def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
 
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
                converge_cap_s: float) -> dict[str, Any]:
-    from companion.analysis import spacing_series, summarize
+    from companion.analysis import min_separation_m, spacing_series, summarize
     from companion.demo import SwarmRun
     from companion.flight.machine import State
     from companion.flightlog import read_flight_logs
@@ -155,7 +156,8 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
         latency_ms_median=s.latency_ms_median, latency_ms_p99=s.latency_ms_p99,
         missed_deadlines=late, ticks=ticks, missed_pct=100.0 * late / ticks if ticks else None,
         setpoint_interval_ms=sitl.get("setpoint_interval_ms"),
-        min_separation_m=sitl.get("min_separation_airborne_m"),
+        min_separation_m=min_separation_m(log.select(form)) if form.any() else None,
+        min_separation_airborne_m=sitl.get("min_separation_airborne_m"),
         time_to_spacing_5pct_s=s.time_to_spacing_5pct_s, initial_spacing_error_pct=100.0 * e0,
         theory_time_to_5pct_s=t_theory,
         decay_rate_measured_per_s=s.decay_rate_measured_per_s,

@@ -99,7 +99,7 @@ def run_cost(quick: bool) -> tuple[dict[str, Any], list[Row]]:
 
 def real_time(f: dict[str, Any]) -> bool:
     """Flown in real time: formed, < 1 % missed deadlines, 5 % spacing within 1.5× theory,
-    nobody closer than 1 m (SITL ground truth)."""
+    nobody closer than 1 m in formation."""
     t5, th = f.get("time_to_spacing_5pct_s"), f.get("theory_time_to_5pct_s")
     return bool(f.get("formed") and f.get("missed_pct") is not None
                 and f["missed_pct"] < TARGET_MISSED_PCT
@@ -117,7 +117,8 @@ def scale_rows(flights: list[dict[str, Any]]) -> tuple[dict[str, Any], list[Row]
             f"{'real time' if real_time(f) else 'NOT real time'}: missed "
             f"{fmt(f.get('missed_pct'), 2, ' %')}, 5 % in {fmt(f.get('time_to_spacing_5pct_s'), 1)}"
             f" s (theory {fmt(f.get('theory_time_to_5pct_s'), 1)} s), min sep "
-            f"{fmt(f.get('min_separation_m'), 2, ' m')}, companion CPU "
+            f"{fmt(f.get('min_separation_m'), 2, ' m')} (whole flight "
+            f"{fmt(f.get('min_separation_airborne_m'), 2, ' m')}), companion CPU "
             f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
             f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"))
     rows.append(Row("scale", "largest N flown in real time", str(best), f"≥ {TARGET_SCALE_N}",

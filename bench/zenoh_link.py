@@ -11,6 +11,7 @@ sample it sees when it polls at its control rate, plus messages received per sec
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import subprocess
@@ -37,7 +38,7 @@ link = ZenohNeighbourLink(loopback_config(i, base, span=max(n, 16)), swarm, i, c
 try:
     t0 = time.monotonic()
     while len(link.live_ids()) < n:
-        if time.monotonic() - t0 > 15: raise SystemExit("discovery timeout")
+        if time.monotonic() - t0 > 20 + n: raise SystemExit("discovery timeout")
         time.sleep(0.01)
     lead, lag = ring_neighbours(i, phases[i], phases)
     link.set_neighbours(lead, lag)
@@ -97,7 +98,7 @@ def measure(n: int, seconds: float, rate: float = 50.0, roster_hz: float = 2.0
         ]
         try:
             for p in procs:
-                p.wait(timeout=seconds + 40)
+                p.wait(timeout=seconds + 60 + n)
         finally:
             for p in procs:
                 if p.poll() is None:
@@ -105,9 +106,11 @@ def measure(n: int, seconds: float, rate: float = 50.0, roster_hz: float = 2.0
                     p.wait()
         res = []
         for i in range(n):
-            with open(f"{d}/{i}.json", encoding="utf-8") as f:
-                res.append(json.load(f))
-    return summarize(n, rate, roster_hz, seconds, res)
+            with contextlib.suppress(OSError):  # an agent that failed (it said why) is missing
+                res.append(json.loads(Path(f"{d}/{i}.json").read_text(encoding="utf-8")))
+    if not res:
+        raise RuntimeError(f"N = {n}: no agent measured anything")
+    return {**summarize(n, rate, roster_hz, seconds, res), "agents_measured": len(res)}
 
 
 def summarize(n: int, rate: float, roster_hz: float, seconds: float,

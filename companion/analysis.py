@@ -33,6 +33,9 @@ from companion.flightlog import FlightLog
 TWO_PI = 2.0 * math.pi
 MAX_PAIR_BINS = 2000
 RING_STATES = ("joining", "formation")
+#: The flight-log columns :func:`summarize` reads (``analyze`` without ``--plots`` reads no more).
+SUMMARY_COLUMNS = ("t_s", "id", "state", "phase_rad", "lead_phase_rad", "n_live", "x_m", "y_m",
+                   "z_m", "xd_m", "yd_m", "zd_m", "saturated", "latency_ms")
 DEPARTURE_WAVE_S = 10.0
 
 

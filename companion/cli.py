@@ -184,7 +184,7 @@ def _add_analyze(sub: Any) -> None:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from companion.analysis import format_summary, summarize
+    from companion.analysis import SUMMARY_COLUMNS, format_summary, summarize
     from companion.ulog_reader import read_flight
 
     if args.list_runs:
@@ -194,7 +194,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             print(f"{r.name}  {len(r.files)} files  {r.end_s - r.start_s:7.1f} s  "
                   + " ".join(f.name for f in r.files))
         return EXIT_OK
-    log = read_flight(args.log, args.source, args.config, dict(args.ulog_id), args.run)
+    log = read_flight(args.log, args.source, args.config, dict(args.ulog_id), args.run,
+                      None if args.plots else SUMMARY_COLUMNS)
     summary = summarize(log)
     if args.json:
         print(json.dumps(summary.as_dict(), indent=2))

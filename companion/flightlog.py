@@ -31,6 +31,7 @@ import io
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
@@ -276,7 +277,7 @@ def _read_one_slowly(path: Path) -> tuple[dict[str, Any], Columns]:
         raise FlightLogError(str(path), f"cannot read: {exc.strerror or exc}") from None
 
 
-def _read_one(path: Path) -> tuple[dict[str, Any], Columns]:
+def _read_one(path: Path, names: tuple[str, ...] = COLUMNS) -> tuple[dict[str, Any], Columns]:
     """One file through pyarrow's CSV reader (C++, ~50× the Python loop); any file it refuses
     (a bad cell, bad UTF-8, no rows) is read again by :func:`_read_one_slowly`, which reports the
     error exactly or reads what pyarrow would not, so both give the same result."""
@@ -295,18 +296,24 @@ def _read_one(path: Path) -> tuple[dict[str, Any], Columns]:
         table = pacsv.read_csv(
             pa.BufferReader(pa.py_buffer(data)[body:]),
             read_options=pacsv.ReadOptions(column_names=list(COLUMNS), use_threads=False),
-            parse_options=pacsv.ParseOptions(invalid_row_handler=_skip_torn_row),
             convert_options=pacsv.ConvertOptions(column_types=_arrow_types(), null_values=[""],
-                                                 strings_can_be_null=False))
+                                                 strings_can_be_null=False,
+                                                 include_columns=list(names)),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=_skip_torn_row))
     except (ValueError, pa.ArrowException):  # UnicodeDecodeError is a ValueError
-        return _read_one_slowly(path)
+        return _subset(_read_one_slowly(path), names)
     del data
     if table.num_rows == 0:
-        return _read_one_slowly(path)
+        return _subset(_read_one_slowly(path), names)
     # Copied chunk by chunk into numpy's memory, so pyarrow's pool holds one file at a time.
     cols = {name: np.concatenate([_numpy(c) for c in table.column(name).chunks])
-            for name in COLUMNS}
+            for name in names}
     return meta, cols
+
+
+def _subset(read: tuple[dict[str, Any], Columns], names: tuple[str, ...]
+            ) -> tuple[dict[str, Any], Columns]:
+    return read[0], {n: read[1][n] for n in names}
 
 
 def _numpy(chunk: Any) -> NDArray[Any]:
@@ -343,26 +350,35 @@ def list_runs(path: str | Path) -> list[Run]:
     return group_runs(_spans(_read_all(Path(path))))
 
 
-def _read_all(p: Path) -> dict[Path, tuple[dict[str, Any], Columns]]:
+def _read_all(p: Path, names: tuple[str, ...] = COLUMNS
+              ) -> dict[Path, tuple[dict[str, Any], Columns]]:
     files = sorted(p.glob("*.csv")) if p.is_dir() else [p]
     if not files or not all(f.is_file() for f in files):
         raise FlightLogError(str(p), "no flight log here (expected a .csv file or a folder of "
                              "them)")
-    return {f: _read_one(f) for f in files}
+    return {f: _read_one(f, names) for f in files}
 
 
-def read_flight_logs(path: str | Path, run: str | None = None) -> FlightLog:
-    """Read one log file, or the newest run (or the run named ``run``) of a directory's logs."""
+def read_flight_logs(path: str | Path, run: str | None = None,
+                     columns: Sequence[str] | None = None) -> FlightLog:
+    """Read one log file, or the newest run (or the run named ``run``) of a directory's logs;
+    only ``columns`` (default: all; ``t_s`` and ``id`` always) — ``analyze`` reads the ones it
+    needs, half the memory."""
     p = Path(path)
-    read = _read_all(p)
+    names = COLUMNS if columns is None else tuple(
+        c for c in COLUMNS if c in {"t_s", "id", *columns})
+    unknown = set(columns or ()) - set(COLUMNS)
+    if unknown:
+        raise ValueError(f"not flight-log columns: {sorted(unknown)}")
+    read = _read_all(p, names)
     chosen = choose(group_runs(_spans(read)), run, str(p))
     metas = {read[f][0]["agent_id"]: read[f][0] for f in chosen.files}
     parts = [read[f][1] for f in chosen.files]
     del read
     cols: Columns = {}
-    for name in COLUMNS:  # column by column, each file's part freed once copied: low peak memory
+    for name in names:  # column by column, each file's part freed once copied: low peak memory
         cols[name] = np.concatenate([part.pop(name) for part in parts])
     order = np.lexsort((cols["id"], cols["t_s"]))
-    for name in COLUMNS:
+    for name in names:
         cols[name] = cols[name][order]
     return FlightLog(cols, metas)

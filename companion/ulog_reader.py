@@ -38,6 +38,7 @@ import contextlib
 import io
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,8 +69,10 @@ F64 = NDArray[np.float64]
 
 
 def read_flight(path: str | Path, source: str = "auto", config: Path | None = None,
-                ulog_ids: dict[str, int] | None = None, run: str | None = None) -> FlightLog:
-    """The flight log at ``path`` from the companion's CSVs or PX4 ULogs (``source``).
+                ulog_ids: dict[str, int] | None = None, run: str | None = None,
+                columns: Sequence[str] | None = None) -> FlightLog:
+    """The flight log at ``path`` from the companion's CSVs or PX4 ULogs (``source``); of the
+    CSVs only ``columns`` if given (:func:`~companion.flightlog.read_flight_logs`).
 
     ``auto``: a ``.ulg`` file, or a folder without any ``.csv`` but with ``.ulg`` files, is read
     as ULogs; anything else as the companion's CSV flight logs.
@@ -80,7 +83,7 @@ def read_flight(path: str | Path, source: str = "auto", config: Path | None = No
             not any(p.glob("*.csv")) and any(p.glob("*.ulg")))
         source = "ulog" if is_ulog else "csv"
     if source == "csv":
-        return read_flight_logs(p, run)  # the newest run, or the one named (companion.runs)
+        return read_flight_logs(p, run, columns)  # the newest run, or the one named (runs.py)
     return read_ulogs(p, config, ulog_ids)
 
 
