@@ -317,8 +317,11 @@ def _subset(read: tuple[dict[str, Any], Columns], names: tuple[str, ...]
 
 
 def _numpy(chunk: Any) -> NDArray[Any]:
-    if chunk.type.id == _arrow_types()["state"].id:  # one str object per label, not per row
-        return np.array(chunk.dictionary.to_pylist(), dtype=object)[chunk.indices.to_numpy()]
+    """One pyarrow chunk as a numpy array of its own (a copy: pyarrow's memory is freed)."""
+    if hasattr(chunk, "dictionary"):  # the labels: one str object per label, not per row
+        labels: NDArray[Any] = np.array(chunk.dictionary.to_pylist(), dtype=object)
+        out: NDArray[Any] = labels[chunk.indices.to_numpy()]
+        return out
     return np.array(chunk.to_numpy(zero_copy_only=False), dtype=np.float64)  # nulls: NaN
 
 
