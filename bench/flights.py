@@ -2,7 +2,7 @@
 processes (:class:`companion.demo.SwarmRun`), or N bare MAVSDK baselines, on loopback ports in
 23000-23999.
 
-A swarm flight: take off, join a circle sized so that neighbours are ≥ 1.8 m apart on it, and
+A swarm flight: take off, join a circle sized so that neighbours are 2.5 m apart on it, and
 once every drone is in formation sample each companion's CPU (``/proc/<pid>/stat``, % of one
 core) and resident memory over a window; then wait (up to a cap) for the spacing to settle
 within 5 %, land, and read the flight logs (latency, missed deadlines, convergence) and the
@@ -27,7 +27,7 @@ import numpy as np
 
 from bench.common import cpu_s, rss_mb, tcp_base, udp_base
 
-SPACING_M = 1.8  # arc length between neighbours on the circle
+SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
 _cache: dict[tuple[int, float, float], dict[str, Any]] = {}
 

@@ -131,8 +131,8 @@ def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
     for n in SCALE_NS:
         f = _fake_flight(n, 50.0) if quick else fly_swarm(n, 50.0, converge_cap_s=_cap_s(n))
         flights.append(f)
-        if not real_time(f):
-            break  # a larger swarm will not do better
+        if not f.get("formed") or (f.get("missed_pct") or 0.0) >= TARGET_MISSED_PCT:
+            break  # out of CPU: a larger swarm will not do better
     return scale_rows(flights)
 
 

@@ -46,7 +46,7 @@ def test_theory_consensus_time_is_the_log_decay_to_five_percent():
 def test_neighbours_on_the_bench_circle_are_far_enough_apart():
     for n in (10, 20, 30):
         chord = 2.0 * circle_radius_m(n) * math.sin(math.pi / n)
-        assert chord >= 1.7
+        assert chord >= 2.4
 
 
 def test_real_time_needs_every_criterion():
