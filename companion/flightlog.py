@@ -297,15 +297,15 @@ def _read_one(path: Path, names: tuple[str, ...] = COLUMNS) -> tuple[dict[str, A
             pa.BufferReader(pa.py_buffer(data)[body:]),
             read_options=pacsv.ReadOptions(column_names=list(COLUMNS), use_threads=False),
             convert_options=pacsv.ConvertOptions(column_types=_arrow_types(), null_values=[""],
-                                                 strings_can_be_null=False,
-                                                 include_columns=list(names)),
+                                                 strings_can_be_null=False),
             parse_options=pacsv.ParseOptions(invalid_row_handler=_skip_torn_row))
     except (ValueError, pa.ArrowException):  # UnicodeDecodeError is a ValueError
         return _subset(_read_one_slowly(path), names)
     del data
     if table.num_rows == 0:
         return _subset(_read_one_slowly(path), names)
-    # Copied chunk by chunk into numpy's memory, so pyarrow's pool holds one file at a time.
+    # Every column was converted (a bad cell anywhere is reported); only ``names`` are copied,
+    # chunk by chunk into numpy's memory, so pyarrow's pool holds one file at a time.
     cols = {name: np.concatenate([_numpy(c) for c in table.column(name).chunks])
             for name in names}
     return meta, cols
@@ -365,8 +365,8 @@ def _read_all(p: Path, names: tuple[str, ...] = COLUMNS
 def read_flight_logs(path: str | Path, run: str | None = None,
                      columns: Sequence[str] | None = None) -> FlightLog:
     """Read one log file, or the newest run (or the run named ``run``) of a directory's logs;
-    only ``columns`` (default: all; ``t_s`` and ``id`` always) — ``analyze`` reads the ones it
-    needs, half the memory."""
+    only ``columns`` are kept (default: all; ``t_s`` and ``id`` always; every cell is checked
+    all the same) — ``analyze`` keeps the ones it needs, half the memory."""
     p = Path(path)
     names = COLUMNS if columns is None else tuple(
         c for c in COLUMNS if c in {"t_s", "id", *columns})

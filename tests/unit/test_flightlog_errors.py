@@ -100,3 +100,19 @@ def test_a_binary_file_is_one_error(tmp_path):
     path.write_bytes(b"# flight-log/1 {}\n\xff\xfe\x00garbage")
     with pytest.raises(FlightLogError, match="not a text file"):
         read_flight_logs(path)
+
+
+def test_a_bad_cell_outside_the_columns_kept_is_still_reported(tmp_path):
+    bad = cells()
+    bad[COLUMNS.index("vx_m_s")] = "abc"
+    path = write_log(tmp_path / "agent-001.csv", cells(), bad)
+    with pytest.raises(FlightLogError) as info:
+        read_flight_logs(path, columns=("x_m",))
+    assert "column 14 (vx_m_s): 'abc' is not a number" in str(info.value)
+
+
+def test_only_the_columns_asked_for_are_kept_with_time_and_id(tmp_path):
+    path = write_log(tmp_path / "agent-001.csv", cells(x_m="0.75"))
+    log = read_flight_logs(path, columns=("x_m",))
+    assert set(log.columns) == {"t_s", "id", "x_m"}
+    assert log.columns["x_m"].tolist() == [0.5, 0.75]
