@@ -1,7 +1,7 @@
 """``python -m bench convergence``: time to 5 % spacing and the decay rate against theory for
-N = 3, 10, 25, flown by the batch simulator (``companion sim``: the same controller, perfect
-tracking, the default config on a circle sized like the scale flights); the full-stack
-convergence is in the ``scale`` part."""
+N = 3, 10, 25, flown by the batch simulator (``companion sim``: the same controller, vehicles as
+ideal double integrators, the default config on a circle sized like the scale flights); the
+full-stack convergence is in the ``scale`` part."""
 
 from __future__ import annotations
 
