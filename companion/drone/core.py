@@ -109,7 +109,8 @@ class DroneCore:
                                      cfg.safety.avoid_speed_m_s)
         self.watch = FlightWatch(cfg)
         self.jumps = JumpWatch()
-        self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, cfg.safety.orphan_action)
+        self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, cfg.safety.orphan_action,
+                                       drone_id, cfg.flight.neighbour_timeout_s)
         still = replace(self.ctl.gains, k_phi=0.0, phase_rate_rad_s=0.0)
         self.hold_ctl = replace(self.ctl, gains=still)  # the formation holds: φ̇ = 0
         self.hold_join_ctl = replace(self.join_ctl, gains=still)

@@ -20,6 +20,7 @@ must never fly a lap through it. The rule, from every drone's own picture:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from companion.flight.machine import AIRBORNE, State
@@ -68,6 +69,14 @@ class Picture:
 class ObstacleWatch:
     timeout_s: float
     orphan_action: str
+    own_id: int = 0
+    #: a live drone in the formation's way with no news for this long is **silent**: its
+    #: liveliness has not gone (yet: a partition shows here first, before the lease expires)
+    #: but nobody knows where it is, so the formation holds as for an orphan
+    #: (``flight.neighbour_timeout_s``: the ring would drop it then; holding instead keeps
+    #: two sub-rings from respacing blindly); silent past ``timeout_s``, the swarm lands
+    silent_after_s: float = math.inf
+    silent_since: dict[int, float] = field(default_factory=dict)
     orphans: dict[int, Orphan] = field(default_factory=dict)
     land_after_timeout: str | None = None
     forgotten: set[int] = field(default_factory=set)  # timed out; ignored until seen again
@@ -77,6 +86,7 @@ class ObstacleWatch:
         notes = self._track(link, now_s)
         pic = Picture(land_reason=self.land_after_timeout)
         self.land_after_timeout = None
+        self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
             pic.positions.append(o.pos_ned_m)
             if self.orphan_action == "land":  # PX4 lands it where it is
@@ -91,6 +101,26 @@ class ObstacleWatch:
                 pic.positions.append(rx.state.pos_ned_m)  # also in the guard's picture
                 pic.hold_reason = pic.hold_reason or f"drone {i} is out of formation in the air"
         return pic, notes
+
+    def _silent(self, link: LinkSnapshot, now_s: float, pic: Picture, notes: list[str]) -> None:
+        silent = {}
+        for i in sorted(link.live - {self.own_id}):
+            rx = _newest(link, i)
+            if (rx is not None and now_s - rx.rx_mono_s > self.silent_after_s
+                    and rx.state.flight_state in ORPHAN_STATES):
+                silent[i] = rx
+        for i in [i for i in self.silent_since if i not in silent]:
+            del self.silent_since[i]
+            notes.append(f"obstacle: drone {i} heard again")
+        for i, rx in silent.items():
+            since = self.silent_since.setdefault(i, now_s)
+            if since == now_s:
+                notes.append(f"obstacle: drone {i} silent for {now_s - rx.rx_mono_s:.1f} s at "
+                             f"{_fmt(rx.state.pos_ned_m)}; the formation holds")
+            elif now_s - since > self.timeout_s and pic.land_reason is None:
+                pic.land_reason = f"drone {i} silent for {self.timeout_s:g} s"
+            pic.positions.append(rx.state.pos_ned_m)
+            pic.hold_reason = pic.hold_reason or f"drone {i} silent (an obstacle)"
 
     def _track(self, link: LinkSnapshot, now_s: float) -> list[str]:
         notes: list[str] = []
@@ -120,6 +150,12 @@ class ObstacleWatch:
                         "the partition did not heal" if o.partition else
                         f"drone {i} may still hover there (safety.orphan_action = hold)")
         return notes
+
+
+def _newest(link: LinkSnapshot, i: int) -> Received | None:
+    """Drone ``i``'s newest news by arrival: its full-rate state or its roster entry."""
+    got = [rx for rx in (link.roster.get(i), link.latest.get(i)) if rx is not None]
+    return max(got, key=lambda rx: rx.rx_mono_s, default=None)
 
 
 def _fmt(p: Vec3) -> str:

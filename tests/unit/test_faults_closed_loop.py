@@ -208,3 +208,29 @@ def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
                           0.0)
     assert pic.positions == [(1.0, 2.0, -5.0)]
     assert pic.hold_reason == "drone 2 is out of formation in the air"
+
+
+def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_timeout():
+    from companion.drone.obstacles import ObstacleWatch
+    from companion.link.store import LinkSnapshot, Received
+    from companion.link.wire import AgentState
+
+    watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
+    flying = AgentState(2, 1, 0.0, 0.0, 0.2, int(State.FORMATION), 3, 0.0, (1.0, 2.0, -5.0))
+    heard = Received(flying, 10.0)
+
+    def tick(now_s: float, rx: Received = heard):
+        link = LinkSnapshot(live=frozenset({1, 2}), roster={2: rx})
+        return watch.update(link, {}, now_s)
+
+    pic, notes = tick(10.5)
+    assert pic.hold_reason is None and not notes
+    pic, notes = tick(11.2)  # 1.2 s without news; its liveliness is still there
+    assert pic.hold_reason == "drone 2 silent (an obstacle)" and pic.positions == [(1.0, 2.0, -5.0)]
+    assert notes and "silent for 1.2 s" in notes[0]
+    pic, _ = tick(25.0)
+    assert pic.hold_reason is not None and pic.land_reason is None
+    pic, _ = tick(31.5)
+    assert pic.land_reason == "drone 2 silent for 20 s"
+    pic, notes = tick(32.0, Received(flying, 31.9))  # heard again
+    assert pic.hold_reason is None and notes == ["obstacle: drone 2 heard again"]
