@@ -35,8 +35,11 @@ PARTITION_WINDOW_S = 1.0
 #: finishes a landing by itself.
 ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State.HOLDING,
                                            State.RETURNING, State.FAILSAFE))
-#: Live drones in these states are obstacles, not formation members.
-OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE))
+#: Live drones in these states are obstacles, not formation members. Leaving among them: it
+#: climbs straight up through the curve's altitudes (under a lossy link the land command
+#: reaches drones seconds apart; a formation flying on crossed a climb at 0.48 m, measured).
+OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE,
+                                             State.LEAVING))
 #: Live drones in these states may come straight down where they are (PX4's land): the column
 #: below them is in the way too (guard.column_yield_m); so may every orphan when PX4's
 #: offboard-loss action lands it (``safety.orphan_action = "land"``; with "hold" it hovers).
