@@ -49,11 +49,27 @@ DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
 FLYING_STATES = frozenset(int(s) for s in AIRBORNE)
 
 
+#: An orphan's last known velocity decays with this time constant (PX4's hold or land brakes
+#: it): it is pictured at ``p + v·τ·(1 − e^(−Δt/τ))``, Δt since its last news.
+ORPHAN_BRAKE_S = 0.5
+#: ... and is taken as at most this fast (no report can throw the picture far).
+MAX_ORPHAN_SPEED_M_S = 10.0
+
+
 @dataclass
 class Orphan:
     pos_ned_m: Vec3
     lost_s: float  # local monotonic time it was noticed lost
     partition: bool = False
+    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)  # estimated from its last two reports
+    last_news_s: float = 0.0  # local arrival time of its last news
+
+    def position(self, now_s: float) -> Vec3:
+        """Where it is pictured now: its last position, carried on by its decaying velocity."""
+        k = ORPHAN_BRAKE_S * (1.0 - math.exp(-max(0.0, now_s - self.last_news_s)
+                                             / ORPHAN_BRAKE_S))
+        p, v = self.pos_ned_m, self.vel_ned_m_s
+        return (p[0] + v[0] * k, p[1] + v[1] * k, p[2] + v[2] * k)
 
 
 @dataclass
@@ -80,20 +96,24 @@ class ObstacleWatch:
     #: two sub-rings from respacing blindly); silent past ``timeout_s``, the swarm lands
     silent_after_s: float = math.inf
     silent_since: dict[int, float] = field(default_factory=dict)
+    #: per drone, its two newest reports (position, its own send time), for a velocity
+    reports: dict[int, tuple[tuple[Vec3, float], tuple[Vec3, float]]] = field(
+        default_factory=dict)
     orphans: dict[int, Orphan] = field(default_factory=dict)
     land_after_timeout: str | None = None
     forgotten: set[int] = field(default_factory=set)  # timed out; ignored until seen again
 
     def update(self, link: LinkSnapshot, others: dict[int, Received], now_s: float
                ) -> tuple[Picture, list[str]]:
+        self._remember(others, link)
         notes = self._track(link, now_s)
         pic = Picture(land_reason=self.land_after_timeout)
         self.land_after_timeout = None
         self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
-            pic.positions.append(o.pos_ned_m)
+            pic.positions.append(o.position(now_s))
             if self.orphan_action == "land":  # PX4 lands it where it is
-                pic.columns.append(o.pos_ned_m)
+                pic.columns.append(o.position(now_s))
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for i, rx in sorted(others.items()):
             if rx.state.flight_state in DESCENDING_STATES:
@@ -104,6 +124,30 @@ class ObstacleWatch:
                 pic.positions.append(rx.state.pos_ned_m)  # also in the guard's picture
                 pic.hold_reason = pic.hold_reason or f"drone {i} is out of formation in the air"
         return pic, notes
+
+    def _remember(self, others: dict[int, Received], link: LinkSnapshot) -> None:
+        for i, rx in others.items():
+            now = (rx.state.pos_ned_m, rx.state.time_s)
+            old = self.reports.get(i)
+            if old is None:
+                self.reports[i] = (now, now)
+            elif now[1] > old[1][1]:
+                self.reports[i] = (old[1], now)
+        for i in [i for i in self.reports if i not in others and i not in link.lost]:
+            del self.reports[i]
+
+    def _velocity(self, i: int) -> Vec3:
+        """Drone ``i``'s velocity from its two newest reports (zero if unknown)."""
+        got = self.reports.get(i)
+        if got is None or not got[1][1] - got[0][1] > 0.0:
+            return (0.0, 0.0, 0.0)
+        (p0, t0), (p1, t1) = got
+        v = tuple((b - a) / (t1 - t0) for a, b in zip(p0, p1, strict=True))
+        if not all(math.isfinite(x) for x in v):
+            return (0.0, 0.0, 0.0)
+        n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        k = min(1.0, MAX_ORPHAN_SPEED_M_S / n) if n > 0.0 else 1.0
+        return (v[0] * k, v[1] * k, v[2] * k)
 
     def _silent(self, link: LinkSnapshot, now_s: float, pic: Picture, notes: list[str]) -> None:
         silent = {}
@@ -131,7 +175,9 @@ class ObstacleWatch:
         fresh = [i for i, rx in link.lost.items() if i not in self.orphans
                  and i not in self.forgotten and rx.state.flight_state in ORPHAN_STATES]
         for i in fresh:
-            self.orphans[i] = Orphan(link.lost[i].state.pos_ned_m, now_s)
+            last = link.lost[i]
+            self.orphans[i] = Orphan(last.state.pos_ned_m, now_s,
+                                     vel_ned_m_s=self._velocity(i), last_news_s=last.rx_mono_s)
             notes.append(f"obstacle: drone {i} lost in the air at "
                          f"{_fmt(self.orphans[i].pos_ned_m)}; the formation holds")
         recent = [o for o in self.orphans.values() if now_s - o.lost_s <= PARTITION_WINDOW_S]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from companion.analysis import summarize
 from companion.config import parse_config
 from companion.flight.machine import State
@@ -234,3 +236,26 @@ def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_time
     assert pic.land_reason == "drone 2 silent for 20 s"
     pic, notes = tick(32.0, Received(flying, 31.9))  # heard again
     assert pic.hold_reason is None and notes == ["obstacle: drone 2 heard again"]
+
+
+def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
+    from companion.drone.obstacles import ORPHAN_BRAKE_S, ObstacleWatch
+    from companion.link.store import LinkSnapshot, Received
+    from companion.link.wire import AgentState
+
+    watch = ObstacleWatch(20.0, "hold", own_id=1)
+
+    def state(t_s: float, north_m: float) -> AgentState:
+        return AgentState(2, 1, t_s, 0.0, 0.2, int(State.FORMATION), 3, 0.0,
+                          (north_m, 0.0, -5.0))
+
+    a, b = Received(state(100.0, 0.0), 10.0), Received(state(100.1, 0.1), 10.1)  # 1 m/s north
+    for rx, now in ((a, 10.0), (b, 10.1)):
+        watch.update(LinkSnapshot(live=frozenset({1, 2}), roster={2: rx}), {2: rx}, now)
+    lost = LinkSnapshot(live=frozenset({1}), lost={2: b})
+    pic, notes = watch.update(lost, {}, 10.6)
+    assert "obstacle: drone 2 lost in the air" in notes[0]
+    expect = 0.1 + 1.0 * ORPHAN_BRAKE_S * (1.0 - math.exp(-0.5 / ORPHAN_BRAKE_S))
+    assert pic.positions[0][0] == pytest.approx(expect) and pic.positions[0][1:] == (0.0, -5.0)
+    pic, _ = watch.update(lost, {}, 30.0)  # it stopped (PX4 braked): at most v·τ further
+    assert pic.positions[0][0] == pytest.approx(0.1 + ORPHAN_BRAKE_S)
