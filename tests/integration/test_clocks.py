@@ -89,10 +89,12 @@ def test_clocks_a_minute_apart_fly_as_synchronised_ones(tmp_path):
     s = skewed.summary()
     assert s.agents == len(OFFSETS_S) and s.final_spacing_error_pct is not None
     assert s.final_spacing_error_pct < 5.0, s
-    def last_clock_note(i: int) -> str:  # while drones join, the majority can move once
+    # while drones join, and as they land and leave, the median of the clocks heard moves among
+    # the three middle ones (−2, 0, +2 s): a minute off is 58–62 s off that
+    def last_clock_note(i: int) -> str:
         lines = (skewed.out / f"companion-{i}.out").read_text().splitlines()
         return ([x for x in lines if ": clock: " in x] or [""])[-1]
 
-    assert re.search(r"wall clock is \+(59|60|61)\.\d s off", last_clock_note(5))
-    assert re.search(r"wall clock is -(59|60|61)\.\d s off", last_clock_note(2))
+    assert re.search(r"wall clock is \+(5[89]|6[0-2])\.\d s off", last_clock_note(5))
+    assert re.search(r"wall clock is -(5[89]|6[0-2])\.\d s off", last_clock_note(2))
     assert "wall clock is" not in last_clock_note(1)
