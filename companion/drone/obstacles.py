@@ -44,11 +44,6 @@ OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, Sta
 #: below them is in the way too (guard.column_yield_m); so may every orphan when PX4's
 #: offboard-loss action lands it (``safety.orphan_action = "land"``; with "hold" it hovers).
 DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
-#: A leaving drone climbs straight up to its transit layer: its column is pictured reaching
-#: this far above it (a formation still holding for it steps aside; measured before: 0.71 m
-#: from a climb past a drone that had not yet heard the land, under 20 % loss).
-CLIMB_COLUMN_M = 1000.0
-LEAVING = int(State.LEAVING)
 #: A live drone in none of the flying states whose autopilot says it is in the air (a
 #: restarted companion whose vehicle kept flying, before it rejoins) is an obstacle too.
 FLYING_STATES = frozenset(int(s) for s in AIRBORNE)
@@ -121,11 +116,8 @@ class ObstacleWatch:
                 pic.columns.append(o.position(now_s))
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for i, rx in sorted(others.items()):
-            p = rx.state.pos_ned_m
             if rx.state.flight_state in DESCENDING_STATES:
-                pic.columns.append(p)
-            elif rx.state.flight_state == LEAVING:  # it climbs: the column above it too
-                pic.columns.append((p[0], p[1], p[2] - CLIMB_COLUMN_M))
+                pic.columns.append(rx.state.pos_ned_m)
             if rx.state.flight_state in OBSTACLE_STATES or (
                     rx.state.flight_state not in FLYING_STATES
                     and rx.state.autopilot_flags & AP_IN_AIR):
