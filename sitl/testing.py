@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 READY_PREFIX = "sitl: ready"
 _lock = threading.Lock()
@@ -152,15 +153,7 @@ class SitlProcess:
         p = self.proc
         if p is None:
             return 0
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p.pid, signal.SIGTERM)
-            try:
-                p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGKILL)
-                p.wait(timeout_s)
+        stop_process(p, timeout_s)
         if self._reader is not None:
             self._reader.join(timeout_s)
         if p.stdout is not None:
@@ -172,3 +165,17 @@ class SitlProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def stop_process(p: subprocess.Popen[Any], timeout_s: float) -> int | None:
+    """SIGTERM ``p`` by its PID, SIGKILL it after ``timeout_s``; its exit status."""
+    if p.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(p.pid, signal.SIGTERM)
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGKILL)
+            p.wait(timeout_s)
+    return p.returncode

@@ -24,12 +24,10 @@ copy of the block's config with this test's own swarm name, Zenoh ``port_base`` 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
 import shlex
-import signal
 import subprocess
 import sys
 import time
@@ -42,7 +40,7 @@ import tomli_w
 
 from companion.config import load_config, zenoh_json5
 from companion.status import swarm_rows
-from swarm_sitl.testing import free_tcp_base, free_udp_base
+from swarm_sitl.testing import free_tcp_base, free_udp_base, stop_process
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
 
 if sys.version_info >= (3, 11):
@@ -238,16 +236,7 @@ class Rehearsal:
 
 def stop(p: subprocess.Popen[bytes]) -> int | None:
     """SIGTERM ``p`` (by its PID), SIGKILL it after :data:`STOP_GRACE_S`; its exit status."""
-    if p.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(p.pid, signal.SIGTERM)
-        try:
-            p.wait(STOP_GRACE_S)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p.pid, signal.SIGKILL)
-            p.wait(STOP_GRACE_S)
-    return p.returncode
+    return stop_process(p, STOP_GRACE_S)
 
 
 def own_config(steps: list[Step], cwd: Path) -> tuple[str, int]:
