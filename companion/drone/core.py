@@ -33,8 +33,17 @@ from companion.drone.guard import (
     clear_of_columns,
     column_yield_m,
 )
+from companion.drone.holding import CHANGE_REPEATS, held_by
 from companion.drone.joining import JoinPlan, in_layers, join_slots
-from companion.drone.leaving import LEAVE_TIMEOUT_S, LeavePlan, transit_altitude_m
+from companion.drone.leaving import (
+    LEAVE_TIMEOUT_S,
+    LeavePlan,
+    claims,
+    free_layer,
+    layer_altitude_m,
+    layer_count,
+    transit_layer,
+)
 from companion.drone.observation import Observation, Setpoint, TickOut
 from companion.drone.obstacles import ObstacleWatch, Picture
 from companion.drone.setpoints import ZERO, floats, shape
@@ -61,6 +70,7 @@ from companion.link.wire import (
     AP_LOCAL_OK,
     AP_ORIGIN_OK,
     FLIGHT_MODES,
+    FORMATION_HELD,
     MAX_SEQ,
     MAX_U16,
     UNKNOWN_U8,
@@ -115,6 +125,7 @@ class DroneCore:
         self.hold_ctl = replace(self.ctl, gains=still)  # the formation holds: φ̇ = 0
         self.hold_join_ctl = replace(self.join_ctl, gains=still)
         self.holding_for: str | None = None
+        self.holds_own = False  # the formation holds for a reason of this drone's own
         self.clock = SwarmClock()
         self.settle = JoinSettle()
         self.leave = LeavePlan()
@@ -129,7 +140,8 @@ class DroneCore:
         self.home_ned_m: Vec3 | None = None
         self.offboard_since_s: float | None = None
         self.last_roster_s = -math.inf
-        self.rostered_state: State | None = None
+        self.rostered: tuple[State, bool] | None = None  # what the roster showed last
+        self.roster_repeats = 0
         self.n_live = 1
         self.exit_code: int | None = None
         self._waiting_note = False
@@ -245,7 +257,7 @@ class DroneCore:
             if note:
                 d.notes.append(note)
             if self.state in (State.JOINING, State.FORMATION):
-                push = self._step_aside(push, pic.columns,
+                push = self._step_aside(push, pic.columns, pic.climbs,
                                         [p for _, p in airborne] + pic.positions, d)
 
         setpoint: Setpoint | None = None
@@ -275,20 +287,17 @@ class DroneCore:
             if self.state is State.JOINING and self.settle.on_curve(pos_err, obs.now_s):
                 self._try(Input.ON_CURVE, obs.now_s, d)
         elif self.state is State.LEAVING:
-            setpoint = self._leaving(obs.now_s, pos, vel, push, airborne, d)
+            setpoint = self._leaving(obs.now_s, pos, vel, push, airborne, others, pic.columns, d)
 
         self.seq += 1
         n_live = max(1, self.n_live)
+        flags, battery, gps, mode = autopilot_cells(obs.status)
         msg = AgentState(self.id, self.seq & MAX_SEQ, obs.unix_s, phase, rate, int(self.state),
                          n_live, pos_err, pos, min(obs.link.cmd_accepted, MAX_U16),
                          min(obs.link.cmd_refused, MAX_U16), self.instance, self.uptime_s(obs),
-                         *autopilot_cells(obs.status))
-        # the roster goes out every ROSTER_PERIOD_S, and at once when the state changed (the
-        # others must see a drone's last state — landed, done — before it goes away)
-        roster_due = (obs.now_s - self.last_roster_s >= ROSTER_PERIOD_S
-                      or self.state is not self.rostered_state)
-        if roster_due:
-            self.last_roster_s, self.rostered_state = obs.now_s, self.state
+                         flags | (FORMATION_HELD if self.holds_own else 0), battery, gps, mode,
+                         self.leave.layer if self.state is State.LEAVING else 0)
+        roster_due = self._roster_due(obs.now_s)
         row.t_s, row.id, row.state = self.clock.swarm_unix_s(obs.unix_s), self.id, self.state.label
         row.phase_rad, row.phase_rate_rad_s, row.n_live = phase, rate, n_live
         row.lead_id = lead_id if lead_id is not None else -1
@@ -298,6 +307,19 @@ class DroneCore:
         row.vx_m_s, row.vy_m_s, row.vz_m_s = vel
         return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, roster_due,
                        (lead_id, lag_id), row)
+
+    def _roster_due(self, now_s: float) -> bool:
+        """The roster goes out every ROSTER_PERIOD_S, and on CHANGE_REPEATS ticks at once when
+        the state or the hold changed (the others must see a drone's last state — landed,
+        done — before it goes away, and a hold as soon as it starts or ends)."""
+        shown = (self.state, self.holds_own)
+        if shown != self.rostered:
+            self.rostered, self.roster_repeats = shown, CHANGE_REPEATS
+        due = now_s - self.last_roster_s >= ROSTER_PERIOD_S or self.roster_repeats > 0
+        if due:
+            self.last_roster_s = now_s
+            self.roster_repeats = max(0, self.roster_repeats - 1)
+        return due
 
     def _crossing(self) -> bool:
         """Joining on paths nobody planned (the guard keeps more distance): by the formation
@@ -329,26 +351,33 @@ class DroneCore:
             joining = in_layers(self.slots, self.curve_top_m, _states(others))
             if joining is not None:
                 reason = f"drone {joining} is joining above the curve"
+        self.holds_own = reason is not None
+        if flying and reason is None:  # holding.py: a hold anywhere holds everyone
+            holder = held_by(others)
+            if holder is not None:
+                reason = f"drone {holder}'s formation holds"
         if reason != self.holding_for:
             d.notes.append(f"formation holds: {reason}" if reason else "formation flies on")
             self.holding_for = reason
         return pic
 
-    def _step_aside(self, push: Vec3, columns: list[Vec3], others: list[Vec3], d: _Decision
-                    ) -> Vec3:
+    def _step_aside(self, push: Vec3, columns: list[Vec3], climbs: list[Vec3],
+                    others: list[Vec3], d: _Decision) -> Vec3:
         """``push`` plus the velocity that moves this drone's reference (the last one: the
-        formation holds while anything descends) to a spot out of every descending drone's
-        column; the spot is kept while it stays clear (it must not swap sides halfway)."""
+        formation holds while anything descends or climbs) to a spot out of every descending
+        drone's column and every climbing drone's; the spot is kept while it stays clear (it
+        must not swap sides halfway)."""
         clear_m = COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m
         ref = self.ref_ned_m
         spot = self.aside_spot
-        if clear_of_columns(ref, columns, clear_m):
+        if clear_of_columns(ref, columns, clear_m, climbs):
             spot = None
-        elif spot is None or not clear_of_columns(spot, columns, ASIDE_KEEP * clear_m):
-            shift = column_yield_m(ref, columns, clear_m, others, tie_north=self.id % 2 == 1)
+        elif spot is None or not clear_of_columns(spot, columns, ASIDE_KEEP * clear_m, climbs):
+            shift = column_yield_m(ref, columns, clear_m, others, tie_north=self.id % 2 == 1,
+                                   climbs_ned_m=climbs)
             spot = (ref[0] + shift[0], ref[1] + shift[1], ref[2])
             d.notes.append(f"stepping {math.hypot(shift[0], shift[1]):.2f} m aside from a "
-                           "descending drone's path")
+                           "descending or climbing drone's path")
         if spot is None and self.aside_spot is not None:
             d.notes.append("back from stepping aside")
         self.aside_spot = spot
@@ -450,13 +479,28 @@ class DroneCore:
         return lead_id, lag_id, lead_ph, lag_ph
 
     def _leaving(self, now_s: float, pos: Vec3, vel: Vec3, push: Vec3,
-                 airborne: list[tuple[int, Vec3]], d: _Decision) -> Setpoint:
-        layer = math.nan  # the layer is handed out once, when leaving starts
-        if not self.leave.legs:
-            layer = transit_altitude_m(pos, self.id, airborne, self.curve_top_m,
-                                       self.cfg.limits.geofence_max_altitude_m)
-        target, vcmd, acmd, done = self.leave.step(pos, vel, self.home_ned_m, layer,
-                                                   self.ctl.gains, self.join_ctl.limits, push)
+                 airborne: list[tuple[int, Vec3]], others: dict[int, Received],
+                 columns: list[Vec3], d: _Decision) -> Setpoint:
+        layers = layer_count(self.curve_top_m, self.cfg.limits.geofence_max_altitude_m)
+        claimed = claims({i: rx.state.layer for i, rx in others.items()
+                          if rx.state.flight_state == int(State.LEAVING)})
+        plan, layer = self.leave, self.leave.layer
+        if not plan.legs:  # handed out when leaving starts
+            own = (sorted(self.cfg.swarm.drones).index(self.id) + 1
+                   if self.slots is not None else None)
+            layer = transit_layer(pos, self.id, airborne, claimed, layers, own)
+        elif plan.climbing and claimed.get(layer, self.id) < self.id:  # claimed at once: move
+            layer = free_layer(layer, set(claimed), layers)
+            d.notes.append(f"leaving: drone {claimed[plan.layer]} climbs to layer {plan.layer} "
+                           f"too; taking layer {layer}")
+        if layer != plan.layer:
+            plan.set_layer(layer, layer_altitude_m(layer, self.curve_top_m), pos,
+                           self.home_ned_m)
+        target, vcmd, acmd, done = plan.step(
+            pos, vel, self.ctl.gains, self.join_ctl.limits, push, [p for _, p in airborne],
+            columns, COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
+        d.notes.extend(plan.notes)
+        plan.notes.clear()
         if done or now_s - self.entered_s > LEAVE_TIMEOUT_S:
             self._try(Input.LEFT, now_s, d)
         return shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd)

@@ -12,7 +12,11 @@ its point: :func:`column_yield_m` moves a drone whose reference lies under such 
 less than the clearance above its top) sideways until it is clear by ``clear_m``, as a shift of
 its reference (the velocity loop's ``k_x/k_v`` times the shift, added like the push), so the
 formation holding below a failing drone steps aside before it comes down (measured: 0.45 m
-from a failsafe landing above a drone holding at the dumbbell's crossing, before this).
+from a failsafe landing above a drone holding at the dumbbell's crossing, before this). A
+leaving drone climbs straight up to its transit layer: its **climb** threatens the column above
+it (and less than the clearance below its bottom), never what lies below it (a drone crossing
+at its layer is above the whole formation; measured before: 0.70 m from a climb past a drone
+that had not yet heard the land, under 20 % loss).
 
 The total push is capped at ``safety.avoid_speed_m_s`` however many drones are near (one real
 neighbour at contact already gets the full push), so the commanded speed never exceeds
@@ -23,6 +27,7 @@ drone away (it was 12.4 m/s from 20 forged entries before the cap).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from companion.core.control import separation_push
@@ -68,16 +73,18 @@ class SeparationGuard:
         return push, note
 
 
-def column_yield_m(ref_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float,
-                   others_ned_m: list[Vec3], tie_north: bool) -> Vec3:
+def column_yield_m(ref_ned_m: Vec3, columns_ned_m: Sequence[Vec3], clear_m: float,
+                   others_ned_m: list[Vec3], tie_north: bool,
+                   climbs_ned_m: Sequence[Vec3] = ()) -> Vec3:
     """The horizontal shift of a reference at ``ref_ned_m`` that takes it ``clear_m`` away from
     the path to the ground of every drone in ``columns_ned_m`` that is above it or less than
-    ``clear_m`` below it (NED: larger down is lower). Of the spots ``clear_m`` from the column
-    on the side away from it, the one farthest from ``others_ned_m`` (the formation, holding)
-    is taken, the straight one first on a tie; directly under it the side is north
-    (``tie_north``) or south."""
+    ``clear_m`` below it (NED: larger down is lower), and from the path up of every drone in
+    ``climbs_ned_m`` that is below it or less than ``clear_m`` above it. Of the spots
+    ``clear_m`` from the column on the side away from it, the one farthest from
+    ``others_ned_m`` (the formation, holding) is taken, the straight one first on a tie;
+    directly under it the side is north (``tie_north``) or south."""
     sn = se = 0.0
-    for c, dn, de, h in _in_the_way(ref_ned_m, columns_ned_m, clear_m):
+    for c, dn, de, h in _in_the_way(ref_ned_m, columns_ned_m, clear_m, climbs_ned_m):
         away = math.atan2(de, dn) if h >= 1e-2 else (0.0 if tie_north else math.pi)
         best_n, best_e, best_room = 0.0, 0.0, -math.inf
         for k in ASIDE_TURNS:
@@ -91,19 +98,25 @@ def column_yield_m(ref_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float,
     return cap_norm((sn, se, 0.0), 2.0 * clear_m)  # several columns: bounded all the same
 
 
-def clear_of_columns(point_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float) -> bool:
-    """Whether ``point_ned_m`` is out of the way of every column (within ``clear_m``)."""
-    return not any(_in_the_way(point_ned_m, columns_ned_m, clear_m))
+def clear_of_columns(point_ned_m: Vec3, columns_ned_m: Sequence[Vec3], clear_m: float,
+                     climbs_ned_m: Sequence[Vec3] = ()) -> bool:
+    """Whether ``point_ned_m`` is out of the way of every column and climb (within
+    ``clear_m``)."""
+    return not any(_in_the_way(point_ned_m, columns_ned_m, clear_m, climbs_ned_m))
 
 
-def _in_the_way(point_ned_m: Vec3, columns_ned_m: list[Vec3], clear_m: float
-                ) -> list[tuple[Vec3, float, float, float]]:
+def _in_the_way(point_ned_m: Vec3, columns_ned_m: Sequence[Vec3], clear_m: float,
+                climbs_ned_m: Sequence[Vec3] = ()) -> list[tuple[Vec3, float, float, float]]:
     """The columns ``point_ned_m`` is in the way of: ``(column, Δn, Δe, horizontal distance)``
-    for each one above it or less than ``clear_m`` below it and closer than ``clear_m``
-    sideways (NED: larger down is lower; a NaN position is in nobody's way)."""
+    for each descending one above it or less than ``clear_m`` below it, each climbing one below
+    it or less than ``clear_m`` above it, closer than ``clear_m`` sideways (NED: larger down is
+    lower; a NaN position is in nobody's way)."""
     out = []
-    for c in columns_ned_m:
-        if not point_ned_m[2] > c[2] - clear_m:  # well above its top (or unknown)
+    z = point_ned_m[2]
+    spans = [(c, c[2] - clear_m, math.inf) for c in columns_ned_m]  # from its top down
+    spans += [(c, -math.inf, c[2] + clear_m) for c in climbs_ned_m]  # from its bottom up
+    for c, top, bottom in spans:
+        if not top < z < bottom:  # out of its vertical span (or unknown)
             continue
         dn, de = point_ned_m[0] - c[0], point_ned_m[1] - c[1]
         h = math.hypot(dn, de)

@@ -88,13 +88,20 @@ def over_entry(slot: Slot, pos: Vec3) -> bool:
 
 def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
               others: Mapping[int, tuple[int, Vec3]]) -> int | None:
-    """A drone that is still on its join legs (taking off, or joining above the curve's
-    top), which drones on the curve hold for; ``others``: id → (flight state, position)."""
+    """A drone that is still on its join legs (taking off, joining above the curve's top, or
+    still coming down onto its entry point through the altitudes the formation flies at:
+    measured, a formation flying on came 0.69 m from a drone still descending), which drones
+    on the curve hold for; ``others``: id → (flight state, position)."""
     for i, (state, pos) in sorted(others.items()):
-        if i in slots and (state == int(State.TAKING_OFF) or (
-                state == _JOINING and -pos[2] > curve_top_m + AT_M)):
+        if i in slots and (state == int(State.TAKING_OFF) or (state == _JOINING and (
+                -pos[2] > curve_top_m + AT_M or descending_onto(slots[i], pos)))):
             return i
     return None
+
+
+def descending_onto(slot: Slot, pos: Vec3) -> bool:
+    """Over its entry point and more than :data:`AT_M` above it."""
+    return over_entry(slot, pos) and pos[2] < slot.entry_ned_m[2] - AT_M
 
 
 @dataclass

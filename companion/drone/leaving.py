@@ -7,6 +7,23 @@ geofence ceiling, and are handed out by the drones' heights when they leave (the
 gets the highest layer, ties broken by id), so climbs never pass each other; drones share a
 layer only when the ceiling leaves fewer layers than drones. The separation guard covers what
 layering cannot.
+
+Drones do not always leave together: a lossy link brings the land command seconds apart, and
+a drone may leave by itself (an orphan timed out). Ranks taken at different times can give two
+drones one layer (two crossed at 0.48 m, measured under 20 % loss; 0.39 m between two that could
+not hear each other). So with ``swarm.drones`` known every drone has a **layer of its own**,
+the k-th of the sorted ids the k-th layer, whoever hears whom (the ceiling leaves room: the
+join's layers, 1.5 m apart, fit). And a leaving drone says which layer it flies to
+(``AgentState.layer``): a drone that starts to leave takes the nearest layer that no other
+leaving drone has claimed, and of two that claimed one layer at the same time, the higher id
+moves to another while it is still climbing. A climb never passes another
+airborne drone: while one is above it, less than :data:`CLIMB_CLEAR_M` away sideways and below
+its layer, the climb stops :data:`CLIMB_KEEP_M` under it (a drone that left earlier crossing at
+its layer moves on; a formation drone above steps aside, guard.py) — measured before: 0.52 m,
+a late leaver climbing through an earlier one's crossing. A crossing never passes under a
+descending drone (one landing over its take-off spot from a higher layer, or failing safe):
+while its way to above home runs through such a column (guard.py's clearance), it waits where
+it is — measured before: 0.37 m, a crossing under a drone landing from the layer above.
 """
 
 from __future__ import annotations
@@ -16,6 +33,7 @@ from dataclasses import dataclass, field
 
 from companion.core.control import Gains, Limits, goto_step
 from companion.core.ops import SCALAR
+from companion.drone.guard import clear_of_columns
 from companion.link.autopilot import Vec3
 
 LAYER_GAP_M = 1.25  # a quarter above the 1 m separation: a climb settles into its layer
@@ -27,16 +45,53 @@ LEAVE_TOLERANCE_M = 0.4
 ARRIVED_SPEED_M_S = 0.3
 #: Leaving gives up (and lands where it is) after this long.
 LEAVE_TIMEOUT_S = 60.0
+#: A climb waits under another drone closer than this sideways ...
+CLIMB_CLEAR_M = 1.5
+#: ... this far below it.
+CLIMB_KEEP_M = 1.25
+#: A crossing's way is checked for descending columns at points this far apart.
+PATH_STEP_M = 0.25
 
 
-def transit_altitude_m(pos_ned_m: Vec3, drone_id: int, others: list[tuple[int, Vec3]],
-                       curve_top_m: float, ceiling_m: float) -> float:
-    """My layer's altitude: by my height's rank among the airborne drones (ties by id)."""
-    base = curve_top_m + LAYER_GAP_M
-    layers = max(1, int((ceiling_m - CEILING_MARGIN_M - base) // LAYER_GAP_M) + 1)
-    rank = sum(1 for i, p in others if math.isfinite(p[2]) and _below(p[2], i, pos_ned_m[2],
-                                                                    drone_id))
-    return base + LAYER_GAP_M * (rank % layers)
+def layer_count(curve_top_m: float, ceiling_m: float) -> int:
+    """How many transit layers fit between the curve's top and the ceiling (at least one)."""
+    return max(1, int((ceiling_m - CEILING_MARGIN_M - curve_top_m - LAYER_GAP_M)
+                      // LAYER_GAP_M) + 1)
+
+
+def layer_altitude_m(layer: int, curve_top_m: float) -> float:
+    """The altitude of transit layer ``layer`` (1 is the lowest)."""
+    return curve_top_m + LAYER_GAP_M * layer
+
+
+def transit_layer(pos_ned_m: Vec3, drone_id: int, others: list[tuple[int, Vec3]],
+                  claimed: dict[int, int], layers: int, own: int | None = None) -> int:
+    """My layer (1..``layers``): ``own`` (with ``swarm.drones``, every drone has a layer of
+    its own), else by my height's rank among the airborne drones (ties by id); or the nearest
+    one to it that no other leaving drone has ``claimed`` (layer: ids)."""
+    if own is None:
+        own = sum(1 for i, p in others if math.isfinite(p[2]) and _below(p[2], i, pos_ned_m[2],
+                                                                        drone_id)) + 1
+    return free_layer((own - 1) % layers + 1, set(claimed), layers)
+
+
+def free_layer(want: int, taken: set[int], layers: int) -> int:
+    """``want``, or the nearest layer to it not in ``taken`` (above first); ``want`` if every
+    layer is taken."""
+    for k in range(layers):
+        for layer in (want + k, want - k):
+            if 1 <= layer <= layers and layer not in taken:
+                return layer
+    return want
+
+
+def claims(layers_by_id: dict[int, int]) -> dict[int, int]:
+    """``{layer: lowest id}`` of the other leaving drones' layers (``{id: layer}``, 0 none)."""
+    out: dict[int, int] = {}
+    for i, layer in sorted(layers_by_id.items()):
+        if layer > 0:
+            out.setdefault(layer, i)
+    return out
 
 
 def _below(other_down_m: float, other_id: int, my_down_m: float, my_id: int) -> bool:
@@ -53,19 +108,75 @@ class LeavePlan:
     """The legs of one departure: up to my layer, across to above home. Made on first use."""
 
     legs: list[Vec3] = field(default_factory=list)
+    layer: int = 0  # 0 until handed out
+    waiting_at: Vec3 | None = None  # where a crossing waits for a column to clear
+    notes: list[str] = field(default_factory=list)
 
-    def step(self, pos: Vec3, vel: Vec3, home: Vec3 | None, layer_alt_m: float, gains: Gains,
-             limits: Limits, push: Vec3) -> tuple[Vec3, Vec3, Vec3, bool]:
-        """``(target, vel_cmd, acc_cmd, done)`` for this tick; ``done`` once above home."""
+    @property
+    def climbing(self) -> bool:
+        return len(self.legs) == 2
+
+    def set_layer(self, layer: int, altitude_m: float, pos: Vec3, home: Vec3 | None) -> None:
+        """Fly to ``layer`` (at ``altitude_m``): the legs are made the first time, and only
+        their height changes while climbing."""
         if not self.legs:
             home = home or pos
-            down = -layer_alt_m
-            self.legs = [(pos[0], pos[1], down), (home[0], home[1], down)]
-        target = self.legs[0]
+            self.legs = [(pos[0], pos[1], 0.0), (home[0], home[1], 0.0)]
+        self.layer = layer
+        self.legs = [(n, e, -altitude_m) for n, e, _ in self.legs]
+
+    def step(self, pos: Vec3, vel: Vec3, gains: Gains, limits: Limits, push: Vec3,
+             others: list[Vec3], columns: list[Vec3], clear_m: float
+             ) -> tuple[Vec3, Vec3, Vec3, bool]:
+        """``(target, vel_cmd, acc_cmd, done)`` for this tick; ``done`` once above home;
+        ``others``: the other airborne drones' positions (a climb waits under them);
+        ``columns``: descending drones (a crossing waits for them, ``clear_m`` away)."""
+        leg_end = self.legs[0]
+        if self.climbing:
+            target = climb_target(pos, leg_end, others)
+        else:
+            target = self._cross_target(pos, leg_end, columns, clear_m)
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
-        arrived = (math.dist(pos, target) < LEAVE_TOLERANCE_M
+        arrived = (math.dist(pos, leg_end) < LEAVE_TOLERANCE_M  # not where a climb waits
                    and math.hypot(*vel) < ARRIVED_SPEED_M_S)
         if arrived and len(self.legs) > 1:
             self.legs.pop(0)
             arrived = False
         return target, vcmd, acmd, arrived
+
+    def _cross_target(self, pos: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> Vec3:
+        """``end``, or where it waits while its way there runs through a descending column
+        (not when it is in one already: then it flies on out, the guard pushing)."""
+        blocked = bool(columns) and not path_clear(pos, end, columns, clear_m)
+        if blocked and clear_of_columns(pos, columns, clear_m):
+            if self.waiting_at is None:
+                self.waiting_at = pos
+                self.notes.append("leaving: waiting at its layer for a descending drone")
+            return self.waiting_at
+        if self.waiting_at is not None:
+            self.waiting_at = None
+            self.notes.append("leaving: crossing on")
+        return end
+
+
+def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> bool:
+    """Whether the straight way from ``start`` to ``end`` stays ``clear_m`` out of every
+    descending column (checked every :data:`PATH_STEP_M`)."""
+    n = max(1, math.ceil(math.dist(start, end) / PATH_STEP_M))
+    for k in range(n + 1):
+        f = k / n
+        p = tuple(a + (b - a) * f for a, b in zip(start, end, strict=True))
+        if not clear_of_columns((p[0], p[1], p[2]), columns, clear_m):
+            return False
+    return True
+
+
+def climb_target(pos: Vec3, target: Vec3, others: list[Vec3]) -> Vec3:
+    """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
+    other drone above ``pos`` that is in the way of the climb (module docstring)."""
+    down = target[2]
+    for o in others:
+        if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < CLIMB_CLEAR_M
+                and target[2] - CLIMB_KEEP_M < o[2] < pos[2]):  # above me, not above my layer
+            down = max(down, o[2] + CLIMB_KEEP_M)
+    return (target[0], target[1], down)

@@ -44,6 +44,9 @@ OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, Sta
 #: below them is in the way too (guard.column_yield_m); so may every orphan when PX4's
 #: offboard-loss action lands it (``safety.orphan_action = "land"``; with "hold" it hovers).
 DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
+#: A leaving drone climbs straight up to its transit layer first: the column above it is in
+#: the way (guard.column_yield_m's climbs), what lies below it is not.
+LEAVING = int(State.LEAVING)
 #: A live drone in none of the flying states whose autopilot says it is in the air (a
 #: restarted companion whose vehicle kept flying, before it rejoins) is an obstacle too.
 FLYING_STATES = frozenset(int(s) for s in AIRBORNE)
@@ -79,6 +82,8 @@ class Picture:
     positions: list[Vec3] = field(default_factory=list)
     #: the ones that may descend where they are (their column below is in the way)
     columns: list[Vec3] = field(default_factory=list)
+    #: the ones that may climb straight up from where they are (their column above)
+    climbs: list[Vec3] = field(default_factory=list)
     hold_reason: str | None = None
     #: set once, when an orphan was forgotten that may still be flying: the swarm lands
     land_reason: str | None = None
@@ -118,6 +123,8 @@ class ObstacleWatch:
         for i, rx in sorted(others.items()):
             if rx.state.flight_state in DESCENDING_STATES:
                 pic.columns.append(rx.state.pos_ned_m)
+            elif rx.state.flight_state == LEAVING:
+                pic.climbs.append(rx.state.pos_ned_m)
             if rx.state.flight_state in OBSTACLE_STATES or (
                     rx.state.flight_state not in FLYING_STATES
                     and rx.state.autopilot_flags & AP_IN_AIR):

@@ -5,17 +5,19 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (67 bytes, magic ``b"S"``, version 2)::
+``AgentState`` (68 bytes, magic ``b"S"``, version 3)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
     f north_m  f east_m  f down_m (local NED position, NaN = unknown; for separation)
     H cmd_accepted  H cmd_rejected (operator commands this drone took / refused, saturating)
     I instance (random per companion process)  f uptime_s (seconds since that process started)
-    B autopilot flags (bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok)
+    B flags (bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok: the autopilot's
+      own view; bit 4 the sender's formation holds for a reason of its own)
     B battery % (255 = unknown)  B GPS fix type (MAVLink GPS_FIX_TYPE, 255 = unknown)
     B the autopilot's flight mode (index in :data:`FLIGHT_MODES`)
     — the autopilot's own view, for ``companion status``
+    B transit layer (1.. while leaving: the layer it climbs to and crosses at; 0 none)
 
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 2)::
 
@@ -61,7 +63,8 @@ __all__ = [
     "operator_id",
 ]
 
-VERSION: Final = 2
+VERSION: Final = 2  # of the command message
+STATE_VERSION: Final = 3
 MAX_AGENT_ID: Final = 0xFFFE
 _ALL_TARGET: Final = 0xFFFF
 MAX_SEQ: Final = 0xFFFF_FFFF
@@ -77,6 +80,9 @@ MAX_POS_M: Final = 1e5
 MAX_UPTIME_S: Final = 1e8  # three years of one process
 UNKNOWN_U8: Final = 0xFF
 AP_ARMED, AP_IN_AIR, AP_LOCAL_OK, AP_ORIGIN_OK = 1, 2, 4, 8
+#: Not the autopilot's: the sender's formation holds for a reason of its own (drone/holding.py).
+FORMATION_HELD: Final = 16
+MAX_FLAGS: Final = 0x1F
 #: Autopilot flight modes by wire code (MAVSDK's FlightMode names, in its order).
 FLIGHT_MODES: Final[tuple[str, ...]] = (
     "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD",
@@ -84,7 +90,7 @@ FLIGHT_MODES: Final[tuple[str, ...]] = (
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBB")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBB")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
@@ -129,13 +135,16 @@ class AgentState:
     uptime_s: float = 0.0
     """Seconds since that process started (float32): the newcomer of two is the younger."""
     autopilot_flags: int = 0
-    """Bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok (see :data:`AP_ARMED`)."""
+    """Bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok (see :data:`AP_ARMED`);
+    bit 4 :data:`FORMATION_HELD`."""
     battery_pct: int = UNKNOWN_U8
     """The autopilot's battery charge, 0..100 %, or 255 when not reported."""
     gps_fix: int = UNKNOWN_U8
     """MAVLink GPS_FIX_TYPE (0 none … 6 RTK fixed), or 255 when not reported."""
     flight_mode: int = 0
     """The autopilot's flight mode: an index in :data:`FLIGHT_MODES` (0 unknown)."""
+    layer: int = 0
+    """While leaving: the transit layer it flies to (1 the lowest; drone/leaving.py); 0 none."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,13 +202,14 @@ def _check_state(s: AgentState) -> None:
     _check_int("cmd_accepted", s.cmd_accepted, 0, MAX_U16)
     _check_int("cmd_rejected", s.cmd_rejected, 0, MAX_U16)
     _check_int("instance", s.instance, 0, MAX_SEQ)
-    _check_int("autopilot_flags", s.autopilot_flags, 0, 0x0F)
+    _check_int("autopilot_flags", s.autopilot_flags, 0, MAX_FLAGS)
     if s.battery_pct != UNKNOWN_U8:
         _check_int("battery_pct", s.battery_pct, 0, 100)
     if s.gps_fix != UNKNOWN_U8:
         _check_int("gps_fix", s.gps_fix, 0, 8)
     _check_int("flight_mode", s.flight_mode, 0, len(FLIGHT_MODES) - 1)
     _check_within("uptime_s", s.uptime_s, 0.0, MAX_UPTIME_S)
+    _check_int("layer", s.layer, 0, 0xFF)
 
 
 def _check_command(c: OperatorCommand) -> None:
@@ -218,21 +228,21 @@ def _as_bytes(data: bytes | bytearray | memoryview) -> bytes:
     return bytes(data)
 
 
-def _check_header(raw: bytes, magic: int, size: int, what: str) -> None:
+def _check_header(raw: bytes, magic: int, size: int, what: str, version: int) -> None:
     if len(raw) != size:
         raise WireError(f"{what}: expected {size} bytes, got {len(raw)}")
     if raw[0] != magic:
         raise WireError(f"{what}: bad magic 0x{raw[0]:02x}")
-    if raw[1] != VERSION:
+    if raw[1] != version:
         raise WireError(f"{what}: unknown version {raw[1]}")
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 67 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 68 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
-        VERSION,
+        STATE_VERSION,
         s.agent_id,
         s.seq,
         float(s.time_s),
@@ -250,17 +260,18 @@ def encode_state(s: AgentState) -> bytes:
         s.battery_pct,
         s.gps_fix,
         s.flight_mode,
+        s.layer,
     )
 
 
 def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     """Decode an :class:`AgentState`; raise :class:`WireError` for anything malformed."""
     raw = _as_bytes(data)
-    _check_header(raw, _STATE_MAGIC, _STATE.size, "state")
+    _check_header(raw, _STATE_MAGIC, _STATE.size, "state", STATE_VERSION)
     (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
-     instance, uptime, flags, battery, gps, mode) = _STATE.unpack(raw)
+     instance, uptime, flags, battery, gps, mode, layer) = _STATE.unpack(raw)
     s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d),
-                   acc, rej, instance, uptime, flags, battery, gps, mode)
+                   acc, rej, instance, uptime, flags, battery, gps, mode, layer)
     _check_state(s)
     return s
 
@@ -276,7 +287,7 @@ def encode_command(c: OperatorCommand) -> bytes:
 def decode_command(data: bytes | bytearray | memoryview) -> OperatorCommand:
     """Decode an :class:`OperatorCommand`; raise :class:`WireError` for anything malformed."""
     raw = _as_bytes(data)
-    _check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command")
+    _check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command", VERSION)
     _, _, code, target, operator, counter, time_s = _COMMAND.unpack(raw)
     if not 1 <= code <= len(COMMANDS):
         raise WireError(f"command: unknown command code {code}")

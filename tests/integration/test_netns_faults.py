@@ -3,16 +3,19 @@ with 20 % loss and 50 ms delay on every drone's link (the mesh profile, mutual T
 3 + 3 for 8 s and healed, then one drone's Wi-Fi cut for 6 s and healed.
 
 The rule being shown (README "Faults"): a drone that loses two or more others at once (a
-partition) holds the formation, and so does one that loses one (an orphan); when the picture
-is whole again within ``safety.orphan_timeout_s`` the formation flies on. Cuts are made in the
-userspace bridge the test owns (``Lab.split``), nothing else on the machine sees them. Judged
-from the SITL's ground truth: no two airborne vehicles closer than ``safety.min_separation_m``
-in any phase, the landing included; the spacing error after each fault, and whether the
-formation was whole again, are printed (not asserted: under this loss Zenoh may take longer
-than ``safety.orphan_timeout_s`` to link a pair again after the heal, and then the rule lands
-the swarm — safe, and what the README says). Under this loss TCP stalls for
-up to a second or two (retransmission back-off), so the profile's ``neighbour_timeout_s`` is
-2.5 s here (README "Field networks": a lossy Wi-Fi wants it longer).
+partition) holds the formation, and so does one that loses one (an orphan); a drone that holds
+for a reason of its own says so, and whoever hears it holds too, so that drones whose pictures
+become whole at different times (a healed network relinks pair by pair) resume together; when
+the picture is whole again within ``safety.orphan_timeout_s`` the formation flies on. Cuts are
+made in the userspace bridge the test owns (``Lab.split``), nothing else on the machine sees
+them. Judged from the SITL's ground truth: no two airborne vehicles closer than
+``safety.min_separation_m`` in any phase, the landing included; the spacing error after each
+fault, and whether the formation was whole again, are printed (not asserted: under this loss
+Zenoh may take longer than ``safety.orphan_timeout_s`` to link a pair again after the heal,
+and then the rule lands the swarm — safe, and what the README says). Under this loss TCP
+stalls for up to a second or two (retransmission back-off), so the profile's
+``neighbour_timeout_s`` is 2.5 s here (README "Field networks": a lossy Wi-Fi wants it
+longer).
 """
 
 from __future__ import annotations
@@ -33,7 +36,6 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 DRONES = 6
 LOSS_PCT, DELAY_MS = 20.0, 50.0
 SPLIT_S, CUT_S, SETTLE_S = 8.0, 6.0, 15.0
-GUARD_M = 0.5  # the known gaps' floor (below the 0.8 m separation guard)
 
 
 @pytest.fixture
@@ -95,6 +97,7 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
     for i in (1, 4):  # each side of the split held
         assert "formation holds" in out[i], out[i]
     assert "obstacle: drone 2 silent" in out[1] or "obstacle: drone 2 lost" in out[1], out[1]
+    assert any("'s formation holds" in o for o in out.values()), "nobody held for another"
     want = load_config(run.config_path).safety.min_separation_m
     worst = []
     for name, (t_from, t_to, wall_end) in phases.items():
@@ -104,9 +107,4 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         print(f"\n{name}: closest approach {closest:.2f} m (SITL truth), spacing error after "
               f"{after} %, whole again: {whole.get(name, '-')}")
         worst.append((closest, name))
-    # Known gaps (README "Faults"): after a single drone's cut heals, drones resume at different
-    # times (each when its own picture is whole), and a straggler that has not heard the land
-    # yet may hold beside a climb; both came to 0.70–0.94 m under this loss. Those two phases
-    # are held to the guard's distance until that is fixed; the others to the design's.
-    gaps = ("drone 2's Wi-Fi cut for 6 s", "landing (land from the ground station)")
-    assert all(d >= (GUARD_M if name in gaps else want) for d, name in worst), worst
+    assert all(d >= want for d, _ in worst), worst

@@ -8,7 +8,14 @@ import pytest
 
 from companion.config import parse_config
 from companion.drone import DroneCore, Observation
-from companion.drone.leaving import LAYER_GAP_M, transit_altitude_m
+from companion.drone.leaving import (
+    LAYER_GAP_M,
+    claims,
+    free_layer,
+    layer_altitude_m,
+    layer_count,
+    transit_layer,
+)
 from companion.drone.setpoints import CARROT_M, shape
 from companion.drone.watch import JOIN_SETTLE_S, JoinSettle
 from companion.flight.machine import Action, Input, State
@@ -20,8 +27,9 @@ FLYING = AutopilotStatus(connected=True, armed=True, in_air=True, flight_mode="O
                          armable=True, local_position_ok=True)
 
 
-def core_in(state_inputs: list[Input], cfg=None) -> DroneCore:
-    core = DroneCore(cfg or parse_config({"curve": {"type": "circle", "radius_m": 2.0}}), 1)
+def core_in(state_inputs: list[Input], cfg=None, drone_id: int = 1) -> DroneCore:
+    core = DroneCore(cfg or parse_config({"curve": {"type": "circle", "radius_m": 2.0}}),
+                     drone_id)
     for inp in state_inputs:
         core.handle(inp, 0.0)
     return core
@@ -76,9 +84,92 @@ def test_operator_commands_come_in_the_snapshot():
 
 def test_transit_layers_follow_height_rank():
     others = [(2, (0.0, 0.0, -6.0)), (3, (0.0, 0.0, -4.0))]
-    low = transit_altitude_m((0.0, 0.0, -3.0), 1, others, 6.0, 30.0)
-    high = transit_altitude_m((0.0, 0.0, -7.0), 1, others, 6.0, 30.0)
-    assert low == 6.0 + LAYER_GAP_M and high == 6.0 + 3 * LAYER_GAP_M
+    layers = layer_count(6.0, 30.0)
+    low = transit_layer((0.0, 0.0, -3.0), 1, others, {}, layers)
+    high = transit_layer((0.0, 0.0, -7.0), 1, others, {}, layers)
+    assert (low, high) == (1, 3)
+    assert transit_layer((0.0, 0.0, -7.0), 1, others, {}, layers, own=2) == 2  # its own
+    assert transit_layer((0.0, 0.0, -7.0), 1, others, {2: 3}, layers, own=2) == 3
+    assert layer_altitude_m(low, 6.0) == 6.0 + LAYER_GAP_M
+    assert layer_altitude_m(layers, 6.0) <= 30.0 - 1.0 < layer_altitude_m(layers + 1, 6.0)
+
+
+def test_a_layer_another_leaving_drone_claimed_is_not_taken_again():
+    others = [(2, (0.0, 0.0, -6.0)), (3, (0.0, 0.0, -4.0))]
+    assert transit_layer((0.0, 0.0, -3.0), 1, others, {1: 5}, 4) == 2  # the next one up
+    assert transit_layer((0.0, 0.0, -7.0), 1, others, {3: 5, 4: 6}, 4) == 2  # top: below it
+    assert free_layer(2, {1, 2, 3}, 3) == 2  # all claimed: share (the guard covers it)
+    assert claims({5: 2, 3: 2, 6: 0}) == {2: 3}
+
+
+def test_a_climb_waits_under_another_drone_in_its_way():
+    from companion.drone.leaving import CLIMB_KEEP_M, climb_target
+
+    pos, target = (0.0, 0.0, -5.0), (0.0, 0.0, -12.0)
+    crossing = (0.5, 0.0, -9.0)  # an earlier leaver crossing at its layer, above me
+    assert climb_target(pos, target, [crossing]) == (0.0, 0.0, -9.0 + CLIMB_KEEP_M)
+    assert climb_target(pos, target, [(2.0, 0.0, -9.0)]) == target  # beside the climb
+    assert climb_target(pos, target, [(0.5, 0.0, -3.0)]) == target  # below me
+    assert climb_target(pos, target, [(0.5, 0.0, -14.0)]) == target  # above my layer
+    assert climb_target(pos, target, [(0.5, 0.0, math.nan)]) == target
+    from companion.drone.leaving import LeavePlan
+
+    plan = LeavePlan()
+    plan.set_layer(3, 12.0, pos, (9.0, 9.0, 0.0))
+    gains, limits = core_in(TO_FORMATION).ctl.gains, core_in(TO_FORMATION).join_ctl.limits
+    waiting = (0.0, 0.0, -9.0 + CLIMB_KEEP_M)
+    for _ in range(3):  # waiting under the other: not arrived, the climb stays the leg
+        aim, _, _, done = plan.step(waiting, (0.0, 0.0, 0.0), gains, limits, (0.0, 0.0, 0.0),
+                                    [crossing], [], 1.5)
+        assert aim == waiting and not done and plan.climbing
+    aim, _, _, _ = plan.step(waiting, (0.0, 0.0, 0.0), gains, limits, (0.0, 0.0, 0.0), [],
+                             [], 1.5)
+    assert aim == target and plan.climbing  # it has moved on: climb on
+
+
+def test_a_crossing_waits_while_its_way_runs_under_a_descending_drone():
+    from companion.drone.leaving import LeavePlan, path_clear
+
+    gains, limits = core_in(TO_FORMATION).ctl.gains, core_in(TO_FORMATION).join_ctl.limits
+    still = (0.0, 0.0, 0.0)
+    plan = LeavePlan()
+    plan.set_layer(1, 9.0, (0.0, 0.0, -9.0), (-6.0, 0.0, 0.0))
+    plan.step((0.0, 0.0, -9.0), still, gains, limits, still, [], [], 1.5)  # at its layer
+    assert not plan.climbing
+    landing = (-4.8, 0.1, -9.5)  # landing from the layer above, over its home on my way
+    assert not path_clear((-1.0, 0.0, -9.0), (-6.0, 0.0, -9.0), [landing], 1.5)
+    assert path_clear((-1.0, 0.0, -9.0), (-6.0, 0.0, -9.0), [(-4.8, 3.0, -9.5)], 1.5)
+    here = (-1.0, 0.0, -9.0)
+    aim, _, _, _ = plan.step(here, still, gains, limits, still, [], [landing], 1.5)
+    assert aim == here and plan.notes == ["leaving: waiting at its layer for a descending drone"]
+    aim, _, _, _ = plan.step((-1.05, 0.0, -9.0), still, gains, limits, still, [], [landing], 1.5)
+    assert aim == here  # the spot is kept
+    aim, _, _, _ = plan.step((-1.05, 0.0, -9.0), still, gains, limits, still, [], [], 1.5)
+    assert aim == (-6.0, 0.0, -9.0) and plan.notes[-1] == "leaving: crossing on"
+
+
+def test_of_two_drones_climbing_to_one_layer_the_higher_id_moves():
+    def leaving_core(drone_id: int):
+        core = core_in(TO_FORMATION, drone_id=drone_id)
+        core.handle(Input.LAND, 1.0)
+        return core
+
+    def other(i: int, layer: int) -> AgentState:
+        return AgentState(i, 1, 1.7e9 + 1.0, 0.0, 0.0, int(State.LEAVING), 2, 0.0,
+                          (5.0, 5.0, -5.0), layer=layer)
+
+    pos = (2.0, 0.0, -5.0)
+    for me, them, moves in ((2, 1, True), (1, 2, False)):
+        core = leaving_core(me)
+        out = core.tick(obs(1.0, pos, LinkSnapshot(frozenset({me}))))  # alone: by its rank
+        first = out.state_msg.layer
+        assert first >= 1 and core.leave.climbing
+        rx = {them: Received(other(them, first), 1.1)}
+        out = core.tick(obs(1.1, pos, LinkSnapshot(frozenset({1, 2}), roster=rx)))
+        assert (out.state_msg.layer != first) is moves, (me, out.notes)
+        target_alt = -core.leave.legs[0][2]
+        assert target_alt == pytest.approx(layer_altitude_m(out.state_msg.layer,
+                                                            core.curve_top_m))
 
 
 def test_join_settle_needs_the_settle_time_within_tolerance():

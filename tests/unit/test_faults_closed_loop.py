@@ -117,6 +117,43 @@ def test_a_partition_that_heals_flies_on():
 SWARM_NAME = "unit"
 
 
+def test_a_hold_anywhere_holds_everyone_who_hears_it_and_nobody_passes_it_on():
+    """Only drones 2 and 4 lose each other: their own pictures hold; 1 and 3 see nothing
+    wrong, but hold for them (holding.py), and all fly on together when the pair relinks."""
+    from companion.link.wire import FORMATION_HELD
+
+    s = FakeSwarm(config(), 4)
+
+    def sent_held(i: int) -> bool:  # as the roster shows it to drone 1 (or 2, for drone 1)
+        rx = s.drones[2 if i == 1 else 1].app.link.snapshot().roster[i]
+        return bool(rx.state.autopilot_flags & FORMATION_HELD)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        s.min_airborne_separation_m = math.inf
+        s.bus.partition({2}, {4}, SWARM_NAME)
+        await s.wait(4.0)
+        cores = {i: s.drones[i].app.core for i in (1, 2, 3, 4)}
+        assert cores[2].holds_own and cores[4].holds_own
+        assert sent_held(2) and sent_held(4)
+        for i in (1, 3):
+            assert not cores[i].holds_own and not sent_held(i)  # not passed on
+            assert cores[i].holding_for == "drone 2's formation holds", cores[i].holding_for
+        phases = {i: s.drones[i].app.core.ref_ned_m for i in (1, 3)}
+        await s.wait(1.0)
+        for i in (1, 3):  # held: its reference on the curve stays put
+            assert math.dist(s.drones[i].app.core.ref_ned_m, phases[i]) < 0.01
+        s.bus.heal(SWARM_NAME)
+        await s.wait(10.0)
+        assert s.all_in(State.FORMATION)
+        assert not any(d.app.core.holding_for for d in s.drones.values())
+        assert not any(sent_held(i) for i in (1, 2, 3, 4))
+
+    s.play(scenario)
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert any("formation holds: drone 2's formation holds" in x for x in s.drones[1].lines)
+
+
 def test_a_failsafe_land_lost_with_the_link_is_sent_again_until_it_lands():
     s = FakeSwarm(config(), 1)
     d = s.drones[1]

@@ -65,3 +65,17 @@ def test_the_guard_counts_its_onsets_not_its_ticks():
     pushes = [g.push(pos, o, joining=False) for o in (far, near, near, near, far, near)]
     assert g.activations == 2
     assert [note is not None for _, note in pushes] == [False, True, False, False, False, True]
+
+
+def test_a_climb_is_in_the_way_above_it_never_below_it():
+    climber = (0.0, 0.0, -3.0)  # leaving: it climbs straight up from 3 m
+    above, beside_above, below = (0.3, 0.0, -4.5), (2.0, 0.0, -4.5), (0.3, 0.0, -1.0)
+    assert not clear_of_columns(above, [], 1.5, [climber])
+    assert clear_of_columns(beside_above, [], 1.5, [climber])
+    assert clear_of_columns(below, [], 1.5, [climber])  # 2 m below it: not in its way
+    assert not clear_of_columns((0.3, 0.0, -2.0), [], 1.5, [climber])  # less than 1.5 m below
+    shift = column_yield_m(above, [], 1.5, [], tie_north=True, climbs_ned_m=[climber])
+    spot = (above[0] + shift[0], above[1] + shift[1], above[2])
+    assert clear_of_columns(spot, [], 1.5 - 1e-9, [climber]) and shift[2] == 0.0
+    assert column_yield_m(below, [], 1.5, [], tie_north=True, climbs_ned_m=[climber]) == (
+        0.0, 0.0, 0.0)

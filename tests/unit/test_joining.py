@@ -76,6 +76,13 @@ def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
     assert in_layers(slots, top, {4: (int(State.FORMATION), high)}) is None
     assert in_layers(slots, top, {4: (int(State.JOINING), slots[4].entry_ned_m)}) is None
     assert in_layers(slots, top, {5: (int(State.TAKING_OFF), (0.0, 0.0, -1.0))}) == 5
+    e = min((s.entry_ned_m for s in slots.values()), key=lambda p: -p[2])  # the lowest entry
+    low = next(i for i, s in slots.items() if s.entry_ned_m == e)
+    coming_down = (e[0], e[1], e[2] - 1.0)  # over its entry, 1 m above it: below the top
+    assert -coming_down[2] < top and in_layers(slots, top, {low: (int(State.JOINING),
+                                                                  coming_down)}) == low
+    beside = (e[0] + 1.0, e[1], e[2] - 1.0)  # a formation-law joiner near the curve
+    assert in_layers(slots, top, {low: (int(State.JOINING), beside)}) is None
 
 
 @pytest.mark.slow

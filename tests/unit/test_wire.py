@@ -39,10 +39,11 @@ states = st.builds(
     cmd_rejected=st.integers(0, 0xFFFF),
     instance=st.integers(0, 2**32 - 1),
     uptime_s=st.floats(0.0, 1e6, width=32),
-    autopilot_flags=st.integers(0, 15),
+    autopilot_flags=st.integers(0, 31),
     battery_pct=st.integers(0, 100) | st.just(255),
     gps_fix=st.integers(0, 8) | st.just(255),
     flight_mode=st.integers(0, 14),
+    layer=st.integers(0, 255),
 )
 commands = st.builds(
     OperatorCommand,
@@ -59,7 +60,7 @@ GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == 67
+    assert len(b) == 68
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s
@@ -125,11 +126,11 @@ def test_encode_state_rejects(field: str, value: object) -> None:
 
 
 def _raw_state(**over: object) -> bytes:
-    v = dict(magic=0x53, version=2, agent_id=3, seq=7, time_s=1.7e9, phase=1.0, rate=0.5, fs=4,
+    v = dict(magic=0x53, version=3, agent_id=3, seq=7, time_s=1.7e9, phase=1.0, rate=0.5, fs=4,
              n=5, err=0.0, north=0.0, east=0.0, down=-5.0, acc=0, rej=0, inst=7, up=1.0,
-             flags=0, battery=255, gps=255, mode=0)
+             flags=0, battery=255, gps=255, mode=0, layer=0)
     v.update(over)
-    return struct.pack("<BBHIdddBHffffHHIfBBBB", *v.values())
+    return struct.pack("<BBHIdddBHffffHHIfBBBBB", *v.values())
 
 
 @pytest.mark.parametrize(
@@ -140,6 +141,7 @@ def _raw_state(**over: object) -> bytes:
         _raw_state() + b"\0",
         _raw_state(magic=0x43),
         _raw_state(version=1),
+        _raw_state(version=2),
         _raw_state(version=0),
         _raw_state(phase=100.0),
         _raw_state(rate=1e6),
@@ -149,7 +151,7 @@ def _raw_state(**over: object) -> bytes:
         _raw_state(up=-1.0),
         _raw_state(up=math.nan),
         _raw_state(battery=101),
-        _raw_state(flags=16),
+        _raw_state(flags=32),
         _raw_state(mode=15),
         _raw_state(phase=math.nan),
         _raw_state(phase=math.inf),

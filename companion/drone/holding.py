@@ -1,0 +1,33 @@
+"""Holding together: a hold anywhere holds everyone who hears it.
+
+Each drone decides from its own picture whether the formation must hold (obstacles.py: an
+orphan, a silent drone, a drone out of formation; joining.py: a drone joining above the
+curve). Pictures differ — under loss, and while a healed network relinks pair by pair over
+5–20 s — so drones resumed at different times, each when its own picture was whole again, and
+a resumed drone closed on one still holding (0.83–0.96 m under 20 % loss, measured). So a drone
+whose formation holds for a reason of its own says so (:data:`~companion.link.wire.
+FORMATION_HELD` in its state, sent in the roster at once when it changes), and every drone
+that hears it holds too. Nobody passes on another's hold: two drones cannot keep each other
+holding once their own reasons are gone, and a drone that cannot hear the one holding holds
+already, since that one is silent to it.
+"""
+
+from __future__ import annotations
+
+from companion.flight.machine import State
+from companion.link.store import Received
+from companion.link.wire import FORMATION_HELD
+
+#: Drones in these states fly the formation: their hold counts.
+HOLD_CODES = frozenset(int(s) for s in (State.JOINING, State.FORMATION))
+#: A change of what the roster shows (state, hold) goes out on this many ticks in a row, so
+#: that one lost packet does not keep the others holding (or flying) for a roster period.
+CHANGE_REPEATS = 3
+
+
+def held_by(others: dict[int, Received]) -> int | None:
+    """The lowest id among the others flying the formation whose formation holds for a reason
+    of its own (``None``: nobody's)."""
+    return min((i for i, rx in others.items()
+                if rx.state.flight_state in HOLD_CODES
+                and rx.state.autopilot_flags & FORMATION_HELD), default=None)
