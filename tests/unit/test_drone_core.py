@@ -217,3 +217,27 @@ def test_a_landing_drone_sends_land_again_only_while_armed(armed, resent):
                                 (0.0, 0.0, 0.0), 10.0), st, LinkSnapshot(frozenset({1}))))
     assert (Action.LAND in out.actions) is resent
     assert any("land not confirmed" in n for n in out.notes) is resent
+
+
+def test_the_side_stepped_aside_to_is_kept_while_the_column_drifts():
+    """Under a failing drone the core steps its reference aside, and keeps that side while the
+    column drifts across it (recomputed, the side would swap: straight through the column)."""
+    core = core_in(TO_FORMATION)
+    pos = (2.0, 0.0, -5.0)
+    core.tick(obs(1.0, pos, LinkSnapshot(frozenset({1}))))
+    ref = core.ref_ned_m
+
+    def failing_above(dn_m: float, t: float):
+        st = AgentState(2, 1, 1.7e9 + t, 0.0, 0.0, int(State.FAILSAFE), 2, 0.0,
+                        (ref[0] + dn_m, ref[1], ref[2] - 2.0))
+        rx = {2: Received(st, t)}
+        return LinkSnapshot(frozenset({1, 2}), roster=rx)
+
+    out = core.tick(obs(1.02, pos, failing_above(-0.05, 1.02)))  # just south of it: go north
+    assert any("m aside from a descending or climbing drone's path" in n for n in out.notes)
+    spot = core.aside_spot
+    assert spot is not None and spot[0] > ref[0] + 1.0
+    core.tick(obs(1.04, pos, failing_above(0.2, 1.04)))  # now north of it: away would be south
+    assert core.aside_spot == spot
+    out = core.tick(obs(1.06, pos, LinkSnapshot(frozenset({1}))))  # it has gone
+    assert core.aside_spot is None and "back from stepping aside" in out.notes
