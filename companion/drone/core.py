@@ -45,7 +45,7 @@ from companion.drone.leaving import (
     transit_layer,
 )
 from companion.drone.observation import Observation, Setpoint, TickOut
-from companion.drone.obstacles import ObstacleWatch, Picture
+from companion.drone.obstacles import LEAVING, ObstacleWatch, Picture
 from companion.drone.setpoints import ZERO, floats, shape
 from companion.drone.swarm_clock import SwarmClock
 from companion.drone.watch import JUMP_FAILSAFE_M, FlightWatch, JoinSettle, JumpWatch
@@ -129,6 +129,7 @@ class DroneCore:
         self.clock = SwarmClock()
         self.settle = JoinSettle()
         self.leave = LeavePlan()
+        self.layers = layer_count(self.curve_top_m, cfg.limits.geofence_max_altitude_m)
         drones = cfg.swarm.drones
         self.slots = (join_slots(drones, self.ctl.curve, self.ctl.frame, self.curve_top_m,
                                  cfg.limits.geofence_max_altitude_m)
@@ -481,16 +482,15 @@ class DroneCore:
     def _leaving(self, now_s: float, pos: Vec3, vel: Vec3, push: Vec3,
                  airborne: list[tuple[int, Vec3]], others: dict[int, Received],
                  columns: list[Vec3], d: _Decision) -> Setpoint:
-        layers = layer_count(self.curve_top_m, self.cfg.limits.geofence_max_altitude_m)
         claimed = claims({i: rx.state.layer for i, rx in others.items()
-                          if rx.state.flight_state == int(State.LEAVING)})
+                          if rx.state.flight_state == LEAVING})
         plan, layer = self.leave, self.leave.layer
         if not plan.legs:  # handed out when leaving starts
             own = (sorted(self.cfg.swarm.drones).index(self.id) + 1
                    if self.slots is not None else None)
-            layer = transit_layer(pos, self.id, airborne, claimed, layers, own)
+            layer = transit_layer(pos, self.id, airborne, claimed, self.layers, own)
         elif plan.climbing and claimed.get(layer, self.id) < self.id:  # claimed at once: move
-            layer = free_layer(layer, set(claimed), layers)
+            layer = free_layer(layer, set(claimed), self.layers)
             d.notes.append(f"leaving: drone {claimed[plan.layer]} climbs to layer {plan.layer} "
                            f"too; taking layer {layer}")
         if layer != plan.layer:

@@ -14,12 +14,10 @@ already, since that one is silent to it.
 
 from __future__ import annotations
 
-from companion.flight.machine import State
+from companion.drone.ring_view import RING_CODES
 from companion.link.store import Received
 from companion.link.wire import FORMATION_HELD
 
-#: Drones in these states fly the formation: their hold counts.
-HOLD_CODES = frozenset(int(s) for s in (State.JOINING, State.FORMATION))
 #: A change of what the roster shows (state, hold) goes out on this many ticks in a row, so
 #: that one lost packet does not keep the others holding (or flying) for a roster period.
 CHANGE_REPEATS = 3
@@ -29,5 +27,5 @@ def held_by(others: dict[int, Received]) -> int | None:
     """The lowest id among the others flying the formation whose formation holds for a reason
     of its own (``None``: nobody's)."""
     return min((i for i, rx in others.items()
-                if rx.state.flight_state in HOLD_CODES
+                if rx.state.flight_state in RING_CODES  # flying the formation
                 and rx.state.autopilot_flags & FORMATION_HELD), default=None)
