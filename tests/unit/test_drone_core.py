@@ -241,3 +241,18 @@ def test_the_side_stepped_aside_to_is_kept_while_the_column_drifts():
     assert core.aside_spot == spot
     out = core.tick(obs(1.06, pos, LinkSnapshot(frozenset({1}))))  # it has gone
     assert core.aside_spot is None and "back from stepping aside" in out.notes
+
+
+def test_a_change_of_hold_goes_into_the_roster_on_three_ticks_in_a_row():
+    from companion.drone.holding import CHANGE_REPEATS
+    from companion.link.wire import FORMATION_HELD
+
+    core = core_in(TO_FORMATION)
+    pos = (2.0, 0.0, -5.0)
+    for k in range(CHANGE_REPEATS + 1):  # the state change, then the period
+        core.tick(obs(1.0 + 0.02 * k, pos, LinkSnapshot(frozenset({1}))))
+    held = AgentState(2, 1, 1.7e9, 0.0, 0.0, int(State.HOLDING), 2, 0.0, (9.0, 9.0, -5.0))
+    link = LinkSnapshot(frozenset({1, 2}), roster={2: Received(held, 1.1)})
+    outs = [core.tick(obs(1.1 + 0.02 * k, pos, link)) for k in range(CHANGE_REPEATS + 1)]
+    assert all(o.state_msg.autopilot_flags & FORMATION_HELD for o in outs)
+    assert [o.roster_due for o in outs] == [True] * CHANGE_REPEATS + [False]
