@@ -107,9 +107,21 @@ class SwarmRun:
         counts = Counter(r.state for r in rows)
         errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
         spacing = f", spacing error {max(errs):.1f} %" if errs else ""
-        exited = sum(1 for p in self.procs.values() if p.poll() is not None)
+        exited = {i: p.poll() for i, p in self.procs.items() if p.poll() is not None}
+        why = "".join(f"; drone {i} exited {code}: {self.last_words(i)}"
+                      for i, code in sorted(exited.items()) if code != 0)
         return (f"{len(rows)} live ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))})"
-                f"{spacing}" + (f", {exited} exited" if exited else ""))
+                f"{spacing}" + (f", {len(exited)} exited" if exited else "") + why)
+
+    def last_words(self, i: int) -> str:
+        """The last line drone ``i``'s companion printed itself (MAVSDK's own log skipped)."""
+        path = self.out / f"companion-{i}.out"
+        try:
+            lines = path.read_text(errors="replace").splitlines()
+        except OSError:
+            return "(no output)"
+        own = [ln for ln in lines if ln.strip() and not ln.startswith("\x1b[")]
+        return own[-1].strip() if own else "(no output)"
 
     def wait_until(self, done: Callable[[], bool], timeout_s: float,
                    say: Callable[[str], None] | None = None, every_s: float = 5.0) -> bool:

@@ -43,42 +43,56 @@ def _udp_free(port: int) -> bool:
     return True
 
 
-def free_udp_base(n: int, lo: int = 20000, hi: int = 60000, tries: int = 200) -> int:
-    """A base port such that ``base .. base+n-1`` are free UDP ports (on 127.0.0.1 and
-    0.0.0.0) right now and were not handed out before by this process. Racy by nature across
-    processes, so the range is picked at random to make collisions unlikely."""
+def ephemeral_low(default: int = 32768) -> int:
+    """The first port the kernel hands out to outgoing sockets (Linux's
+    ``ip_local_port_range``). Ports picked for listeners stay below it: an outgoing Zenoh or
+    MAVLink socket of another process could otherwise take a picked port before its listener
+    binds it (a companion then exits at start with "address in use")."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return default
+
+
+def _tcp_free(port: int) -> bool:
+    s = socket.socket()
+    try:
+        s.bind(("127.0.0.1", port))
+    except OSError:
+        return False
+    finally:
+        s.close()
+    return True
+
+
+def _free_base(span: int, free: Any, lo: int, hi: int | None, tries: int) -> int:
+    """A random ``base`` with ``base .. base+span-1`` all ``free`` now, none handed out before
+    by this process, all below the ephemeral range. Racy by nature across processes, so the
+    range is picked at random to make collisions unlikely."""
+    top = min(hi, ephemeral_low()) if hi is not None else ephemeral_low()
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     with _lock:
         for _ in range(tries):
-            base = rnd.randrange(lo, hi - n)
-            ports = range(base, base + n)
+            base = rnd.randrange(lo, top - span)
+            ports = range(base, base + span)
             if any(p in _handed_out for p in ports):
                 continue
-            if all(_udp_free(p) for p in ports):
+            if all(free(p) for p in ports):
                 _handed_out.update(ports)
                 return base
-    raise RuntimeError(f"no {n} consecutive free UDP ports found")
+    raise RuntimeError(f"no {span} consecutive free ports found in {lo}..{top}")
 
 
-def free_tcp_base(span: int, lo: int = 20000, hi: int = 60000, tries: int = 200) -> int:
+def free_udp_base(n: int, lo: int = 20000, hi: int | None = None, tries: int = 200) -> int:
+    """A base port such that ``base .. base+n-1`` are free UDP ports (on 127.0.0.1 and
+    0.0.0.0) right now (see :func:`_free_base`)."""
+    return _free_base(n, _udp_free, lo, hi, tries)
+
+
+def free_tcp_base(span: int, lo: int = 20000, hi: int | None = None, tries: int = 200) -> int:
     """A base port such that ``base .. base+span-1`` are free TCP ports on 127.0.0.1 right now
-    (for Zenoh listeners in tests). Racy across processes like :func:`free_udp_base`."""
-    rnd = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(tries):
-        base = rnd.randrange(lo, hi - span)
-        socks: list[socket.socket] = []
-        try:
-            for p in range(base, base + span):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no {span} consecutive free TCP ports found")
+    (for Zenoh listeners in tests; see :func:`_free_base`)."""
+    return _free_base(span, _tcp_free, lo, hi, tries)
 
 
 class SitlProcess:

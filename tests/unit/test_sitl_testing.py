@@ -1,0 +1,41 @@
+"""The test helpers' port picking: below the kernel's ephemeral range, never handed out twice."""
+
+from __future__ import annotations
+
+import socket
+
+from swarm_sitl.testing import ephemeral_low, free_tcp_base, free_udp_base
+
+
+def test_picked_ports_stay_below_the_ephemeral_range_and_are_not_handed_out_twice():
+    low = ephemeral_low()
+    seen: set[int] = set()
+    for _ in range(20):
+        for base, span in ((free_udp_base(10), 10), (free_tcp_base(17), 17)):
+            ports = set(range(base, base + span))
+            assert base >= 20000 and base + span <= low, (base, low)
+            assert not ports & seen
+            seen |= ports
+
+
+def test_a_bound_port_is_never_picked():
+    low = ephemeral_low()
+    held = []
+    try:
+        for p in range(20000, low):
+            s = socket.socket()
+            try:
+                s.bind(("127.0.0.1", p))
+            except OSError:
+                s.close()
+                continue
+            held.append(s)
+            if len(held) == 50:
+                break
+        taken = {s.getsockname()[1] for s in held}
+        for _ in range(5):
+            base = free_tcp_base(5, lo=min(taken), hi=max(taken) + 100)
+            assert not taken & set(range(base, base + 5))
+    finally:
+        for s in held:
+            s.close()
