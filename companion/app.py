@@ -33,7 +33,7 @@ from companion.flight.preflight import Verdict, failed, summary
 from companion.flightlog import FlightLogWriter, LogRow, log_meta
 from companion.link.autopilot import Autopilot, AutopilotRefused, GlobalOrigin
 from companion.link.neighbours import NeighbourLink
-from companion.pacing import TickClock
+from companion.pacing import SAMPLE_WINDOW, TickClock
 from companion.preflight import checklist, log_dir_facts, swarm_facts
 from companion.sdnotify import SdNotify
 
@@ -88,6 +88,8 @@ class DroneApp:
         self.gave_up = False
         self.overruns = 0
         self.ticks = 0
+        self._wake: asyncio.Future[None] | None = None  # ends the control loop's wait early
+        self._wake_after_s = math.inf
         self.publish_errors = 0
         self.log_warned = False
         #: Where the flight log is written (preflight checks its disk); ``None``: not a file.
@@ -260,22 +262,47 @@ class DroneApp:
                 self.say(f"neighbour link: {exc} (further errors counted, not shown)")
 
     async def control_loop(self) -> None:
+        """Tick until the flight is over: at each deadline of the phase-locked clock, or
+        earlier when the position sample it waits for arrives (the autopilot's ``on_sample``
+        hook), so a sample waits a thread hop for its setpoint, not the clock's lead."""
         clock = self.clock
         pace = TickClock(1.0 / self.cfg.control.rate_hz, clock.monotonic())
-        while not self.core.machine.done:
-            self.tick()
-            self.ticks += 1
-            sample = self.autopilot.latest()
-            pace.observe(sample.arrival_s if sample is not None else None)
-            now = clock.monotonic()
-            self.notifier.watchdog(now)
-            why = self._why_give_up(now)
-            if why:
-                await self.give_up(why)
-                return
-            deadline = pace.advance(now)
-            self.overruns = pace.overruns
-            await clock.sleep(max(deadline - clock.monotonic(), 0.0))
+        loop = asyncio.get_running_loop()
+
+        def on_sample() -> None:  # on the autopilot's thread
+            with contextlib.suppress(RuntimeError):  # the loop closed under a late sample
+                loop.call_soon_threadsafe(self._sample_arrived)
+
+        self.autopilot.on_sample = on_sample
+        try:
+            while not self.core.machine.done:
+                self.tick()
+                self.ticks += 1
+                sample = self.autopilot.latest()
+                pace.observe(sample.arrival_s if sample is not None else None)
+                now = clock.monotonic()
+                self.notifier.watchdog(now)
+                why = self._why_give_up(now)
+                if why:
+                    await self.give_up(why)
+                    return
+                deadline = pace.advance(now)
+                self.overruns = pace.overruns
+                # a sample earlier than half a period before the deadline belongs to the
+                # tick that just ran (it came late): it must not make a second tick
+                self._wake_after_s = deadline - SAMPLE_WINDOW * pace.period_s
+                self._wake = loop.create_future()
+                await clock.sleep(max(deadline - clock.monotonic(), 0.0), self._wake)
+        finally:
+            self.autopilot.on_sample = None
+            self._wake = None
+
+    def _sample_arrived(self) -> None:
+        """A new position sample (on the loop): tick now if it is the one the next tick
+        waits for."""
+        wake = self._wake
+        if wake is not None and not wake.done() and self.clock.monotonic() >= self._wake_after_s:
+            wake.set_result(None)
 
     def _why_give_up(self, now_s: float) -> str | None:
         if now_s >= self.shutdown_deadline_s:

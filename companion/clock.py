@@ -27,7 +27,16 @@ class Clock(Protocol):
         """Wall-clock seconds since 1970 (what goes on the wire and in the flight log)."""
         ...
 
-    async def sleep(self, seconds: float) -> None: ...
+    async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
+        """Wait ``seconds``; or less, if ``wake`` (a future of the running loop) is done
+        first."""
+        ...
+
+
+def settle(fut: asyncio.Future[None]) -> None:
+    """Set ``fut`` done (a wake-up), unless it is already."""
+    if not fut.done():
+        fut.set_result(None)
 
 
 class SystemClock:
@@ -39,8 +48,15 @@ class SystemClock:
     def unix(self) -> float:
         return time.time()
 
-    async def sleep(self, seconds: float) -> None:
-        await asyncio.sleep(seconds)
+    async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
+        if wake is None:
+            await asyncio.sleep(seconds)
+            return
+        timer = asyncio.get_running_loop().call_later(max(seconds, 0.0), settle, wake)
+        try:
+            await wake
+        finally:
+            timer.cancel()
 
 
 async def wait_for(clock: Clock, aw: Awaitable[T], timeout_s: float) -> T:

@@ -3,13 +3,19 @@
 The loop ticks every ``period_s`` whatever happens (a late or missing sample never stops the
 setpoint stream). When position samples arrive at the same rate as the loop — the companion
 asks the autopilot for exactly that — the deadlines are slid, a little each tick, to just after
-each sample's arrival, so a sample waits ``lead_s`` for its setpoint instead of anything up to
-a whole period. Pure: times in, deadlines out.
+each sample's arrival, so a sample waits at most ``lead_s`` for its setpoint instead of
+anything up to a whole period; the control loop also ticks at once when the sample a deadline
+waits for arrives (``SAMPLE_WINDOW``), so it usually waits only a thread hop. Pure: times in,
+deadlines out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+#: A sample that arrives within this fraction of a period before a deadline starts the tick
+#: at once (``companion.app``'s control loop); one earlier is late for the previous tick.
+SAMPLE_WINDOW = 0.5
 
 
 @dataclass

@@ -18,7 +18,7 @@ that dies in the air still cannot let its vehicle fly away.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -102,6 +102,10 @@ class Geofence:
 
 
 class Autopilot(Protocol):
+    #: Called (on any thread: MAVSDK's own) right after each new position sample is stored,
+    #: so the control loop can tick on the sample instead of waiting for its deadline.
+    on_sample: Callable[[], None] | None
+
     async def connect(self, timeout_s: float) -> None:
         """Find the autopilot and subscribe to telemetry; ``LinkError`` on timeout."""
 

@@ -192,6 +192,14 @@ class FramedAutopilot:
             self._steps += 1
             self._kick.set()
 
+    @property
+    def on_sample(self) -> Callable[[], None] | None:
+        return self.inner.on_sample
+
+    @on_sample.setter
+    def on_sample(self, hook: Callable[[], None] | None) -> None:
+        self.inner.on_sample = hook
+
     def latest(self) -> PositionSample | None:
         raw = self.inner.latest()
         if raw is not None and raw is not self._raw:

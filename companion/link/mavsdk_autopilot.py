@@ -74,6 +74,7 @@ class MavsdkAutopilot:
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._latest: PositionSample | None = None
+        self.on_sample: Callable[[], None] | None = None
         self._armed = self._in_air = self._armable = self._local_ok = False
         self._mode = "UNKNOWN"
         self._battery_pct, self._gps_fix, self._sysid = math.nan, -1, None
@@ -142,6 +143,9 @@ class MavsdkAutopilot:
         p, v = pv.position, pv.velocity
         self._latest = PositionSample((p.north_m, p.east_m, p.down_m),
                                       (v.north_m_s, v.east_m_s, v.down_m_s), time.monotonic())
+        hook = self.on_sample
+        if hook is not None:
+            hook()
 
     def _on_armed(self, armed: bool, _ud: Any = None) -> None:
         self._armed = bool(armed)

@@ -64,6 +64,9 @@ class FakeAutopilot:
     reasons: list[str] = field(default_factory=list)  # what health_reasons() answers
     param_values: dict[str, float] = field(default_factory=lambda: dict(PX4_DEFAULTS))
     fences: list[Geofence] = field(default_factory=list)  # every fence uploaded, in order
+    on_sample: Callable[[], None] | None = None  # the Protocol's: called on each new sample
+    #: ``False``: no sample at each ``step``; the test calls :meth:`publish` on a schedule
+    samples_on_step: bool = True
 
     def __post_init__(self) -> None:
         self.pos = list(self.home_ned_m)
@@ -117,8 +120,17 @@ class FakeAutopilot:
                 self.armed, self.in_air, self.mode = False, False, "READY"
         else:
             self.in_air = self.armed
+        if self.samples_on_step:
+            self.publish()
+
+    def publish(self) -> None:
+        """Publish a position sample of the vehicle now (unless frozen or cut), as a real
+        autopilot's stream does; ``step`` calls it unless ``samples_on_step`` is off."""
         if not self.position_frozen and self.link_up:
-            self._sample = PositionSample(tuple(p), tuple(v), self.now_s)  # type: ignore[arg-type]
+            self._sample = PositionSample(tuple(self.pos), tuple(self.vel),  # type: ignore[arg-type]
+                                          self.now_s)
+            if self.on_sample is not None:
+                self.on_sample()
 
     # --- the Protocol -------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:

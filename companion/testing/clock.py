@@ -16,6 +16,8 @@ import itertools
 from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
+from companion.clock import settle
+
 T = TypeVar("T")
 #: Loop iterations given to runnable tasks before time moves on.
 SETTLE_ITERATIONS = 20
@@ -37,9 +39,11 @@ class ManualClock:
     def unix(self) -> float:
         return self.now_s + self.unix_offset_s
 
-    async def sleep(self, seconds: float) -> None:
+    async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         heapq.heappush(self._sleepers, (self.now_s + max(seconds, 0.0), next(self._seq), fut))
+        if wake is not None:
+            wake.add_done_callback(lambda _w: settle(fut))
         await fut
 
     def advance(self, dt_s: float) -> None:

@@ -85,8 +85,8 @@ class SkewedClock:
     def unix(self) -> float:
         return self.base.unix() + self.skew_s
 
-    async def sleep(self, seconds: float) -> None:
-        await self.base.sleep(seconds)
+    async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
+        await self.base.sleep(seconds, wake)
 
 
 def grid_homes(n: int) -> list[Vec3]:

@@ -7,7 +7,10 @@ second of test and nothing here re-implements the shell.
 
 from __future__ import annotations
 
+import asyncio
+import itertools
 import math
+import statistics
 
 import pytest
 
@@ -374,3 +377,48 @@ def test_a_signal_while_connecting_ends_the_wait_at_once_with_130():
     s.play(scenario)
     assert s.exit_codes() == [130]
     assert "interrupted while connecting" in s.drones[1].lines
+
+
+def test_a_sample_starts_its_tick_at_once_and_a_late_one_makes_no_second_tick():
+    """Samples on the autopilot's own 50 Hz schedule (7 ms into the loop's period, every tenth
+    one 4 ms late): each tick runs on the sample it waits for (latency 0 on simulated time;
+    the clock's 1 ms lead without the ``on_sample`` hook), and a sample that comes after its
+    tick's deadline does not make a second tick: ticks stay ≥ half a period apart."""
+    period_s = 0.02
+    aps: dict[int, FakeAutopilot] = {}
+
+    def make(i, home):
+        aps[i] = FakeAutopilot(home_ned_m=home, samples_on_step=False)
+        return aps[i]
+
+    s = FakeSwarm(config(), 2, autopilot=make)
+
+    async def scenario(s: FakeSwarm) -> None:
+        async def stream() -> None:
+            await s.clock.sleep(0.007)
+            for k in itertools.count(1):
+                late_s = 0.004 if k % 10 == 0 else 0.0
+                await s.clock.sleep(late_s)
+                for ap in aps.values():
+                    ap.publish()
+                await s.clock.sleep(period_s - late_s)
+
+        task = asyncio.ensure_future(stream())
+        try:
+            assert await formation(s)
+            await s.wait(5.0)
+            s.command("land")
+            assert await s.until(s.all_exited, 60.0)
+        finally:
+            task.cancel()
+
+    s.play(scenario)
+    assert s.exit_codes() == [0, 0]
+    for d in s.drones.values():
+        rows = [r for r in d.log.rows if r.state == "formation"]
+        lat = [r.latency_ms for r in rows]
+        assert len(rows) > 200 and statistics.median(lat) < 0.01, statistics.median(lat)
+        late = sum(1 for x in lat if x > 2.0)
+        assert 0 < late < 0.15 * len(lat), late  # the late samples' ticks ran on the old one
+        gaps = [b.t_s - a.t_s for a, b in itertools.pairwise(d.log.rows)]
+        assert min(gaps) >= 0.5 * period_s, min(gaps)
