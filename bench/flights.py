@@ -61,7 +61,7 @@ def missed_deadlines(t_s: np.ndarray, ids: np.ndarray, period_s: float) -> tuple
 def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Path:
     r = circle_radius_m(drones)
     path.write_text(
-        f'[swarm]\nname = "b{uuid.uuid4().hex[:8]}"\n'
+        f'[swarm]\nname = "b{uuid.uuid4().hex[:8]}"\ndrones = {list(range(1, drones + 1))}\n'
         f'[curve]\ntype = "circle"\nradius_m = {r:.3f}\ncentre_ned_m = [0.0, 0.0, -5.0]\n'
         f"[control]\nrate_hz = {rate_hz:g}\n"
         f"[zenoh]\nport_base = {zenoh_base}\n", encoding="utf-8")

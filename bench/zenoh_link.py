@@ -53,9 +53,9 @@ try:
         now = time.monotonic()
         el = now - t_start
         if el >= warm and c0 is None:
-            c0, tc0 = link.counters(), now
+            c0, tc0, cpu0 = link.counters(), now, time.process_time()
         if el >= warm + seconds:
-            c1, tc1 = link.counters(), now
+            c1, tc1, cpu1 = link.counters(), now, time.process_time()
             break
         s = AgentState(i, k, time.time(), phases[i], 0.5, 3, n)
         link.publish_state(s)
@@ -72,6 +72,7 @@ try:
         time.sleep(max(0.0, nxt - time.monotonic()))
     dt = tc1 - tc0
     res = {"id": i, "lat": lat, "rx_per_s": (c1.received - c0.received) / dt,
+           "cpu_pct": 100.0 * (cpu1 - cpu0) / dt,
            "state_per_s": (c1.state_received - c0.state_received) / dt,
            "roster_per_s": (c1.roster_received - c0.roster_received) / dt,
            "senders": sorted(c1.state_from), "rejected": c1.rejected}
@@ -126,6 +127,7 @@ def summarize(n: int, rate: float, roster_hz: float, seconds: float,
             "rx_per_s_max": max(rx),
             "state_per_s_mean": statistics.mean(r["state_per_s"] for r in res),
             "roster_per_s_mean": statistics.mean(r["roster_per_s"] for r in res),
+            "cpu_pct_median": statistics.median(r["cpu_pct"] for r in res),
             "senders": {r["id"]: r["senders"] for r in res},
             "rejected": sum(r["rejected"] for r in res)}
 
@@ -134,7 +136,8 @@ def run(quick: bool) -> tuple[dict[str, Any], list[Row]]:
     """The ``link`` part of ``python -m bench all`` (``quick``: the shaping only, no processes)."""
     if quick:
         fake = [{"id": i, "lat": [0.0004, 0.0006, 0.002], "rx_per_s": 100.0 + 2.0 * 3,
-                 "state_per_s": 100.0, "roster_per_s": 6.0, "senders": [], "rejected": 0}
+                 "state_per_s": 100.0, "roster_per_s": 6.0, "senders": [], "rejected": 0,
+                 "cpu_pct": 1.0}
                 for i in range(3)]
         results = [summarize(3, 50.0, 2.0, 1.0, fake)]
     else:
@@ -142,7 +145,8 @@ def run(quick: bool) -> tuple[dict[str, Any], list[Row]]:
     rows = [Row("link", f"N = {r['n']}: one-way state latency, msgs received per drone",
                 f"median {fmt(r['latency_ms_median'], 2)} ms, p99 {fmt(r['latency_ms_p99'], 2)}"
                 f" ms; {r['rx_per_s_mean']:.0f}/s (state {r['state_per_s_mean']:.0f}, roster "
-                f"{r['roster_per_s_mean']:.0f})") for r in results]
+                f"{r['roster_per_s_mean']:.0f}); CPU {r['cpu_pct_median']:.1f} % of a core")
+            for r in results]
     return {"runs": results}, rows
 
 
@@ -160,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"received msgs/s per agent: mean={r['rx_per_s_mean']:.1f} min={r['rx_per_s_min']:.1f} "
           f"max={r['rx_per_s_max']:.1f}  (state {r['state_per_s_mean']:.1f}, "
           f"roster {r['roster_per_s_mean']:.1f})")
+    print(f"CPU per agent process (median): {r['cpu_pct_median']:.1f} % of one core")
     print("full-rate senders heard per agent:", r["senders"])
     print("rejected:", r["rejected"])
     return 0

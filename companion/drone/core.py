@@ -45,6 +45,7 @@ from companion.drone.leaving import (
     transit_layer,
 )
 from companion.drone.observation import Observation, Setpoint, TickOut
+from companion.drone.overload import LoopWatch
 from companion.drone.obstacles import LEAVING, ObstacleWatch, Picture
 from companion.drone.setpoints import ZERO, floats, shape
 from companion.drone.swarm_clock import SwarmClock
@@ -119,6 +120,7 @@ class DroneCore:
                                      cfg.safety.avoid_speed_m_s)
         self.watch = FlightWatch(cfg)
         self.jumps = JumpWatch()
+        self.loop_watch = LoopWatch(1.0 / cfg.control.rate_hz)
         self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, cfg.safety.orphan_action,
                                        drone_id, cfg.flight.neighbour_timeout_s)
         still = replace(self.ctl.gains, k_phi=0.0, phase_rate_rad_s=0.0)
@@ -223,6 +225,10 @@ class DroneCore:
                 self._try(inp, now, d)
         if self.autostart and self.state is State.READY and self._members_ok(obs, d, quiet=True):
             self._try(Input.START, now, d)
+        overloaded = self.loop_watch.tick(now)
+        if overloaded and self.state in (State.JOINING, State.FORMATION):  # overload.py
+            d.notes.append(f"{overloaded}: holding (PX4 Hold); start resumes, land lands")
+            self._try(Input.HOLD, now, d)
         inp, note = self.watch.check(self.state, self.entered_s, now, obs.sample, obs.status,
                                      self.home_ned_m, self.offboard_since_s)
         if note:

@@ -1,0 +1,50 @@
+"""An overloaded control loop hands the drone to PX4's Hold.
+
+A companion whose CPU is taken (a camera pipeline on the same computer, a SITL rehearsal of
+more drones than the laptop can carry) ticks late: its setpoints and its state reach the
+autopilot and the neighbours late, and the formation is flown on an old picture (measured:
+20 drones on this project's 2-core machine missed 4.9 % of their deadlines and came within
+0.5 m of each other). A tick more than ``LATE_FACTOR`` periods after the previous one is late;
+when at least ``LATE_FRACTION`` of the ticks due in the last ``WINDOW_S`` were late, the loop is
+overloaded, and a drone joining or flying the formation holds (PX4 Hold keeps the position
+without the companion; the others see a drone out of formation and hold around it). It stays
+held until the operator resumes (``start``) or lands it: an overload that comes and goes would
+otherwise fly the swarm in fits. Pure: tick times in, a verdict out.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field
+
+#: A tick this many periods after the previous one is late (the benchmark's missed deadline).
+LATE_FACTOR = 1.5
+#: The loop is overloaded when this fraction of the ticks due in the window were late…
+LATE_FRACTION = 0.05
+#: …over this window, s (it must have ticked this long first).
+WINDOW_S = 5.0
+
+
+@dataclass
+class LoopWatch:
+    """Late ticks of a loop of ``period_s``; see the module docstring."""
+
+    period_s: float
+    late: collections.deque[float] = field(default_factory=collections.deque)
+    first_s: float | None = None
+    last_s: float | None = None
+
+    def tick(self, now_s: float) -> str | None:
+        """Record a tick at ``now_s``; why the loop is overloaded, or ``None``."""
+        if self.first_s is None:
+            self.first_s = now_s
+        if self.last_s is not None and now_s - self.last_s > LATE_FACTOR * self.period_s:
+            self.late.append(now_s)
+        self.last_s = now_s
+        while self.late and self.late[0] <= now_s - WINDOW_S:
+            self.late.popleft()
+        due = WINDOW_S / self.period_s
+        if now_s - self.first_s < WINDOW_S or len(self.late) < LATE_FRACTION * due:
+            return None
+        return (f"control loop overloaded: {len(self.late)} of the last {due:.0f} ticks late "
+                f"(more than {LATE_FACTOR:g} periods apart)")

@@ -1,0 +1,105 @@
+"""An overloaded control loop holds the drone (companion/drone/overload.py)."""
+
+from __future__ import annotations
+
+import asyncio
+
+from companion.config import parse_config
+from companion.drone.overload import LATE_FRACTION, WINDOW_S, LoopWatch
+from companion.flight.machine import State
+from companion.testing.swarm import FakeSwarm
+
+PERIOD_S = 0.02
+
+
+def ticks(watch: LoopWatch, start_s: float, seconds: float, late_every: int | None = None
+          ) -> tuple[float, list[str]]:
+    """Tick ``watch`` for ``seconds``; every ``late_every``-th gap 2 periods long."""
+    t, k, said = start_s, 0, []
+    while t < start_s + seconds:
+        k += 1
+        t += 2 * PERIOD_S if late_every and k % late_every == 0 else PERIOD_S
+        why = watch.tick(t)
+        if why:
+            said.append(why)
+    return t, said
+
+
+def test_a_loop_on_time_and_one_with_a_stall_now_and_then_are_not_overloaded():
+    w = LoopWatch(PERIOD_S)
+    t, said = ticks(w, 0.0, 30.0)
+    assert said == []
+    for _ in range(5):  # a stall of half a second every 5 s: one late tick each
+        t += 0.5
+        assert w.tick(t) is None
+        t, said = ticks(w, t, WINDOW_S)
+        assert said == []
+
+
+def test_late_ticks_above_the_fraction_in_the_window_are_an_overload_and_it_passes():
+    w = LoopWatch(PERIOD_S)
+    t, said = ticks(w, 0.0, 10.0, late_every=int(1.25 / LATE_FRACTION))  # below the fraction
+    assert said == []
+    t, said = ticks(w, t, 3.0, late_every=4)
+    assert said and "control loop overloaded" in said[-1] and "of the last 250 ticks" in said[-1]
+    t, said = ticks(w, t, WINDOW_S + 0.1)
+    assert w.tick(t + PERIOD_S) is None  # the window forgot the late ticks
+
+
+def test_no_verdict_before_the_loop_has_ticked_a_whole_window():
+    w = LoopWatch(PERIOD_S)
+    _, said = ticks(w, 0.0, WINDOW_S - 0.1, late_every=2)
+    assert said == []
+
+
+class StarvedClock:
+    """Drone 2's clock: its control loop's sleeps take two periods longer while ``starved``
+    (another process has the CPU)."""
+
+    def __init__(self, base) -> None:
+        self.base, self.starved = base, False
+
+    def monotonic(self) -> float:
+        return self.base.monotonic()
+
+    def unix(self) -> float:
+        return self.base.unix()
+
+    async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
+        if self.starved and 0.0 < seconds <= 1.5 * PERIOD_S:  # the control loop's waits
+            await self.base.sleep(seconds + 2 * PERIOD_S)
+            return
+        await self.base.sleep(seconds, wake)
+
+
+def test_an_overloaded_drone_holds_in_px4_hold_the_others_hold_around_it_and_start_resumes():
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "limits": {"join_speed_m_s": 2.0}})
+    s = FakeSwarm(cfg, 3)
+    starved = StarvedClock(s.clock)
+    s.drones[2].app.clock = starved
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        starved.starved = True
+        assert await s.until(lambda: s.drones[2].state is State.HOLDING, 10.0)
+        assert s.drones[2].autopilot.mode == "HOLD"
+        await s.wait(3.0)
+        assert s.drones[1].state is State.FORMATION and s.drones[3].state is State.FORMATION
+        assert s.drones[1].app.core.holding_for is not None  # the formation holds around it
+        starved.starved = False
+        await s.wait(WINDOW_S)
+        assert s.drones[2].state is State.HOLDING  # held until the operator says otherwise
+        s.command("start", target=2)
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(2.0)
+        assert s.drones[2].state is State.FORMATION  # not overloaded any more: it stays
+        s.command("land")
+        assert await s.until(s.all_exited, 60.0)
+
+    s.play(scenario)
+    assert s.exit_codes() == [0, 0, 0]
+    said = "\n".join(s.drones[2].lines)
+    assert "control loop overloaded" in said and "holding (PX4 Hold)" in said
+    assert all("overloaded" not in line for i in (1, 3) for line in s.drones[i].lines)
+    assert s.min_airborne_separation_m > cfg.safety.min_separation_m
