@@ -45,8 +45,8 @@ from companion.drone.leaving import (
     transit_layer,
 )
 from companion.drone.observation import Observation, Setpoint, TickOut
-from companion.drone.overload import LoopWatch
 from companion.drone.obstacles import LEAVING, ObstacleWatch, Picture
+from companion.drone.overload import LoopWatch
 from companion.drone.setpoints import ZERO, floats, shape
 from companion.drone.swarm_clock import SwarmClock
 from companion.drone.watch import JUMP_FAILSAFE_M, FlightWatch, JoinSettle, JumpWatch
