@@ -57,13 +57,23 @@ class Slot:
     layer_down_m: float  # NED down of its layer (negative: above the origin)
 
 
+def layers_top_m(n: int, curve_top_m: float) -> float:
+    """How high (m up) the highest of ``n`` join layers flies."""
+    return curve_top_m + JOIN_LAYER_GAP_M * n
+
+
+def layers_fit(n: int, curve_top_m: float, ceiling_m: float) -> bool:
+    """Whether ``n`` drones' join layers fit under ``ceiling_m`` (less its margin)."""
+    return n >= 2 and layers_top_m(n, curve_top_m) <= ceiling_m - CEILING_MARGIN_M
+
+
 def join_slots(drones: tuple[int, ...], curve: Curve, frame: CurveFrame, curve_top_m: float,
                ceiling_m: float) -> dict[int, Slot] | None:
     """Every drone's slot and layer (module docstring); None when the layers do not fit under
     ``ceiling_m`` or there are fewer than two drones."""
     ids = sorted(drones)
     n = len(ids)
-    if n < 2 or curve_top_m + JOIN_LAYER_GAP_M * n > ceiling_m - CEILING_MARGIN_M:
+    if not layers_fit(n, curve_top_m, ceiling_m):
         return None
     import numpy as np  # (the companion's only numpy use on this path: once, at start)
 

@@ -55,6 +55,8 @@ from companion.core.safety import (
     lowest_altitude_m,
     min_self_separation_m,
 )
+from companion.drone.joining import layers_fit, layers_top_m
+from companion.drone.leaving import CEILING_MARGIN_M
 from companion.drone.swarm_clock import WARN_OFFSET_S
 from companion.flight.checks import outside_geofence, position_valid
 from companion.link.autopilot import (
@@ -184,7 +186,27 @@ def config_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list
               f"limits.min_altitude_m = {lim.min_altitude_m:g} and geofence_max_altitude_m = "
               f"{lim.geofence_max_altitude_m:g}"),
         _separation_line(cfg, curve_problems),
+        _join_line(cfg, top),
     ]
+
+
+def _join_line(cfg: SwarmConfig, curve_top_m: float) -> Line:
+    """Whether the take-off join is deconflicted (joining.py): ``swarm.drones`` known and its
+    layers under the ceiling; else every drone joins by the formation law, the guard alone
+    keeping them apart (a warning: a crowded take-off)."""
+    n, ceiling = len(cfg.swarm.drones), cfg.limits.geofence_max_altitude_m
+    if n < 2:
+        return Line("config.join", Verdict.PASS, "swarm.drones not listed: drones join by the "
+                    "formation law, the separation guard keeping them apart")
+    top = layers_top_m(n, curve_top_m)
+    if layers_fit(n, curve_top_m, ceiling):
+        return Line("config.join", Verdict.PASS, f"deconflicted: {n} join layers up to "
+                    f"{top:.1f} m, under limits.geofence_max_altitude_m = {ceiling:g}")
+    return Line("config.join", Verdict.WARN, f"not deconflicted: {n} join layers would reach "
+                f"{top:.1f} m, above limits.geofence_max_altitude_m = {ceiling:g} less "
+                f"{CEILING_MARGIN_M:g} m; drones join by the formation law, the separation "
+                "guard alone keeping them apart (raise the ceiling, lower the curve, or take "
+                "off in groups)")
 
 
 @functools.lru_cache(maxsize=32)

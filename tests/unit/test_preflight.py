@@ -26,7 +26,7 @@ from companion.testing.swarm import FakeSwarm
 
 PASS, WARN, FAIL = Verdict.PASS, Verdict.WARN, Verdict.FAIL
 ORIGIN = GlobalOrigin(47.397742, 8.545594, 488.0)
-LINES = ["config.gains", "config.fence", "config.altitude", "config.separation",
+LINES = ["config.gains", "config.fence", "config.altitude", "config.separation", "config.join",
          "mavlink.link", "px4.health", "px4.battery", "px4.gps", "px4.ekf",
          "px4.COM_OF_LOSS_T", "px4.COM_OBL_RC_ACT", "px4.MPC_XY_VEL_MAX", "px4.MPC_Z_VEL_MAX_UP",
          "px4.MPC_Z_VEL_MAX_DN", "px4.MPC_ACC_HOR_MAX", "px4.GF_ACTION", "px4.geofence",
@@ -250,3 +250,18 @@ def test_low_battery_or_a_refused_fence_refuses_to_arm(ap, words):
     lines, code = fly_preflight(ap)
     assert code == 1 and not ap.armed
     assert any(words in x and "fail" in x for x in lines), lines
+
+
+def test_the_join_line_says_whether_the_take_off_is_deconflicted():
+    none = line(evaluate(parse_config({}), 1, good()), "config.join")
+    assert none.verdict is PASS and "formation law" in none.text, str(none)
+    ten = line(evaluate(cfg_of(swarm={"drones": list(range(1, 11))},
+                               curve={"radius_m": 2.0}), 1, good()), "config.join")
+    assert ten.verdict is PASS and "deconflicted: 10 join layers" in ten.text, str(ten)
+    twenty = cfg_of(swarm={"drones": list(range(1, 21))}, curve={"type": "circle", "radius_m": 8.0})
+    got = line(evaluate(twenty, 1, good()), "config.join")
+    assert got.verdict is WARN and "not deconflicted: 20 join layers" in got.text, str(got)
+    assert "limits.geofence_max_altitude_m" in got.text
+    higher = cfg_of(swarm={"drones": list(range(1, 21))}, curve={"type": "circle", "radius_m": 8.0},
+                    limits={"geofence_max_altitude_m": 40.0})
+    assert line(evaluate(higher, 1, good()), "config.join").verdict is PASS
