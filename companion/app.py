@@ -33,7 +33,7 @@ from companion.flight.preflight import Verdict, failed, summary
 from companion.flightlog import FlightLogWriter, LogRow, log_meta
 from companion.link.autopilot import Autopilot, AutopilotRefused, GlobalOrigin
 from companion.link.neighbours import NeighbourLink
-from companion.pacing import SAMPLE_WINDOW, TickClock
+from companion.pacing import SAMPLE_LEAD, SAMPLE_WINDOW, TickClock
 from companion.preflight import checklist, log_dir_facts, swarm_facts
 from companion.sdnotify import SdNotify
 
@@ -266,7 +266,8 @@ class DroneApp:
         earlier when the position sample it waits for arrives (the autopilot's ``on_sample``
         hook), so a sample waits a thread hop for its setpoint, not the clock's lead."""
         clock = self.clock
-        pace = TickClock(1.0 / self.cfg.control.rate_hz, clock.monotonic())
+        period_s = 1.0 / self.cfg.control.rate_hz
+        pace = TickClock(period_s, clock.monotonic(), lead_s=SAMPLE_LEAD * period_s)
         loop = asyncio.get_running_loop()
 
         def on_sample() -> None:  # on the autopilot's thread
@@ -288,9 +289,9 @@ class DroneApp:
                     return
                 deadline = pace.advance(now)
                 self.overruns = pace.overruns
-                # a sample earlier than half a period before the deadline belongs to the
-                # tick that just ran (it came late): it must not make a second tick
-                self._wake_after_s = deadline - SAMPLE_WINDOW * pace.period_s
+                # a sample earlier than half a period before the deadline, or than half a
+                # period after this tick, came late for this one: it makes no second tick
+                self._wake_after_s = max(deadline, now + period_s) - SAMPLE_WINDOW * period_s
                 self._wake = loop.create_future()
                 await clock.sleep(max(deadline - clock.monotonic(), 0.0), self._wake)
         finally:

@@ -16,6 +16,10 @@ from dataclasses import dataclass, field
 #: A sample that arrives within this fraction of a period before a deadline starts the tick
 #: at once (``companion.app``'s control loop); one earlier is late for the previous tick.
 SAMPLE_WINDOW = 0.5
+#: The control loop's lead, as a fraction of a period: its deadlines lie this long after the
+#: samples' expected arrival, so a sample that comes a little late (jitter) still starts its
+#: own tick instead of finding the tick gone with the previous sample.
+SAMPLE_LEAD = 0.25
 
 
 @dataclass

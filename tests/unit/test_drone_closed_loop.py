@@ -381,9 +381,10 @@ def test_a_signal_while_connecting_ends_the_wait_at_once_with_130():
 
 def test_a_sample_starts_its_tick_at_once_and_a_late_one_makes_no_second_tick():
     """Samples on the autopilot's own 50 Hz schedule (7 ms into the loop's period, every tenth
-    one 4 ms late): each tick runs on the sample it waits for (latency 0 on simulated time;
-    the clock's 1 ms lead without the ``on_sample`` hook), and a sample that comes after its
-    tick's deadline does not make a second tick: ticks stay ≥ half a period apart."""
+    one 8 ms late, after its tick's deadline 5 ms after the expected arrival): each tick runs
+    on the sample it waits for (latency 0 on simulated time; the clock's lead without the
+    ``on_sample`` hook), and a sample that comes after its tick's deadline does not make a
+    second tick: ticks stay ≥ half a period apart."""
     period_s = 0.02
     aps: dict[int, FakeAutopilot] = {}
 
@@ -397,7 +398,7 @@ def test_a_sample_starts_its_tick_at_once_and_a_late_one_makes_no_second_tick():
         async def stream() -> None:
             await s.clock.sleep(0.007)
             for k in itertools.count(1):
-                late_s = 0.004 if k % 10 == 0 else 0.0
+                late_s = 0.008 if k % 10 == 0 else 0.0
                 await s.clock.sleep(late_s)
                 for ap in aps.values():
                     ap.publish()
