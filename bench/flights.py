@@ -29,7 +29,9 @@ from bench.common import cpu_s, rss_mb, tcp_base, udp_base
 
 SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
+CENTRE_UP_M = 5.0  # the circle's height, m
 _cache: dict[tuple[int, float, float], dict[str, Any]] = {}
+
 
 
 def circle_radius_m(drones: int) -> float:
@@ -58,12 +60,23 @@ def missed_deadlines(t_s: np.ndarray, ids: np.ndarray, period_s: float) -> tuple
     return late, total
 
 
+def ceiling_m(drones: int) -> float:
+    """A ceiling under which the deconflicted join's layers fit (preflight ``config.join``):
+    30 m (the default) up to 16 drones, higher beyond."""
+    from companion.drone.joining import layers_top_m
+    from companion.drone.leaving import CEILING_MARGIN_M
+
+    return max(30.0, math.ceil(layers_top_m(drones, CENTRE_UP_M) + CEILING_MARGIN_M))
+
+
 def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Path:
     r = circle_radius_m(drones)
     path.write_text(
         f'[swarm]\nname = "b{uuid.uuid4().hex[:8]}"\ndrones = {list(range(1, drones + 1))}\n'
-        f'[curve]\ntype = "circle"\nradius_m = {r:.3f}\ncentre_ned_m = [0.0, 0.0, -5.0]\n'
+        f'[curve]\ntype = "circle"\nradius_m = {r:.3f}\n'
+        f"centre_ned_m = [0.0, 0.0, {-CENTRE_UP_M:g}]\n"
         f"[control]\nrate_hz = {rate_hz:g}\n"
+        f"[limits]\ngeofence_max_altitude_m = {ceiling_m(drones):g}\n"
         f"[zenoh]\nport_base = {zenoh_base}\n", encoding="utf-8")
     return path
 
