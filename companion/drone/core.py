@@ -226,7 +226,10 @@ class DroneCore:
         if self.autostart and self.state is State.READY and self._members_ok(obs, d, quiet=True):
             self._try(Input.START, now, d)
         overloaded = self.loop_watch.tick(now)
-        if overloaded and self.state in (State.JOINING, State.FORMATION):  # overload.py
+        # (overload.py) once offboard runs: a hold queued behind the offboard start would leave
+        # PX4 flying the last join setpoint until its offboard-loss timeout
+        if overloaded and self.state in (State.JOINING, State.FORMATION) \
+                and self.offboard_since_s is not None:
             d.notes.append(f"{overloaded}: holding (PX4 Hold); start resumes, land lands")
             self._try(Input.HOLD, now, d)
         inp, note = self.watch.check(self.state, self.entered_s, now, obs.sample, obs.status,

@@ -7,6 +7,7 @@ import asyncio
 from companion.config import parse_config
 from companion.drone.overload import LATE_FRACTION, WINDOW_S, LoopWatch
 from companion.flight.machine import State
+from companion.testing.autopilot import FakeAutopilot
 from companion.testing.swarm import FakeSwarm
 
 PERIOD_S = 0.02
@@ -103,3 +104,30 @@ def test_an_overloaded_drone_holds_in_px4_hold_the_others_hold_around_it_and_sta
     assert "control loop overloaded" in said and "holding (PX4 Hold)" in said
     assert all("overloaded" not in line for i in (1, 3) for line in s.drones[i].lines)
     assert s.min_airborne_separation_m > cfg.safety.min_separation_m
+
+
+def test_an_overload_from_the_start_holds_only_once_offboard_runs():
+    """Starved before take-off, with PX4 slow to switch to offboard (8 s): the hold waits for
+    the offboard start (a hold queued behind it would leave PX4 flying the last join setpoint
+    until its offboard-loss timeout: 30 drones on two cores came to 0.55 m so)."""
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "limits": {"join_speed_m_s": 2.0}})
+
+    def make(i, home):
+        return FakeAutopilot(home_ned_m=home,
+                             delay_s={"start_offboard": 8.0} if i == 2 else {})
+
+    s = FakeSwarm(cfg, 2, autopilot=make)
+    starved = StarvedClock(s.clock)
+    starved.starved = True
+    s.drones[2].app.clock = starved
+    offboard_when_held: list[float | None] = []
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.drones[2].state is State.HOLDING, 60.0)
+        offboard_when_held.append(s.drones[2].app.core.offboard_since_s)
+        s.command("land")
+        assert await s.until(s.all_exited, 60.0)
+
+    s.play(scenario)
+    assert offboard_when_held and offboard_when_held[0] is not None
