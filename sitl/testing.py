@@ -22,7 +22,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +65,7 @@ def _tcp_free(port: int) -> bool:
     return True
 
 
-def _free_base(span: int, free: Any, lo: int, hi: int | None, tries: int) -> int:
+def _free_base(span: int, free: Callable[[int], bool], lo: int, hi: int | None, tries: int) -> int:
     """A random ``base`` with ``base .. base+span-1`` all ``free`` now, none handed out before
     by this process, all below the ephemeral range. Racy by nature across processes, so the
     range is picked at random to make collisions unlikely."""

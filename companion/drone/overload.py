@@ -6,8 +6,10 @@ autopilot and the neighbours late, and the formation is flown on an old picture 
 20 drones on this project's 2-core machine missed 4.9 % of their deadlines and came within
 0.5 m of each other). A tick more than ``LATE_FACTOR`` periods after the previous one is late;
 when at least ``LATE_FRACTION`` of the ticks due in the last ``WINDOW_S`` were late, the loop is
-overloaded, and a drone joining or flying the formation holds (PX4 Hold keeps the position
-without the companion; the others see a drone out of formation and hold around it). It stays
+overloaded, and a drone joining or flying the formation holds once offboard runs (PX4 Hold
+keeps the position without the companion; the others see a drone out of formation and hold
+around it; a hold queued behind the offboard start would leave PX4 flying the last join
+setpoint until its offboard-loss timeout, so the core waits for offboard). It stays
 held until the operator resumes (``start``) or lands it: an overload that comes and goes would
 otherwise fly the swarm in fits. Pure: tick times in, a verdict out.
 """
