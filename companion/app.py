@@ -238,14 +238,17 @@ class DroneApp:
             self.say(f"warning: flight log stopped, flying on: {self.log.failed}")
 
     def _stream(self, out: TickOut, obs: Observation) -> float:
-        """Send the tick's setpoint; the sample→setpoint latency in ms (NaN: none sent)."""
+        """Send the tick's setpoint; the sample→setpoint latency in ms (NaN: none sent, or a
+        stop after the stream ended: core.STOP_STREAM_S)."""
         sp, sample = out.setpoint, obs.sample
-        if sp is None or sample is None or self.core.state not in STREAMING:
+        if sp is None:
             return math.nan
         try:
             self.autopilot.send_setpoint(sp.kind, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)
         except (ValueError, LinkError) as exc:  # the core fails safe on the next ticks
             self.say(f"setpoint not sent: {exc}")
+            return math.nan
+        if sample is None or self.core.state not in STREAMING:
             return math.nan
         return (self.clock.monotonic() - sample.arrival_s) * 1e3
 

@@ -85,6 +85,13 @@ WANTED_MODE = {State.LANDING: Action.LAND, State.FAILSAFE: Action.LAND,
 MODE_OF = {Action.LAND: "LAND", Action.HOLD: "HOLD", Action.RETURN: "RETURN_TO_LAUNCH"}
 #: An unconfirmed mode command is sent again after this long.
 MODE_RETRY_S = 2.0
+#: Out of the streaming states in the air (hold, land, failsafe, return) while the autopilot is
+#: still in offboard — its mode command on the way — a stop goes out, not nothing: PX4 would fly
+#: the last setpoint until COM_OF_LOSS_T, and at cruise the last acceleration is about zero, so
+#: on at cruise speed (0.55 m and 0.13 m with 30 drones, measured). Only this long after the
+#: stream ended, so that PX4's own offboard-loss action still follows if no mode gets through.
+STOP_STREAM_S = 3.0
+STOP = Setpoint("velocity", ZERO, ZERO, ZERO)
 #: A duplicate of my id heard within this long (local arrival) counts.
 DUPLICATE_FRESH_S = 3.0
 #: The newcomer of two drones with one id stays this long (on the ground, announcing itself)
@@ -247,7 +254,7 @@ class DroneCore:
         sample = obs.sample
         if sample is None or not position_valid(sample):
             # nothing to steer by (streaming states have just failed safe)
-            return TickOut(tuple(d.actions), tuple(d.notes))
+            return TickOut(tuple(d.actions), tuple(d.notes), self._stop(obs))
         return self._fly(obs, sample, d)
 
     def _fly(self, obs: Observation, sample: PositionSample, d: _Decision) -> TickOut:
@@ -297,8 +304,10 @@ class DroneCore:
             if self.state is State.JOINING and self.settle.on_curve(pos_err, obs.now_s):
                 self._try(Input.ON_CURVE, obs.now_s, d)
         elif self.state is State.LEAVING:
-            setpoint = self._leaving(obs.now_s, pos, vel, push, airborne, others, pic.columns, d)
+            setpoint = self._leaving(obs.now_s, pos, vel, push, airborne, others, pic, d)
 
+        if self.state not in STREAMING:  # (also one that ended this tick)
+            setpoint = self._stop(obs)
         self.seq += 1
         n_live = max(1, self.n_live)
         flags, battery, gps, mode = autopilot_cells(obs.status)
@@ -317,6 +326,14 @@ class DroneCore:
         row.vx_m_s, row.vy_m_s, row.vz_m_s = vel
         return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, roster_due,
                        (lead_id, lag_id), row)
+
+    def _stop(self, obs: Observation) -> Setpoint | None:
+        """:data:`STOP` while the stream has ended in the air and PX4 is still in offboard."""
+        if (self.state in AIRBORNE and self.state not in STREAMING
+                and obs.status.flight_mode == "OFFBOARD"
+                and obs.now_s - self.entered_s <= STOP_STREAM_S):
+            return STOP
+        return None
 
     def _roster_due(self, now_s: float) -> bool:
         """The roster goes out every ROSTER_PERIOD_S, and on CHANGE_REPEATS ticks at once when
@@ -490,7 +507,7 @@ class DroneCore:
 
     def _leaving(self, now_s: float, pos: Vec3, vel: Vec3, push: Vec3,
                  airborne: list[tuple[int, Vec3]], others: dict[int, Received],
-                 columns: list[Vec3], d: _Decision) -> Setpoint:
+                 pic: Picture, d: _Decision) -> Setpoint:
         claimed = claims({i: rx.state.layer for i, rx in others.items()
                           if rx.state.flight_state == LEAVING})
         plan, layer = self.leave, self.leave.layer
@@ -505,12 +522,19 @@ class DroneCore:
         if layer != plan.layer:
             plan.set_layer(layer, layer_altitude_m(layer, self.curve_top_m), pos,
                            self.home_ned_m)
+        blind_s = plan.blind(pic.blind, pos, now_s)  # leaving.py: blind, it holds
         target, vcmd, acmd, done = plan.step(
-            pos, vel, self.ctl.gains, self.join_ctl.limits, push, [p for _, p in airborne],
-            columns, COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
+            pos, vel, self.ctl.gains, self.join_ctl.limits, push,
+            [p for _, p in airborne] + pic.positions, pic.columns,
+            COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
         d.notes.extend(plan.notes)
         plan.notes.clear()
-        if done or now_s - self.entered_s > LEAVE_TIMEOUT_S:
+        safety = self.cfg.safety
+        if blind_s > safety.orphan_timeout_s:  # what the others now take it to do
+            d.notes.append(f"leaving: heard nobody for {safety.orphan_timeout_s:g} s; "
+                           f"{safety.orphan_action} here (safety.orphan_action)")
+            self._try(Input.LEFT if safety.orphan_action == "land" else Input.HOLD, now_s, d)
+        elif done or (blind_s == 0.0 and now_s - self.entered_s > LEAVE_TIMEOUT_S):
             self._try(Input.LEFT, now_s, d)
         return shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd)
 

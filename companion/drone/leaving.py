@@ -17,13 +17,21 @@ join's layers, 1.5 m apart, fit). And a leaving drone says which layer it flies 
 (``AgentState.layer``): a drone that starts to leave takes the nearest layer that no other
 leaving drone has claimed, and of two that claimed one layer at the same time, the higher id
 moves to another while it is still climbing. A climb never passes another
-airborne drone: while one is above it, less than :data:`CLIMB_CLEAR_M` away sideways and below
+airborne drone: while one is above it, less than :data:`CLIMB_CLEAR_SHARE` of the step-aside
+clearance (1.2 m) away sideways and below
 its layer, the climb stops :data:`CLIMB_KEEP_M` under it (a drone that left earlier crossing at
 its layer moves on; a formation drone above steps aside, guard.py) — measured before: 0.52 m,
 a late leaver climbing through an earlier one's crossing. A crossing never passes under a
 descending drone (one landing over its take-off spot from a higher layer, or failing safe):
 while its way to above home runs through such a column (guard.py's clearance), it waits where
 it is — measured before: 0.37 m, a crossing under a drone landing from the layer above.
+
+A leaving drone that hears none of the drones in the air (its Wi-Fi cut) **holds where it
+is** (:meth:`LeavePlan.blind`): the others cannot see it climb or cross either, and picture it
+where they heard it last, an obstacle with its columns above and below (obstacles.py) —
+measured before: 0.89 m, a drone cut off mid-climb flying its leave blind. It leaves on once it
+hears again; blind past ``safety.orphan_timeout_s`` it does what the others then take a lost
+drone to do (``safety.orphan_action``): land where it is, or hold (PX4 Hold).
 """
 
 from __future__ import annotations
@@ -45,8 +53,11 @@ LEAVE_TOLERANCE_M = 0.4
 ARRIVED_SPEED_M_S = 0.3
 #: Leaving gives up (and lands where it is) after this long.
 LEAVE_TIMEOUT_S = 60.0
-#: A climb waits under another drone closer than this sideways ...
-CLIMB_CLEAR_M = 1.5
+#: A climb waits under another drone closer than this share of the step-aside clearance
+#: sideways (guard.py: a formation drone above a climb steps aside to that clearance, and so
+#: must then be out of the climb's way; with the clearance itself, drones that had stepped to
+#: 1.49 m kept a climb waiting under them until the leave timed out, measured) ...
+CLIMB_CLEAR_SHARE = 0.8
 #: ... this far below it.
 CLIMB_KEEP_M = 1.25
 #: A crossing's way is checked for descending columns at points this far apart.
@@ -110,6 +121,9 @@ class LeavePlan:
     legs: list[Vec3] = field(default_factory=list)
     layer: int = 0  # 0 until handed out
     waiting_at: Vec3 | None = None  # where a crossing waits for a column to clear
+    #: where it holds while it hears nobody (:meth:`blind`), and since when (monotonic s)
+    held_at: Vec3 | None = None
+    blind_since_s: float | None = None
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -125,6 +139,21 @@ class LeavePlan:
         self.layer = layer
         self.legs = [(n, e, -altitude_m) for n, e, _ in self.legs]
 
+    def blind(self, blind: bool, pos: Vec3, now_s: float) -> float:
+        """Hold where it is while it hears none of the drones in the air (they cannot hear it
+        either, nor see it climb or cross: they picture it where it was last heard); go on
+        once it hears again. The seconds it has been blind (0: it hears)."""
+        if not blind:
+            if self.held_at is not None:
+                self.notes.append("leaving: hears the swarm again; leaving on")
+            self.held_at = self.blind_since_s = None
+            return 0.0
+        if self.held_at is None or self.blind_since_s is None:
+            self.held_at, self.blind_since_s = pos, now_s
+            self.notes.append("leaving: hears none of the drones in the air; holding here "
+                              "until it does (safety.orphan_timeout_s at most)")
+        return now_s - self.blind_since_s
+
     def step(self, pos: Vec3, vel: Vec3, gains: Gains, limits: Limits, push: Vec3,
              others: list[Vec3], columns: list[Vec3], clear_m: float
              ) -> tuple[Vec3, Vec3, Vec3, bool]:
@@ -132,8 +161,10 @@ class LeavePlan:
         ``others``: the other airborne drones' positions (a climb waits under them);
         ``columns``: descending drones (a crossing waits for them, ``clear_m`` away)."""
         leg_end = self.legs[0]
-        if self.climbing:
-            target = climb_target(pos, leg_end, others)
+        if self.held_at is not None:
+            target = self.held_at
+        elif self.climbing:
+            target = climb_target(pos, leg_end, others, CLIMB_CLEAR_SHARE * clear_m)
         else:
             target = self._cross_target(pos, leg_end, columns, clear_m)
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
@@ -171,12 +202,12 @@ def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> b
     return True
 
 
-def climb_target(pos: Vec3, target: Vec3, others: list[Vec3]) -> Vec3:
+def climb_target(pos: Vec3, target: Vec3, others: list[Vec3], clear_m: float) -> Vec3:
     """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
-    other drone above ``pos`` that is in the way of the climb (module docstring)."""
+    other drone above ``pos`` closer than ``clear_m`` sideways (module docstring)."""
     down = target[2]
     for o in others:
-        if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < CLIMB_CLEAR_M
+        if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < clear_m
                 and target[2] - CLIMB_KEEP_M < o[2] < pos[2]):  # above me, not above my layer
             down = max(down, o[2] + CLIMB_KEEP_M)
     return (target[0], target[1], down)

@@ -30,16 +30,21 @@ from companion.link.wire import AP_IN_AIR
 
 #: Drones lost within this long of each other count as one partition.
 PARTITION_WINDOW_S = 1.0
-#: Lost in these states, a drone is an orphan in the formation's way. Not when leaving,
-#: landing or taking off: those fly above the curve or over their take-off spot, and PX4
-#: finishes a landing by itself.
+#: Lost in these states, a drone is an orphan in the formation's way. Leaving among them: a
+#: leaving drone that hears nobody holds where it is (core.py's blind leave), and one whose
+#: companion died is held or landed there by PX4 (measured before: 0.89 m, a formation drone
+#: that dropped a leaving drone cut off mid-climb). Not when landing or taking off: those fly
+#: over their take-off spot, and PX4 finishes a landing by itself.
 ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State.HOLDING,
-                                           State.RETURNING, State.FAILSAFE))
+                                           State.RETURNING, State.FAILSAFE, State.LEAVING))
 #: Live drones in these states are obstacles, not formation members. Leaving among them: it
 #: climbs straight up through the curve's altitudes (under a lossy link the land command
 #: reaches drones seconds apart; a formation flying on crossed a climb at 0.48 m, measured).
+#: And landing: a drone steps aside from a descent from its held point, which a formation
+#: flying on carries back under the descent (0.71 m, a leave that timed out and landed where
+#: it was, measured).
 OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE,
-                                             State.LEAVING))
+                                             State.LEAVING, State.LANDING))
 #: Live drones in these states may come straight down where they are (PX4's land): the column
 #: below them is in the way too (guard.column_yield_m); so may every orphan when PX4's
 #: offboard-loss action lands it (``safety.orphan_action = "land"``; with "hold" it hovers).
@@ -64,6 +69,7 @@ class Orphan:
     pos_ned_m: Vec3
     lost_s: float  # local monotonic time it was noticed lost
     partition: bool = False
+    leaving: bool = False  # lost while leaving: it may climb on, or come down where it is
     vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)  # estimated from its last two reports
     last_news_s: float = 0.0  # local arrival time of its last news
 
@@ -87,6 +93,9 @@ class Picture:
     hold_reason: str | None = None
     #: set once, when an orphan was forgotten that may still be flying: the swarm lands
     land_reason: str | None = None
+    #: this drone hears none of the others, and some of them were in the air: it does not
+    #: know where they are (its own link is the likely fault)
+    blind: bool = False
 
 
 @dataclass
@@ -116,10 +125,15 @@ class ObstacleWatch:
         self.land_after_timeout = None
         self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
-            pic.positions.append(o.position(now_s))
-            if self.orphan_action == "land":  # PX4 lands it where it is
-                pic.columns.append(o.position(now_s))
+            at = o.position(now_s)
+            pic.positions.append(at)
+            if self.orphan_action == "land" or o.leaving:  # PX4 may land it where it is
+                pic.columns.append(at)
+            if o.leaving:  # or, cut off mid-climb, it may climb on once it hears again
+                pic.climbs.append(at)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
+        unheard = self.orphans or self.silent_since or self.forgotten  # all were in the air
+        pic.blind = bool(unheard) and not self._hears_anyone(link, now_s)
         for i, rx in sorted(others.items()):
             if rx.state.flight_state in DESCENDING_STATES:
                 pic.columns.append(rx.state.pos_ned_m)
@@ -174,7 +188,18 @@ class ObstacleWatch:
             elif now_s - since > self.timeout_s and pic.land_reason is None:
                 pic.land_reason = f"drone {i} silent for {self.timeout_s:g} s"
             pic.positions.append(rx.state.pos_ned_m)
+            if rx.state.flight_state == LEAVING:  # as for an orphan that was leaving
+                pic.columns.append(rx.state.pos_ned_m)
+                pic.climbs.append(rx.state.pos_ned_m)
             pic.hold_reason = pic.hold_reason or f"drone {i} silent (an obstacle)"
+
+    def _hears_anyone(self, link: LinkSnapshot, now_s: float) -> bool:
+        """Whether any other live drone's news arrived within ``silent_after_s``."""
+        for i in link.live - {self.own_id}:
+            rx = _newest(link, i)
+            if rx is not None and now_s - rx.rx_mono_s <= self.silent_after_s:
+                return True
+        return False
 
     def _track(self, link: LinkSnapshot, now_s: float) -> list[str]:
         notes: list[str] = []
@@ -184,6 +209,7 @@ class ObstacleWatch:
         for i in fresh:
             last = link.lost[i]
             self.orphans[i] = Orphan(last.state.pos_ned_m, now_s,
+                                     leaving=last.state.flight_state == LEAVING,
                                      vel_ned_m_s=self._velocity(i), last_news_s=last.rx_mono_s)
             notes.append(f"obstacle: drone {i} lost in the air at "
                          f"{_fmt(self.orphans[i].pos_ned_m)}; the formation holds")

@@ -1,6 +1,8 @@
 """Network faults on real traffic: six drones, each in its own network namespace, over a Wi-Fi
 with 20 % loss and 50 ms delay on every drone's link (the mesh profile, mutual TLS), split
-3 + 3 for 8 s and healed, then one drone's Wi-Fi cut for 6 s and healed.
+3 + 3 for 8 s and healed, then one drone's Wi-Fi cut for 6 s and healed, then that drone sent
+to land and cut off for 6 s as it begins to leave (it holds where it is, blind, and the others
+around where they heard it last).
 
 The rule being shown (README "Faults"): a drone that loses two or more others at once (a
 partition) holds the formation, and so does one that loses one (an orphan); a drone that holds
@@ -28,7 +30,7 @@ import pytest
 from companion.config import load_config
 from companion.flight.machine import State
 from tests.netns import Lab, unavailable_reason
-from tests.netns_swarm import field_swarm, land_everyone
+from tests.netns_swarm import LEFT, field_swarm, land_everyone
 from tests.swarm_fixtures import closest_airborne_between_m, spacing_error_pct, truth_time_s
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -86,6 +88,18 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         whole["drone 2's Wi-Fi cut for 6 s"] = settle(run, SETTLE_S)
         mark("drone 2's Wi-Fi cut for 6 s", t)
 
+        t = truth_time_s(run)  # drone 2 sent to land, cut off as it begins to leave
+        for _ in range(5):
+            if run.command("land", 2) and run.wait_until(
+                    lambda: run.states().get(2) in LEFT, 5.0):
+                break
+        assert run.states().get(2) is State.LEAVING, run.progress_line()
+        lab.split([0, 1, 3, 4, 5, 6], [2])
+        time.sleep(CUT_S)
+        lab.split()
+        assert run.wait_until(lambda: run.procs[2].poll() is not None, 90.0), run.progress_line()
+        mark("drone 2 cut off while leaving", t)
+
         t = truth_time_s(run)
         land_everyone(run)
         codes = run.wait_exit(90.0)
@@ -98,6 +112,7 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         assert "formation holds" in out[i], out[i]
     assert "obstacle: drone 2 silent" in out[1] or "obstacle: drone 2 lost" in out[1], out[1]
     assert any("'s formation holds" in o for o in out.values()), "nobody held for another"
+    assert "leaving: hears none of the drones in the air; holding here" in out[2], out[2]
     want = load_config(run.config_path).safety.min_separation_m
     worst = []
     for name, (t_from, t_to, wall_end) in phases.items():
@@ -107,11 +122,4 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         print(f"\n{name}: closest approach {closest:.2f} m (SITL truth), spacing error after "
               f"{after} %, whole again: {whole.get(name, '-')}")
         worst.append((closest, name))
-    # Known gap (issue 10, open): a drone that leaves to land (a partition that did not heal in
-    # its picture) and then has its Wi-Fi cut flies its leave blind, and a formation drone
-    # that sees it silent keeps it at its last known position: 0.89 m once in CI (2026-12-15),
-    # 1.21–1.43 m otherwise. That phase is held to the guard's floor, half the design, until
-    # it is fixed; every other phase to the design itself.
-    floor = {name: want * (0.5 if name.startswith("drone 2's Wi-Fi cut") else 1.0)
-             for _, name in worst}
-    assert all(d >= floor[name] for d, name in worst), worst
+    assert all(d >= want for d, _ in worst), worst

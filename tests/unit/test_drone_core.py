@@ -67,11 +67,15 @@ def test_guard_pushes_away_from_an_intruder():
     assert any("separation guard" in n for n in out.notes)
 
 
-def test_non_finite_position_fails_safe_without_a_setpoint():
+def test_non_finite_position_fails_safe_with_a_stop_until_px4_takes_the_land():
+    from companion.drone.core import STOP, STOP_STREAM_S
+
     core = core_in(TO_FORMATION)
     out = core.tick(obs(1.0, (math.nan, 0.0, -5.0)))
     assert core.state is State.FAILSAFE and Action.LAND in out.actions
-    assert out.setpoint is None and out.state_msg is None
+    assert out.setpoint == STOP and out.state_msg is None  # PX4 is still in offboard
+    assert out.setpoint.vel_ned_m_s == (0.0, 0.0, 0.0) and out.setpoint.kind == "velocity"
+    assert core.tick(obs(1.0 + STOP_STREAM_S + 0.1, (math.nan, 0.0, -5.0))).setpoint is None
 
 
 def test_operator_commands_come_in_the_snapshot():
@@ -107,11 +111,11 @@ def test_a_climb_waits_under_another_drone_in_its_way():
 
     pos, target = (0.0, 0.0, -5.0), (0.0, 0.0, -12.0)
     crossing = (0.5, 0.0, -9.0)  # an earlier leaver crossing at its layer, above me
-    assert climb_target(pos, target, [crossing]) == (0.0, 0.0, -9.0 + CLIMB_KEEP_M)
-    assert climb_target(pos, target, [(2.0, 0.0, -9.0)]) == target  # beside the climb
-    assert climb_target(pos, target, [(0.5, 0.0, -3.0)]) == target  # below me
-    assert climb_target(pos, target, [(0.5, 0.0, -14.0)]) == target  # above my layer
-    assert climb_target(pos, target, [(0.5, 0.0, math.nan)]) == target
+    assert climb_target(pos, target, [crossing], 1.2) == (0.0, 0.0, -9.0 + CLIMB_KEEP_M)
+    assert climb_target(pos, target, [(2.0, 0.0, -9.0)], 1.2) == target  # beside the climb
+    assert climb_target(pos, target, [(0.5, 0.0, -3.0)], 1.2) == target  # below me
+    assert climb_target(pos, target, [(0.5, 0.0, -14.0)], 1.2) == target  # above my layer
+    assert climb_target(pos, target, [(0.5, 0.0, math.nan)], 1.2) == target
     from companion.drone.leaving import LeavePlan
 
     plan = LeavePlan()

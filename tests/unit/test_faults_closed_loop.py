@@ -296,3 +296,85 @@ def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
     assert pic.positions[0][0] == pytest.approx(expect) and pic.positions[0][1:] == (0.0, -5.0)
     pic, _ = watch.update(lost, {}, 30.0)  # it stopped (PX4 braked): at most v·τ further
     assert pic.positions[0][0] == pytest.approx(0.1 + ORPHAN_BRAKE_S)
+
+
+def cut_while_leaving(extra: dict, cut_s: float, heal: bool) -> tuple[FakeSwarm, dict]:
+    """Drone 2 is sent to land, and its link is cut once it climbs: it holds where it is."""
+    s = FakeSwarm(config(extra), 4)
+    seen: dict = {}
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        s.min_airborne_separation_m = math.inf
+        s.command("land", target=2)
+        d = s.drones[2]
+        assert await s.until(lambda: d.state is State.LEAVING
+                             and d.autopilot.vel[2] < -0.3, 10.0)  # climbing
+        s.bus.partition({2}, {1, 3, 4}, SWARM_NAME)
+        assert await s.until(lambda: d.app.core.leave.held_at is not None, 5.0)
+        seen["held_at"] = tuple(d.autopilot.pos)
+        await s.wait(cut_s)
+        seen["after_cut"] = tuple(d.autopilot.pos)
+        seen["state_after_cut"] = d.state
+        seen["others_holding"] = [s.drones[i].app.core.holding_for for i in (1, 3, 4)]
+        if heal:
+            s.bus.heal(SWARM_NAME)
+        await s.wait(40.0)
+
+    s.play(scenario)
+    return s, seen
+
+
+def test_a_leaving_drone_cut_off_holds_where_it_is_and_leaves_on_when_it_hears_again():
+    s, seen = cut_while_leaving({}, 6.0, heal=True)
+    d = s.drones[2]
+    assert math.dist(seen["held_at"], seen["after_cut"]) < 0.5, seen  # it held, blind
+    assert seen["state_after_cut"] is State.LEAVING
+    assert all(seen["others_holding"]), seen  # the others hold for the unheard leaver
+    assert any("holding here until it does" in x for x in d.lines)
+    assert any("hears the swarm again; leaving on" in x for x in d.lines)
+    assert d.exit_code == 0 and not d.autopilot.in_air
+    assert math.dist(d.autopilot.pos[:2], d.autopilot.home_ned_m[:2]) < 0.5  # landed at home
+    assert any("obstacle: drone 2 silent" in x or "obstacle: drone 2 lost" in x
+               for x in s.drones[1].lines)
+    assert all(s.drones[i].state is State.FORMATION for i in (1, 3, 4))
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+
+
+@pytest.mark.parametrize("action", ["land", "hold"])
+def test_a_leaving_drone_cut_off_past_the_orphan_timeout_does_what_the_others_expect(action):
+    s, seen = cut_while_leaving({"safety": {"orphan_action": action}}, 12.0, heal=False)
+    d = s.drones[2]
+    assert any(f"heard nobody for 8 s; {action} here" in x for x in d.lines), d.lines[-5:]
+    if action == "land":  # down where it held, not at home; the others fly on
+        assert not d.autopilot.in_air and d.exit_code == 0
+        assert math.dist(d.autopilot.pos[:2], seen["held_at"][:2]) < 0.5
+        assert all(s.drones[i].state is State.FORMATION for i in (1, 3, 4))
+    else:  # PX4 Hold, where the others last heard of it; they land the swarm
+        assert d.state is State.HOLDING and d.autopilot.mode == "HOLD" and d.autopilot.in_air
+        assert [s.drones[i].exit_code for i in (1, 3, 4)] == [0, 0, 0]
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+
+
+def test_a_hold_the_autopilot_takes_late_is_bridged_by_a_stop_not_the_last_setpoint():
+    """PX4 answers the hold 2 s late: meanwhile it is still in offboard, and without a stream
+    would fly the last setpoint on (an acceleration of about zero at cruise: on at speed)."""
+    s = FakeSwarm(config(), 1, autopilot=lambda i, home: FakeAutopilot(
+        home_ned_m=home, delay_s={"hold": 2.0}))
+    ap = s.drones[1].autopilot
+    seen: dict = {}
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(5.0)
+        seen["before_m_s"] = math.hypot(*ap.vel)
+        s.command("hold")
+        await s.wait(0.9)
+        seen["mode"], seen["after_m_s"] = ap.mode, math.hypot(*ap.vel)
+        await s.wait(3.0)
+        seen["then"] = ap.mode
+
+    s.play(scenario)
+    assert seen["before_m_s"] > 0.2, seen  # flying the formation
+    assert seen["mode"] == "OFFBOARD" and seen["after_m_s"] < 0.1, seen  # stopped meanwhile
+    assert seen["then"] == "HOLD" and s.drones[1].state is State.HOLDING, seen
