@@ -24,7 +24,8 @@ its layer moves on; a formation drone above steps aside, guard.py) — measured 
 a late leaver climbing through an earlier one's crossing. A crossing never passes under a
 descending drone (one landing over its take-off spot from a higher layer, or failing safe):
 while its way to above home runs through such a column (guard.py's clearance), it waits where
-it is — measured before: 0.37 m, a crossing under a drone landing from the layer above.
+it is — measured before: 0.37 m, a crossing under a drone landing from the layer above — or,
+in the column's clearance already, out of it on the side away (0.45 m before, flying on).
 
 A leaving drone that hears none of the drones in the air (its Wi-Fi cut) **holds where it
 is** (:meth:`LeavePlan.blind`): the others cannot see it climb or cross either, and picture it
@@ -41,7 +42,7 @@ from dataclasses import dataclass, field
 
 from companion.core.control import Gains, Limits, goto_step
 from companion.core.ops import SCALAR
-from companion.drone.guard import clear_of_columns
+from companion.drone.guard import ASIDE_KEEP, clear_of_columns, column_yield_m
 from companion.link.autopilot import Vec3
 
 LAYER_GAP_M = 1.25  # a quarter above the 1 m separation: a climb settles into its layer
@@ -166,7 +167,7 @@ class LeavePlan:
         elif self.climbing:
             target = climb_target(pos, leg_end, others, CLIMB_CLEAR_SHARE * clear_m)
         else:
-            target = self._cross_target(pos, leg_end, columns, clear_m)
+            target = self._cross_target(pos, leg_end, columns, clear_m, others)
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
         arrived = (math.dist(pos, leg_end) < LEAVE_TOLERANCE_M  # not where a climb waits
                    and math.hypot(*vel) < ARRIVED_SPEED_M_S)
@@ -175,15 +176,23 @@ class LeavePlan:
             arrived = False
         return target, vcmd, acmd, arrived
 
-    def _cross_target(self, pos: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> Vec3:
-        """``end``, or where it waits while its way there runs through a descending column
-        (not when it is in one already: then it flies on out, the guard pushing)."""
+    def _cross_target(self, pos: Vec3, end: Vec3, columns: list[Vec3], clear_m: float,
+                      others: list[Vec3]) -> Vec3:
+        """``end``, or where it waits while its way there runs through a descending column:
+        where it is, or — in a column's clearance already (the drone above it began to land
+        as it came by) — the spot out of it on the side away from it, the one with the most
+        room from ``others`` (flying on, it crossed under that landing at 0.45 m, measured).
+        The spot is kept while it stays clear of every column (guard.py's ASIDE_KEEP)."""
         blocked = bool(columns) and not path_clear(pos, end, columns, clear_m)
-        if blocked and clear_of_columns(pos, columns, clear_m):
-            if self.waiting_at is None:
-                self.waiting_at = pos
-                self.notes.append("leaving: waiting at its layer for a descending drone")
-            return self.waiting_at
+        if blocked:
+            spot = self.waiting_at
+            if spot is None or not clear_of_columns(spot, columns, ASIDE_KEEP * clear_m):
+                if self.waiting_at is None:
+                    self.notes.append("leaving: waiting at its layer for a descending drone")
+                shift = column_yield_m(pos, columns, clear_m, others, tie_north=True)
+                spot = (pos[0] + shift[0], pos[1] + shift[1], pos[2])
+                self.waiting_at = spot
+            return spot
         if self.waiting_at is not None:
             self.waiting_at = None
             self.notes.append("leaving: crossing on")

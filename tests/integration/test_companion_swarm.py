@@ -112,6 +112,9 @@ def test_three_drones_spread_and_an_operator_lands_one_mid_flight(tmp_path):
             gap = (st[3].phase_rad - st[1].phase_rad) % (2 * math.pi)
             return abs(gap - math.pi) < 0.05 * math.pi
         assert run.wait_until(respaced, 40.0), run.progress_line()
+        # and fly on as two (the formation held until drone 2 was down; the tracking RMSE is
+        # over the whole formation, and its resume is the largest error of the flight)
+        run.wait_until(lambda: False, 10.0)
 
     run, codes = fly(tmp_path, 3, formation_s=15.0, mid_flight=land_drone_2)
     assert codes == {1: 0, 2: 0, 3: 0}

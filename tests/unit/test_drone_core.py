@@ -150,6 +150,15 @@ def test_a_crossing_waits_while_its_way_runs_under_a_descending_drone():
     assert aim == here  # the spot is kept
     aim, _, _, _ = plan.step((-1.05, 0.0, -9.0), still, gains, limits, still, [], [], 1.5)
     assert aim == (-6.0, 0.0, -9.0) and plan.notes[-1] == "leaving: crossing on"
+    # the drone above began to land as this one came by: in its clearance, it moves out of it,
+    # on the side away (not on through it, as before: 0.45 m)
+    by = (-3.5, 0.3, -9.0)
+    aim, _, _, _ = plan.step(by, still, gains, limits, still, [], [landing], 1.5)
+    assert math.hypot(aim[0] - landing[0], aim[1] - landing[1]) == pytest.approx(1.5)
+    assert aim[0] > by[0] - 1e-9 and aim[2] == by[2]  # away from the column, not towards home
+    again, _, _, _ = plan.step((-3.4, 0.3, -9.0), still, gains, limits, still, [], [landing],
+                               1.5)
+    assert again == aim  # kept
 
 
 def test_of_two_drones_climbing_to_one_layer_the_higher_id_moves():
