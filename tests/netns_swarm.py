@@ -79,6 +79,21 @@ class NetnsSwarmRun(SwarmRun):
         for proc in self._outputs:
             proc.stop()
 
+    def said(self, drone_id: int) -> list[str]:
+        """Companion ``drone_id``'s output so far (its file, written as it goes)."""
+        return (self.out / f"companion-{drone_id}.out").read_text(errors="replace").splitlines()
+
+    def says(self, drone_id: int, text: str, timeout_s: float, since: int = 0) -> bool:
+        """Whether companion ``drone_id`` prints a line containing ``text`` (after its first
+        ``since`` lines, as :meth:`said` counts them) within ``timeout_s``."""
+        end = time.monotonic() + timeout_s
+        while True:
+            if any(text in ln for ln in self.said(drone_id)[since:]):
+                return True
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.05)
+
 
 def land_everyone(run: NetnsSwarmRun, rounds: int = 5) -> None:
     """``land`` to the swarm, then — as an operator would, when ``companion swarm`` reports a

@@ -129,7 +129,8 @@ class DroneCore:
         self.jumps = JumpWatch()
         self.loop_watch = LoopWatch(1.0 / cfg.control.rate_hz)
         self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, cfg.safety.orphan_action,
-                                       drone_id, cfg.flight.neighbour_timeout_s)
+                                       drone_id, cfg.flight.neighbour_timeout_s,
+                                       curve_top_m=self.curve_top_m)
         still = replace(self.ctl.gains, k_phi=0.0, phase_rate_rad_s=0.0)
         self.hold_ctl = replace(self.ctl, gains=still)  # the formation holds: φ̇ = 0
         self.hold_join_ctl = replace(self.join_ctl, gains=still)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from companion.drone.leaving import layer_altitude_m
 from companion.flight.machine import AIRBORNE, State
 from companion.link.autopilot import Vec3
 from companion.link.store import LinkSnapshot, Received
@@ -69,7 +70,9 @@ class Orphan:
     pos_ned_m: Vec3
     lost_s: float  # local monotonic time it was noticed lost
     partition: bool = False
-    leaving: bool = False  # lost while leaving: it may climb on, or come down where it is
+    #: lost while leaving, to this transit layer (0: none yet; None: not leaving): it may climb
+    #: on to it, or come down where it is
+    leaving_layer: int | None = None
     vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)  # estimated from its last two reports
     last_news_s: float = 0.0  # local arrival time of its last news
 
@@ -116,6 +119,11 @@ class ObstacleWatch:
     orphans: dict[int, Orphan] = field(default_factory=dict)
     land_after_timeout: str | None = None
     forgotten: set[int] = field(default_factory=set)  # timed out; ignored until seen again
+    #: forgotten orphans that may still hover where they were (``orphan_action = "hold"``, a
+    #: partition): the swarm lands around them, they stay in its picture until seen again
+    hovering: dict[int, Orphan] = field(default_factory=dict)
+    #: the curve's top (transit layers start above it: leaving.layer_altitude_m)
+    curve_top_m: float = math.nan
 
     def update(self, link: LinkSnapshot, others: dict[int, Received], now_s: float
                ) -> tuple[Picture, list[str]]:
@@ -127,11 +135,16 @@ class ObstacleWatch:
         for i, o in sorted(self.orphans.items()):
             at = o.position(now_s)
             pic.positions.append(at)
-            if self.orphan_action == "land" or o.leaving:  # PX4 may land it where it is
+            if o.leaving_layer is not None:
+                self._leaving_path(at, o.leaving_layer, pic)
+            elif self.orphan_action == "land":  # PX4 lands it where it is
                 pic.columns.append(at)
-            if o.leaving:  # or, cut off mid-climb, it may climb on once it hears again
-                pic.climbs.append(at)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
+        for o in self.hovering.values():  # no hold: the swarm is landing around them
+            at = o.position(now_s)
+            pic.positions.append(at)
+            if o.leaving_layer is not None:
+                self._leaving_path(at, o.leaving_layer, pic)
         unheard = self.orphans or self.silent_since or self.forgotten  # all were in the air
         pic.blind = bool(unheard) and not self._hears_anyone(link, now_s)
         for i, rx in sorted(others.items()):
@@ -189,9 +202,21 @@ class ObstacleWatch:
                 pic.land_reason = f"drone {i} silent for {self.timeout_s:g} s"
             pic.positions.append(rx.state.pos_ned_m)
             if rx.state.flight_state == LEAVING:  # as for an orphan that was leaving
-                pic.columns.append(rx.state.pos_ned_m)
-                pic.climbs.append(rx.state.pos_ned_m)
+                self._leaving_path(rx.state.pos_ned_m, rx.state.layer, pic)
             pic.hold_reason = pic.hold_reason or f"drone {i} silent (an obstacle)"
+
+    def _leaving_path(self, at: Vec3, layer: int, pic: Picture) -> None:
+        """An unheard leaving drone may climb on to its ``layer`` (it hears what this one does
+        not), or come down where it is: the column from its layer's height down to the ground,
+        there, is in the way — of the formation (guard.py steps aside from it) and of every
+        crossing (leaving.py waits beside it: a crossing flew over such a climb at 0.82 m,
+        measured). With no layer known yet: its column below and its climb above."""
+        if layer > 0 and math.isfinite(self.curve_top_m):
+            pic.columns.append((at[0], at[1], min(at[2], -layer_altitude_m(layer,
+                                                                           self.curve_top_m))))
+        else:
+            pic.columns.append(at)
+            pic.climbs.append(at)
 
     def _hears_anyone(self, link: LinkSnapshot, now_s: float) -> bool:
         """Whether any other live drone's news arrived within ``silent_after_s``."""
@@ -204,12 +229,14 @@ class ObstacleWatch:
     def _track(self, link: LinkSnapshot, now_s: float) -> list[str]:
         notes: list[str] = []
         self.forgotten &= set(link.lost)  # seen again: a later loss counts anew
+        self.hovering = {i: o for i, o in self.hovering.items() if i in self.forgotten}
         fresh = [i for i, rx in link.lost.items() if i not in self.orphans
                  and i not in self.forgotten and rx.state.flight_state in ORPHAN_STATES]
         for i in fresh:
             last = link.lost[i]
+            leaving = last.state.flight_state == LEAVING
             self.orphans[i] = Orphan(last.state.pos_ned_m, now_s,
-                                     leaving=last.state.flight_state == LEAVING,
+                                     leaving_layer=last.state.layer if leaving else None,
                                      vel_ned_m_s=self._velocity(i), last_news_s=last.rx_mono_s)
             notes.append(f"obstacle: drone {i} lost in the air at "
                          f"{_fmt(self.orphans[i].pos_ned_m)}; the formation holds")
@@ -228,6 +255,7 @@ class ObstacleWatch:
                 self.forgotten.add(i)
                 notes.append(f"obstacle: drone {i} forgotten after {self.timeout_s:g} s")
                 if o.partition or self.orphan_action == "hold":
+                    self.hovering[i] = o
                     self.land_after_timeout = (
                         "the partition did not heal" if o.partition else
                         f"drone {i} may still hover there (safety.orphan_action = hold)")

@@ -378,3 +378,34 @@ def test_a_hold_the_autopilot_takes_late_is_bridged_by_a_stop_not_the_last_setpo
     assert seen["before_m_s"] > 0.2, seen  # flying the formation
     assert seen["mode"] == "OFFBOARD" and seen["after_m_s"] < 0.1, seen  # stopped meanwhile
     assert seen["then"] == "HOLD" and s.drones[1].state is State.HOLDING, seen
+
+
+def test_an_unheard_leaving_drone_blocks_its_column_up_to_its_layer_until_seen_again():
+    """Lost while leaving: the column from its layer's height down, where it was, is in the
+    way (it may climb on, hearing what this drone does not); with ``orphan_action = "hold"``
+    it stays in the picture past the timeout, while the swarm lands around it."""
+    from companion.drone.leaving import layer_altitude_m, path_clear
+    from companion.drone.obstacles import ObstacleWatch
+    from companion.link.store import LinkSnapshot, Received
+    from companion.link.wire import AgentState
+
+    watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0, curve_top_m=6.0)
+    leaving = AgentState(2, 1, 100.0, 0.0, 0.0, int(State.LEAVING), 3, 0.0, (1.0, 0.0, -5.0),
+                         layer=2)
+    rx = Received(leaving, 10.0)
+    watch.update(LinkSnapshot(live=frozenset({1, 2}), roster={2: rx}), {2: rx}, 10.0)
+    lost = LinkSnapshot(live=frozenset({1}), lost={2: rx})
+    pic, notes = watch.update(lost, {}, 11.0)
+    top = (1.0, 0.0, -layer_altitude_m(2, 6.0))
+    assert pic.columns == [top] and pic.positions == [(1.0, 0.0, -5.0)]
+    assert pic.hold_reason is not None
+    crossing_low = ((-3.0, 0.0, -layer_altitude_m(1, 6.0)), (5.0, 0.0, -layer_altitude_m(1, 6.0)))
+    assert not path_clear(*crossing_low, pic.columns, 1.5)  # a lower layer's way waits
+    pic, _ = watch.update(lost, {}, 31.5)  # forgotten: the swarm lands ...
+    assert pic.land_reason is not None and pic.hold_reason is None
+    pic, _ = watch.update(lost, {}, 40.0)  # ... around it: still in the way
+    assert pic.columns == [top] and pic.positions == [(1.0, 0.0, -5.0)]
+    assert pic.land_reason is None and pic.hold_reason is None
+    back = LinkSnapshot(live=frozenset({1, 2}), roster={2: Received(leaving, 41.0)})
+    pic, _ = watch.update(back, {}, 41.0)  # seen again: its own news counts now
+    assert not watch.hovering and pic.columns == []
