@@ -396,6 +396,7 @@ def test_an_unheard_leaving_drone_blocks_its_column_up_to_its_layer_until_seen_a
     watch.update(LinkSnapshot(live=frozenset({1, 2}), roster={2: rx}), {2: rx}, 10.0)
     lost = LinkSnapshot(live=frozenset({1}), lost={2: rx})
     pic, notes = watch.update(lost, {}, 11.0)
+    assert notes and "obstacle: drone 2 lost in the air" in notes[0]
     top = (1.0, 0.0, -layer_altitude_m(2, 6.0))
     assert pic.columns == [top] and pic.positions == [(1.0, 0.0, -5.0)]
     assert pic.hold_reason is not None
