@@ -192,7 +192,8 @@ class ObstacleWatch:
                 silent[i] = rx
         for i in [i for i in self.silent_since if i not in silent]:
             del self.silent_since[i]
-            notes.append(f"obstacle: drone {i} heard again")
+            if i in link.live:  # (not when its lease ran out: then it is lost, an orphan)
+                notes.append(f"obstacle: drone {i} heard again")
         for i, rx in silent.items():
             since = self.silent_since.setdefault(i, now_s)
             if since == now_s:

@@ -273,6 +273,11 @@ def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_time
     assert pic.land_reason == "drone 2 silent for 20 s"
     pic, notes = tick(32.0, Received(flying, 31.9))  # heard again
     assert pic.hold_reason is None and notes == ["obstacle: drone 2 heard again"]
+    tick(34.0, Received(flying, 31.9))  # silent again, then its lease runs out: lost, not heard
+    gone = LinkSnapshot(live=frozenset({1}), lost={2: Received(flying, 31.9)})
+    pic, notes = watch.update(gone, {}, 35.0)
+    assert notes == ["obstacle: drone 2 lost in the air at (1.0, 2.0, -5.0) m; the formation "
+                     "holds"], notes
 
 
 def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
