@@ -39,6 +39,7 @@ from companion.drone.leaving import (
     LEAVE_TIMEOUT_S,
     LeavePlan,
     claims,
+    climb_column,
     free_layer,
     layer_altitude_m,
     layer_count,
@@ -524,9 +525,12 @@ class DroneCore:
             plan.set_layer(layer, layer_altitude_m(layer, self.curve_top_m), pos,
                            self.home_ned_m)
         blind_s = plan.blind(pic.blind, pos, now_s)  # leaving.py: blind, it holds
+        climbs = [c for c in (climb_column(rx.state.pos_ned_m, rx.state.layer, self.curve_top_m)
+                              for rx in others.values() if rx.state.flight_state == LEAVING)
+                  if c is not None]  # a crossing waits beside them too
         target, vcmd, acmd, done = plan.step(
             pos, vel, self.ctl.gains, self.join_ctl.limits, push,
-            [p for _, p in airborne] + pic.positions, pic.columns,
+            [p for _, p in airborne] + pic.positions, pic.columns + climbs,
             COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
         d.notes.extend(plan.notes)
         plan.notes.clear()

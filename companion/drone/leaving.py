@@ -25,7 +25,8 @@ a late leaver climbing through an earlier one's crossing. A crossing never passe
 descending drone (one landing over its take-off spot from a higher layer, or failing safe):
 while its way to above home runs through such a column (guard.py's clearance), it waits where
 it is — measured before: 0.37 m, a crossing under a drone landing from the layer above — or,
-in the column's clearance already, out of it on the side away (0.45 m before, flying on).
+in the column's clearance already, out of it on the side away (0.45 m before, flying on). It
+waits so beside a drone still climbing to its layer (:func:`climb_column`), too.
 
 A leaving drone that hears none of the drones in the air (its Wi-Fi cut) **holds where it
 is** (:meth:`LeavePlan.blind`): the others cannot see it climb or cross either, and picture it
@@ -197,6 +198,20 @@ class LeavePlan:
             self.waiting_at = None
             self.notes.append("leaving: crossing on")
         return end
+
+
+def climb_column(pos_ned_m: Vec3, layer: int, curve_top_m: float) -> Vec3 | None:
+    """Another leaving drone still climbing to its ``layer`` (more than
+    :data:`LEAVE_TOLERANCE_M` below it): the column from its layer's height down, where it is,
+    which a crossing waits beside (a crossing came by as a climb came up through its height:
+    0.73 m, measured; the climb waits only under a drone within its clearance, and the
+    crossing reached it from the side). ``None`` at its layer, or with no layer yet."""
+    if layer <= 0:
+        return None
+    top = -layer_altitude_m(layer, curve_top_m)
+    if not pos_ned_m[2] - top > LEAVE_TOLERANCE_M:  # (NED: down is positive)
+        return None
+    return (pos_ned_m[0], pos_ned_m[1], top)
 
 
 def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> bool:

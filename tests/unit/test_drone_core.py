@@ -269,3 +269,17 @@ def test_a_change_of_hold_goes_into_the_roster_on_three_ticks_in_a_row():
     outs = [core.tick(obs(1.1 + 0.02 * k, pos, link)) for k in range(CHANGE_REPEATS + 1)]
     assert all(o.state_msg.autopilot_flags & FORMATION_HELD for o in outs)
     assert [o.roster_due for o in outs] == [True] * CHANGE_REPEATS + [False]
+
+
+def test_a_crossing_waits_beside_a_drone_still_climbing_to_its_layer():
+    from companion.drone.leaving import climb_column, layer_altitude_m, path_clear
+
+    top_m = 6.0
+    climbing = (-0.5, -1.0, -7.0)  # on its way up to layer 6
+    column = climb_column(climbing, 6, top_m)
+    assert column == (-0.5, -1.0, -layer_altitude_m(6, top_m))
+    assert climb_column((-0.5, -1.0, -layer_altitude_m(6, top_m) + 0.2), 6, top_m) is None
+    assert climb_column(climbing, 0, top_m) is None  # no layer yet
+    low = -layer_altitude_m(5, top_m)  # a crossing at layer 5 over that climb waits
+    assert column is not None and not path_clear((2.0, -1.0, low), (-4.0, -1.0, low), [column],
+                                                 1.5)
