@@ -524,7 +524,7 @@ class DroneCore:
         if layer != plan.layer:
             plan.set_layer(layer, layer_altitude_m(layer, self.curve_top_m), pos,
                            self.home_ned_m)
-        blind_s = plan.blind(pic.blind, pos, now_s)  # leaving.py: blind, it holds
+        blind_s = plan.blind(pic.blind, pic.hears, pos, now_s)  # leaving.py: blind, it holds
         climbs = [c for c in (climb_column(rx.state.pos_ned_m, rx.state.layer, self.curve_top_m)
                               for rx in others.values() if rx.state.flight_state == LEAVING)
                   if c is not None]  # a crossing waits beside them too

@@ -28,8 +28,8 @@ it is — measured before: 0.37 m, a crossing under a drone landing from the lay
 in the column's clearance already, out of it on the side away (0.45 m before, flying on). It
 waits so beside a drone still climbing to its layer (:func:`climb_column`), too.
 
-A leaving drone that hears none of the drones in the air (its Wi-Fi cut) **holds where it
-is** (:meth:`LeavePlan.blind`): the others cannot see it climb or cross either, and picture it
+A leaving drone cut off from the drones in the air (its Wi-Fi cut: obstacles.py's blind, they
+went quiet together) **holds where it is** until it hears anyone again (:meth:`LeavePlan.blind`): the others cannot see it climb or cross either, and picture it
 where they heard it last, an obstacle with its columns above and below (obstacles.py) —
 measured before: 0.89 m, a drone cut off mid-climb flying its leave blind. It leaves on once it
 hears again; blind past ``safety.orphan_timeout_s`` it does what the others then take a lost
@@ -141,19 +141,20 @@ class LeavePlan:
         self.layer = layer
         self.legs = [(n, e, -altitude_m) for n, e, _ in self.legs]
 
-    def blind(self, blind: bool, pos: Vec3, now_s: float) -> float:
-        """Hold where it is while it hears none of the drones in the air (they cannot hear it
-        either, nor see it climb or cross: they picture it where it was last heard); go on
-        once it hears again. The seconds it has been blind (0: it hears)."""
-        if not blind:
-            if self.held_at is not None:
-                self.notes.append("leaving: hears the swarm again; leaving on")
-            self.held_at = self.blind_since_s = None
-            return 0.0
+    def blind(self, blind: bool, hears: bool, pos: Vec3, now_s: float) -> float:
+        """From when it is ``blind`` (cut off from the drones in the air: they cannot hear it
+        either, nor see it climb or cross, and picture it where it was last heard) until it
+        ``hears`` anyone again, hold where it is. The seconds it has been blind (0: not)."""
         if self.held_at is None or self.blind_since_s is None:
+            if not blind:
+                return 0.0
             self.held_at, self.blind_since_s = pos, now_s
             self.notes.append("leaving: hears none of the drones in the air; holding here "
                               "until it does (safety.orphan_timeout_s at most)")
+        elif hears:
+            self.notes.append("leaving: hears the swarm again; leaving on")
+            self.held_at = self.blind_since_s = None
+            return 0.0
         return now_s - self.blind_since_s
 
     def step(self, pos: Vec3, vel: Vec3, gains: Gains, limits: Limits, push: Vec3,

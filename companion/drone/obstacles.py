@@ -58,6 +58,10 @@ LEAVING = int(State.LEAVING)
 FLYING_STATES = frozenset(int(s) for s in AIRBORNE)
 
 
+#: Drones unheard in the air whose last news came within this long of the newest news of
+#: anyone went quiet together: this drone's own link is cut (it is blind), not theirs (a roster
+#: entry comes every 0.5 s; under 20 % loss the last may be a few periods old).
+QUIET_TOGETHER_S = 3.0
 #: An orphan's last known velocity decays with this time constant (PX4's hold or land brakes
 #: it): it is pictured at ``p + v·τ·(1 − e^(−Δt/τ))``, Δt since its last news.
 ORPHAN_BRAKE_S = 0.5
@@ -96,9 +100,11 @@ class Picture:
     hold_reason: str | None = None
     #: set once, when an orphan was forgotten that may still be flying: the swarm lands
     land_reason: str | None = None
-    #: this drone hears none of the others, and some of them were in the air: it does not
-    #: know where they are (its own link is the likely fault)
+    #: this drone hears none of the others, and those unheard in the air went quiet together
+    #: with the last it heard of anyone: its own link is cut (:data:`QUIET_TOGETHER_S`)
     blind: bool = False
+    #: this drone hears at least one other now (its link works)
+    hears: bool = True
 
 
 @dataclass
@@ -145,8 +151,8 @@ class ObstacleWatch:
             pic.positions.append(at)
             if o.leaving_layer is not None:
                 self._leaving_path(at, o.leaving_layer, pic)
-        unheard = self.orphans or self.silent_since or self.forgotten  # all were in the air
-        pic.blind = bool(unheard) and not self._hears_anyone(link, now_s)
+        pic.hears = self._hears_anyone(link, now_s)
+        pic.blind = not pic.hears and self._went_quiet_together(link)
         for i, rx in sorted(others.items()):
             if rx.state.flight_state in DESCENDING_STATES:
                 pic.columns.append(rx.state.pos_ned_m)
@@ -218,6 +224,19 @@ class ObstacleWatch:
         else:
             pic.columns.append(at)
             pic.climbs.append(at)
+
+    def _went_quiet_together(self, link: LinkSnapshot) -> bool:
+        """Whether the last news of a drone unheard in the air (orphan, hovering or silent)
+        came within :data:`QUIET_TOGETHER_S` of the newest news of anyone: a cut, not a
+        companion that died earlier while the rest, heard, later landed and went away."""
+        news = [rx.rx_mono_s for got in (link.roster, link.latest, link.lost)
+                for i, rx in got.items() if i != self.own_id]
+        if not news:
+            return False
+        unheard = [o.last_news_s for o in (*self.orphans.values(), *self.hovering.values())]
+        unheard += [rx.rx_mono_s for rx in (_newest(link, i) for i in self.silent_since)
+                    if rx is not None]
+        return any(t >= max(news) - QUIET_TOGETHER_S for t in unheard)
 
     def _hears_anyone(self, link: LinkSnapshot, now_s: float) -> bool:
         """Whether any other live drone's news arrived within ``silent_after_s``."""

@@ -415,3 +415,32 @@ def test_an_unheard_leaving_drone_blocks_its_column_up_to_its_layer_until_seen_a
     back = LinkSnapshot(live=frozenset({1, 2}), roster={2: Received(leaving, 41.0)})
     pic, _ = watch.update(back, {}, 41.0)  # seen again: its own news counts now
     assert not watch.hovering and pic.columns == []
+
+
+def test_blind_is_a_cut_not_a_drone_that_died_before_the_rest_landed_and_went():
+    """Blind (a leaving drone holds): those unheard in the air went quiet together with the
+    last news of anyone. One that died earlier, the rest landed and gone, is not a cut: the
+    last drone to leave then leaves (it held, and then hung in PX4 Hold, before)."""
+    from companion.drone.obstacles import QUIET_TOGETHER_S, ObstacleWatch
+    from companion.link.store import LinkSnapshot, Received
+    from companion.link.wire import AgentState
+
+    def state(i: int, t_s: float, st: State) -> AgentState:
+        return AgentState(i, 1, t_s, 0.0, 0.2, int(st), 3, 0.0, (float(i), 0.0, -5.0))
+
+    watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
+    died = Received(state(3, 100.0, State.FORMATION), 10.0)
+    watch.update(LinkSnapshot(live=frozenset({1}), lost={3: died}), {}, 11.0)  # an orphan
+    landed = Received(state(2, 140.0, State.DONE), 40.0)
+    alone = LinkSnapshot(live=frozenset({1}), lost={3: died, 2: landed})
+    pic, _ = watch.update(alone, {}, 45.0)
+    assert not pic.hears and not pic.blind
+    pic, _ = watch.update(alone, {}, 60.0)  # forgotten, hovering still: not a cut either
+    assert watch.hovering and not pic.blind
+
+    cut = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
+    a = Received(state(2, 150.0, State.FORMATION), 50.0)
+    b = Received(state(3, 150.3, State.FORMATION), 50.0 + QUIET_TOGETHER_S / 2)
+    cut.update(LinkSnapshot(live=frozenset({1, 2, 3}), roster={2: a, 3: b}), {}, 51.6)
+    pic, _ = cut.update(LinkSnapshot(live=frozenset({1}), lost={2: a, 3: b}), {}, 53.0)
+    assert not pic.hears and pic.blind
