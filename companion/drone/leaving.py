@@ -29,11 +29,12 @@ in the column's clearance already, out of it on the side away (0.45 m before, fl
 waits so beside a drone still climbing to its layer (:func:`climb_column`), too.
 
 A leaving drone cut off from the drones in the air (its Wi-Fi cut: obstacles.py's blind, they
-went quiet together) **holds where it is** until it hears anyone again (:meth:`LeavePlan.blind`): the others cannot see it climb or cross either, and picture it
-where they heard it last, an obstacle with its columns above and below (obstacles.py) —
-measured before: 0.89 m, a drone cut off mid-climb flying its leave blind. It leaves on once it
-hears again; blind past ``safety.orphan_timeout_s`` it does what the others then take a lost
-drone to do (``safety.orphan_action``): land where it is, or hold (PX4 Hold).
+went quiet together) **holds where it is** (:meth:`LeavePlan.blind`): the others cannot see it
+climb or cross either, and picture it where they heard it last, an obstacle with its column up
+to its layer (obstacles.py) — measured before: 0.89 m, a drone cut off mid-climb flying its
+leave blind. It leaves on once it hears anyone again; blind past ``safety.orphan_timeout_s`` it
+does what the others then take a lost drone to do (``safety.orphan_action``): land where it
+is, or hold (PX4 Hold).
 """
 
 from __future__ import annotations
