@@ -210,10 +210,17 @@ def climb_column(pos_ned_m: Vec3, layer: int, curve_top_m: float) -> Vec3 | None
     crossing reached it from the side). ``None`` at its layer, or with no layer yet."""
     if layer <= 0:
         return None
-    top = -layer_altitude_m(layer, curve_top_m)
-    if not pos_ned_m[2] - top > LEAVE_TOLERANCE_M:  # (NED: down is positive)
+    column = layer_column(pos_ned_m, layer, curve_top_m)
+    if not pos_ned_m[2] - column[2] > LEAVE_TOLERANCE_M:  # (NED: down is positive)
         return None
-    return (pos_ned_m[0], pos_ned_m[1], top)
+    return column
+
+
+def layer_column(pos_ned_m: Vec3, layer: int, curve_top_m: float) -> Vec3:
+    """The top of the column from transit ``layer``'s height (or ``pos_ned_m``'s, if higher)
+    down to the ground, above ``pos_ned_m``: where a leaving drone there may climb to."""
+    top = -layer_altitude_m(layer, curve_top_m)
+    return (pos_ned_m[0], pos_ned_m[1], min(pos_ned_m[2], top))
 
 
 def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> bool:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from companion.drone.leaving import layer_altitude_m
+from companion.drone.leaving import layer_column
 from companion.flight.machine import AIRBORNE, State
 from companion.link.autopilot import Vec3
 from companion.link.store import LinkSnapshot, Received
@@ -139,18 +139,12 @@ class ObstacleWatch:
         self.land_after_timeout = None
         self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
-            at = o.position(now_s)
-            pic.positions.append(at)
-            if o.leaving_layer is not None:
-                self._leaving_path(at, o.leaving_layer, pic)
-            elif self.orphan_action == "land":  # PX4 lands it where it is
+            at = self._picture(o, now_s, pic)
+            if o.leaving_layer is None and self.orphan_action == "land":  # PX4 lands it there
                 pic.columns.append(at)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for o in self.hovering.values():  # no hold: the swarm is landing around them
-            at = o.position(now_s)
-            pic.positions.append(at)
-            if o.leaving_layer is not None:
-                self._leaving_path(at, o.leaving_layer, pic)
+            self._picture(o, now_s, pic)
         pic.hears = self._hears_anyone(link, now_s)
         pic.blind = not pic.hears and self._went_quiet_together(link)
         for i, rx in sorted(others.items()):
@@ -212,6 +206,15 @@ class ObstacleWatch:
                 self._leaving_path(rx.state.pos_ned_m, rx.state.layer, pic)
             pic.hold_reason = pic.hold_reason or f"drone {i} silent (an obstacle)"
 
+    def _picture(self, o: Orphan, now_s: float, pic: Picture) -> Vec3:
+        """Put orphan ``o`` into ``pic`` where it is pictured now (and its leaving path, if it
+        was leaving); that position."""
+        at = o.position(now_s)
+        pic.positions.append(at)
+        if o.leaving_layer is not None:
+            self._leaving_path(at, o.leaving_layer, pic)
+        return at
+
     def _leaving_path(self, at: Vec3, layer: int, pic: Picture) -> None:
         """An unheard leaving drone may climb on to its ``layer`` (it hears what this one does
         not), or come down where it is: the column from its layer's height down to the ground,
@@ -219,8 +222,7 @@ class ObstacleWatch:
         crossing (leaving.py waits beside it: a crossing flew over such a climb at 0.82 m,
         measured). With no layer known yet: its column below and its climb above."""
         if layer > 0 and math.isfinite(self.curve_top_m):
-            pic.columns.append((at[0], at[1], min(at[2], -layer_altitude_m(layer,
-                                                                           self.curve_top_m))))
+            pic.columns.append(layer_column(at, layer, self.curve_top_m))
         else:
             pic.columns.append(at)
             pic.climbs.append(at)
