@@ -162,17 +162,23 @@ class Controller:
         lag_phase_rad: Num,
         xp: Ops | None = None,
         push_ned_m_s: tuple[Num, Num, Num] | None = None,
+        phase_rad: Num | None = None,
     ) -> StepOut:
         """One tick for one agent (floats) or N agents (arrays of shape ``(N,)``).
 
         ``push_ned_m_s`` is added to the commanded velocity after the speed limit (the
         separation guard's way of steering clear of a drone that came too close).
+        ``phase_rad``, if given, is the phase to track instead of the position's own (a held
+        formation keeps each drone at its point of the curve, wherever it is pushed).
         """
         xp = xp or ops_for(pos_ned_m[0])
         g, fr = self.gains, self.frame
         x, y, z = fr.to_curve(*pos_ned_m)
         vx, vy, vz = fr.rotate_to_curve(*vel_ned_m_s)
-        phi, cos_phi, sin_phi = self.curve.phase_trig(x, y, z, xp)
+        if phase_rad is None:
+            phi, cos_phi, sin_phi = self.curve.phase_trig(x, y, z, xp)
+        else:
+            phi, cos_phi, sin_phi = phase_rad, xp.cos(phase_rad), xp.sin(phase_rad)
         w = self.max_phase_rate_rad_s
         rate = xp.clip(consensus_rate(phi, lead_phase_rad, lag_phase_rad, g, xp), -w, w)
 

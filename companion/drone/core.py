@@ -25,14 +25,8 @@ from companion.core.ops import SCALAR
 from companion.core.ring import ring_neighbours
 from companion.core.safety import highest_altitude_m
 from companion.drone import ring_view
-from companion.drone.guard import (
-    ASIDE_KEEP,
-    COLUMN_CLEAR_FACTOR,
-    NO_PUSH,
-    SeparationGuard,
-    clear_of_columns,
-    column_yield_m,
-)
+from companion.drone.aside import StepAside
+from companion.drone.guard import COLUMN_CLEAR_FACTOR, NO_PUSH, SeparationGuard
 from companion.drone.holding import CHANGE_REPEATS, held_by
 from companion.drone.joining import JoinPlan, in_layers, join_slots
 from companion.drone.leaving import (
@@ -162,7 +156,7 @@ class DroneCore:
         self.commanded_s = -math.inf  # when LAND/HOLD/RETURN was last commanded
         self.confirmed = False
         self.ref_ned_m: Vec3 = (NAN, NAN, NAN)  # the last tick's reference on the curve
-        self.aside_spot: Vec3 | None = None  # where it steps aside to, from a column
+        self.aside = StepAside()  # its point of the curve held, and a step aside from it
 
     @property
     def state(self) -> State:
@@ -181,6 +175,7 @@ class DroneCore:
         if self.machine.state is not before:
             self.entered_s = now_s
             self.settle.reset()
+            self.aside = StepAside()
             if self.machine.state is State.LEAVING:
                 self.leave = LeavePlan()
             if self.machine.state is State.JOINING:
@@ -276,8 +271,8 @@ class DroneCore:
             if note:
                 d.notes.append(note)
             if self.state in (State.JOINING, State.FORMATION):
-                push = self._step_aside(push, pic.columns, pic.climbs,
-                                        [p for _, p in airborne] + pic.positions, d)
+                push = self._step_aside(push, pos, pic, [p for _, p in airborne]
+                                        + pic.positions, d)
 
         setpoint: Setpoint | None = None
         row = _empty_row()
@@ -296,7 +291,8 @@ class DroneCore:
                 ctl = self.hold_join_ctl if held else self.join_ctl
             else:
                 ctl = self.hold_ctl if held else self.ctl
-            step: StepOut = ctl.step(pos, vel, lead_ph, lag_ph, SCALAR, push)
+            step: StepOut = ctl.step(pos, vel, lead_ph, lag_ph, SCALAR, push,
+                                     phase_rad=self.aside.slot(held, phase))
             rate = float(step.phase_rate_rad_s)
             setpoint = shape(self.kind, pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
                              step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2)
@@ -380,6 +376,8 @@ class DroneCore:
             joining = in_layers(self.slots, self.curve_top_m, _states(others))
             if joining is not None:
                 reason = f"drone {joining} is joining above the curve"
+        if flying and reason is None and self.aside.away:
+            reason = "stepping aside from a descending or climbing drone's path"
         self.holds_own = reason is not None
         if flying and reason is None:  # holding.py: a hold anywhere holds everyone
             holder = held_by(others)
@@ -390,26 +388,17 @@ class DroneCore:
             self.holding_for = reason
         return pic
 
-    def _step_aside(self, push: Vec3, columns: list[Vec3], climbs: list[Vec3],
-                    others: list[Vec3], d: _Decision) -> Vec3:
-        """``push`` plus the velocity that moves this drone's reference (the last one: the
-        formation holds while anything descends or climbs) to a spot out of every descending
-        drone's column and every climbing drone's; the spot is kept while it stays clear (it
-        must not swap sides halfway)."""
+    def _step_aside(self, push: Vec3, pos: Vec3, pic: Picture, others: list[Vec3],
+                    d: _Decision) -> Vec3:
+        """``push`` plus the velocity that moves this drone from its point of the curve (the
+        last tick's reference: the formation holds while anything descends or climbs) to a
+        spot out of every descending and climbing drone's column (aside.py)."""
         clear_m = COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m
         ref = self.ref_ned_m
-        spot = self.aside_spot
-        if clear_of_columns(ref, columns, clear_m, climbs):
-            spot = None
-        elif spot is None or not clear_of_columns(spot, columns, ASIDE_KEEP * clear_m, climbs):
-            shift = column_yield_m(ref, columns, clear_m, others, tie_north=self.id % 2 == 1,
-                                   climbs_ned_m=climbs)
-            spot = (ref[0] + shift[0], ref[1] + shift[1], ref[2])
-            d.notes.append(f"stepping {math.hypot(shift[0], shift[1]):.2f} m aside from a "
-                           "descending or climbing drone's path")
-        if spot is None and self.aside_spot is not None:
-            d.notes.append("back from stepping aside")
-        self.aside_spot = spot
+        spot = self.aside.shift(pos, ref, pic.columns, pic.climbs, others, clear_m,
+                                tie_north=self.id % 2 == 1)
+        d.notes.extend(self.aside.notes)
+        self.aside.notes.clear()
         if spot is None:
             return push
         kp = self.ctl.gains.k_x / self.ctl.gains.k_v
@@ -531,7 +520,7 @@ class DroneCore:
         target, vcmd, acmd, done = plan.step(
             pos, vel, self.ctl.gains, self.join_ctl.limits, push,
             [p for _, p in airborne] + pic.positions, pic.columns + climbs,
-            COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
+            COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m, pic.unheard)
         d.notes.extend(plan.notes)
         plan.notes.clear()
         safety = self.cfg.safety

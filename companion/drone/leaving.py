@@ -40,6 +40,7 @@ is, or hold (PX4 Hold).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from companion.core.control import Gains, Limits, goto_step
@@ -63,6 +64,11 @@ LEAVE_TIMEOUT_S = 60.0
 CLIMB_CLEAR_SHARE = 0.8
 #: ... this far below it.
 CLIMB_KEEP_M = 1.25
+#: A drone unheard that may still be flying (silent, or lost in a partition: its companion
+#: lives) may have flown on this far before it heard of the hold, or stepped aside: a climb
+#: keeps that much more room from it (measured before: 0.96 m, a drone leaving
+#: by itself after a partition climbed past one pictured 0.7 m from where it was).
+UNHEARD_DRIFT_M = 1.0
 #: A crossing's way is checked for descending columns at points this far apart.
 PATH_STEP_M = 0.25
 
@@ -159,16 +165,20 @@ class LeavePlan:
         return now_s - self.blind_since_s
 
     def step(self, pos: Vec3, vel: Vec3, gains: Gains, limits: Limits, push: Vec3,
-             others: list[Vec3], columns: list[Vec3], clear_m: float
-             ) -> tuple[Vec3, Vec3, Vec3, bool]:
+             others: list[Vec3], columns: list[Vec3], clear_m: float,
+             unheard: Sequence[Vec3] = ()) -> tuple[Vec3, Vec3, Vec3, bool]:
         """``(target, vel_cmd, acc_cmd, done)`` for this tick; ``done`` once above home;
         ``others``: the other airborne drones' positions (a climb waits under them);
-        ``columns``: descending drones (a crossing waits for them, ``clear_m`` away)."""
+        ``columns``: descending drones (a crossing waits for them, ``clear_m`` away);
+        ``unheard``: those of ``others`` that may be :data:`UNHEARD_DRIFT_M` off (obstacles.py):
+        a climb keeps that much more room from them."""
         leg_end = self.legs[0]
         if self.held_at is not None:
             target = self.held_at
         elif self.climbing:
-            target = climb_target(pos, leg_end, others, CLIMB_CLEAR_SHARE * clear_m)
+            share = CLIMB_CLEAR_SHARE * clear_m
+            target = climb_target(pos, climb_target(pos, leg_end, others, share), unheard,
+                                  share + UNHEARD_DRIFT_M)
         else:
             target = self._cross_target(pos, leg_end, columns, clear_m, others)
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
@@ -235,7 +245,7 @@ def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> b
     return True
 
 
-def climb_target(pos: Vec3, target: Vec3, others: list[Vec3], clear_m: float) -> Vec3:
+def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float) -> Vec3:
     """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
     other drone above ``pos`` closer than ``clear_m`` sideways (module docstring)."""
     down = target[2]

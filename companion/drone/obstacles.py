@@ -97,6 +97,9 @@ class Picture:
     columns: list[Vec3] = field(default_factory=list)
     #: the ones that may climb straight up from where they are (their column above)
     climbs: list[Vec3] = field(default_factory=list)
+    #: the ones unheard that may still fly a formation of their own (silent, or lost in a
+    #: partition): they may be leaving.UNHEARD_DRIFT_M from where they are pictured
+    unheard: list[Vec3] = field(default_factory=list)
     hold_reason: str | None = None
     #: set once, when an orphan was forgotten that may still be flying: the swarm lands
     land_reason: str | None = None
@@ -140,11 +143,15 @@ class ObstacleWatch:
         self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
             at = self._picture(o, now_s, pic)
+            if o.partition:
+                pic.unheard.append(at)
             if o.leaving_layer is None and self.orphan_action == "land":  # PX4 lands it there
                 pic.columns.append(at)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for o in self.hovering.values():  # no hold: the swarm is landing around them
-            self._picture(o, now_s, pic)
+            at = self._picture(o, now_s, pic)
+            if o.partition:
+                pic.unheard.append(at)
         pic.hears = self._hears_anyone(link, now_s)
         pic.blind = not pic.hears and self._went_quiet_together(link)
         for i, rx in sorted(others.items()):
@@ -202,6 +209,7 @@ class ObstacleWatch:
             elif now_s - since > self.timeout_s and pic.land_reason is None:
                 pic.land_reason = f"drone {i} silent for {self.timeout_s:g} s"
             pic.positions.append(rx.state.pos_ned_m)
+            pic.unheard.append(rx.state.pos_ned_m)
             if rx.state.flight_state == LEAVING:  # as for an orphan that was leaving
                 self._leaving_path(rx.state.pos_ned_m, rx.state.layer, pic)
             pic.hold_reason = pic.hold_reason or f"drone {i} silent (an obstacle)"

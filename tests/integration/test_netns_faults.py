@@ -10,9 +10,8 @@ for a reason of its own says so, and whoever hears it holds too, so that drones 
 become whole at different times (a healed network relinks pair by pair) resume together; when
 the picture is whole again within ``safety.orphan_timeout_s`` the formation flies on. Cuts are
 made in the userspace bridge the test owns (``Lab.split``), nothing else on the machine sees
-them. Judged from the SITL's ground truth: no two airborne vehicles closer than half of
-``safety.min_separation_m`` in any phase, the landing included, and the phases under the whole
-of it named (a known gap: see the assertion); the spacing error after each
+them. Judged from the SITL's ground truth: no two airborne vehicles closer than
+``safety.min_separation_m`` in any phase, the landing included; the spacing error after each
 fault, and whether the formation was whole again, are printed (not asserted: under this loss
 Zenoh may take longer than ``safety.orphan_timeout_s`` to link a pair again after the heal,
 and then the rule lands the swarm — safe, and what the README says). Under this loss TCP
@@ -130,13 +129,4 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         print(f"\n{name}: closest approach {closest:.2f} m (SITL truth), spacing error after "
               f"{after} %, whole again: {whole.get(name, '-')}")
         worst.append((closest, name))
-    # Known gap (issue 10, open): under this loss, when drones leave (sent to land, or by
-    # themselves when a partition does not heal in their picture) while the rest hold and step
-    # aside from their columns, two formation drones coming back from stepping aside met at
-    # 0.71 m (2026-12-16, phase "drone 2 cut off while leaving"; 1.15-1.47 m in the other runs
-    # of today's final code). Every phase is held to half the design, the guard's floor, until
-    # that is fixed; the phases under the design are named.
-    under = [(round(d, 2), name) for d, name in worst if d < want]
-    if under:
-        print(f"\nunder the {want:g} m design (known gap, issue 10): {under}")
-    assert all(d >= 0.5 * want for d, _ in worst), worst
+    assert all(d >= want for d, _ in worst), worst

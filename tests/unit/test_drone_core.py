@@ -129,6 +129,16 @@ def test_a_climb_waits_under_another_drone_in_its_way():
     aim, _, _, _ = plan.step(waiting, (0.0, 0.0, 0.0), gains, limits, (0.0, 0.0, 0.0), [],
                              [], 1.5)
     assert aim == target and plan.climbing  # it has moved on: climb on
+    # one unheard, that may still be flying (silent, lost in a partition): UNHEARD_DRIFT_M more
+    from companion.drone.leaving import CLIMB_CLEAR_SHARE, UNHEARD_DRIFT_M
+
+    pictured = (CLIMB_CLEAR_SHARE * 1.5 + 0.5 * UNHEARD_DRIFT_M, 0.0, -9.0)
+    aim, _, _, _ = plan.step(pos, (0.0, 0.0, 0.0), gains, limits, (0.0, 0.0, 0.0),
+                             [pictured], [], 1.5)
+    assert aim == target  # heard where it is: beside the climb
+    aim, _, _, _ = plan.step(pos, (0.0, 0.0, 0.0), gains, limits, (0.0, 0.0, 0.0),
+                             [pictured], [], 1.5, unheard=[pictured])
+    assert aim == waiting and plan.climbing
 
 
 def test_a_crossing_waits_while_its_way_runs_under_a_descending_drone():
@@ -248,12 +258,12 @@ def test_the_side_stepped_aside_to_is_kept_while_the_column_drifts():
 
     out = core.tick(obs(1.02, pos, failing_above(-0.05, 1.02)))  # just south of it: go north
     assert any("m aside from a descending or climbing drone's path" in n for n in out.notes)
-    spot = core.aside_spot
+    spot = core.aside.spot
     assert spot is not None and spot[0] > ref[0] + 1.0
     core.tick(obs(1.04, pos, failing_above(0.2, 1.04)))  # now north of it: away would be south
-    assert core.aside_spot == spot
+    assert core.aside.spot == spot
     out = core.tick(obs(1.06, pos, LinkSnapshot(frozenset({1}))))  # it has gone
-    assert core.aside_spot is None and "back from stepping aside" in out.notes
+    assert core.aside.spot is None and "back from stepping aside" in out.notes
 
 
 def test_a_change_of_hold_goes_into_the_roster_on_three_ticks_in_a_row():

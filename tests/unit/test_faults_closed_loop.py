@@ -444,3 +444,75 @@ def test_blind_is_a_cut_not_a_drone_that_died_before_the_rest_landed_and_went():
     cut.update(LinkSnapshot(live=frozenset({1, 2, 3}), roster={2: a, 3: b}), {}, 51.6)
     pic, _ = cut.update(LinkSnapshot(live=frozenset({1}), lost={2: a, 3: b}), {}, 53.0)
     assert not pic.hears and pic.blind
+
+
+def test_a_held_formation_keeps_each_drone_at_its_point_of_the_curve_while_it_steps_aside():
+    """A drone sent to land climbs through the held dumbbell: the drones in its way step aside
+    and come back to the point of the curve they held (tracking the phase of wherever they
+    were, two that stepped aside passed each other in phase and came back 0.6 m apart: 0.71 m,
+    measured); each holds its own formation until it is back, and nobody comes within 1 m."""
+    from companion.core.ops import wrap_2pi
+
+    cfg = config({"curve": {"type": "dumbbell", "radius_m": 1.5}})
+    s = FakeSwarm(cfg, 6)
+    held: dict[int, float] = {}  # drone: the phase it held
+    back: dict[int, float] = {}  # drone: how far its phase was from it when the hold ended
+    stepped: set[int] = set()
+
+    def watch(_dt_s: float) -> None:
+        for i, d in s.drones.items():
+            aside = d.app.core.aside
+            if aside.spot is not None:
+                stepped.add(i)
+            if aside.held_phase_rad is not None:
+                held[i] = aside.held_phase_rad
+            elif i in held and i not in back:
+                phase = d.app.core.ctl.phase(*d.autopilot.pos)
+                back[i] = abs(math.remainder(wrap_2pi(phase - held[i]), 2.0 * math.pi))
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 90.0)
+        await s.wait(5.0)
+        s.min_airborne_separation_m = math.inf
+        s.clock.on_advance.append(watch)
+        s.command("land", target=3)
+        assert await s.until(lambda: bool(stepped), 10.0)
+        assert all(s.drones[i].app.core.holds_own for i in stepped)  # it holds the others
+        assert await s.until(lambda: s.drones[3].exit_code is not None, 60.0)
+        await s.wait(5.0)
+
+    s.play(scenario)
+    assert stepped - {3}, "nobody stepped aside: the test shows nothing"
+    assert all(i in back and back[i] < 0.05 for i in stepped), (stepped, back)
+    assert all(s.drones[i].state is State.FORMATION for i in (1, 2, 4, 5, 6))
+    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert any("back at its point of the curve" in x for i in stepped for x in s.drones[i].lines)
+
+
+def test_unheard_are_the_silent_and_the_partitioned_not_a_lone_orphan():
+    """A silent drone or one lost in a partition may still fly (its companion lives): a climb
+    keeps more room from it (leaving.UNHEARD_DRIFT_M); a lone orphan is held by PX4."""
+    from companion.drone.obstacles import ObstacleWatch
+    from companion.link.store import LinkSnapshot, Received
+    from companion.link.wire import AgentState
+
+    def rx(i: int, t_s: float) -> Received:
+        st = AgentState(i, 1, 100.0 + t_s, 0.0, 0.0, int(State.FORMATION), 4, 0.0,
+                        (float(i), 0.0, -5.0))
+        return Received(st, t_s)
+
+    watch = ObstacleWatch(20.0, "land", own_id=1, silent_after_s=1.0)
+    heard = {i: rx(i, 10.0) for i in (2, 3, 4)}
+    watch.update(LinkSnapshot(live=frozenset({1, 2, 3, 4}), roster=heard), heard, 10.0)
+    pic, _ = watch.update(LinkSnapshot(live=frozenset({1, 2, 3, 4}), roster=heard), {}, 11.5)
+    assert sorted(pic.unheard) == sorted(r.state.pos_ned_m for r in heard.values())  # silent
+    watch = ObstacleWatch(20.0, "land", own_id=1, silent_after_s=1.0)
+    watch.update(LinkSnapshot(live=frozenset({1, 2, 3, 4}), roster=heard), heard, 10.0)
+    alone = LinkSnapshot(live=frozenset({1, 3, 4}), roster={3: heard[3], 4: heard[4]},
+                         lost={2: heard[2]})
+    pic, _ = watch.update(alone, {3: heard[3], 4: heard[4]}, 10.5)
+    assert pic.positions and pic.unheard == []  # a lone orphan: where PX4 holds it
+    split = LinkSnapshot(live=frozenset({1, 4}), roster={4: heard[4]},
+                         lost={2: heard[2], 3: heard[3]})
+    pic, _ = watch.update(split, {4: heard[4]}, 10.8)
+    assert sorted(pic.unheard) == [(2.0, 0.0, -5.0), (3.0, 0.0, -5.0)]  # a partition
