@@ -255,7 +255,8 @@ class DroneApp:
     def _publish(self, out: TickOut) -> None:
         try:
             if out.state_msg is not None:
-                self.link.publish_state(out.state_msg)
+                if out.state_due:
+                    self.link.publish_state(out.state_msg)
                 if out.roster_due:
                     self.link.publish_roster(out.state_msg)
             self.link.set_neighbours(*out.neighbours)

@@ -57,6 +57,8 @@ MAX_ALTITUDE_M = 500.0
 MAX_DISTANCE_M = 10_000.0
 MAX_TIMEOUT_S = 600.0
 MAX_FLIGHT_S = 3600.0
+#: ``flight.neighbour_timeout_s`` spans at least this many of the state's periods.
+STATE_PERIODS_PER_TIMEOUT = 4
 MAX_SEED = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 as one word
 
 Coord = Annotated[float, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)]
@@ -101,12 +103,20 @@ class CurveSection(_Model):
 
 class ControlSection(_Model):
     rate_hz: Annotated[float, Field(ge=1, le=500)] = 50.0
+    #: The state goes to the ring neighbours on every k-th tick, k = round(rate_hz / this).
+    state_rate_hz: Annotated[float, Field(ge=1, le=500)] = 10.0
     phase_rate_rad_s: Annotated[float, Field(ge=-10, le=10)] = 0.2
     k_phi: Annotated[float, Field(ge=0, le=100)] = 2.0
     k_x: Gain = 4.0
     k_v: Gain = 5.0
     feedforward: Literal["exact", "paper"] = "exact"
     setpoint: Literal["acceleration", "velocity", "pva"] = "acceleration"
+
+    @property
+    def state_every_ticks(self) -> int:
+        """The state goes to the ring neighbours on every this many ticks (at most every one):
+        they extrapolate its phase by its rate, and a change goes out in the roster at once."""
+        return max(1, round(self.rate_hz / self.state_rate_hz))
 
 
 class LimitsSection(_Model):
@@ -371,6 +381,12 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
     if cfg.frame.mode == "geodetic" and cfg.frame.origin is None:
         problems.append(("frame.origin", "required with frame.mode = \"geodetic\": "
                          "[lat_deg, lon_deg, alt_m] of the swarm's origin (WGS-84, AMSL)"))
+    state_period_s = c.state_every_ticks / c.rate_hz
+    if cfg.flight.neighbour_timeout_s < STATE_PERIODS_PER_TIMEOUT * state_period_s:
+        problems.append(("flight.neighbour_timeout_s", "must be at least "
+                         f"{STATE_PERIODS_PER_TIMEOUT} state periods "
+                         f"({STATE_PERIODS_PER_TIMEOUT * state_period_s:g} s at "
+                         f"control.state_rate_hz = {c.state_rate_hz:g})"))
     if cfg.sim.log_rate_hz is not None and cfg.sim.log_rate_hz > c.rate_hz:
         problems.append(("sim.log_rate_hz", f"must not exceed control.rate_hz = {c.rate_hz:g}"))
     for drone_id in cfg.drone:

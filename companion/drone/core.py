@@ -142,6 +142,7 @@ class DroneCore:
         self.join_plan: JoinPlan | None = None
         self.join_decided = False  # whether this join is deconflicted was decided
         self.seq = 0
+        self.state_every = cfg.control.state_every_ticks  # (control.state_rate_hz)
         self.entered_s = 0.0
         self.home_ned_m: Vec3 | None = None
         self.offboard_since_s: float | None = None
@@ -315,6 +316,7 @@ class DroneCore:
                          flags | (FORMATION_HELD if self.holds_own else 0), battery, gps, mode,
                          self.leave.layer if self.state is State.LEAVING else 0)
         roster_due = self._roster_due(obs.now_s)
+        state_due = roster_due or self.seq % self.state_every == 0
         row.t_s, row.id, row.state = self.clock.swarm_unix_s(obs.unix_s), self.id, self.state.label
         row.phase_rad, row.phase_rate_rad_s, row.n_live = phase, rate, n_live
         row.lead_id = lead_id if lead_id is not None else -1
@@ -322,7 +324,7 @@ class DroneCore:
         row.lead_phase_rad, row.lag_phase_rad = lead_ph, lag_ph
         row.x_m, row.y_m, row.z_m = pos
         row.vx_m_s, row.vy_m_s, row.vz_m_s = vel
-        return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, roster_due,
+        return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, state_due, roster_due,
                        (lead_id, lag_id), row)
 
     def _stop(self, obs: Observation) -> Setpoint | None:

@@ -47,6 +47,7 @@ class TickOut:
     notes: tuple[str, ...] = ()
     setpoint: Setpoint | None = None
     state_msg: AgentState | None = None
+    state_due: bool = False  # the state goes to the ring neighbours this tick
     roster_due: bool = False
     neighbours: tuple[int | None, int | None] = (None, None)
     row: LogRow[float] | None = None

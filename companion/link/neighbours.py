@@ -56,7 +56,7 @@ class NeighbourLink(RosterView, Protocol):
         ...
 
     def publish_state(self, state: AgentState) -> None:
-        """Send my full-rate state on ``agent/<me>/state`` (call at the control rate)."""
+        """Send my full-rate state on ``agent/<me>/state`` (at ``control.state_rate_hz``)."""
         ...
 
     def publish_roster(self, state: AgentState) -> None:

@@ -107,7 +107,7 @@ class WireError(ProtocolError, ValueError):
 
 @dataclass(frozen=True, slots=True)
 class AgentState:
-    """One drone's ring state, as published at the control rate and in the roster.
+    """One drone's ring state, as published at ``control.state_rate_hz`` and in the roster.
 
     ``time_s`` is the sender's UNIX time (s) at which ``phase_rad`` was sampled, so that the
     receiver can extrapolate by ``phase_rate_rad_s``. ``seq`` counts the sender's messages.

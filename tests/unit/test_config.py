@@ -38,6 +38,8 @@ def test_default_file_is_the_paper_setup():
         ({"curve": {"centre_ned_m": [0, 0, -2.0]}}, "curve.centre_ned_m", "lowest point"),
         ({"limits": {"speed_max_m_s": float("inf")}}, "limits.speed_max_m_s", "finite"),
         ({"drone": {"x": {}}}, "drone.x", "id"),
+        ({"control": {"state_rate_hz": 2.0}}, "flight.neighbour_timeout_s", "4 state periods"),
+        ({"control": {"state_rate_hz": 0.5}}, "control.state_rate_hz", "greater than or equal"),
     ],
 )
 def test_each_bad_value_is_one_line_naming_the_key(data, key, words):

@@ -281,6 +281,22 @@ def test_a_change_of_hold_goes_into_the_roster_on_three_ticks_in_a_row():
     assert [o.roster_due for o in outs] == [True] * CHANGE_REPEATS + [False]
 
 
+def test_the_state_goes_to_the_neighbours_at_the_state_rate_and_a_change_at_once():
+    """At 50 Hz with ``control.state_rate_hz`` 10 every fifth tick's state goes out; a change
+    of state or hold goes out at once (with the roster)."""
+    core = core_in(TO_FORMATION)
+    assert core.state_every == 5
+    pos = (2.0, 0.0, -5.0)
+    outs = [core.tick(obs(1.0 + 0.02 * k, pos)) for k in range(20)]
+    assert all(o.state_msg is not None for o in outs)  # the roster's, when it is due
+    assert all(o.state_due for o in outs[:3])  # the change to formation: at once
+    assert [k for k, o in enumerate(outs) if o.state_due][3:] == [4, 9, 14, 19]  # every fifth
+    assert all(o.state_due for o in outs if o.roster_due)
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "control": {"state_rate_hz": 500.0}})
+    assert core_in(TO_FORMATION, cfg).state_every == 1  # never more often than the ticks
+
+
 def test_a_crossing_waits_beside_a_drone_still_climbing_to_its_layer():
     from companion.drone.leaving import climb_column, layer_altitude_m, path_clear
 
