@@ -247,10 +247,13 @@ def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> b
 
 def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float) -> Vec3:
     """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
-    other drone above ``pos`` closer than ``clear_m`` sideways (module docstring)."""
+    other drone above ``pos`` closer than ``clear_m`` sideways (module docstring) — but never
+    below ``pos``: a climb waits, it does not come down (under drones packed closer than that,
+    each kept its distance under the one above, and the lowest was walked down to the ground
+    in offboard: the ten-drone landing, CI 2026-12-17)."""
     down = target[2]
     for o in others:
         if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < clear_m
                 and target[2] - CLIMB_KEEP_M < o[2] < pos[2]):  # above me, not above my layer
             down = max(down, o[2] + CLIMB_KEEP_M)
-    return (target[0], target[1], down)
+    return (target[0], target[1], min(down, pos[2]))  # (NED: down is positive)

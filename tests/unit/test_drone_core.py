@@ -116,6 +116,7 @@ def test_a_climb_waits_under_another_drone_in_its_way():
     assert climb_target(pos, target, [(0.5, 0.0, -3.0)], 1.2) == target  # below me
     assert climb_target(pos, target, [(0.5, 0.0, -14.0)], 1.2) == target  # above my layer
     assert climb_target(pos, target, [(0.5, 0.0, math.nan)], 1.2) == target
+    assert climb_target(pos, target, [(0.5, 0.0, -5.5)], 1.2) == pos  # just above: wait, not down
     from companion.drone.leaving import LeavePlan
 
     plan = LeavePlan()

@@ -516,3 +516,36 @@ def test_unheard_are_the_silent_and_the_partitioned_not_a_lone_orphan():
                          lost={2: heard[2], 3: heard[3]})
     pic, _ = watch.update(split, {4: heard[4]}, 10.8)
     assert sorted(pic.unheard) == [(2.0, 0.0, -5.0), (3.0, 0.0, -5.0)]  # a partition
+
+
+def test_ten_drones_packed_closer_than_the_climb_keeps_never_walk_a_climb_down():
+    """The default SITL dumbbell packs ten drones 0.9 m apart: a climb under a drone closer than
+    CLIMB_KEEP_M waits where it is. Keeping that distance under the one above instead, each
+    walked the one below it down; in CI the lowest was walked to the ground in offboard (it
+    disarmed there, and its land failed)."""
+    import tomllib
+
+    from companion.config import DEFAULT_CONFIG
+
+    s = FakeSwarm(parse_config(tomllib.loads(DEFAULT_CONFIG.read_text())), 10)
+    began: dict[int, float] = {}
+    lowest: dict[int, float] = {}  # NED down: larger is lower
+
+    def watch(_dt_s: float) -> None:
+        for i, d in s.drones.items():
+            if d.state is State.LEAVING:
+                z = d.autopilot.pos[2]
+                began.setdefault(i, z)
+                lowest[i] = max(lowest.get(i, z), z)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 120.0)
+        await s.wait(10.0)
+        s.clock.on_advance.append(watch)
+        s.command("land")
+        assert await s.until(s.all_exited, 150.0)
+
+    s.play(scenario)
+    assert s.exit_codes() == [0] * 10
+    assert len(began) == 10
+    assert all(lowest[i] - began[i] < 0.3 for i in began), {i: lowest[i] - began[i] for i in began}
