@@ -143,15 +143,11 @@ class ObstacleWatch:
         self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
             at = self._picture(o, now_s, pic)
-            if o.partition:
-                pic.unheard.append(at)
             if o.leaving_layer is None and self.orphan_action == "land":  # PX4 lands it there
                 pic.columns.append(at)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for o in self.hovering.values():  # no hold: the swarm is landing around them
-            at = self._picture(o, now_s, pic)
-            if o.partition:
-                pic.unheard.append(at)
+            self._picture(o, now_s, pic)
         pic.hears = self._hears_anyone(link, now_s)
         pic.blind = not pic.hears and self._went_quiet_together(link)
         for i, rx in sorted(others.items()):
@@ -216,9 +212,11 @@ class ObstacleWatch:
 
     def _picture(self, o: Orphan, now_s: float, pic: Picture) -> Vec3:
         """Put orphan ``o`` into ``pic`` where it is pictured now (and its leaving path, if it
-        was leaving); that position."""
+        was leaving; among the unheard, if lost in a partition); that position."""
         at = o.position(now_s)
         pic.positions.append(at)
+        if o.partition:
+            pic.unheard.append(at)
         if o.leaving_layer is not None:
             self._leaving_path(at, o.leaving_layer, pic)
         return at
