@@ -19,6 +19,7 @@ if TYPE_CHECKING:
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 ACK_WAIT_S = 3.0  # companion swarm: how long to wait for the drones' acknowledgements
 PORT_MAX = 65535
+PREFLIGHT_WAIT_S = 10.0  # companion preflight --wait: how long to wait for the autopilot
 
 
 def int_in(flag: str, lo: int, hi: int) -> Callable[[str], int]:
@@ -185,7 +186,7 @@ def _add_analyze(sub: Any) -> None:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from companion.analysis import SUMMARY_COLUMNS, format_summary, summarize
-    from companion.ulog_reader import read_flight
+    from companion.flightlog import read_flight
 
     if args.list_runs:
         from companion.flightlog import list_runs
@@ -249,15 +250,14 @@ def check_ports(cfg: SwarmConfig, drone_id: int, connect: str | None) -> None:
 
 def _add_preflight(sub: Any) -> None:
     from companion.link.wire import MAX_AGENT_ID
-    from companion.preflight import DEFAULT_WAIT_S
 
     p = sub.add_parser("preflight", help="one drone's checklist (pass/warn/fail), nothing armed")
     p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
     p.add_argument("--id", type=int_in("--id", 1, MAX_AGENT_ID), required=True, dest="drone_id",
                    help=f"the drone's id (1..{MAX_AGENT_ID})")
     p.add_argument("--connect", help="MAVLink URL (overrides mavlink.url)")
-    p.add_argument("--wait", type=seconds_in("--wait", 600.0), default=DEFAULT_WAIT_S,
-                   help=f"seconds to wait for the autopilot (default {DEFAULT_WAIT_S:g})")
+    p.add_argument("--wait", type=seconds_in("--wait", 600.0), default=PREFLIGHT_WAIT_S,
+                   help=f"seconds to wait for the autopilot (default {PREFLIGHT_WAIT_S:g})")
     p.add_argument("--json", action="store_true", help="print the lines as JSON")
     p.set_defaults(func=cmd_preflight)
 

@@ -385,3 +385,24 @@ def read_flight_logs(path: str | Path, run: str | None = None,
     for name in names:
         cols[name] = cols[name][order]
     return FlightLog(cols, metas)
+
+
+def read_flight(path: str | Path, source: str = "auto", config: Path | None = None,
+                ulog_ids: dict[str, int] | None = None, run: str | None = None,
+                columns: Sequence[str] | None = None) -> FlightLog:
+    """The flight log at ``path`` from the companion's CSVs or PX4 ULogs (``source``); of the
+    CSVs only ``columns`` if given (:func:`~companion.flightlog.read_flight_logs`).
+
+    ``auto``: a ``.ulg`` file, or a folder without any ``.csv`` but with ``.ulg`` files, is read
+    as ULogs; anything else as the companion's CSV flight logs.
+    """
+    p = Path(path)
+    if source == "auto":
+        is_ulog = p.suffix.lower() == ".ulg" if not p.is_dir() else (
+            not any(p.glob("*.csv")) and any(p.glob("*.ulg")))
+        source = "ulog" if is_ulog else "csv"
+    if source == "csv":
+        return read_flight_logs(p, run, columns)  # the newest run, or the one named (runs.py)
+    from companion.ulog_reader import read_ulogs  # PX4's format: its reader only when asked
+
+    return read_ulogs(p, config, ulog_ids)

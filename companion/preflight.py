@@ -68,8 +68,6 @@ ROSTER_LISTEN_S = 2.0
 RETRY_S = 0.2
 #: How long the fence upload, and reading PX4's parameters and reasons, may take (each).
 READ_TIMEOUT_S = 10.0
-#: ``companion preflight``: how long to wait for the autopilot by default.
-DEFAULT_WAIT_S = 10.0
 
 
 def log_dir_facts(path: Path | None) -> LogDirFacts:

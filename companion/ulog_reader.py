@@ -38,7 +38,6 @@ import contextlib
 import io
 import math
 import re
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +50,7 @@ from companion.core.control import Controller
 from companion.core.ops import ARRAY
 from companion.drone.watch import JOIN_SETTLE_S, JOIN_TOLERANCE_M
 from companion.errors import FlightLogError
-from companion.flightlog import COLUMNS, FlightLog, log_meta, read_flight_logs
+from companion.flightlog import COLUMNS, FlightLog, log_meta
 
 SOURCES = ("auto", "csv", "ulog")
 TOPICS = ("vehicle_local_position", "trajectory_setpoint", "vehicle_status",
@@ -66,25 +65,6 @@ ID_NAME = re.compile(r"(?:vehicle|agent|drone)[-_]0*(\d+)")
 TWO_PI = 2.0 * math.pi
 
 F64 = NDArray[np.float64]
-
-
-def read_flight(path: str | Path, source: str = "auto", config: Path | None = None,
-                ulog_ids: dict[str, int] | None = None, run: str | None = None,
-                columns: Sequence[str] | None = None) -> FlightLog:
-    """The flight log at ``path`` from the companion's CSVs or PX4 ULogs (``source``); of the
-    CSVs only ``columns`` if given (:func:`~companion.flightlog.read_flight_logs`).
-
-    ``auto``: a ``.ulg`` file, or a folder without any ``.csv`` but with ``.ulg`` files, is read
-    as ULogs; anything else as the companion's CSV flight logs.
-    """
-    p = Path(path)
-    if source == "auto":
-        is_ulog = p.suffix.lower() == ".ulg" if not p.is_dir() else (
-            not any(p.glob("*.csv")) and any(p.glob("*.ulg")))
-        source = "ulog" if is_ulog else "csv"
-    if source == "csv":
-        return read_flight_logs(p, run, columns)  # the newest run, or the one named (runs.py)
-    return read_ulogs(p, config, ulog_ids)
 
 
 @dataclass

@@ -14,15 +14,62 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import socket
-from collections.abc import Callable
+import struct
+from collections.abc import Callable, Iterator
 from urllib.parse import urlsplit
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink
-
 AUTOPILOT_COMPONENT = 1
+MAV_AUTOPILOT_INVALID = 8
+HEARTBEAT_ID = 0
+HEARTBEAT_CRC_EXTRA = 50
+HEARTBEAT_LEN = 9  # custom_mode u32, type, autopilot, base_mode, system_status, version
+V1_MAGIC, V2_MAGIC = 0xFE, 0xFD
+V2_SIGNED = 0x01  # incompat_flags: a 13-byte signature follows the checksum
+SIGNATURE_LEN = 13
+
+
+def x25_crc(data: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's checksum (CRC-16/MCRF4XX)."""
+    for b in data:
+        t = (b ^ crc) & 0xFF
+        t = (t ^ (t << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
+    return crc
+
+
+def heartbeats(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """``(system id, component id, autopilot)`` of each well-formed HEARTBEAT frame (MAVLink 1
+    or 2, checksum checked) in a datagram; anything else is skipped. Only the pin reads this,
+    until it pins: MAVSDK parses everything else, so the companion needs no MAVLink dialect
+    of its own (pymavlink's would be 11 MB of the companion's memory)."""
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == V2_MAGIC and i + 10 <= n:
+            length, incompat = data[i + 1], data[i + 2]
+            sysid, compid = data[i + 5], data[i + 6]
+            msgid = int.from_bytes(data[i + 7:i + 10], "little")
+            head, body = i + 1, i + 10
+        elif magic == V1_MAGIC and i + 6 <= n:
+            length, incompat = data[i + 1], 0
+            sysid, compid, msgid = data[i + 3], data[i + 4], data[i + 5]
+            head, body = i + 1, i + 6
+        else:
+            i += 1
+            continue
+        end = body + length + 2
+        if end > n:
+            i += 1
+            continue
+        crc = x25_crc(data[head:body + length])
+        if msgid == HEARTBEAT_ID and x25_crc(bytes([HEARTBEAT_CRC_EXTRA]), crc) == \
+                int.from_bytes(data[body + length:end], "little"):
+            payload = data[body:body + length].ljust(HEARTBEAT_LEN, b"\0")  # v2 trims zeros
+            yield sysid, compid, struct.unpack_from("<IBBBBB", payload)[2]
+            i = end + (SIGNATURE_LEN if incompat & V2_SIGNED else 0)
+        else:
+            i += 1
 
 
 def udpin_address(url: str) -> tuple[str, int] | None:
@@ -44,8 +91,6 @@ class PinnedUdp(asyncio.DatagramProtocol):
         self.foreign = 0
         self.foreign_from: set[tuple[str, int]] = set()
         self._transport: asyncio.DatagramTransport | None = None
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self._transport = transport  # type: ignore[assignment]
@@ -66,17 +111,11 @@ class PinnedUdp(asyncio.DatagramProtocol):
                      f"{self.pinned_sysid}); further ones counted")
 
     def _try_pin(self, data: bytes, addr: tuple[str, int]) -> None:
-        try:
-            msgs = self._parser.parse_buffer(data) or []
-        except mavlink.MAVError:
-            return
-        for m in msgs:
-            hdr = m.get_header()
-            if (m.get_type() == "HEARTBEAT" and hdr.srcComponent == AUTOPILOT_COMPONENT
-                    and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-                    and self.system_id in (None, hdr.srcSystem)):
-                self.pinned, self.pinned_sysid = addr, hdr.srcSystem
-                self.say(f"mavlink: autopilot system {hdr.srcSystem} at {addr[0]}:{addr[1]}")
+        for sysid, compid, autopilot in heartbeats(data):
+            if (compid == AUTOPILOT_COMPONENT and autopilot != MAV_AUTOPILOT_INVALID
+                    and self.system_id in (None, sysid)):
+                self.pinned, self.pinned_sysid = addr, sysid
+                self.say(f"mavlink: autopilot system {sysid} at {addr[0]}:{addr[1]}")
                 return
 
     def send(self, data: bytes) -> None:

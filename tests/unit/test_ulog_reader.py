@@ -16,9 +16,9 @@ from companion.analysis import summarize
 from companion.cli import main
 from companion.config import load_config
 from companion.errors import FlightLogError
-from companion.flightlog import FlightLog
+from companion.flightlog import FlightLog, read_flight
 from companion.sim import simulate, write_sim_log
-from companion.ulog_reader import read_flight, read_ulogs
+from companion.ulog_reader import read_ulogs
 from swarm_sitl.px4_ulog import TOPICS
 from swarm_sitl.ulog import ULogWriter, px4_layout
 

@@ -1,0 +1,43 @@
+"""What the two paths a user waits on import: ``companion analyze`` of CSV logs (no config
+model, controller or ULog reader: 0.3 s of start-up) and ``companion run`` (no MAVLink dialect of
+its own: MAVSDK parses the autopilot's messages). Each in a fresh interpreter."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from companion.config import load_config
+from companion.sim import simulate, write_sim_log
+
+
+def imported_after(code: str) -> set[str]:
+    probe = f"{code}\nimport sys, json\nprint(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, timeout=60)
+    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def test_analyze_of_csv_logs_needs_no_config_controller_or_ulog_reader(tmp_path: Path) -> None:
+    cfg = load_config(None, overrides={"sim": {"agents": 3, "duration_s": 5.0}})
+    log = simulate(cfg)
+    assert log is not None
+    write_sim_log(log, tmp_path)
+    mods = imported_after(
+        "import contextlib, io, json\nfrom companion.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+        f"    assert main(['analyze', {str(tmp_path)!r}, '--json']) == 0\n"
+        "assert json.loads(out.getvalue())['final_spacing_error_pct'] >= 0.0")
+    assert "companion.flightlog" in mods and "companion.analysis" in mods  # it did analyze
+    heavy = {"pydantic", "companion.config", "companion.core.control", "companion.ulog_reader",
+             "companion.preflight", "companion.drone"}
+    assert not heavy & mods, sorted(heavy & mods)
+
+
+def test_the_companion_run_path_has_no_mavlink_dialect_of_its_own() -> None:
+    mods = imported_after("import companion.app, companion.link.mavsdk_autopilot, "
+                          "companion.link.mavlink_pin, companion.link.zenoh_link")
+    assert "companion.link.mavlink_pin" in mods and "mavsdk" in mods
+    assert not {m for m in mods if m.startswith("pymavlink")}
