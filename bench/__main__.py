@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench.common import Row, load_average, machine, now_utc
+from bench.common import Row, load_average, machine, now_utc, wait_quiet
 
 PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch")
 OLD = ("core", "sitl", "zenoh", "profiles")
@@ -49,8 +49,10 @@ def run_parts(names: list[str], quick: bool, json_path: Path | None) -> dict[str
     rows: list[Row] = []
     t0 = time.monotonic()
     for name in names:
+        waited_s, idle = (0.0, 1.0) if quick else wait_quiet()
         t = time.monotonic()
-        print(f"[bench {time.monotonic() - t0:6.1f} s] {name} …", file=sys.stderr, flush=True)
+        print(f"[bench {time.monotonic() - t0:6.1f} s] {name} … (after {waited_s:.0f} s for a "
+              f"quiet machine: {100.0 * idle:.0f} % idle)", file=sys.stderr, flush=True)
         try:
             data, part_rows = part(name)(quick)
         except Exception as exc:  # one part failing (a flight that did not form…) ends no run
@@ -59,6 +61,7 @@ def run_parts(names: list[str], quick: bool, json_path: Path | None) -> dict[str
         if quick:  # made-up or tiny inputs: no figure is held against its target
             part_rows = [Row(r.part, r.what, r.value, r.target) for r in part_rows]
         data["seconds"] = round(time.monotonic() - t, 1)
+        data["quiet_wait_s"], data["idle_before"] = round(waited_s, 1), round(idle, 3)
         doc["parts"][name] = data
         rows += part_rows
     doc["rows"] = [r.as_dict() for r in rows]

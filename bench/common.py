@@ -7,12 +7,15 @@ import datetime as dt
 import math
 import os
 import platform
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 TICKS_S = os.sysconf("SC_CLK_TCK")
 #: Every benchmark port is in here (SITL UDP below TCP_LO, Zenoh TCP from it).
 UDP_LO, TCP_LO, PORTS_HI = 23000, 23500, 24000
+#: Before each part: wait until the machine is this idle over a second, this long at most.
+QUIET_IDLE, QUIET_TIMEOUT_S = 0.9, 60.0
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,30 @@ def now_utc() -> str:
 
 def load_average() -> tuple[float, float, float]:
     return os.getloadavg()
+
+
+def idle_fraction(seconds: float = 1.0) -> float:
+    """The share of the machine's CPU time that was idle over ``seconds`` (/proc/stat)."""
+    def read() -> tuple[int, int]:
+        with open("/proc/stat", encoding="utf-8") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        return v[3] + v[4], sum(v[:8])  # idle + iowait, of user … steal
+
+    (i0, t0) = read()
+    time.sleep(seconds)
+    (i1, t1) = read()
+    return (i1 - i0) / (t1 - t0) if t1 > t0 else 1.0
+
+
+def wait_quiet(min_idle: float = QUIET_IDLE, timeout_s: float = QUIET_TIMEOUT_S
+               ) -> tuple[float, float]:
+    """Wait until the machine is at least ``min_idle`` idle over a second (the last part's
+    processes gone), ``timeout_s`` at most: (seconds waited, the last second's idle share)."""
+    t0 = time.monotonic()
+    idle = idle_fraction()
+    while idle < min_idle and time.monotonic() - t0 < timeout_s:
+        idle = idle_fraction()
+    return time.monotonic() - t0, idle
 
 
 def cpu_s(pid: int) -> float:

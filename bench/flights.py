@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import cpu_s, rss_mb, tcp_base, udp_base
+from bench.common import cpu_s, rss_mb, tcp_base, udp_base, wait_quiet
 
 SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
@@ -119,6 +119,7 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
 
     out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz,
                            "radius_m": round(circle_radius_m(drones), 3)}
+    out["quiet_wait_s"], out["idle_before"] = wait_quiet()  # the last flight's processes gone
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
         work = Path(tmp)
         cfg = write_config(work / "swarm.toml", drones, rate_hz, tcp_base(max(drones, 16) + 1))
@@ -191,6 +192,7 @@ def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0) -> dict[s
     base = udp_base(count)
     procs: list[subprocess.Popen[str]] = []
     out: dict[str, Any] = {"processes": count, "rate_hz": rate_hz}
+    out["quiet_wait_s"], out["idle_before"] = wait_quiet()
     with SitlProcess(count=count, base_port=base, gcs_port=0) as sitl:
         try:
             for i in range(1, count + 1):

@@ -70,3 +70,17 @@ def test_setpoint_interval_histogram_per_source():
     assert d["median"] is not None and 9.9 <= d["median"] <= 20.1
     assert d["p99"] is not None and 19.9 <= d["p99"] <= 20.1
     assert math.isclose(d["mean"], 15.0, abs_tol=0.01)
+
+
+def test_the_wait_for_a_quiet_machine_reads_proc_and_gives_up_in_time():
+    import time
+
+    from bench.common import idle_fraction, wait_quiet
+
+    assert 0.0 <= idle_fraction(0.2) <= 1.0
+    t0 = time.monotonic()
+    waited_s, idle = wait_quiet(min_idle=1.5, timeout_s=1.2)  # never this idle: the timeout
+    assert 1.2 <= waited_s <= time.monotonic() - t0 < 4.0
+    assert 0.0 <= idle <= 1.0
+    waited_s, _ = wait_quiet(min_idle=0.0, timeout_s=30.0)  # always: one second's reading
+    assert waited_s < 3.0
