@@ -11,23 +11,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import tempfile
 import time
 import uuid
 from pathlib import Path
 
+from bench.common import cpu_s
 from companion.demo import SwarmRun, secure_demo_config
 from companion.flight.machine import State
 from swarm_sitl.testing import free_tcp_base
-
-TICKS_S = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS_S  # utime + stime
 
 
 def fly(profile: str, drones: int, seconds: float, work: Path) -> dict[str, float]:

@@ -59,12 +59,11 @@ def heartbeats(data: bytes) -> Iterator[tuple[int, int, int]]:
             i += 1
             continue
         end = body + length + 2
-        if end > n:
+        if msgid != HEARTBEAT_ID or end > n:  # (another message: MAVSDK's to check)
             i += 1
             continue
-        crc = x25_crc(data[head:body + length])
-        if msgid == HEARTBEAT_ID and x25_crc(bytes([HEARTBEAT_CRC_EXTRA]), crc) == \
-                int.from_bytes(data[body + length:end], "little"):
+        crc = x25_crc(bytes([HEARTBEAT_CRC_EXTRA]), x25_crc(data[head:body + length]))
+        if crc == int.from_bytes(data[body + length:end], "little"):
             payload = data[body:body + length].ljust(HEARTBEAT_LEN, b"\0")  # v2 trims zeros
             yield sysid, compid, struct.unpack_from("<IBBBBB", payload)[2]
             i = end + (SIGNATURE_LEN if incompat & V2_SIGNED else 0)
