@@ -98,9 +98,10 @@ def run_cost(quick: bool) -> tuple[dict[str, Any], list[Row]]:
 
 
 def real_time(f: dict[str, Any]) -> bool:
-    """Flown in real time: formed, < 1 % missed deadlines, 5 % spacing within 1.5× theory,
+    """Flown in real time: formed, < 1 % missed deadlines, 5 % spacing within 1.5× theory + 1 s
+    (both from when the last drone reached formation: bench.flights.from_all_in_formation),
     nobody closer than 1 m in formation."""
-    t5, th = f.get("time_to_spacing_5pct_s"), f.get("theory_time_to_5pct_s")
+    t5, th = f.get("time_to_5pct_after_formation_s"), f.get("theory_time_after_formation_s")
     return bool(f.get("formed") and f.get("missed_pct") is not None
                 and f["missed_pct"] < TARGET_MISSED_PCT
                 and t5 is not None and th is not None and t5 <= TARGET_CONSENSUS_RATIO * th + 1.0
@@ -115,8 +116,11 @@ def scale_rows(flights: list[dict[str, Any]]) -> tuple[dict[str, Any], list[Row]
         rows.append(Row(
             "scale", f"N = {f['drones']} (circle r = {f['radius_m']:.1f} m)",
             f"{'real time' if real_time(f) else 'NOT real time'}: missed "
-            f"{fmt(f.get('missed_pct'), 2, ' %')}, 5 % in {fmt(f.get('time_to_spacing_5pct_s'), 1)}"
-            f" s (theory {fmt(f.get('theory_time_to_5pct_s'), 1)} s), min sep "
+            f"{fmt(f.get('missed_pct'), 2, ' %')}, all in formation at "
+            f"{fmt(f.get('all_in_formation_s'), 1)} s, from there 5 % in "
+            f"{fmt(f.get('time_to_5pct_after_formation_s'), 1)} s (theory "
+            f"{fmt(f.get('theory_time_after_formation_s'), 1)} s from "
+            f"{fmt(f.get('spacing_error_at_formation_pct'), 0, ' %')}), min sep "
             f"{fmt(f.get('min_separation_m'), 2, ' m')} (whole flight "
             f"{fmt(f.get('min_separation_airborne_m'), 2, ' m')}), companion CPU "
             f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
@@ -147,5 +151,7 @@ def _fake_flight(drones: int, rate_hz: float) -> dict[str, Any]:
             "setpoint_interval_ms": {"median": 1e3 / rate_hz, "p99": 1e3 / rate_hz + 1.0,
                                      "std": 0.3},
             "min_separation_m": 1.5, "time_to_spacing_5pct_s": 10.0,
-            "theory_time_to_5pct_s": 9.0, "decay_rate_measured_per_s": 0.25,
+            "theory_time_to_5pct_s": 9.0, "all_in_formation_s": 8.0,
+            "spacing_error_at_formation_pct": 12.0, "time_to_5pct_after_formation_s": 2.0,
+            "theory_time_after_formation_s": 3.5, "decay_rate_measured_per_s": 0.25,
             "decay_rate_theory_per_s": 0.25}

@@ -19,6 +19,7 @@ import csv
 import json
 import math
 import random
+import socket
 from dataclasses import dataclass, field
 from typing import IO, Any
 
@@ -62,24 +63,60 @@ class Separation:
         }
 
 
-class _Proto(asyncio.DatagramProtocol):
-    def __init__(self, fleet: Fleet, vi: int, li: int) -> None:
-        self.fleet, self.vi, self.li = fleet, vi, li
-        self.transport: asyncio.DatagramTransport | None = None
+#: Datagrams read from one socket in one go before the loop's other work gets a turn.
+DRAIN_MAX = 1000
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
 
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.fleet._rx(self.vi, self.li, data, addr)
+class _Endpoint:
+    """One UDP socket of a vehicle's link, read until it is empty whenever it is readable.
 
-    def error_received(self, exc: Exception) -> None:  # ICMP unreachable: nobody listening yet
-        self.fleet.stats["send_errors"] += 1
+    PX4's MAVLink receiver is a thread of its own that keeps up with its link. asyncio's datagram
+    transport reads one datagram per pass of the loop, and a pass of a busy fleet is long (up
+    to 20 physics steps of every vehicle): with 30 drones on two cores the SITL flew 1–5 s old
+    setpoints and commands (one drone reached 11 m/s against its 3 m/s limit; 2026-12-17).
+    Draining the socket keeps every vehicle on its newest setpoint however far behind it is.
+    """
+
+    def __init__(self, fleet: Fleet, vi: int, li: int, sock: socket.socket,
+                 loop: asyncio.AbstractEventLoop) -> None:
+        self.fleet, self.vi, self.li, self.sock, self.loop = fleet, vi, li, sock, loop
+        self.closed = False
+        loop.add_reader(sock.fileno(), self._readable)
+
+    @property
+    def port(self) -> int:
+        return int(self.sock.getsockname()[1])
+
+    def _readable(self) -> None:
+        for _ in range(DRAIN_MAX):
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP unreachable after a send: nobody listening there yet
+                self.fleet.stats["send_errors"] += 1
+                continue
+            self.fleet._rx(self.vi, self.li, data, addr)
+
+    def sendto(self, data: bytes, dest: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(data, dest)
+        except OSError:  # a full buffer or an unreachable peer: UDP drops it, PX4 too
+            self.fleet.stats["send_errors"] += 1
+
+    def is_closing(self) -> bool:
+        return self.closed
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.loop.remove_reader(self.sock.fileno())
+            self.sock.close()
 
 
 @dataclass
 class _LinkIO:
-    proto: _Proto
+    ep: _Endpoint
     dest: tuple[str, int]
     frozen_tx: list[bytes] = field(default_factory=list)
     frozen_rx: list[tuple[bytes, tuple[str, int]]] = field(default_factory=list)
@@ -135,8 +172,7 @@ class Fleet:
         for links in self._io:
             row = []
             for lk in links:
-                tr = lk.proto.transport
-                row.append(tr.get_extra_info("sockname")[1] if tr else 0)
+                row.append(0 if lk.ep.closed else lk.ep.port)
             out.append(row)
         return out
 
@@ -191,16 +227,20 @@ class Fleet:
         bind_host = cfg.host if cfg.host.startswith("127.") else "0.0.0.0"
         try:
             for i in range(len(self.vehicles)):
-                row = []
+                row: list[_LinkIO] = []
+                self._io.append(row)  # (closed by _close_sockets if a later one fails)
                 dests = [(cfg.host, cfg.base_port + i)]
                 if cfg.gcs_port:
                     dests.append((cfg.host, cfg.gcs_port))
                 for li, dest in enumerate(dests):
-                    proto = _Proto(self, i, li)
-                    await loop.create_datagram_endpoint(
-                        lambda p=proto: p, local_addr=(bind_host, 0))  # type: ignore[misc]
-                    row.append(_LinkIO(proto, dest))
-                self._io.append(row)
+                    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    try:
+                        sock.setblocking(False)
+                        sock.bind((bind_host, 0))
+                    except OSError:
+                        sock.close()
+                        raise
+                    row.append(_LinkIO(_Endpoint(self, i, li, sock, loop), dest))
         except BaseException:
             self._close_sockets()
             raise
@@ -252,8 +292,7 @@ class Fleet:
     def _close_sockets(self) -> None:
         for row in self._io:
             for lk in row:
-                if lk.proto.transport is not None:
-                    lk.proto.transport.close()
+                lk.ep.close()
         self._io = []
 
     async def _run(self) -> None:
@@ -362,9 +401,8 @@ class Fleet:
                 lk.dest = addr
                 v.receive(data, li)
             tx, lk.frozen_tx = lk.frozen_tx, []
-            if lk.proto.transport is not None:
-                for pkt in tx:
-                    lk.proto.transport.sendto(pkt, lk.dest)
+            for pkt in tx:
+                lk.ep.sendto(pkt, lk.dest)
         self._flush(vi)
 
     def _rx(self, vi: int, li: int, data: bytes, addr: tuple[str, int]) -> None:
@@ -401,9 +439,7 @@ class Fleet:
             if not pk:
                 continue
             link.outbox.packets = []
-            tr = lio.proto.transport
-            if tr is None:
-                continue
+            tr = lio.ep
             if f.any:
                 if f.cut:
                     self.stats["fault_dropped"] += len(pk)
@@ -423,7 +459,7 @@ class Fleet:
                 tr.sendto(p, dest)
 
     @staticmethod
-    def _send_late(tr: asyncio.DatagramTransport, pk: list[bytes], dest: tuple[str, int]) -> None:
+    def _send_late(tr: _Endpoint, pk: list[bytes], dest: tuple[str, int]) -> None:
         if not tr.is_closing():
             for p in pk:
                 tr.sendto(p, dest)

@@ -28,7 +28,7 @@ from companion.drone import ring_view
 from companion.drone.aside import StepAside
 from companion.drone.guard import COLUMN_CLEAR_FACTOR, NO_PUSH, SeparationGuard
 from companion.drone.holding import CHANGE_REPEATS, held_by
-from companion.drone.joining import JoinPlan, in_layers, join_slots
+from companion.drone.joining import JoinPlan, formation_flying, in_layers, join_slots
 from companion.drone.leaving import (
     LEAVE_TIMEOUT_S,
     LeavePlan,
@@ -355,11 +355,11 @@ class DroneCore:
 
     def _join_legs(self, obs: Observation, others: dict[int, Received]) -> bool:
         """Whether this join flies the deconflicted legs now (joining.py): decided on its first
-        tick — with slots, and no other drone on the curve already — and until entered."""
+        tick — with slots, and no formation flying already — and until entered."""
         if not self.join_decided:
             self.join_decided = True
-            flying = any(rx.state.flight_state in ON_CURVE_CODES for rx in others.values())
-            if self.slots is not None and not flying:
+            flying = formation_flying(self.ctl, _states(others))
+            if self.slots is not None and flying is None:
                 self.join_plan = JoinPlan(self.id, self.slots, obs.now_s)
                 self.join_plan.begin()
         return self.join_plan is not None and not self.join_plan.entered
@@ -533,10 +533,6 @@ class DroneCore:
         elif done or (blind_s == 0.0 and now_s - self.entered_s > LEAVE_TIMEOUT_S):
             self._try(Input.LEFT, now_s, d)
         return shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd)
-
-
-#: Drones of a formation already flying: a drone joining it joins by the formation law.
-ON_CURVE_CODES = frozenset(int(s) for s in (State.FORMATION, State.HOLDING))
 
 
 def _states(others: dict[int, Received]) -> dict[int, tuple[int, Vec3]]:

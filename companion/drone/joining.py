@@ -30,7 +30,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from companion.core.control import Gains, Limits, goto_step
+from companion.core.control import Controller, Gains, Limits, goto_step
 from companion.core.curves import Curve
 from companion.core.frame import CurveFrame
 from companion.core.ops import SCALAR
@@ -47,8 +47,11 @@ AT_M = 0.4
 BARRIER_TIMEOUT_S = 30.0
 #: The legs, as the notes name them.
 LEGS = ("climb to its layer", "cross to above its slot", "descend onto its slot")
+#: A drone in PX4 Hold this close to the curve holds a formation that was flying; one farther off
+#: stopped on its way there (overloaded, or held, during its own join legs).
+ON_CURVE_M = 1.0
 _WAITING = frozenset(int(s) for s in (State.READY, State.ARMING, State.TAKING_OFF))
-_JOINING, _FORMATION = int(State.JOINING), int(State.FORMATION)
+_JOINING, _FORMATION, _HOLDING = int(State.JOINING), int(State.FORMATION), int(State.HOLDING)
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,24 @@ def join_slots(drones: tuple[int, ...], curve: Curve, frame: CurveFrame, curve_t
     by_height = sorted(ids, key=lambda i: (-entries[i][2], i))  # lowest entry first
     return {i: Slot(entries[i], -(curve_top_m + JOIN_LAYER_GAP_M * (1 + rank)))
             for rank, i in enumerate(by_height)}
+
+
+def formation_flying(ctl: Controller, others: Mapping[int, tuple[int, Vec3]]) -> int | None:
+    """A drone of a formation already flying (in formation, or held in PX4 Hold on the curve),
+    which a drone joining now joins by the formation law instead of the legs; ``others``:
+    id → (flight state, position). A drone held off the curve does not count: with 30 drones
+    on two cores, overloaded drones held during the join, and the drones that took off after
+    them joined by the formation law, two of them onto one point (0.14 m, SITL truth)."""
+    for i, (state, pos) in sorted(others.items()):
+        if state == _FORMATION or (state == _HOLDING and on_curve(ctl, pos)):
+            return i
+    return None
+
+
+def on_curve(ctl: Controller, pos: Vec3) -> bool:
+    """Within :data:`ON_CURVE_M` of the curve's point at the position's own phase."""
+    jx, jy, jz, _ = ctl.curve.jets(ctl.phase(*pos, xp=SCALAR), SCALAR)
+    return math.dist(pos, ctl.frame.to_ned(jx[0], jy[0], jz[0])) <= ON_CURVE_M
 
 
 def at_layer(slot: Slot, pos: Vec3) -> bool:

@@ -75,3 +75,37 @@ def test_bad_flags_exit_2() -> None:
     r = subprocess.run([sys.executable, "-m", "swarm_sitl", "--count", "2", "--spawn", "0,0;0.1,0"],
                        capture_output=True, text=True, timeout=20)
     assert r.returncode == 2 and "closer than" in r.stderr
+
+
+def test_a_busy_fleet_reads_every_waiting_datagram_at_once(monkeypatch) -> None:
+    """PX4 keeps up with its link; the fleet must too when its loop is slow (30 drones on two
+    cores): a burst of 200 heartbeats (what the socket buffer holds) is read at once, not one
+    datagram per pass of the loop (that was 1–5 s old setpoints and commands flown)."""
+    from swarm_sitl.vehicle import Vehicle
+
+    real_tick = Vehicle.tick
+
+    def starved_tick(self: Vehicle, *args: object) -> None:
+        time.sleep(0.006)  # longer than a physics step (5 ms): the loop is always behind
+        real_tick(self, *args)
+
+    monkeypatch.setattr(Vehicle, "tick", starved_tick)
+    base = free_udp_base(1)
+    peer = RawPeer(base)
+    hb = peer.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(peer.mav)
+
+    async def main() -> None:
+        async with Fleet(FleetConfig(count=1, base_port=base, gcs_port=0)) as fleet:
+            await peer.wait_for(lambda m: m.get_type() == "HEARTBEAT", 3)
+            vehicle_addr = peer.addr[1]
+            before = fleet.vehicle(1).counters.rx_packets
+            for _ in range(200):  # sent while the fleet's loop is busy: they wait in the socket
+                peer.sock.sendto(hb, vehicle_addr)
+            await asyncio.sleep(0.5)  # a pass is up to 20 steps (≥ 120 ms): a few passes
+            got = fleet.vehicle(1).counters.rx_packets - before
+            assert got == 200, f"read {got} of 200 waiting datagrams in 0.5 s"
+
+    try:
+        asyncio.run(main())
+    finally:
+        peer.close()

@@ -9,8 +9,15 @@ import math
 import numpy as np
 
 from bench.__main__ import PARTS, main
-from bench.flights import circle_radius_m, missed_deadlines, theory_consensus_s
+from bench.flights import (
+    circle_radius_m,
+    from_all_in_formation,
+    missed_deadlines,
+    theory_consensus_s,
+)
 from bench.stack import real_time
+from companion.analysis import SpacingSeries
+from companion.flightlog import FlightLog
 from swarm_sitl.intervals import IntervalHistogram
 
 
@@ -50,13 +57,36 @@ def test_neighbours_on_the_bench_circle_are_far_enough_apart():
 
 
 def test_real_time_needs_every_criterion():
-    good = {"formed": True, "missed_pct": 0.2, "time_to_spacing_5pct_s": 12.0,
-            "theory_time_to_5pct_s": 10.0, "min_separation_m": 1.4}
+    good = {"formed": True, "missed_pct": 0.2, "time_to_5pct_after_formation_s": 12.0,
+            "theory_time_after_formation_s": 10.0, "min_separation_m": 1.4}
     assert real_time(good)
     assert not real_time({**good, "missed_pct": 1.5})
-    assert not real_time({**good, "time_to_spacing_5pct_s": 20.0})
+    assert not real_time({**good, "time_to_5pct_after_formation_s": 20.0})
     assert not real_time({**good, "min_separation_m": 0.9})
-    assert not real_time({**good, "time_to_spacing_5pct_s": None})
+    assert not real_time({**good, "time_to_5pct_after_formation_s": None})
+    assert not real_time({**good, "theory_time_after_formation_s": None})
+
+
+def test_the_consensus_is_timed_from_when_the_last_drone_reached_formation():
+    # drone 1 in formation from t = 100 s, drone 2 joining until 110 s; the error is 300 %
+    # while it joins, 20 % when it arrives, within 5 % from 113 s on
+    t = np.arange(100.0, 130.0, 0.5)
+    rows_t = np.concatenate([t, t])
+    ids = np.repeat([1, 2], len(t))
+    state = np.where((ids == 2) & (rows_t < 110.0), "joining", "formation")
+    log = FlightLog({"t_s": rows_t, "id": ids, "state": state}, {})
+    bins = np.arange(0.0, 30.0, 0.1)
+    err = np.where(bins < 10.0, 3.0, np.where(bins < 13.0, 0.2, 0.01))
+    series = SpacingSeries(bins, err, err, 2)
+    got = from_all_in_formation(log, series)
+    assert got["all_in_formation_s"] == 10.0
+    assert got["spacing_error_at_formation_pct"] == 20.0
+    assert math.isclose(got["time_to_5pct_after_formation_s"], 3.0)
+    # a drone that never gets there: no figure
+    never = FlightLog({"t_s": rows_t, "id": ids,
+                       "state": np.where(ids == 2, "joining", "formation")}, {})
+    assert from_all_in_formation(never, series)["time_to_5pct_after_formation_s"] is None
+    assert from_all_in_formation(log, None)["all_in_formation_s"] is None
 
 
 def test_setpoint_interval_histogram_per_source():

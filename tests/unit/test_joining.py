@@ -10,7 +10,13 @@ import pytest
 
 from companion.config import parse_config
 from companion.core.safety import highest_altitude_m
-from companion.drone.joining import JOIN_LAYER_GAP_M, JoinPlan, in_layers, join_slots
+from companion.drone.joining import (
+    JOIN_LAYER_GAP_M,
+    JoinPlan,
+    formation_flying,
+    in_layers,
+    join_slots,
+)
 from companion.flight.machine import State
 from companion.testing.swarm import FakeSwarm
 
@@ -109,3 +115,47 @@ def test_without_swarm_drones_the_join_is_the_formation_law_alone():
 
     s.play(scenario, limit_s=200)
     assert not any("join:" in x for d in s.drones.values() for x in d.lines)
+
+
+def test_a_formation_flies_when_a_drone_is_in_it_or_held_on_the_curve_only():
+    cfg = ten_drone_config()
+    ctl = cfg.controller()
+    slots, _ = slots_of(cfg)
+    assert slots is not None
+    on = slots[3].entry_ned_m
+    beside = (on[0] + 0.5, on[1], on[2])  # held half a metre off its point: still on it
+    at_layer = (on[0], on[1], slots[3].layer_down_m)
+    climbing = (-5.0, 2.5, -2.0)  # held on its climb from the take-off row
+    held, formation = int(State.HOLDING), int(State.FORMATION)
+    assert formation_flying(ctl, {3: (formation, at_layer)}) == 3
+    assert formation_flying(ctl, {3: (held, on)}) == 3
+    assert formation_flying(ctl, {3: (held, beside)}) == 3
+    assert formation_flying(ctl, {3: (held, at_layer), 4: (held, climbing)}) is None
+    assert formation_flying(ctl, {3: (int(State.JOINING), on)}) is None
+    assert formation_flying(ctl, {}) is None
+
+
+@pytest.mark.slow
+def test_a_drone_held_on_its_climb_leaves_the_others_join_deconflicted():
+    """Overloaded drones went to PX4 Hold during a joint start, and everyone who took off
+    after them joined by the formation law: two onto one point (30 drones on two cores)."""
+    s = FakeSwarm(ten_drone_config(), 10, autostart=False)
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.READY), 60.0)
+        await s.wait(2.0)  # (a start is refused while a drone still listens to the swarm)
+        s.command("start", 1)
+        assert await s.until(lambda: s.drones[1].state is State.JOINING, 60.0)
+        await s.wait(1.0)  # climbing towards its layer
+        s.command("hold", 1)
+        assert await s.until(lambda: s.drones[1].state is State.HOLDING, 10.0)
+        for i in range(2, 11):
+            s.command("start", i)
+        assert await s.until(lambda: all(d.state is State.JOINING
+                                         for i, d in s.drones.items() if i > 1), 60.0)
+        await s.wait(5.0)
+
+    s.play(scenario, limit_s=200)
+    for i, d in s.drones.items():
+        if i > 1:
+            assert any("join: climb to its layer" in x for x in d.lines), (i, d.lines[-5:])
