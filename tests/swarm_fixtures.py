@@ -6,13 +6,15 @@ import csv
 import math
 import time
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from companion.demo import SwarmRun
-from swarm_sitl.testing import free_tcp_base
+from swarm_sitl.testing import free_tcp_base, free_udp_base
 
 
 def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
@@ -24,6 +26,16 @@ def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
     cfg.write_text(f'[swarm]\nname = "t{uuid.uuid4().hex[:10]}"\n{swarm}'
                    f"[zenoh]\nport_base = {free_tcp_base(17)}\n{extra}")
     return cfg
+
+
+def side_by_side(*flights: Callable[[int], Any], drones: int) -> list[Any]:
+    """Fly ``flights`` at the same time, each ``flight(udp_base_port)`` on its own SITL and
+    Zenoh ports: a comparison under the same machine load, in the time of one flight. The
+    ports are picked here, one after the other (the pickers are not made for threads)."""
+    bases = [free_udp_base(drones) for _ in flights]
+    with ThreadPoolExecutor(len(flights)) as pool:
+        futures = [pool.submit(f, b) for f, b in zip(flights, bases, strict=True)]
+        return [f.result() for f in futures]
 
 
 def truth_rows(run: SwarmRun) -> list[dict[str, str]]:

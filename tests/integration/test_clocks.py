@@ -1,9 +1,10 @@
 """Companions whose wall clocks disagree by up to a minute fly as synchronised ones.
 
-Real processes on the real stack; each companion's wall clock is shifted with ``faketime``
-(``DONT_FAKE_MONOTONIC=1``: its monotonic clock untouched, as on a computer that booted
-without network time). Spacing is judged from the SITL's ground truth (phases of the true
-positions), and the flight logs of the skewed swarm must analyse across drones.
+Real processes on the real stack, the two swarms flown side by side; each companion's wall
+clock is shifted with ``faketime`` (``DONT_FAKE_MONOTONIC=1``: its monotonic clock untouched,
+as on a computer that booted without network time). Spacing is judged from the SITL's ground
+truth (phases of the true positions), and the flight logs of the skewed swarm must analyse
+across drones.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from companion.config import load_config
 from companion.core.ops import ARRAY
 from companion.demo import SwarmRun
 from companion.flight.machine import State
-from tests.swarm_fixtures import truth_rows, write_config
+from tests.swarm_fixtures import side_by_side, truth_rows, write_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow,
               pytest.mark.skipif(shutil.which("faketime") is None,
@@ -52,12 +53,14 @@ def truth_spacing_error_pct(run: SwarmRun, t0_s: float, t1_s: float) -> float:
     return float(np.median(worst))
 
 
-def fly(tmp_path: Path, offsets: dict[int, float]) -> tuple[SwarmRun, float, dict]:
+def fly(tmp_path: Path, offsets: dict[int, float], base_port: int
+        ) -> tuple[SwarmRun, float, dict]:
     def prefix(i: int) -> list[str]:
         off = offsets.get(i, 0.0)
         return ["faketime", "-f", f"{off:+g}s"] if off else []
 
-    run = SwarmRun(write_config(tmp_path), len(offsets), tmp_path / "run", prefix=prefix)
+    run = SwarmRun(write_config(tmp_path), len(offsets), tmp_path / "run", prefix=prefix,
+                   base_port=base_port)
     try:
         run.start()
         assert run.sitl is not None
@@ -77,8 +80,9 @@ def fly(tmp_path: Path, offsets: dict[int, float]) -> tuple[SwarmRun, float, dic
 
 @pytest.mark.timeout(420)
 def test_clocks_a_minute_apart_fly_as_synchronised_ones(tmp_path):
-    _, synced_err, synced_exit = fly(tmp_path / "synced", dict.fromkeys(OFFSETS_S, 0.0))
-    skewed, skewed_err, skewed_exit = fly(tmp_path / "skewed", OFFSETS_S)
+    (_, synced_err, synced_exit), (skewed, skewed_err, skewed_exit) = side_by_side(
+        lambda base: fly(tmp_path / "synced", dict.fromkeys(OFFSETS_S, 0.0), base),
+        lambda base: fly(tmp_path / "skewed", OFFSETS_S, base), drones=len(OFFSETS_S))
     print(f"\ntruth spacing error over the last 10 s of formation: synchronised "
           f"{synced_err:.2f} %, clocks offset {sorted(OFFSETS_S.values())} s: {skewed_err:.2f} %"
           f"; min airborne separation {synced_exit['min_separation_airborne_m']:.2f} / "

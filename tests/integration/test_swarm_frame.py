@@ -1,11 +1,11 @@
 """The swarm frame on the real stack: per-vehicle GPS origins fly like one shared origin.
 
-Two 5-drone flights of the same swarm: the SITL with ``--local-origin shared`` and the swarm in
-``frame.mode = "local"``, then ``--local-origin spawn`` (every vehicle's LOCAL_POSITION_NED
-from its own spawn point, like PX4 on GPS) and ``frame.mode = "geodetic"`` with
-``frame.origin`` = the SITL's ``--home``. Compared on the SITL's ground truth (shared frame):
-the formation centre (mean true position over the formation phase), the final spacing error
-(flight logs) and the minimum airborne separation.
+Two 5-drone flights of the same swarm, flown side by side: the SITL with ``--local-origin
+shared`` and the swarm in ``frame.mode = "local"``, beside ``--local-origin spawn`` (every
+vehicle's LOCAL_POSITION_NED from its own spawn point, like PX4 on GPS) and ``frame.mode =
+"geodetic"`` with ``frame.origin`` = the SITL's ``--home``. Compared on the SITL's ground
+truth (shared frame): the formation centre (mean true position over the formation phase), the
+final spacing error (flight logs) and the minimum airborne separation.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import pytest
 from companion.demo import SwarmRun
 from companion.flight.machine import State
 from tests.integration.test_companion_swarm import write_config
+from tests.swarm_fixtures import side_by_side
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -47,14 +48,14 @@ def truth_centre(truth: Path, t0_s: float, t1_s: float) -> tuple[float, float, f
     return sums[0] / n, sums[1] / n, sums[2] / n
 
 
-def fly(tmp_path: Path, geodetic: bool) -> dict[str, object]:
+def fly(tmp_path: Path, geodetic: bool, base_port: int) -> dict[str, object]:
     name = "geodetic" if geodetic else "shared"
     origin = "spawn" if geodetic else "shared"
     home = ",".join(str(x) for x in HOME)
     folder = tmp_path / name
     folder.mkdir()
     run = SwarmRun(write_config(folder, frame_table(geodetic)), DRONES, folder / "run",
-                   sitl_args=["--local-origin", origin, "--home", home])
+                   sitl_args=["--local-origin", origin, "--home", home], base_port=base_port)
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
@@ -78,8 +79,8 @@ def fly(tmp_path: Path, geodetic: bool) -> dict[str, object]:
 
 @pytest.mark.timeout(480)
 def test_per_vehicle_origins_in_geodetic_mode_match_a_shared_origin(tmp_path):
-    shared = fly(tmp_path, geodetic=False)
-    geo = fly(tmp_path, geodetic=True)
+    shared, geo = side_by_side(lambda base: fly(tmp_path, False, base),
+                               lambda base: fly(tmp_path, True, base), drones=DRONES)
     sc, gc = shared["centre"], geo["centre"]
     offset_m = sum((a - b) ** 2 for a, b in zip(sc, gc, strict=True)) ** 0.5  # type: ignore
     for name, f in (("shared", shared), ("geodetic", geo)):

@@ -3,13 +3,19 @@
 Messages are built field by field with the real layout (right magic and version, so they get
 past the header) from values that include NaN, ±inf, huge and negative numbers, plus raw bytes
 of any length; each goes through the wire decoders and through a :class:`LinkStore` on a key
-of the right or the wrong kind. Marked ``slow`` (about half a minute): ``-m "not slow"`` skips.
+of the right or the wrong kind. The 100 000 (50 000 states, 50 000 commands) come from a
+seeded generator (most fields plausible, one or two wild: any double's bit pattern, the awkward
+values, integer bounds; a few seconds);
+hypothesis searches the same layouts for 2 000 more of each with its own edge cases (it took
+two minutes for the 100 000). Marked ``slow``: ``-m "not slow"`` skips.
 """
 
 from __future__ import annotations
 
 import math
+import random
 import struct
+from collections.abc import Callable
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -22,6 +28,8 @@ from companion.link.wire import (
     MAX_PHASE_RATE_RAD_S,
     MAX_POS_M,
     MAX_TIME_S,
+    STATE_VERSION,
+    VERSION,
     AgentState,
     OperatorCommand,
     WireError,
@@ -29,12 +37,15 @@ from companion.link.wire import (
     decode_state,
 )
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]  # ~1 min each on 3.11, 2+ on 3.10
-EXAMPLES = 50_000  # per test; two tests: 100 000 messages
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+SEEDED = 50_000  # per decoder, from the seeded generator: 100 000 messages
+EXAMPLES = 2_000  # per decoder, from hypothesis
 KEYS = SwarmKeys("fuzz")
+AWKWARD = [0.0, -0.0, 1e300, -1e300, 7.0, 2e10, -1.0, 1e5 + 1, math.pi,
+           # just past a bound (phase, phase rate, position, time, a negative error)
+           6.3, -6.3, 50.5, -60.0, -1.01e5, 1.1e10, -0.5, -1e-9]
 
-wild = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(
-    [0.0, -0.0, 1e300, -1e300, 7.0, 2e10, -1.0, 1e5 + 1, math.pi])
+wild = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(AWKWARD)
 u8, u16 = st.integers(0, 0xFF), st.integers(0, 0xFFFF)
 u32, u64 = st.integers(0, 0xFFFF_FFFF), st.integers(0, 2**64 - 1)
 
@@ -46,20 +57,89 @@ def f32(x: float) -> float:
         return math.inf if x > 0 else -math.inf
 
 
+STATE_LAYOUT = "<BBHIdddBHffffHHIfBBBBB"  # wire.py's state, written out: 68 bytes
+COMMAND_LAYOUT = "<BBBHHQd"  # 23 bytes
 state_bytes = st.builds(
-    lambda aid, seq, t, ph, rate, fs, n, err, p, acc, rej, inst, up, fl, bat, gps, mode:
-    struct.pack("<BBHIdddBHffffHHIfBBBB", 0x53, 2, aid, seq, t, ph, rate, fs, n, f32(err),
-                *(f32(x) for x in p), acc, rej, inst, f32(up), fl, bat, gps, mode),
+    lambda aid, seq, t, ph, rate, fs, n, err, p, acc, rej, inst, up, fl, bat, gps, mode, layer:
+    struct.pack(STATE_LAYOUT, 0x53, STATE_VERSION, aid, seq, t, ph, rate, fs, n, f32(err),
+                *(f32(x) for x in p), acc, rej, inst, f32(up), fl, bat, gps, mode, layer),
     u16, u32, wild, wild, wild, u8, u16, wild, st.tuples(wild, wild, wild), u16, u16, u32, wild,
-    u8, u8, u8, u8,
+    u8, u8, u8, u8, u8,
 ) | st.binary(max_size=80)
 command_bytes = st.builds(
-    lambda code, target, op, counter, t: struct.pack("<BBBHHQd", 0x43, 2, code, target, op,
-                                                     counter, t),
+    lambda code, target, op, counter, t: struct.pack(COMMAND_LAYOUT, 0x43, VERSION, code,
+                                                     target, op, counter, t),
     u8, u16, u16, u64, wild,
 ) | st.binary(max_size=40)
-keys = st.sampled_from([KEYS.state(3), KEYS.roster(3), KEYS.cmd(None), KEYS.cmd(3),
-                        KEYS.state(4), "swarm/other/agent/3/state", "swarm/fuzz/agent/x/state"])
+KEY_CHOICES = [KEYS.state(3), KEYS.roster(3), KEYS.cmd(None), KEYS.cmd(3), KEYS.state(4),
+               "swarm/other/agent/3/state", "swarm/fuzz/agent/x/state"]
+keys = st.sampled_from(KEY_CHOICES)
+
+
+class Seeded:
+    """The same layouts as the strategies above, drawn from one seeded ``random.Random``.
+
+    Each field is plausible (within what the decoders accept) or, one time in :data:`WILD`,
+    wild: so most messages carry one or two bad fields beside good ones, and a decoder that let
+    one bad field through would accept some of them.
+    """
+
+    WILD = 0.15
+
+    def __init__(self, seed: int) -> None:
+        self.rng = random.Random(seed)
+
+    def wild(self) -> float:
+        r = self.rng.random()
+        if r < 0.4:
+            return self.rng.choice([*AWKWARD, math.nan, math.inf, -math.inf])
+        if r < 0.7:
+            return self.rng.uniform(-1e6, 1e6)
+        return float(struct.unpack("<d", self.rng.randbytes(8))[0])  # any bit pattern
+
+    def num(self, lo: float, hi: float) -> float:
+        return self.wild() if self.rng.random() < self.WILD else self.rng.uniform(lo, hi)
+
+    def uint(self, bits: int) -> int:
+        top = (1 << bits) - 1
+        return self.rng.choice([0, 1, top - 1, top]) if self.rng.random() < 0.2 else \
+            self.rng.getrandbits(bits)
+
+    def small(self, lo: int, hi: int, bits: int) -> int:
+        return self.uint(bits) if self.rng.random() < self.WILD else self.rng.randint(lo, hi)
+
+    def raw(self, max_size: int) -> bytes:
+        return self.rng.randbytes(self.rng.randint(0, max_size))
+
+    def state(self) -> bytes:
+        if self.rng.random() < 0.1:
+            return self.raw(80)
+        n, u, k = self.num, self.uint, self.small
+        pos = [f32(n(-100.0, 100.0)) for _ in range(3)]
+        return struct.pack(STATE_LAYOUT, 0x53, STATE_VERSION, k(1, 30, 16), u(32),
+                           n(0.0, 2e9), n(-3.2, 3.2), n(-5.0, 5.0), u(8), k(1, 30, 16),
+                           f32(n(0.0, 5.0)), *pos, u(16), u(16), u(32), f32(n(0.0, 1e5)),
+                           k(0, 0x1F, 8), k(0, 100, 8), k(0, 8, 8), k(0, 14, 8), u(8))
+
+    def command(self) -> bytes:
+        if self.rng.random() < 0.1:
+            return self.raw(40)
+        return struct.pack(COMMAND_LAYOUT, 0x43, VERSION, self.small(1, 5, 8),
+                           self.small(0, 4, 16), self.uint(16), self.uint(64),
+                           self.num(0.0, 2e9))
+
+    def key(self) -> str:
+        return self.rng.choice(KEY_CHOICES)
+
+
+def seeded(check: Callable[[bytes, str], bool], make: Callable[[Seeded], bytes],
+           seed: int) -> None:
+    """``SEEDED`` messages through ``check`` (which says whether the decoder took it); a fuzz
+    whose layout drifted from the wire's would have every message rejected at the header, and
+    test nothing (the state fuzz did: 67 bytes of version 2 against 68 of version 3)."""
+    gen = Seeded(seed)
+    taken = sum(check(make(gen), gen.key()) for _ in range(SEEDED))
+    assert taken >= SEEDED // 50, f"only {taken} of {SEEDED} decoded: is the layout the wire's?"
 
 
 def plausible_state(s: AgentState) -> bool:
@@ -79,33 +159,51 @@ def fresh_store() -> LinkStore:
 STORE = fresh_store()
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
-@given(state_bytes, keys)
-def test_state_decoders_never_raise_and_accept_nothing_absurd(raw: bytes, key: str) -> None:
+def check_state(raw: bytes, key: str) -> bool:
     try:
         s = decode_state(raw)
     except WireError:
         s = None
     if s is not None:
-        assert plausible_state(s)
+        assert plausible_state(s), s
     for ingest in (STORE.on_state, STORE.on_roster, STORE.on_command):
         ingest(key, raw)  # must not raise, whatever the key
     snap = STORE.snapshot()
-    assert all(plausible_state(st_) for st_ in snap.roster.values())
+    assert all(plausible_state(r.state) for r in snap.roster.values())
     assert all(plausible_state(r.state) for r in snap.latest.values())
+    return s is not None
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
-@given(command_bytes, keys)
-def test_command_decoders_never_raise_and_accept_nothing_absurd(raw: bytes, key: str) -> None:
+def check_command(raw: bytes, key: str) -> bool:
     try:
         c: OperatorCommand | None = decode_command(raw)
     except WireError:
         c = None
     if c is not None:
         assert 0.0 <= c.time_s <= MAX_TIME_S and c.command in ("start", "hold", "land",
-                                                               "return", "stop")
+                                                               "return", "stop"), c
     STORE.on_command(key, raw)
     STORE.on_state(key, raw)
     for cmd in STORE.snapshot().commands:
         assert cmd.target_id in (None, 3) and 0.0 <= cmd.time_s <= MAX_TIME_S
+    return c is not None
+
+
+def test_state_decoders_never_raise_and_accept_nothing_absurd() -> None:
+    seeded(check_state, Seeded.state, seed=1)
+
+
+def test_command_decoders_never_raise_and_accept_nothing_absurd() -> None:
+    seeded(check_command, Seeded.command, seed=2)
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
+@given(state_bytes, keys)
+def test_state_decoders_on_hypothesis_edge_cases(raw: bytes, key: str) -> None:
+    check_state(raw, key)
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
+@given(command_bytes, keys)
+def test_command_decoders_on_hypothesis_edge_cases(raw: bytes, key: str) -> None:
+    check_command(raw, key)
