@@ -46,36 +46,35 @@ def theory_consensus_s(e0_frac: float, rate_per_s: float | None, within: float =
     return max(0.0, math.log(max(e0_frac, within) / within) / rate_per_s)
 
 
-def from_all_in_formation(log: Any, series: Any) -> dict[str, float | None]:
+def from_all_in_formation(log: Any, series: Any, t5_s: float | None,
+                          rate_per_s: float | None) -> dict[str, float | None]:
     """The consensus timed from when the last drone reached formation, not from the first
     ring row: the deconflicted join's legs (the formation holds while anyone is on them) took
     29 of the 29.2 s that N = 10 needed to 5 %, and its first bin's error (212–650 %, drones
     still at their take-off phases) set the theory it was held to.
 
-    ``all_in_formation_s``: that moment, s after the first ring row; ``spacing_error_at_
-    formation_pct``: the spacing error in the first bin from then; ``time_to_5pct_after_
-    formation_s``: from then until the error stays within 5 % (0 if it already does), ``None``
-    if it never does or a drone never reached formation."""
-    from companion.analysis import time_to_within, time_zero
+    ``t5_s`` and ``rate_per_s`` are the summary's time to 5 % (from the first ring row) and
+    theoretical decay rate. ``all_in_formation_s``: that moment, s after the first ring row;
+    ``spacing_error_at_formation_pct``: the spacing error in the first bin from then;
+    ``time_to_5pct_after_formation_s``: from then until the error stays within 5 % (0 if it
+    already does), ``None`` if it never does or a drone never reached formation;
+    ``theory_time_after_formation_s``: the theory's time from that error."""
+    from companion.analysis import time_zero
 
-    out: dict[str, float | None] = {"all_in_formation_s": None,
-                                    "spacing_error_at_formation_pct": None,
-                                    "time_to_5pct_after_formation_s": None}
+    out: dict[str, float | None] = dict.fromkeys(
+        ("all_in_formation_s", "spacing_error_at_formation_pct",
+         "time_to_5pct_after_formation_s", "theory_time_after_formation_s"))
     c = log.columns
-    form = c["state"] == "formation"
-    if series is None or not form.any() or not len(series.t_s):
-        return out
-    ids = c["id"]
-    firsts = [float(c["t_s"][form & (ids == i)].min()) if (form & (ids == i)).any() else math.inf
-              for i in np.unique(ids)]
-    t_all = max(firsts) - time_zero(log)
-    if not math.isfinite(t_all):
-        return out
+    form, ids = c["state"] == "formation", c["id"]
+    agents = np.unique(ids)
+    if series is None or not len(series.t_s) or len(np.unique(ids[form])) < len(agents):
+        return out  # (a drone that never reached formation)
+    t_all = max(float(c["t_s"][form & (ids == i)].min()) for i in agents) - time_zero(log)
     k = min(int(np.searchsorted(series.t_s, t_all - 1e-9)), len(series.t_s) - 1)
-    t5 = time_to_within(series, 0.05)
-    out.update(all_in_formation_s=round(t_all, 2),
-               spacing_error_at_formation_pct=100.0 * float(series.error_frac[k]),
-               time_to_5pct_after_formation_s=None if t5 is None else max(0.0, t5 - t_all))
+    err = float(series.error_frac[k])
+    out.update(all_in_formation_s=round(t_all, 2), spacing_error_at_formation_pct=100.0 * err,
+               time_to_5pct_after_formation_s=None if t5_s is None else max(0.0, t5_s - t_all),
+               theory_time_after_formation_s=theory_consensus_s(err, rate_per_s))
     return out
 
 
@@ -198,8 +197,8 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
     series = spacing_series(log)
     e0 = float(series.error_frac[0]) if series is not None and len(series.error_frac) else math.nan
     t_theory = theory_consensus_s(e0, s.decay_rate_theory_per_s)
-    formed_at = from_all_in_formation(log, series)
-    e_formed = formed_at["spacing_error_at_formation_pct"]
+    formed_at = from_all_in_formation(log, series, s.time_to_spacing_5pct_s,
+                                      s.decay_rate_theory_per_s)
     sitl = run.sitl_exit
     out.update(
         latency_ms_median=s.latency_ms_median, latency_ms_p99=s.latency_ms_p99,
@@ -209,8 +208,6 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
         min_separation_airborne_m=sitl.get("min_separation_airborne_m"),
         time_to_spacing_5pct_s=s.time_to_spacing_5pct_s, initial_spacing_error_pct=100.0 * e0,
         theory_time_to_5pct_s=t_theory, **formed_at,
-        theory_time_after_formation_s=None if e_formed is None else theory_consensus_s(
-            e_formed / 100.0, s.decay_rate_theory_per_s),
         decay_rate_measured_per_s=s.decay_rate_measured_per_s,
         decay_rate_theory_per_s=s.decay_rate_theory_per_s,
         final_spacing_error_pct=s.final_spacing_error_pct)

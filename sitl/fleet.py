@@ -104,9 +104,6 @@ class _Endpoint:
         except OSError:  # a full buffer or an unreachable peer: UDP drops it, PX4 too
             self.fleet.stats["send_errors"] += 1
 
-    def is_closing(self) -> bool:
-        return self.closed
-
     def close(self) -> None:
         if not self.closed:
             self.closed = True
@@ -439,7 +436,7 @@ class Fleet:
             if not pk:
                 continue
             link.outbox.packets = []
-            tr = lio.ep
+            ep = lio.ep
             if f.any:
                 if f.cut:
                     self.stats["fault_dropped"] += len(pk)
@@ -452,14 +449,14 @@ class Fleet:
                     lio.frozen_tx.extend(pk)
                     continue
                 if f.latency_s > 0 and self._loop is not None:
-                    self._loop.call_later(f.latency_s, self._send_late, tr, pk, lio.dest)
+                    self._loop.call_later(f.latency_s, self._send_late, ep, pk, lio.dest)
                     continue
             dest = lio.dest
             for p in pk:
-                tr.sendto(p, dest)
+                ep.sendto(p, dest)
 
     @staticmethod
-    def _send_late(tr: _Endpoint, pk: list[bytes], dest: tuple[str, int]) -> None:
-        if not tr.is_closing():
+    def _send_late(ep: _Endpoint, pk: list[bytes], dest: tuple[str, int]) -> None:
+        if not ep.closed:
             for p in pk:
-                tr.sendto(p, dest)
+                ep.sendto(p, dest)

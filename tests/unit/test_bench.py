@@ -78,15 +78,17 @@ def test_the_consensus_is_timed_from_when_the_last_drone_reached_formation():
     bins = np.arange(0.0, 30.0, 0.1)
     err = np.where(bins < 10.0, 3.0, np.where(bins < 13.0, 0.2, 0.01))
     series = SpacingSeries(bins, err, err, 2)
-    got = from_all_in_formation(log, series)
+    got = from_all_in_formation(log, series, 13.0, 0.5)
     assert got["all_in_formation_s"] == 10.0
     assert got["spacing_error_at_formation_pct"] == 20.0
     assert math.isclose(got["time_to_5pct_after_formation_s"], 3.0)
+    assert math.isclose(got["theory_time_after_formation_s"], math.log(4.0) / 0.5)
     # a drone that never gets there: no figure
     never = FlightLog({"t_s": rows_t, "id": ids,
                        "state": np.where(ids == 2, "joining", "formation")}, {})
-    assert from_all_in_formation(never, series)["time_to_5pct_after_formation_s"] is None
-    assert from_all_in_formation(log, None)["all_in_formation_s"] is None
+    assert from_all_in_formation(never, series, 13.0, 0.5)[
+        "time_to_5pct_after_formation_s"] is None
+    assert from_all_in_formation(log, None, 13.0, 0.5)["all_in_formation_s"] is None
 
 
 def test_setpoint_interval_histogram_per_source():
