@@ -107,7 +107,8 @@ def soft_limit(x: Num, y: Num, z: Num, limit: float, xp: Ops) -> tuple[Num, Num,
     knee = SAT_KNEE * limit
     span = limit - knee
     excess = xp.maximum(n - knee, 0.0)
-    scale = (n - excess + span * xp.tanh(excess / span)) / xp.maximum(n, 1e-12)
+    # below the knee: excess 0, scale knee/knee = 1; above it: (knee + squashed excess) / n
+    scale = (knee + span * xp.tanh(excess * (1.0 / span))) / xp.maximum(n, knee)
     return x * scale, y * scale, z * scale, excess > 0.0
 
 

@@ -37,6 +37,12 @@ def jmul(a: Jet, b: Jet) -> Jet:
     return (a[0] * b[0], a[1] * b[0] + a[0] * b[1], a[2] * b[0] + 2.0 * a[1] * b[1] + a[0] * b[2])
 
 
+def jsquare(a: Jet) -> Jet:
+    """Product rule for ``a · a``."""
+    d = a[0] * a[1]
+    return (a[0] * a[0], d + d, 2.0 * (a[1] * a[1] + a[0] * a[2]))
+
+
 def jscale(a: Jet, k: float) -> Jet:
     return (a[0] * k, a[1] * k, a[2] * k)
 
@@ -47,8 +53,11 @@ def jcompose(f: Num, df: Num, d2f: Num, u: Jet) -> Jet:
 
 
 def jsqrt(u: Jet, xp: Ops) -> Jet:
+    """``√u``: ``(√u)′ = u′ / 2√u`` and ``(√u)″ = (u″ − 2·(√u)′²) / 2√u``."""
     root = xp.sqrt(u[0])
-    return jcompose(root, 0.5 / root, -0.25 / (root * u[0]), u)
+    half_inv = 0.5 / root
+    d1 = u[1] * half_inv
+    return (root, d1, (u[2] - 2.0 * (d1 * d1)) * half_inv)
 
 
 def jrecip(u: Jet) -> Jet:
@@ -99,7 +108,7 @@ def _circle_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
 
 
 def _dumbbell(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
-    c2 = jmul(t.c, t.c)
+    c2 = jsquare(t.c)
     root = jsqrt(jplus(c2, 1.0), xp)  # √(1 + cos²φ);  B = √(1 − cos⁴φ) = |sin φ|·√(1 + cos²φ)
     return t.c, jmul(t.s, c2), jmul(t.s_abs_s, root)
 
@@ -118,7 +127,7 @@ def _gerono_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
 
 
 def _bernoulli(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
-    scale = jrecip(jplus(jmul(t.s, t.s), 1.0))  # S = 1 / (1 + sin²φ)
+    scale = jrecip(jplus(jsquare(t.s), 1.0))  # S = 1 / (1 + sin²φ)
     x = jmul(scale, t.c)
     return x, jmul(x, t.s), jmul(scale, t.s_abs_s)
 
@@ -251,9 +260,10 @@ class Curve:
     def phase_trig(self, x: Num, y: Num, z: Num, xp: Ops | None = None) -> tuple[Num, Num, Num]:
         """``(φ, cos φ, sin φ)`` of :meth:`phase`; the cosine and sine come without trig."""
         xp = xp or ops_for(x)
-        rho = xp.sqrt(y * y + z * z)
+        rho2 = y * y + z * z
+        rho = xp.sqrt(rho2)
         side = xp.sign(y * self._sep_cos + z * self._sep_sin)
-        h = xp.maximum(xp.sqrt(x * x + rho * rho), 1e-12)
+        h = xp.maximum(xp.sqrt(x * x + rho2), 1e-12)
         s_, a, b = self.twist(x / h, side * rho / h, xp)
         num, den = y * a + z * b, x * s_
         n = xp.sqrt(num * num + den * den)

@@ -56,6 +56,10 @@ def _term(coef: float, v: Num) -> Num:
     return v if coef == 1.0 else (-v if coef == -1.0 else coef * v)
 
 
+def _plus(v: Num, offset: float) -> Num:
+    return v if offset == 0.0 else v + offset
+
+
 def _apply(rows: _Sparse, v: tuple[Num, Num, Num]) -> tuple[Num, Num, Num]:
     out = []
     for terms in rows:
@@ -90,13 +94,13 @@ class CurveFrame:
     def to_curve(self, n: Num, e: Num, d: Num) -> tuple[Num, Num, Num]:
         """Local NED position (m) → curve-frame position (m)."""
         c = self.centre_ned_m
-        return self.rotate_to_curve(n - c[0], e - c[1], d - c[2])
+        return self.rotate_to_curve(_plus(n, -c[0]), _plus(e, -c[1]), _plus(d, -c[2]))
 
     def to_ned(self, x: Num, y: Num, z: Num) -> tuple[Num, Num, Num]:
         """Curve-frame position (m) → local NED position (m)."""
         c = self.centre_ned_m
         n, e, d = self.rotate_to_ned(x, y, z)
-        return n + c[0], e + c[1], d + c[2]
+        return _plus(n, c[0]), _plus(e, c[1]), _plus(d, c[2])
 
     def rotate_to_curve(self, n: Num, e: Num, d: Num) -> tuple[Num, Num, Num]:
         """A free vector (velocity, acceleration) from NED into the curve frame: ``Rᵀ v``."""
