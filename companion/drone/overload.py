@@ -1,17 +1,22 @@
 """An overloaded control loop hands the drone to PX4's Hold.
 
-A companion whose CPU is taken (a camera pipeline on the same computer, a SITL rehearsal of
-more drones than the laptop can carry) ticks late: its setpoints and its state reach the
-autopilot and the neighbours late, and the formation is flown on an old picture (measured:
-20 drones on this project's 2-core machine missed 4.9 % of their deadlines and came within
-0.5 m of each other). A tick more than ``LATE_FACTOR`` periods after the previous one is late;
-when at least ``LATE_FRACTION`` of the ticks due in the last ``WINDOW_S`` were late, the loop is
-overloaded, and a drone joining or flying the formation holds once offboard runs (PX4 Hold
-keeps the position without the companion; the others see a drone out of formation and hold
-around it; a hold queued behind the offboard start would leave PX4 flying the last join
-setpoint until its offboard-loss timeout, so the core waits for offboard). It stays
-held until the operator resumes (``start``) or lands it: an overload that comes and goes would
-otherwise fly the swarm in fits. Pure: tick times in, a verdict out.
+A companion whose CPU is taken (a camera pipeline on the same computer, a SITL rehearsal of more
+drones than the laptop can carry) ticks late: its setpoints and its state reach the autopilot
+and the neighbours late, and the formation is flown on an old picture (measured: 20 drones on
+this project's 2-core machine missed 4.9 % of their deadlines and came within 0.5 m of each
+other, though with the SITL then flying setpoints seconds old). A tick more than ``LATE_FACTOR``
+periods after the previous one is late: no setpoint for more than three periods. A tick one
+period behind (a sample that came late, a busy core) is the jitter of any computer with other
+work to do; at 50 Hz it leaves PX4 flying a setpoint 20 ms longer, in which a vehicle at its
+acceleration limit strays under a millimetre, and counting it held whole 4- and 10-drone swarms
+that flew well (13 of 250 ticks 30–40 ms apart on a busy 2-core machine). When at least
+``LATE_FRACTION`` of the ticks due in the last ``WINDOW_S`` were late, the loop is overloaded,
+and a drone joining or flying the formation holds once offboard runs (PX4 Hold keeps the
+position without the companion; the others see a drone out of formation and hold around it; a
+hold queued behind the offboard start would leave PX4 flying the last join setpoint until its
+offboard-loss timeout, so the core waits for offboard). It stays held until the operator resumes
+(``start``) or lands it: an overload that comes and goes would otherwise fly the swarm in fits.
+Pure: tick times in, a verdict out.
 """
 
 from __future__ import annotations
@@ -19,8 +24,9 @@ from __future__ import annotations
 import collections
 from dataclasses import dataclass, field
 
-#: A tick this many periods after the previous one is late (the benchmark's missed deadline).
-LATE_FACTOR = 1.5
+#: A tick more than this many periods after the previous one is late (the benchmark counts its
+#: missed deadlines at 1.5 periods, a stricter measure of the loop than this trigger of a hold).
+LATE_FACTOR = 3.0
 #: The loop is overloaded when this fraction of the ticks due in the window were late…
 LATE_FRACTION = 0.05
 #: …over this window, s (it must have ticked this long first).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 
 from companion.config import parse_config
-from companion.drone.overload import LATE_FRACTION, WINDOW_S, LoopWatch
+from companion.drone.overload import LATE_FACTOR, LATE_FRACTION, WINDOW_S, LoopWatch
 from companion.flight.machine import State
 from companion.testing.autopilot import FakeAutopilot
 from companion.testing.swarm import FakeSwarm
@@ -13,13 +13,16 @@ from companion.testing.swarm import FakeSwarm
 PERIOD_S = 0.02
 
 
-def ticks(watch: LoopWatch, start_s: float, seconds: float, late_every: int | None = None
-          ) -> tuple[float, list[str]]:
-    """Tick ``watch`` for ``seconds``; every ``late_every``-th gap 2 periods long."""
+LATE_GAP_S = (LATE_FACTOR + 1.0) * PERIOD_S
+
+
+def ticks(watch: LoopWatch, start_s: float, seconds: float, late_every: int | None = None,
+          gap_s: float = LATE_GAP_S) -> tuple[float, list[str]]:
+    """Tick ``watch`` for ``seconds``; every ``late_every``-th gap ``gap_s`` long."""
     t, k, said = start_s, 0, []
     while t < start_s + seconds:
         k += 1
-        t += 2 * PERIOD_S if late_every and k % late_every == 0 else PERIOD_S
+        t += gap_s if late_every and k % late_every == 0 else PERIOD_S
         why = watch.tick(t)
         if why:
             said.append(why)
@@ -35,6 +38,12 @@ def test_a_loop_on_time_and_one_with_a_stall_now_and_then_are_not_overloaded():
         assert w.tick(t) is None
         t, said = ticks(w, t, WINDOW_S)
         assert said == []
+
+
+def test_ticks_a_period_behind_are_jitter_not_an_overload():
+    w = LoopWatch(PERIOD_S)  # every fourth tick one period behind, for half a minute
+    _, said = ticks(w, 0.0, 30.0, late_every=4, gap_s=2 * PERIOD_S)
+    assert said == []
 
 
 def test_late_ticks_above_the_fraction_in_the_window_are_an_overload_and_it_passes():
@@ -54,8 +63,8 @@ def test_no_verdict_before_the_loop_has_ticked_a_whole_window():
 
 
 class StarvedClock:
-    """Drone 2's clock: its control loop's sleeps take two periods longer while ``starved``
-    (another process has the CPU)."""
+    """Drone 2's clock: its control loop's sleeps take ``LATE_FACTOR`` periods longer while
+    ``starved`` (another process has the CPU)."""
 
     def __init__(self, base) -> None:
         self.base, self.starved = base, False
@@ -68,7 +77,7 @@ class StarvedClock:
 
     async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
         if self.starved and 0.0 < seconds <= 1.5 * PERIOD_S:  # the control loop's waits
-            await self.base.sleep(seconds + 2 * PERIOD_S)
+            await self.base.sleep(seconds + LATE_FACTOR * PERIOD_S)
             return
         await self.base.sleep(seconds, wake)
 
