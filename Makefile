@@ -33,8 +33,16 @@ demo: $(STAMP)
 sim: $(STAMP)
 	$(BIN)/companion sim --out runs/sim
 
+# The tests in three parts, all of which run (the exit status is the first failure's): the unit
+# tests two at a time; the integration tests but the `solo` ones two at a time, each pytest-xdist
+# worker on a CPU and ports of its own (tests/conftest.py; work stealing evens out long flights);
+# then the `solo` ones one at a time (ten drones at once, or six on a lossy network).
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	@status=0; \
+	$(BIN)/python -m pytest -n 2 -m "not integration" || status=$$?; \
+	$(BIN)/python -m pytest -n 2 --dist worksteal -m "integration and not solo" || status=$$?; \
+	$(BIN)/python -m pytest -m solo || status=$$?; \
+	exit $$status
 
 lint: $(STAMP)
 	$(BIN)/ruff check companion sitl bench tests

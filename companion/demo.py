@@ -41,7 +41,7 @@ class SwarmRun:
     def __init__(self, config_path: Path, drones: int, out_dir: Path, *,
                  base_port: int | None = None, autostart: bool = True,
                  sitl_args: Sequence[str] = (), companion_args: Sequence[str] = (),
-                 prefix: Callable[[int], list[str]] | None = None) -> None:
+                 env: Callable[[int], dict[str, str]] | None = None) -> None:
         self.config_path = Path(config_path)
         self.cfg: SwarmConfig = load_config(self.config_path)
         self.drones = drones
@@ -50,7 +50,9 @@ class SwarmRun:
         self.autostart = autostart
         self.sitl_args = list(sitl_args)
         self.companion_args = list(companion_args)
-        self.prefix = prefix  # per drone id: a command to run the companion under (faketime…)
+        # per drone id: variables added to the companion's environment (libfaketime's…); the
+        # companion itself is the process started, so stop() reaches it by its PID
+        self.env = env
         self.sitl: SitlProcess | None = None
         self.procs: dict[int, subprocess.Popen[bytes]] = {}
         self.watcher: RosterWatcher | None = None
@@ -79,9 +81,8 @@ class SwarmRun:
     def spawn(self, i: int) -> subprocess.Popen[bytes]:
         """Start drone ``i``'s companion (again: a restart appends to its output file)."""
         assert self.sitl is not None
-        env = dict(os.environ, PYTHONUNBUFFERED="1", DONT_FAKE_MONOTONIC="1")
-        cmd = [*(self.prefix(i) if self.prefix else []),
-               sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **(self.env(i) if self.env else {}))
+        cmd = [sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
                "--id", str(i), "--connect", self.sitl.url(i), "--log-dir", str(self.log_dir),
                *(["--autostart"] if self.autostart else []), *self.companion_args]
         with (self.out / f"companion-{i}.out").open("ab" if i in self.procs else "wb") as f:

@@ -65,11 +65,33 @@ def _tcp_free(port: int) -> bool:
     return True
 
 
+def xdist_worker() -> tuple[int, int] | None:
+    """``(K, W)`` inside pytest-xdist worker ``gwK`` of ``W`` workers; ``None`` outside one or
+    with a single worker."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or "1")
+    if count <= 1 or not worker.startswith("gw"):
+        return None
+    return int(worker[2:]) % count, count
+
+
+def worker_slice(lo: int, top: int) -> tuple[int, int]:
+    """``[lo, top)``, or in pytest-xdist worker ``gwK`` of ``W`` the K-th of W equal slices
+    of it: tests running at once in different workers then never pick the same ports."""
+    worker = xdist_worker()
+    if worker is None:
+        return lo, top
+    k, count = worker
+    width = (top - lo) // count
+    return lo + k * width, lo + (k + 1) * width
+
+
 def _free_base(span: int, free: Callable[[int], bool], lo: int, hi: int | None, tries: int) -> int:
     """A random ``base`` with ``base .. base+span-1`` all ``free`` now, none handed out before
-    by this process, all below the ephemeral range. Racy by nature across processes, so the
-    range is picked at random to make collisions unlikely."""
-    top = min(hi, ephemeral_low()) if hi is not None else ephemeral_low()
+    by this process, all below the ephemeral range (and in this test worker's slice of it).
+    Racy by nature across other processes, so the range is picked at random to make
+    collisions unlikely."""
+    lo, top = worker_slice(lo, min(hi, ephemeral_low()) if hi is not None else ephemeral_low())
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     with _lock:
         for _ in range(tries):

@@ -89,6 +89,7 @@ def attacker_sessions(cfg_path: Path) -> list[zenoh.Session]:
             zenoh.open(zenoh.Config.from_json5(json.dumps(insider)))]
 
 
+@pytest.mark.timeout(300)  # it waits up to 60 s for READY and 120 s for formation
 def test_secure_swarm_ignores_strangers_and_impostors(tmp_path):
     cfg_path = secure_demo_config(base_config(tmp_path), 3, tmp_path / "run")
     run = SwarmRun(cfg_path, 3, tmp_path / "run", autostart=False)
@@ -158,6 +159,7 @@ def test_secure_swarm_ignores_strangers_and_impostors(tmp_path):
     assert run.sitl_exit["min_separation_airborne_m"] > 0.5, run.sitl_exit
 
 
+@pytest.mark.timeout(240)
 def test_insecure_guard_stays_bounded_under_a_flood_of_fake_neighbours(tmp_path):
     run = SwarmRun(base_config(tmp_path), 2, tmp_path / "run")
     stop = threading.Event()

@@ -1,17 +1,19 @@
 """Companions whose wall clocks disagree by up to a minute fly as synchronised ones.
 
 Real processes on the real stack, the two swarms flown side by side; each companion's wall
-clock is shifted with ``faketime`` (``DONT_FAKE_MONOTONIC=1``: its monotonic clock untouched,
-as on a computer that booted without network time). Spacing is judged from the SITL's ground
-truth (phases of the true positions), and the flight logs of the skewed swarm must analyse
-across drones.
+clock is shifted with libfaketime, preloaded into the companion itself (``FAKETIME``,
+``DONT_FAKE_MONOTONIC=1``: its monotonic clock untouched, as on a computer that booted without
+network time). Not through the ``faketime`` command: that forks, and the PID a test keeps
+would be the wrapper's, which a SIGKILL ends while the companion flies on. Spacing is judged
+from the SITL's ground truth (phases of the true positions), and the flight logs of the skewed
+swarm must analyse across drones.
 """
 
 from __future__ import annotations
 
+import glob
 import math
 import re
-import shutil
 import time
 from pathlib import Path
 
@@ -24,10 +26,20 @@ from companion.demo import SwarmRun
 from companion.flight.machine import State
 from tests.swarm_fixtures import side_by_side, truth_rows, write_config
 
+LIBFAKETIME = next(iter(sorted(glob.glob("/usr/lib/*/faketime/libfaketime.so.1")
+                               + glob.glob("/usr/lib/faketime/libfaketime.so.1"))), None)
 pytestmark = [pytest.mark.integration, pytest.mark.slow,
-              pytest.mark.skipif(shutil.which("faketime") is None,
-                                 reason="faketime is not installed (apt-get install faketime)")]
+              pytest.mark.skipif(LIBFAKETIME is None,
+                                 reason="libfaketime is not installed (apt-get install faketime)")]
 OFFSETS_S = {1: 0.0, 2: -60.0, 3: -2.0, 4: 2.0, 5: 60.0}
+
+
+def shifted_clock(offset_s: float) -> dict[str, str]:
+    """The environment that shifts a process's wall clock by ``offset_s`` (none for 0)."""
+    if not offset_s:
+        return {}
+    assert LIBFAKETIME is not None
+    return {"LD_PRELOAD": LIBFAKETIME, "FAKETIME": f"{offset_s:+g}s", "DONT_FAKE_MONOTONIC": "1"}
 
 
 def truth_spacing_error_pct(run: SwarmRun, t0_s: float, t1_s: float) -> float:
@@ -55,12 +67,8 @@ def truth_spacing_error_pct(run: SwarmRun, t0_s: float, t1_s: float) -> float:
 
 def fly(tmp_path: Path, offsets: dict[int, float], base_port: int
         ) -> tuple[SwarmRun, float, dict]:
-    def prefix(i: int) -> list[str]:
-        off = offsets.get(i, 0.0)
-        return ["faketime", "-f", f"{off:+g}s"] if off else []
-
-    run = SwarmRun(write_config(tmp_path), len(offsets), tmp_path / "run", prefix=prefix,
-                   base_port=base_port)
+    run = SwarmRun(write_config(tmp_path), len(offsets), tmp_path / "run",
+                   env=lambda i: shifted_clock(offsets.get(i, 0.0)), base_port=base_port)
     try:
         run.start()
         assert run.sitl is not None
@@ -78,6 +86,7 @@ def fly(tmp_path: Path, offsets: dict[int, float], base_port: int
     return run, truth_spacing_error_pct(run, t1 - 10.0, t1), run.sitl_exit
 
 
+@pytest.mark.solo
 @pytest.mark.timeout(420)
 def test_clocks_a_minute_apart_fly_as_synchronised_ones(tmp_path):
     (_, synced_err, synced_exit), (skewed, skewed_err, skewed_exit) = side_by_side(

@@ -121,6 +121,7 @@ def test_three_drones_spread_and_an_operator_lands_one_mid_flight(tmp_path):
     assert_converged(run, 3)
 
 
+@pytest.mark.solo
 @pytest.mark.timeout(400)
 def test_ten_drones_converge_to_even_spacing_and_land(tmp_path):
     run, codes = fly(tmp_path, 10, formation_s=25.0)

@@ -211,6 +211,7 @@ def test_a_full_disk_in_flight_stops_the_log_not_the_flight(tmp_path):
     assert errs and max(errs) < 5.0, errs
 
 
+@pytest.mark.solo
 @pytest.mark.timeout(420)
 def test_ten_drones_join_from_the_spawn_grid_without_the_guard(tmp_path):
     """Ten drones take off together from the SITL's grid (two rows of five, 2.5 m apart) onto

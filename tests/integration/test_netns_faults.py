@@ -58,6 +58,7 @@ def settle(run, seconds: float) -> bool:
     return len(states) >= DRONES - 1 and all(s is State.FORMATION for s in states.values())
 
 
+@pytest.mark.solo
 @pytest.mark.timeout(600)
 def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_close(
         lab, tmp_path):

@@ -77,6 +77,7 @@ def fly(tmp_path: Path, geodetic: bool, base_port: int) -> dict[str, object]:
             "min_sep_m": run.sitl_exit["min_separation_airborne_m"]}
 
 
+@pytest.mark.solo
 @pytest.mark.timeout(480)
 def test_per_vehicle_origins_in_geodetic_mode_match_a_shared_origin(tmp_path):
     shared, geo = side_by_side(lambda base: fly(tmp_path, False, base),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import socket
 
-from swarm_sitl.testing import ephemeral_low, free_tcp_base, free_udp_base
+from swarm_sitl.testing import ephemeral_low, free_tcp_base, free_udp_base, worker_slice
 
 
 def test_picked_ports_stay_below_the_ephemeral_range_and_are_not_handed_out_twice():
@@ -39,3 +39,18 @@ def test_a_bound_port_is_never_picked():
     finally:
         for s in held:
             s.close()
+
+
+def test_each_xdist_worker_picks_in_a_slice_of_its_own(monkeypatch):
+    monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
+    monkeypatch.delenv("PYTEST_XDIST_WORKER_COUNT", raising=False)
+    assert worker_slice(20000, 32000) == (20000, 32000)
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
+    slices = []
+    for k in (0, 1):
+        monkeypatch.setenv("PYTEST_XDIST_WORKER", f"gw{k}")
+        slices.append(worker_slice(20000, 32000))
+        lo, top = worker_slice(20000, ephemeral_low())  # free_udp_base's own range
+        base = free_udp_base(10)
+        assert lo <= base and base + 10 <= top, (base, lo, top)
+    assert slices == [(20000, 26000), (26000, 32000)]
