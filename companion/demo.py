@@ -81,7 +81,7 @@ class SwarmRun:
     def spawn(self, i: int) -> subprocess.Popen[bytes]:
         """Start drone ``i``'s companion (again: a restart appends to its output file)."""
         assert self.sitl is not None
-        env = dict(os.environ, PYTHONUNBUFFERED="1", **(self.env(i) if self.env else {}))
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **(self.env(i) if self.env else {})}
         cmd = [sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
                "--id", str(i), "--connect", self.sitl.url(i), "--log-dir", str(self.log_dir),
                *(["--autostart"] if self.autostart else []), *self.companion_args]

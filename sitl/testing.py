@@ -86,6 +86,16 @@ def worker_slice(lo: int, top: int) -> tuple[int, int]:
     return lo + k * width, lo + (k + 1) * width
 
 
+def worker_cpus(cpus: Sequence[int]) -> list[int]:
+    """``cpus``, or in pytest-xdist worker ``gwK`` of ``W`` every W-th of them from the K-th:
+    the CPUs this worker keeps to (all of them when there are fewer CPUs than workers)."""
+    worker = xdist_worker()
+    if worker is None:
+        return list(cpus)
+    k, count = worker
+    return list(cpus)[k::count] or list(cpus)
+
+
 def _free_base(span: int, free: Callable[[int], bool], lo: int, hi: int | None, tries: int) -> int:
     """A random ``base`` with ``base .. base+span-1`` all ``free`` now, none handed out before
     by this process, all below the ephemeral range (and in this test worker's slice of it).

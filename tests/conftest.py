@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import os
 
-from swarm_sitl.testing import xdist_worker
+from swarm_sitl.testing import worker_cpus
 
 
 def _keep_to_own_cpus() -> None:
-    worker = xdist_worker()
-    if worker is None or not hasattr(os, "sched_setaffinity"):
+    if not hasattr(os, "sched_setaffinity"):
         return
-    k, count = worker
     cpus = sorted(os.sched_getaffinity(0))
-    mine = cpus[k::count]
-    if mine and len(mine) < len(cpus):
+    mine = worker_cpus(cpus)
+    if len(mine) < len(cpus):
         os.sched_setaffinity(0, mine)
 
 

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import socket
 
-from swarm_sitl.testing import ephemeral_low, free_tcp_base, free_udp_base, worker_slice
+from swarm_sitl.testing import (
+    ephemeral_low,
+    free_tcp_base,
+    free_udp_base,
+    worker_cpus,
+    worker_slice,
+)
 
 
 def test_picked_ports_stay_below_the_ephemeral_range_and_are_not_handed_out_twice():
@@ -18,11 +24,14 @@ def test_picked_ports_stay_below_the_ephemeral_range_and_are_not_handed_out_twic
             seen |= ports
 
 
-def test_a_bound_port_is_never_picked():
-    low = ephemeral_low()
+def test_a_bound_port_is_never_picked(monkeypatch):
+    # in this test worker's slice of the ports (the other worker binds in its own), then asked
+    # of the picker with the slicing off: the range below is the one it searches
+    start, low = worker_slice(20000, ephemeral_low())
+    monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
     held = []
     try:
-        for p in range(20000, low):
+        for p in range(start, low):
             s = socket.socket()
             try:
                 s.bind(("127.0.0.1", p))
@@ -54,3 +63,15 @@ def test_each_xdist_worker_picks_in_a_slice_of_its_own(monkeypatch):
         base = free_udp_base(10)
         assert lo <= base and base + 10 <= top, (base, lo, top)
     assert slices == [(20000, 26000), (26000, 32000)]
+
+
+def test_each_xdist_worker_keeps_to_cpus_of_its_own(monkeypatch):
+    monkeypatch.delenv("PYTEST_XDIST_WORKER", raising=False)
+    monkeypatch.delenv("PYTEST_XDIST_WORKER_COUNT", raising=False)
+    assert worker_cpus([0, 1, 2, 3]) == [0, 1, 2, 3]
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
+    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw0")
+    assert worker_cpus([0, 1]) == [0] and worker_cpus([0, 1, 2, 3]) == [0, 2]
+    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw1")
+    assert worker_cpus([0, 1]) == [1] and worker_cpus([0, 1, 2, 3]) == [1, 3]
+    assert worker_cpus([5]) == [5]  # fewer CPUs than workers: gw1 keeps them all
