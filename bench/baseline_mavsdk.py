@@ -6,6 +6,13 @@ Arms, takes off, and streams one acceleration setpoint per position sample (a PD
 take-off point, sent from the telemetry callback on MAVSDK's thread), nothing else: no
 neighbour link, no flight log, no state machine. Prints ``baseline: streaming`` once offboard,
 then after ``--seconds`` lands and exits 0. The same MAVSDK 4.x binding as the companion.
+
+With ``--zenoh-base PORT --id I --drones N`` it is the *floor* instead: the same, plus what
+the companion's neighbour link carries and nothing of the companion's code — a Zenoh session on
+the companion's own loopback config (:func:`companion.link.zenoh_config.loopback_config`) with
+a liveliness token, a 68-byte state put on an express publisher at ``--state-rate`` (10 Hz, the
+companion's default) and a roster put at 2 Hz, from the same callback; it subscribes to its two
+neighbours' states, to every roster and to liveliness, and only counts what arrives.
 """
 
 from __future__ import annotations
@@ -24,13 +31,16 @@ from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.offboard import AccelerationNed
 
 K_X, K_V = 4.0, 5.0  # the companion's default gains
+STATE_BYTES = 68  # the wire's state message (companion.link.wire)
+ROSTER_RATE_HZ = 2.0  # the companion's roster (companion.drone.core.ROSTER_PERIOD_S)
 
 
 class Hold:
     """One acceleration setpoint per position sample, towards ``target`` (NED, m)."""
 
-    def __init__(self, offboard: Any, target: tuple[float, float, float]) -> None:
-        self.offboard, self.target, self.sent = offboard, target, 0
+    def __init__(self, offboard: Any, target: tuple[float, float, float],
+                 link: Link | None = None) -> None:
+        self.offboard, self.target, self.sent, self.link = offboard, target, 0, link
 
     def on_position(self, pv: Any, _ud: Any = None) -> None:
         p, v = pv.position, pv.velocity
@@ -40,6 +50,55 @@ class Hold:
             K_X * (ty - p.east_m) - K_V * v.east_m_s,
             K_X * (tz - p.down_m) - K_V * v.down_m_s))
         self.sent += 1
+        if self.link is not None:
+            self.link.on_tick(self.sent)
+
+
+class Link:
+    """The floor's neighbour link: the companion's Zenoh traffic, none of its code."""
+
+    def __init__(self, port_base: int, agent_id: int, drones: int, rate_hz: float,
+                 state_rate_hz: float) -> None:
+        import zenoh
+
+        from companion.link.zenoh_config import DEFAULT_SPAN, loopback_config
+
+        cfg = loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN))
+        self.session = zenoh.open(zenoh.Config.from_json5(cfg))
+        self.received = {"state": 0, "roster": 0, "alive": 0}
+        lead, lag = agent_id % drones + 1, (agent_id - 2) % drones + 1
+        self.state = self.session.declare_publisher(
+            f"bench/floor/state/{agent_id}", congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME, express=True)
+        self.roster = self.session.declare_publisher(
+            f"bench/floor/roster/{agent_id}", congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA)
+        self.subs = [self.session.declare_subscriber(key, self._counter(kind)) for kind, key in (
+            ("state", f"bench/floor/state/{lead}"), ("state", f"bench/floor/state/{lag}"),
+            ("roster", "bench/floor/roster/*"))]
+        self.subs.append(self.session.liveliness().declare_subscriber(
+            "bench/floor/alive/*", self._counter("alive"), history=True))
+        self.token = self.session.liveliness().declare_token(f"bench/floor/alive/{agent_id}")
+        self.state_every = max(1, round(rate_hz / state_rate_hz))
+        self.roster_every = max(1, round(rate_hz / ROSTER_RATE_HZ))
+        self.payload = bytes(STATE_BYTES)
+
+    def _counter(self, kind: str) -> Any:
+        def count(_sample: Any) -> None:
+            self.received[kind] += 1
+        return count
+
+    def on_tick(self, n: int) -> None:
+        if n % self.state_every == 0:
+            self.state.put(self.payload)
+        if n % self.roster_every == 0:
+            self.roster.put(self.payload)
+
+    def close(self) -> None:
+        self.token.undeclare()
+        for sub in self.subs:
+            sub.undeclare()
+        self.session.close()
 
 
 async def _retry(what: str, call: Any, timeout_s: float = 20.0) -> None:
@@ -54,7 +113,8 @@ async def _retry(what: str, call: Any, timeout_s: float = 20.0) -> None:
             await asyncio.sleep(0.5)
 
 
-async def fly(url: str, rate_hz: float, altitude_m: float, seconds: float) -> int:
+async def fly(url: str, rate_hz: float, altitude_m: float, seconds: float,
+              link: Link | None = None) -> int:
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
     await m.add_any_connection(url, ForwardingOption.OFF)
     system = await m.first_autopilot(timeout_s=20.0)
@@ -72,14 +132,17 @@ async def fly(url: str, rate_hz: float, altitude_m: float, seconds: float) -> in
         last.clear()
         await asyncio.sleep(0.1)
     p = last[-1].position
-    hold = Hold(off._plugin, (p.north_m, p.east_m, -altitude_m))
+    hold = Hold(off._plugin, (p.north_m, p.east_m, -altitude_m), link)
     tel._plugin.subscribe_position_velocity_ned(hold.on_position)  # replaces the waiting one
     hold.on_position(last[-1])
     await off.start()
     print("baseline: streaming", flush=True)
     await asyncio.sleep(seconds)
     await action.land()
-    print(f"baseline: {hold.sent} setpoints sent", flush=True)
+    got = "" if link is None else ", link messages received: " + ", ".join(
+        f"{n} {kind}" for kind, n in link.received.items())
+    print(f"baseline: {hold.sent} setpoints sent{got}", flush=True)
+    tel._plugin.subscribe_position_velocity_ned(lambda pv, _ud=None: None)  # none after destroy
     m.destroy()
     return 0
 
@@ -90,8 +153,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=50.0, help="position samples per second")
     ap.add_argument("--altitude", type=float, default=2.5, help="take-off altitude, m")
     ap.add_argument("--seconds", type=float, default=30.0, help="offboard streaming time")
+    ap.add_argument("--zenoh-base", type=int, help="the floor: the swarm's Zenoh port base")
+    ap.add_argument("--id", type=int, default=1, help="the floor: this process's drone id")
+    ap.add_argument("--drones", type=int, default=1, help="the floor: how many in the ring")
+    ap.add_argument("--state-rate", type=float, default=10.0, help="the floor: state puts/s")
     a = ap.parse_args(argv)
-    return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds))
+    if a.zenoh_base is None:
+        return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds))
+    link = Link(a.zenoh_base, a.id, a.drones, a.rate, a.state_rate)
+    try:
+        return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds, link))
+    finally:
+        link.close()
 
 
 if __name__ == "__main__":

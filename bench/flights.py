@@ -214,25 +214,32 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
     return out
 
 
-def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0) -> dict[str, Any]:
+def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0,
+                  floor: bool = False) -> dict[str, Any]:
     """``count`` bare MAVSDK baselines (:mod:`bench.baseline_mavsdk`) on one SITL fleet: their
-    CPU % of one core and resident memory while all stream, as :func:`fly_swarm` samples them."""
+    CPU % of one core and resident memory while all stream, as :func:`fly_swarm` samples them.
+    ``floor``: each also carries the companion's Zenoh traffic (its ``--zenoh-base``), in one
+    ring of ``count``."""
     from swarm_sitl.testing import SitlProcess
 
-    key = (-count, rate_hz, 0.0)
+    key = (-count, rate_hz, 1.0 if floor else 0.0)
     if key in _cache:
         return _cache[key]
     script = str(Path(__file__).with_name("baseline_mavsdk.py"))
     base = udp_base(count)
+    link: list[str] = []
+    if floor:
+        link = ["--zenoh-base", str(tcp_base(max(count, 16) + 1)), "--drones", str(count)]
     procs: list[subprocess.Popen[str]] = []
-    out: dict[str, Any] = {"processes": count, "rate_hz": rate_hz}
+    out: dict[str, Any] = {"processes": count, "rate_hz": rate_hz, "floor": floor}
     out["quiet_wait_s"], out["idle_before"] = wait_quiet()
     with SitlProcess(count=count, base_port=base, gcs_port=0) as sitl:
         try:
             for i in range(1, count + 1):
                 procs.append(subprocess.Popen(
                     [sys.executable, script, "--url", sitl.url(i), "--rate", f"{rate_hz:g}",
-                     "--seconds", f"{measure_s + SETTLE_S + 5.0:g}"],
+                     "--seconds", f"{measure_s + SETTLE_S + 5.0:g}",
+                     *([*link, "--id", str(i)] if floor else [])],
                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
             for p in procs:  # each prints one line once offboard
                 assert p.stdout is not None
@@ -241,8 +248,8 @@ def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0) -> dict[s
                     out["error"] = f"a baseline did not stream: {line.strip()!r}"
                     return out
             time.sleep(SETTLE_S)
-            cpu, rss = _sample([p.pid for p in procs], measure_s)
-            out.update(cpu_pct=cpu, rss_mb=rss)
+            cpu, rss = _sample([*(p.pid for p in procs), sitl.pid], measure_s)
+            out.update(cpu_pct=cpu[:-1], rss_mb=rss[:-1], sitl_cpu_pct=cpu[-1])
         finally:
             for p in procs:
                 if p.poll() is None:

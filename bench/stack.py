@@ -5,6 +5,8 @@ checks the figures' shaping (:func:`loop_rows` …) on a made-up flight."""
 
 from __future__ import annotations
 
+import math
+import os
 from typing import Any
 
 from bench.common import Row, fmt
@@ -63,25 +65,34 @@ def run_loop(quick: bool) -> tuple[dict[str, Any], list[Row]]:
     return data, rows
 
 
-def cost_rows(f: dict[str, Any], b: dict[str, Any]) -> tuple[dict[str, Any], list[Row]]:
+def cost_rows(f: dict[str, Any], b: dict[str, Any], fl: dict[str, Any]
+              ) -> tuple[dict[str, Any], list[Row]]:
+    """``f`` the companions' flight, ``b`` the bare MAVSDK baselines, ``fl`` the floor (the
+    baseline plus the companion's Zenoh traffic: what the companion's own code adds to)."""
     comp, base = median(f.get("companion_cpu_pct")), median(b.get("cpu_pct"))
+    floor = median(fl.get("cpu_pct"))
     ratio = comp / base if base and base == base else None
+    floor_ratio = floor / base if base and base == base and floor == floor else None
     rss = median(f.get("companion_rss_mb"))
     data = {"drones": f["drones"], "rate_hz": f["rate_hz"],
             "companion_cpu_pct_median": comp, "companion_cpu_pct_max": max(
                 f.get("companion_cpu_pct") or [float("nan")]),
             "companion_rss_mb_median": rss, "baseline_cpu_pct_median": base,
             "baseline_rss_mb_median": median(b.get("rss_mb")), "cpu_ratio": ratio,
-            "sitl_cpu_pct": f.get("sitl_cpu_pct")}
+            "floor_cpu_pct_median": floor, "floor_rss_mb_median": median(fl.get("rss_mb")),
+            "floor_cpu_ratio": floor_ratio, "sitl_cpu_pct": f.get("sitl_cpu_pct")}
     tag = f"{f['drones']} drones at {f['rate_hz']:g} Hz"
     return data, [
         Row("cost", f"companion CPU, % of one core ({tag})", fmt(comp, 1, " %")),
         Row("cost", "bare MAVSDK baseline CPU (same run)", fmt(base, 1, " %")),
         Row("cost", "companion / baseline CPU", fmt(ratio, 2, "×"), f"≤ {TARGET_CPU_RATIO}×",
             _le(ratio, TARGET_CPU_RATIO)),
+        Row("cost", "floor (baseline + the companion's Zenoh traffic) CPU",
+            f"{fmt(floor, 1, ' %')} ({fmt(floor_ratio, 2, '×')} the baseline)"),
         Row("cost", "companion resident memory", fmt(rss, 1, " MB"), f"≤ {TARGET_RSS_MB:g} MB",
             _le(rss, TARGET_RSS_MB)),
         Row("cost", "baseline resident memory", fmt(data["baseline_rss_mb_median"], 1, " MB")),
+        Row("cost", "floor resident memory", fmt(data["floor_rss_mb_median"], 1, " MB")),
     ]
 
 
@@ -89,11 +100,13 @@ def run_cost(quick: bool) -> tuple[dict[str, Any], list[Row]]:
     if quick:
         f = _fake_flight(LOOP_DRONES, 50.0)
         b = {"cpu_pct": [4.0] * LOOP_DRONES, "rss_mb": [40.0] * LOOP_DRONES}
+        fl = {"cpu_pct": [5.0] * LOOP_DRONES, "rss_mb": [55.0] * LOOP_DRONES}
     else:
         f = fly_swarm(LOOP_DRONES, 50.0, converge_cap_s=_cap_s(LOOP_DRONES))
         b = fly_baselines(LOOP_DRONES, 50.0)
-    data, rows = cost_rows(f, b)
-    data["flight"], data["baseline"] = f, b
+        fl = fly_baselines(LOOP_DRONES, 50.0, floor=True)
+    data, rows = cost_rows(f, b, fl)
+    data["flight"], data["baseline"], data["floor"] = f, b, fl
     return data, rows
 
 
@@ -108,7 +121,21 @@ def real_time(f: dict[str, Any]) -> bool:
                 and (f.get("min_separation_m") or 0.0) >= MIN_SEPARATION_M)
 
 
-def scale_rows(flights: list[dict[str, Any]]) -> tuple[dict[str, Any], list[Row]]:
+def floor_row(fl: dict[str, Any]) -> Row:
+    """What N floor processes (MAVSDK + the companion's Zenoh traffic, none of its code) and
+    the SITL take of the machine: the share the companions' own code would have to fit in."""
+    procs, sitl = sum(fl.get("cpu_pct") or [math.nan]), fl.get("sitl_cpu_pct", math.nan)
+    cap = 100.0 * (os.cpu_count() or 1)
+    return Row("scale", f"floor at N = {fl['processes']} (MAVSDK + Zenoh each, SITL; "
+               f"{fl['rate_hz']:g} Hz)",
+               f"{fmt(procs, 0, ' %')} + SITL {fmt(sitl, 0, ' %')} = "
+               f"{fmt(procs + sitl, 0, ' %')} of the machine's {cap:.0f} % "
+               f"({fmt(median(fl.get('cpu_pct')), 1, ' %')} per process)")
+
+
+def scale_rows(flights: list[dict[str, Any]], fl: dict[str, Any] | None = None
+               ) -> tuple[dict[str, Any], list[Row]]:
+    """``fl``: the floor at the target N (:func:`floor_row`), when measured."""
     ok = [f["drones"] for f in flights if real_time(f)]
     best = max(ok) if ok else 0
     rows = []
@@ -125,9 +152,11 @@ def scale_rows(flights: list[dict[str, Any]]) -> tuple[dict[str, Any], list[Row]
             f"{fmt(f.get('min_separation_airborne_m'), 2, ' m')}), companion CPU "
             f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
             f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"))
+    if fl is not None:
+        rows.append(floor_row(fl))
     rows.append(Row("scale", "largest N flown in real time", str(best), f"≥ {TARGET_SCALE_N}",
                     best >= TARGET_SCALE_N))
-    return {"largest_real_time_n": best, "flights": flights}, rows
+    return {"largest_real_time_n": best, "flights": flights, "floor": fl}, rows
 
 
 def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
@@ -137,7 +166,10 @@ def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
         flights.append(f)
         if not f.get("formed") or (f.get("missed_pct") or 0.0) >= TARGET_MISSED_PCT:
             break  # out of CPU: a larger swarm will not do better
-    return scale_rows(flights)
+    fl = ({"processes": TARGET_SCALE_N, "rate_hz": 50.0, "cpu_pct": [5.5] * TARGET_SCALE_N,
+           "rss_mb": [50.0] * TARGET_SCALE_N, "sitl_cpu_pct": 21.0} if quick
+          else fly_baselines(TARGET_SCALE_N, 50.0, floor=True))
+    return scale_rows(flights, fl)
 
 
 def _fake_flight(drones: int, rate_hz: float) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from bench.flights import (
     missed_deadlines,
     theory_consensus_s,
 )
-from bench.stack import real_time
+from bench.stack import cost_rows, floor_row, real_time
 from companion.analysis import SpacingSeries
 from companion.flightlog import FlightLog
 from swarm_sitl.intervals import IntervalHistogram
@@ -34,8 +34,26 @@ def test_bench_all_quick_writes_every_part_and_its_rows(tmp_path, capsys):
     conv = doc["parts"]["convergence"]["runs"]
     assert [c["n"] for c in conv] == [3, 10, 25]
     assert doc["parts"]["analysis"]["peak_rss_mb"] > 10
+    assert doc["parts"]["cost"]["floor"]["cpu_pct"] and doc["parts"]["scale"]["floor"]["processes"]
     table = capsys.readouterr().out
     assert "companion / baseline CPU" in table and "largest N flown in real time" in table
+    assert "floor at N = 30" in table
+
+
+def test_the_floor_is_set_beside_the_baseline_and_summed_against_the_machine(monkeypatch):
+    flight = {"drones": 10, "rate_hz": 50.0, "companion_cpu_pct": [9.0, 8.0, 10.0],
+              "companion_rss_mb": [90.0, 91.0, 92.0]}
+    base = {"cpu_pct": [2.0, 2.0, 2.0], "rss_mb": [35.0] * 3}
+    floor = {"cpu_pct": [3.0, 3.5, 3.0], "rss_mb": [50.0, 51.0, 52.0]}
+    data, rows = cost_rows(flight, base, floor)
+    assert data["cpu_ratio"] == 4.5 and data["floor_cpu_ratio"] == 1.5
+    assert data["floor_cpu_pct_median"] == 3.0 and data["floor_rss_mb_median"] == 51.0
+    assert any(r.value == "3.0 % (1.50× the baseline)" for r in rows)
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    row = floor_row({"processes": 30, "rate_hz": 50.0, "cpu_pct": [5.5] * 30,
+                     "sitl_cpu_pct": 21.0})
+    assert row.value == "165 % + SITL 21 % = 186 % of the machine's 200 % (5.5 % per process)"
+    assert row.met is None  # a figure, not a target
 
 
 def test_missed_deadlines_counts_gaps_over_one_and_a_half_periods():
