@@ -58,12 +58,13 @@ class Link:
     """The floor's neighbour link: the companion's Zenoh traffic, none of its code."""
 
     def __init__(self, port_base: int, agent_id: int, drones: int, rate_hz: float,
-                 state_rate_hz: float) -> None:
+                 state_rate_hz: float, lease_ms: int = 500) -> None:
         import zenoh
 
         from companion.link.zenoh_config import DEFAULT_SPAN, loopback_config
 
-        cfg = loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN))
+        cfg = loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN),
+                              lease_ms=lease_ms)
         self.session = zenoh.open(zenoh.Config.from_json5(cfg))
         self.received = {"state": 0, "roster": 0, "alive": 0}
         lead, lag = agent_id % drones + 1, (agent_id - 2) % drones + 1
@@ -157,10 +158,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--id", type=int, default=1, help="the floor: this process's drone id")
     ap.add_argument("--drones", type=int, default=1, help="the floor: how many in the ring")
     ap.add_argument("--state-rate", type=float, default=10.0, help="the floor: state puts/s")
+    ap.add_argument("--lease-ms", type=int, default=500, help="the floor: zenoh.lease_ms")
     a = ap.parse_args(argv)
     if a.zenoh_base is None:
         return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds))
-    link = Link(a.zenoh_base, a.id, a.drones, a.rate, a.state_rate)
+    link = Link(a.zenoh_base, a.id, a.drones, a.rate, a.state_rate, a.lease_ms)
     try:
         return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds, link))
     finally:
