@@ -52,6 +52,13 @@ WARNINGS_KEPT = 8
 #: default on PX4's onboard link — are slowed to this on our link (``set_position_rate``): each
 #: would cost a datagram through :mod:`.mavlink_pin` and MAVSDK's parser for nothing.
 UNUSED_STREAM_HZ = 1.0
+#: A command (arm, take-off, land, hold, return, offboard start) that MAVSDK has not answered
+#: in this long is given up on as refused. MAVSDK times a command out itself (a few tries of
+#: 0.5 s), so only a MAVSDK that is stuck gets here — seen under a frozen clock, where its own
+#: timeouts never fire; without this the action worker waited on it for ever, and every later
+#: action (the failsafe's land among them) queued behind it. The core sends a land, hold or
+#: return again until PX4 shows its mode.
+COMMAND_TIMEOUT_S = 10.0
 
 
 def _sync(plugin: Any) -> Any:
@@ -287,9 +294,12 @@ class MavsdkAutopilot:
 
     async def _call(self, coro: Any, what: str) -> None:
         try:
-            await coro
+            await asyncio.wait_for(coro, COMMAND_TIMEOUT_S)
         except MavsdkError as exc:
             raise AutopilotRefused(f"{what} refused by the autopilot: {exc}") from None
+        except asyncio.TimeoutError:  # (3.10: not yet the builtin TimeoutError)
+            raise AutopilotRefused(f"{what}: no answer from MAVSDK in "
+                                   f"{COMMAND_TIMEOUT_S:g} s") from None
 
     async def close(self) -> None:
         m, self._mavsdk = self._mavsdk, None
