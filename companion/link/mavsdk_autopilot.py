@@ -54,8 +54,8 @@ WARNINGS_KEPT = 8
 UNUSED_STREAM_HZ = 1.0
 #: A command (arm, take-off, land, hold, return, offboard start) that MAVSDK has not answered
 #: in this long is given up on as refused. MAVSDK times a command out itself (a few tries of
-#: 0.5 s), so only a MAVSDK that is stuck gets here — seen under a frozen clock, where its own
-#: timeouts never fire; without this the action worker waited on it for ever, and every later
+#: 0.5 s), so only a MAVSDK that is stuck gets here — seen once under libfaketime, where its
+#: own timeout never fired; without this the action worker waited on it for ever, and every later
 #: action (the failsafe's land among them) queued behind it. The core sends a land, hold or
 #: return again until PX4 shows its mode.
 COMMAND_TIMEOUT_S = 10.0
