@@ -9,10 +9,11 @@ then after ``--seconds`` lands and exits 0. The same MAVSDK 4.x binding as the c
 
 With ``--zenoh-base PORT --id I --drones N`` it is the *floor* instead: the same, plus what
 the companion's neighbour link carries and nothing of the companion's code — a Zenoh session on
-the companion's own loopback config (:func:`companion.link.zenoh_config.loopback_config`) with
-a liveliness token, a 68-byte state put on an express publisher at ``--state-rate`` (10 Hz, the
-companion's default) and a roster put at 2 Hz, from the same callback; it subscribes to its two
-neighbours' states, to every roster and to liveliness, and only counts what arrives.
+the companion's own loopback config (:func:`companion.link.zenoh_config.loopback_config`) and
+key expressions (a swarm named ``bench-floor``), a liveliness token, a state-sized put on an
+express publisher at ``--state-rate`` (10 Hz, the companion's default) and a roster put at
+2 Hz, from the same callback; it subscribes to its two neighbours' states, to every roster and
+to liveliness, and only counts what arrives.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.offboard import AccelerationNed
 
 K_X, K_V = 4.0, 5.0  # the companion's default gains
-STATE_BYTES = 68  # the wire's state message (companion.link.wire)
 ROSTER_RATE_HZ = 2.0  # the companion's roster (companion.drone.core.ROSTER_PERIOD_S)
 
 
@@ -61,25 +61,27 @@ class Link:
                  state_rate_hz: float, lease_ms: int = 500) -> None:
         import zenoh
 
+        from companion.link.keys import SwarmKeys
+        from companion.link.wire import STATE_BYTES
         from companion.link.zenoh_config import DEFAULT_SPAN, loopback_config
 
         cfg = loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN),
                               lease_ms=lease_ms)
         self.session = zenoh.open(zenoh.Config.from_json5(cfg))
         self.received = {"state": 0, "roster": 0, "alive": 0}
+        keys = SwarmKeys("bench-floor")
         lead, lag = agent_id % drones + 1, (agent_id - 2) % drones + 1
         self.state = self.session.declare_publisher(
-            f"bench/floor/state/{agent_id}", congestion_control=zenoh.CongestionControl.DROP,
+            keys.state(agent_id), congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.REAL_TIME, express=True)
         self.roster = self.session.declare_publisher(
-            f"bench/floor/roster/{agent_id}", congestion_control=zenoh.CongestionControl.DROP,
+            keys.roster(agent_id), congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.DATA)
         self.subs = [self.session.declare_subscriber(key, self._counter(kind)) for kind, key in (
-            ("state", f"bench/floor/state/{lead}"), ("state", f"bench/floor/state/{lag}"),
-            ("roster", "bench/floor/roster/*"))]
+            ("state", keys.state(lead)), ("state", keys.state(lag)), ("roster", keys.roster_all))]
         self.subs.append(self.session.liveliness().declare_subscriber(
-            "bench/floor/alive/*", self._counter("alive"), history=True))
-        self.token = self.session.liveliness().declare_token(f"bench/floor/alive/{agent_id}")
+            keys.alive_all, self._counter("alive"), history=True))
+        self.token = self.session.liveliness().declare_token(keys.alive(agent_id))
         self.state_every = max(1, round(rate_hz / state_rate_hz))
         self.roster_every = max(1, round(rate_hz / ROSTER_RATE_HZ))
         self.payload = bytes(STATE_BYTES)

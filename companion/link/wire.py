@@ -92,6 +92,8 @@ _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
 _STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBB")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
+#: An encoded state's length, bytes.
+STATE_BYTES: Final = _STATE.size
 
 #: Operator commands in wire order (the code on the wire is the index + 1).
 COMMANDS: Final[tuple[str, ...]] = tuple(OPERATOR_COMMANDS)

@@ -9,6 +9,7 @@ import time
 import pytest
 
 from bench.baseline_mavsdk import Link
+from companion.link.wire import STATE_BYTES
 from swarm_sitl.testing import free_tcp_base
 
 pytestmark = pytest.mark.integration
@@ -22,6 +23,7 @@ def test_the_floor_link_puts_states_and_rosters_at_the_companions_rates_and_hear
             links.append(Link(base, i, 4, rate_hz=50.0, state_rate_hz=10.0))
         assert [ln.state_every for ln in links] == [5] * 4
         assert [ln.roster_every for ln in links] == [25] * 4
+        assert all(len(ln.payload) == STATE_BYTES for ln in links)  # a state's size
         end = time.monotonic() + 10.0
         while time.monotonic() < end and min(ln.received["alive"] for ln in links) < 4:
             time.sleep(0.05)  # everyone's liveliness seen: the mesh is up

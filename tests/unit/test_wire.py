@@ -14,6 +14,7 @@ from companion.link.wire import (
     COMMANDS,
     MAX_AGENT_ID,
     MAX_SEQ,
+    STATE_BYTES,
     AgentState,
     OperatorCommand,
     WireError,
@@ -60,7 +61,7 @@ GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == 68
+    assert len(b) == STATE_BYTES == 68
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s
