@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench.common import Row, load_average, machine, now_utc, wait_quiet
+from bench.measure import Row, load_average, machine, now_utc, wait_quiet
 
 PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch")
 OLD = ("core", "sitl", "zenoh", "profiles")
@@ -31,13 +31,13 @@ def part(name: str) -> Part:
 
         return {"loop": stack.run_loop, "cost": stack.run_cost, "scale": stack.run_scale}[name]
     if name == "link":
-        from bench.zenoh_link import run
+        from bench.zenoh_bench import run
     elif name == "convergence":
         from bench.convergence import run
     elif name == "analysis":
-        from bench.analysis import run
+        from bench.analyze_bench import run
     else:
-        from bench.core import run
+        from bench.law_bench import run
     return run
 
 
@@ -102,13 +102,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _old(which: str, rest: list[str]) -> int:
     if which == "core":
-        from bench.core import main as run
+        from bench.law_bench import main as run
     elif which == "sitl":
-        from swarm_sitl.bench import main as run  # type: ignore[no-redef]
+        from swarm_sitl.cpu_bench import main as run  # type: ignore[no-redef]
     elif which == "profiles":
         from bench.profiles import main as run  # type: ignore[no-redef]
     else:
-        from bench.zenoh_link import main as run  # type: ignore[no-redef]
+        from bench.zenoh_bench import main as run  # type: ignore[no-redef]
     return run(rest)
 
 

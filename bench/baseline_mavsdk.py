@@ -9,7 +9,7 @@ then after ``--seconds`` lands and exits 0. The same MAVSDK 4.x binding as the c
 
 With ``--zenoh-base PORT --id I --drones N`` it is the *floor* instead: the same, plus what
 the companion's neighbour link carries and nothing of the companion's code — a Zenoh session on
-the companion's own loopback config (:func:`companion.link.zenoh_config.loopback_config`) and
+the companion's own loopback config (:func:`companion.link.swarm.zenoh_config.loopback_config`) and
 key expressions (a swarm named ``bench-floor``), a liveliness token, a state-sized put on an
 express publisher at ``--state-rate`` (10 Hz, the companion's default) and a roster put at
 2 Hz, from the same callback; it subscribes to its two neighbours' states, to every roster and
@@ -32,7 +32,7 @@ from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.offboard import AccelerationNed
 
 K_X, K_V = 4.0, 5.0  # the companion's default gains
-ROSTER_RATE_HZ = 2.0  # the companion's roster (companion.drone.core.ROSTER_PERIOD_S)
+ROSTER_RATE_HZ = 2.0  # the companion's roster (companion.drone.tick.ROSTER_PERIOD_S)
 
 
 class Hold:
@@ -61,9 +61,9 @@ class Link:
                  state_rate_hz: float, lease_ms: int = 500) -> None:
         import zenoh
 
-        from companion.link.keys import SwarmKeys
-        from companion.link.wire import STATE_BYTES
-        from companion.link.zenoh_config import DEFAULT_SPAN, loopback_config
+        from companion.link.swarm.key_exprs import SwarmKeys
+        from companion.link.swarm.wire import STATE_BYTES
+        from companion.link.swarm.zenoh_config import DEFAULT_SPAN, loopback_config
 
         cfg = loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN),
                               lease_ms=lease_ms)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from bench.common import Row, fmt
+from bench.measure import Row, fmt
 
 NS = (3, 10, 25)
 TARGET_RATE_RATIO = (0.8, 1.25)  # measured decay rate within this factor of theory
@@ -16,9 +16,9 @@ TARGET_RATE_RATIO = (0.8, 1.25)  # measured decay rate within this factor of the
 
 def converge(n: int, duration_s: float) -> dict[str, Any]:
     from bench.flights import circle_radius_m, theory_consensus_s
-    from companion.analysis import spacing_series, summarize
-    from companion.config import load_config
-    from companion.sim import simulate
+    from companion.analysis.batch_sim import simulate
+    from companion.analysis.summary import spacing_series, summarize
+    from companion.config.schema import load_config
 
     cfg = load_config(None, overrides={
         "curve": {"type": "circle", "radius_m": circle_radius_m(n)},

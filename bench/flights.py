@@ -1,5 +1,6 @@
 """Real-stack flights for ``python -m bench loop|cost|scale``: the bundled SITL and N companion
-processes (:class:`companion.demo.SwarmRun`), or N bare MAVSDK baselines, on loopback ports in
+processes (:class:`companion.commands.demo.SwarmRun`), or N bare MAVSDK baselines, on loopback
+ports in
 23000-23999.
 
 A swarm flight: take off, join a circle sized so that neighbours are 2.5 m apart on it, and
@@ -25,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import cpu_s, rss_mb, tcp_base, udp_base, wait_quiet
+from bench.measure import cpu_s, rss_mb, tcp_base, udp_base, wait_quiet
 
 SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
@@ -59,7 +60,7 @@ def from_all_in_formation(log: Any, series: Any, t5_s: float | None,
     ``time_to_5pct_after_formation_s``: from then until the error stays within 5 % (0 if it
     already does), ``None`` if it never does or a drone never reached formation;
     ``theory_time_after_formation_s``: the theory's time from that error."""
-    from companion.analysis import time_zero
+    from companion.analysis.summary import time_zero
 
     out: dict[str, float | None] = dict.fromkeys(
         ("all_in_formation_s", "spacing_error_at_formation_pct",
@@ -114,7 +115,7 @@ def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Pa
 
 
 def _spacing_error_pct(run: Any) -> float | None:
-    from companion.status import swarm_rows
+    from companion.commands.status import swarm_rows
 
     rows = swarm_rows(run.watcher.roster_received(), run.watcher.live_ids(), time.monotonic())
     errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
@@ -144,10 +145,10 @@ def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
 
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
                converge_cap_s: float) -> dict[str, Any]:
-    from companion.analysis import min_separation_m, spacing_series, summarize
-    from companion.demo import SwarmRun
+    from companion.analysis.summary import min_separation_m, spacing_series, summarize
+    from companion.commands.demo import SwarmRun
     from companion.flight.machine import State
-    from companion.flightlog import read_flight_logs
+    from companion.logs.flight_log import read_flight_logs
 
     out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz,
                            "radius_m": round(circle_radius_m(drones), 3)}
@@ -220,7 +221,7 @@ def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0,
     CPU % of one core and resident memory while all stream, as :func:`fly_swarm` samples them.
     ``floor``: each also carries the companion's Zenoh traffic (its ``--zenoh-base``), in one
     ring of ``count``."""
-    from swarm_sitl.testing import SitlProcess
+    from swarm_sitl.process import SitlProcess
 
     key = (-count, rate_hz, 1.0 if floor else 0.0)
     if key in _cache:

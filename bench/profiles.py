@@ -17,10 +17,10 @@ import time
 import uuid
 from pathlib import Path
 
-from bench.common import cpu_s
-from companion.demo import SwarmRun, secure_demo_config
+from bench.measure import cpu_s
+from companion.commands.demo import SwarmRun, secure_demo_config
 from companion.flight.machine import State
-from swarm_sitl.testing import free_tcp_base
+from swarm_sitl.process import free_tcp_base
 
 
 def fly(profile: str, drones: int, seconds: float, work: Path) -> dict[str, float]:

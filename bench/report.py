@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from bench.common import Row
+from bench.measure import Row
 
 DEFAULT_JSON = Path("runs/bench/bench.json")
 

@@ -9,8 +9,8 @@ import math
 import os
 from typing import Any
 
-from bench.common import Row, fmt
 from bench.flights import fly_baselines, fly_swarm, median
+from bench.measure import Row, fmt
 
 LOOP_DRONES = 10
 TARGET_LATENCY_MEDIAN_MS, TARGET_LATENCY_P99_MS = 0.5, 2.0
@@ -25,7 +25,7 @@ MIN_SEPARATION_M = 1.0
 def _cap_s(drones: int) -> float:
     """How long a scale flight waits for 5 %: 1.5× the theoretical time from 100 % + 10 s."""
     from bench.flights import theory_consensus_s
-    from companion.analysis import theory_decay_rate
+    from companion.analysis.summary import theory_decay_rate
 
     t = theory_consensus_s(1.0, theory_decay_rate(2.0, drones)) or 0.0
     return TARGET_CONSENSUS_RATIO * t + 10.0

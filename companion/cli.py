@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 from companion.errors import ConfigError, FlightLogError, LinkError, SwarmError
 
 if TYPE_CHECKING:
-    from companion.config import SwarmConfig
-    from companion.flightlog import FlightLog
+    from companion.config.schema import SwarmConfig
+    from companion.logs.flight_log import FlightLog
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 ACK_WAIT_S = 3.0  # companion swarm: how long to wait for the drones' acknowledgements
@@ -85,7 +85,7 @@ _SIM_FLAGS = {
 
 
 def _overrides(args: argparse.Namespace, flags: dict[str, str]) -> dict[str, Any]:
-    from companion.config import set_path
+    from companion.config.schema import set_path
 
     out: dict[str, Any] = {}
     for attr, key in flags.items():
@@ -112,9 +112,9 @@ def _progress() -> tuple[Callable[[int, int], None] | None, Callable[[], None]]:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from companion.analysis import format_summary, summarize
-    from companion.config import load_config
-    from companion.sim import simulate, write_sim_log
+    from companion.analysis.batch_sim import simulate, write_sim_log
+    from companion.analysis.summary import format_summary, summarize
+    from companion.config.schema import load_config
 
     cfg = load_config(args.config, overrides=_overrides(args, _SIM_FLAGS))
     update, stop = _progress()
@@ -142,7 +142,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def _write_plots(log: FlightLog, out: Path, flag: str, to_stderr: bool) -> None:
     """Write the figures into ``out`` and list them; an unwritable ``out`` names ``flag``."""
-    from companion.plots import write_plots
+    from companion.analysis.plots import write_plots
 
     try:
         paths = write_plots(log, out)
@@ -185,11 +185,11 @@ def _add_analyze(sub: Any) -> None:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from companion.analysis import SUMMARY_COLUMNS, format_summary, summarize
-    from companion.flightlog import read_flight
+    from companion.analysis.summary import SUMMARY_COLUMNS, format_summary, summarize
+    from companion.logs.flight_log import read_flight
 
     if args.list_runs:
-        from companion.flightlog import list_runs
+        from companion.logs.flight_log import list_runs
 
         for r in list_runs(args.log):
             print(f"{r.name}  {len(r.files)} files  {r.end_s - r.start_s:7.1f} s  "
@@ -209,7 +209,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _add_run(sub: Any) -> None:
-    from companion.link.wire import MAX_AGENT_ID
+    from companion.link.swarm.wire import MAX_AGENT_ID
 
     p = sub.add_parser("run", help="fly one drone: MAVSDK ↔ controller ↔ Zenoh")
     p.add_argument("--config", type=Path, required=True, help="swarm TOML (e.g. configs/sitl.toml)")
@@ -224,8 +224,8 @@ def _add_run(sub: Any) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from companion.app import main_run
-    from companion.config import load_config
+    from companion.config.schema import load_config
+    from companion.shell.app import main_run
 
     cfg = load_config(args.config, drone_id=args.drone_id)
     check_ports(cfg, args.drone_id, args.connect)
@@ -249,7 +249,7 @@ def check_ports(cfg: SwarmConfig, drone_id: int, connect: str | None) -> None:
 
 
 def _add_preflight(sub: Any) -> None:
-    from companion.link.wire import MAX_AGENT_ID
+    from companion.link.swarm.wire import MAX_AGENT_ID
 
     p = sub.add_parser("preflight", help="one drone's checklist (pass/warn/fail), nothing armed")
     p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
@@ -263,8 +263,8 @@ def _add_preflight(sub: Any) -> None:
 
 
 def cmd_preflight(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.preflight import main_preflight
+    from companion.checklist.facts import main_preflight
+    from companion.config.schema import load_config
 
     cfg = load_config(args.config, drone_id=args.drone_id)
     check_ports(cfg, args.drone_id, args.connect)
@@ -273,7 +273,7 @@ def cmd_preflight(args: argparse.Namespace) -> int:
 
 def _add_swarm(sub: Any) -> None:
     p = sub.add_parser("swarm", help="send an operator command to one drone or the whole swarm")
-    from companion.link.wire import COMMANDS, MAX_AGENT_ID
+    from companion.link.swarm.wire import COMMANDS, MAX_AGENT_ID
 
     p.add_argument("command", choices=COMMANDS)
     p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
@@ -283,8 +283,8 @@ def _add_swarm(sub: Any) -> None:
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.operator import send_command
+    from companion.commands.swarm import send_command
+    from companion.config.schema import load_config
 
     cfg = load_config(args.config)
     who = f"drone {args.drone_id}" if args.drone_id else f"swarm '{cfg.swarm.name}'"
@@ -311,8 +311,8 @@ def _add_status(sub: Any) -> None:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.status import run_status
+    from companion.commands.status import run_status
+    from companion.config.schema import load_config
 
     code: int = run_status(load_config(args.config), once=args.once, wait_s=args.wait)
     return code
@@ -336,7 +336,7 @@ def _add_demo(sub: Any) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from companion.demo import run_demo
+    from companion.commands.demo import run_demo
 
     code: int = run_demo(args.config, args.drones, args.formation_s, args.out, args.secure)
     return code
@@ -357,8 +357,8 @@ def _add_keys(sub: Any) -> None:
 def cmd_keys(args: argparse.Namespace) -> int:
     import re
 
-    from companion.keys import write_swarm_keys
-    from companion.link.wire import MAX_AGENT_ID
+    from companion.link.swarm.certs import write_swarm_keys
+    from companion.link.swarm.wire import MAX_AGENT_ID
 
     if not 1 <= args.drones <= MAX_AGENT_ID:
         raise ConfigError("--drones", f"must be 1..{MAX_AGENT_ID}, got {args.drones}")
@@ -385,15 +385,15 @@ def _add_router(sub: Any) -> None:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.router import run_router
+    from companion.commands.router import run_router
+    from companion.config.schema import load_config
 
     code: int = run_router(load_config(args.config), args.listen or ())
     return code
 
 
 def _add_service(sub: Any) -> None:
-    from companion.link.wire import MAX_AGENT_ID
+    from companion.link.swarm.wire import MAX_AGENT_ID
 
     p = sub.add_parser("service", help="the systemd unit that runs a drone's companion at boot")
     actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
@@ -412,8 +412,8 @@ def _add_service(sub: Any) -> None:
 
 
 def cmd_service(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.service import make_spec, render_unit, write_unit
+    from companion.commands.service import make_spec, render_unit, write_unit
+    from companion.config.schema import load_config
 
     cfg = load_config(args.config, drone_id=args.drone_id)
     check_ports(cfg, args.drone_id, None)

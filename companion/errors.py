@@ -6,7 +6,7 @@
     ├── LinkError              an outside system (autopilot, Zenoh) cannot be reached or was lost
     └── ProtocolError          a peer sent something malformed (rejected and counted, never fatal)
 
-Pure code (``companion.core``) raises ``ValueError`` for bad arguments; the config layer turns
+Pure code (``companion.law``) raises ``ValueError`` for bad arguments; the config layer turns
 those into ``ConfigError`` with the key that caused them.
 """
 

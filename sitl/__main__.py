@@ -9,8 +9,8 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from .config import ConfigError, FleetConfig, from_args
 from .fleet import Fleet
+from .fleet_config import ConfigError, FleetConfig, from_args
 
 READY_PREFIX = "sitl: ready"
 

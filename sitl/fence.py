@@ -51,7 +51,7 @@ from .geodesy import lla_to_ned
 from .modes import Input, State
 
 if TYPE_CHECKING:
-    from .link import Link
+    from .peer_link import Link
     from .vehicle import Vehicle
 
 FENCE: int = mavlink.MAV_MISSION_TYPE_FENCE

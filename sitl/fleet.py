@@ -26,8 +26,8 @@ from typing import IO, Any
 import numpy as np
 
 from . import faults as faults_mod
-from .config import FleetConfig, validate
 from .faults import ActiveFaults, Fault
+from .fleet_config import FleetConfig, validate
 from .intervals import IntervalHistogram
 from .modes import State
 from .px4_ulog import FleetULog

@@ -35,14 +35,14 @@ from typing import TYPE_CHECKING, Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import commands, physics
-from .autopilot import Setpoint
+from . import mav_commands, physics
 from .fence import Geofence
 from .geodesy import lla_to_ned
-from .link import COMPONENT_ID
+from .navigator import Setpoint
+from .peer_link import COMPONENT_ID
 
 if TYPE_CHECKING:
-    from .link import Link
+    from .peer_link import Link
     from .vehicle import Vehicle
 
 STATUSTEXT_MAX_CHARS = 50
@@ -197,7 +197,7 @@ class MavlinkIO:
 
     def _command(self, msg: Any, link: Link) -> None:
         if self._for_me(msg):
-            commands.handle(self.v, msg.command, commands.params_of(msg), link, msg)
+            mav_commands.handle(self.v, msg.command, mav_commands.params_of(msg), link, msg)
 
     def _param_request_list(self, msg: Any, link: Link) -> None:
         if self._for_me(msg):

@@ -31,8 +31,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from .autopilot import RtlPhase
 from .modes import State
+from .navigator import RtlPhase
 from .telemetry import EARTH_RADIUS_M, PX4_VERSION
 from .ulog import Format, ULogWriter, px4_layout
 from .vehicle import Vehicle

@@ -30,7 +30,7 @@ from . import modes, physics
 from .modes import State
 
 if TYPE_CHECKING:
-    from .link import Link
+    from .peer_link import Link
     from .vehicle import Vehicle
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT

@@ -30,16 +30,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from . import modes, physics
-from .autopilot import Autopilot
-from .config import DEFAULT_HOME
 from .faults import ActiveFaults
 from .fence import Geofence
+from .fleet_config import DEFAULT_HOME
 from .geodesy import GeoRef, ned_to_lla
 from .intervals import IntervalHistogram
-from .link import Link
 from .mavlink_io import MavlinkIO
 from .modes import Input, State
+from .navigator import Autopilot
 from .params import ParamTable, default_params
+from .peer_link import Link
 from .telemetry import gcs_rates, onboard_rates, send_due, send_heartbeat
 
 BATTERY_DRAIN_PCT_S = 100.0 / 1200.0  # 20 minutes of flight when armed

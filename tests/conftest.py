@@ -5,14 +5,14 @@ inherits them: a test starting its processes (a few CPU-seconds of imports and c
 each, on every core they can get) would otherwise starve the other worker's flight of its
 control ticks, and a companion whose loop is late holds (``companion/drone/overload.py``).
 Ports need nothing here: each worker picks them in its own slice
-(``swarm_sitl.testing.worker_slice``).
+(``swarm_sitl.process.worker_slice``).
 """
 
 from __future__ import annotations
 
 import os
 
-from swarm_sitl.testing import worker_cpus
+from swarm_sitl.process import worker_cpus
 
 
 def _keep_to_own_cpus() -> None:

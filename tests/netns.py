@@ -170,7 +170,7 @@ class NsProcess:
 class NsWatcher:
     """The swarm seen from namespace ``ns``: ``python -m tests.netns watch`` there, read back.
 
-    Offers what :class:`companion.demo.SwarmRun` asks of its in-process ``RosterWatcher``.
+    Offers what :class:`companion.commands.demo.SwarmRun` asks of its in-process ``RosterWatcher``.
     """
 
     def __init__(self, ns: str, config: Path) -> None:
@@ -186,8 +186,8 @@ class NsWatcher:
         return frozenset(self._latest()["live"])
 
     def roster_received(self) -> dict[int, Any]:
-        from companion.link.store import Received
-        from companion.link.wire import decode_state
+        from companion.link.swarm.store import Received
+        from companion.link.swarm.wire import decode_state
 
         now = time.monotonic()
         return {int(i): Received(decode_state(bytes.fromhex(state)), now - age_s)
@@ -208,7 +208,7 @@ def profile_copy(name: str, out: Path, *, swarm: str, drones: Sequence[int], key
     renamed, its drones and keys set, and the keys of ``tables`` set; the TOML's path."""
     import tomli_w
 
-    from companion.config import resolve_relative_paths
+    from companion.config.schema import resolve_relative_paths
 
     if sys.version_info >= (3, 11):
         import tomllib
@@ -430,9 +430,9 @@ def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: 
 
 def run_watch(config: Path, every_s: float = 0.5) -> None:
     """Print the swarm as seen from here, one JSON line per ``every_s``, until SIGTERM."""
-    from companion.config import load_config, zenoh_json5
-    from companion.link.wire import encode_state
-    from companion.link.zenoh_link import RosterWatcher
+    from companion.config.schema import load_config, zenoh_json5
+    from companion.link.swarm.wire import encode_state
+    from companion.link.swarm.zenoh_link import RosterWatcher
 
     cfg = load_config(config)
     stop = threading.Event()

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.demo import SwarmRun
-from swarm_sitl.testing import free_tcp_base, free_udp_base
+from companion.commands.demo import SwarmRun
+from swarm_sitl.process import free_tcp_base, free_udp_base
 
 
 def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
@@ -72,8 +72,8 @@ def closest_airborne_between_m(run: SwarmRun, from_s: float, to_s: float) -> flo
 def spacing_error_pct(run: SwarmRun, from_unix_s: float, to_unix_s: float) -> float | None:
     """The formation's worst relative gap error (%), median over [from_unix_s, to_unix_s) of
     wall time, from the companions' flight logs (None: no formation rows in it)."""
-    from companion.analysis import spacing_series, time_zero
-    from companion.flightlog import read_flight_logs
+    from companion.analysis.summary import spacing_series, time_zero
+    from companion.logs.flight_log import read_flight_logs
 
     log = read_flight_logs(run.log_dir)
     series = spacing_series(log)

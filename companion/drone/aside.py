@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass, field
 
 from companion.drone.guard import ASIDE_KEEP, clear_of_columns, column_yield_m
-from companion.link.autopilot import Vec3
+from companion.link.autopilot.protocol import Vec3
 
 #: Back at its point of the curve within this distance.
 BACK_M = 0.3

@@ -1,7 +1,7 @@
 """The separation guard: a last line of defence, not collision avoidance.
 
 Any airborne drone closer than ``safety.separation_guard_m`` adds a velocity away from it
-(:func:`companion.core.control.separation_push`), growing to ``safety.avoid_speed_m_s`` at
+(:func:`companion.law.control.separation_push`), growing to ``safety.avoid_speed_m_s`` at
 contact; the push is added after the speed limit so the limit cannot squash it. Joining drones
 cross the swarm on paths nobody planned, so they keep :data:`JOIN_GUARD_FACTOR` times the
 distance. Odd ids part upwards from a drone at the very same spot, even ids downwards.
@@ -30,8 +30,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from companion.core.control import separation_push
-from companion.link.autopilot import Vec3
+from companion.law.control import separation_push
+from companion.link.autopilot.protocol import Vec3
 
 #: Guard distance while joining, as a multiple of ``safety.separation_guard_m``.
 JOIN_GUARD_FACTOR = 1.5

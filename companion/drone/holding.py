@@ -5,7 +5,7 @@ orphan, a silent drone, a drone out of formation; joining.py: a drone joining ab
 curve). Pictures differ — under loss, and while a healed network relinks pair by pair over
 5–20 s — so drones resumed at different times, each when its own picture was whole again, and
 a resumed drone closed on one still holding (0.83–0.96 m under 20 % loss, measured). So a drone
-whose formation holds for a reason of its own says so (:data:`~companion.link.wire.
+whose formation holds for a reason of its own says so (:data:`~companion.link.swarm.wire.
 FORMATION_HELD` in its state, sent in the roster at once when it changes), and every drone
 that hears it holds too. Nobody passes on another's hold: two drones cannot keep each other
 holding once their own reasons are gone, and a drone that cannot hear the one holding holds
@@ -15,8 +15,8 @@ already, since that one is silent to it.
 from __future__ import annotations
 
 from companion.drone.ring_view import RING_CODES
-from companion.link.store import Received
-from companion.link.wire import FORMATION_HELD
+from companion.link.swarm.store import Received
+from companion.link.swarm.wire import FORMATION_HELD
 
 #: A change of what the roster shows (state, hold) goes out on this many ticks in a row, so
 #: that one lost packet does not keep the others holding (or flying) for a roster period.

@@ -30,13 +30,13 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from companion.core.control import Controller, Gains, Limits, goto_step
-from companion.core.curves import Curve
-from companion.core.frame import CurveFrame
-from companion.core.ops import SCALAR
 from companion.drone.leaving import ARRIVED_SPEED_M_S, CEILING_MARGIN_M
 from companion.flight.machine import State
-from companion.link.autopilot import Vec3
+from companion.law.control import Controller, Gains, Limits, goto_step
+from companion.law.curves import Curve
+from companion.law.frame import CurveFrame
+from companion.law.ops import SCALAR
+from companion.link.autopilot.protocol import Vec3
 
 #: Layers this far apart: past the joining guard's reach (1.5 × ``safety.separation_guard_m``
 #: = 1.2 m by default), so crossings one above the other never wake it.

@@ -43,10 +43,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from companion.core.control import Gains, Limits, goto_step
-from companion.core.ops import SCALAR
 from companion.drone.guard import ASIDE_KEEP, clear_of_columns, column_yield_m
-from companion.link.autopilot import Vec3
+from companion.law.control import Gains, Limits, goto_step
+from companion.law.ops import SCALAR
+from companion.link.autopilot.protocol import Vec3
 
 LAYER_GAP_M = 1.25  # a quarter above the 1 m separation: a climb settles into its layer
 #: Heights closer than this count as the same when layers are handed out (ties go by id).

@@ -1,8 +1,8 @@
 """What one tick of a drone sees and what it decides, as values.
 
-The shell (:mod:`companion.app`) builds one immutable :class:`Observation` per tick — the
+The shell (:mod:`companion.shell.app`) builds one immutable :class:`Observation` per tick — the
 newest position sample, the autopilot's status and one snapshot of the swarm link — and hands
-it to :meth:`companion.drone.core.DroneCore.tick`, which returns a :class:`TickOut`: the
+it to :meth:`companion.drone.tick.DroneCore.tick`, which returns a :class:`TickOut`: the
 setpoint to stream, the actions to perform, the messages to publish and the flight-log row.
 Nothing in :mod:`companion.drone` reads a clock, a socket or a live object.
 """
@@ -12,10 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from companion.flight.machine import Action
-from companion.flightlog import LogRow
-from companion.link.autopilot import AutopilotStatus, PositionSample, SetpointKind, Vec3
-from companion.link.store import LinkSnapshot
-from companion.link.wire import AgentState
+from companion.link.autopilot.protocol import AutopilotStatus, PositionSample, SetpointKind, Vec3
+from companion.link.swarm.store import LinkSnapshot
+from companion.link.swarm.wire import AgentState
+from companion.logs.flight_log import LogRow
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,7 +31,8 @@ class Observation:
 
 @dataclass(frozen=True, slots=True)
 class Setpoint:
-    """One offboard setpoint, local NED (see :meth:`companion.link.autopilot.Autopilot`)."""
+    """One offboard setpoint, local NED (see
+    :meth:`companion.link.autopilot.protocol.Autopilot`)."""
 
     kind: SetpointKind
     pos_ned_m: Vec3

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 from companion.drone.leaving import layer_column
 from companion.flight.machine import AIRBORNE, State
-from companion.link.autopilot import Vec3
-from companion.link.store import LinkSnapshot, Received
-from companion.link.wire import AP_IN_AIR
+from companion.link.autopilot.protocol import Vec3
+from companion.link.swarm.store import LinkSnapshot, Received
+from companion.link.swarm.wire import AP_IN_AIR
 
 #: Drones lost within this long of each other count as one partition.
 PARTITION_WINDOW_S = 1.0

@@ -1,6 +1,6 @@
 """Who is in the ring, from one link snapshot: the others' newest states and phases now.
 
-Pure functions of a :class:`~companion.link.store.LinkSnapshot` and the tick's monotonic time.
+Pure functions of a :class:`~companion.link.swarm.store.LinkSnapshot` and the tick's monotonic time.
 A drone knows the others two ways: everyone's low-rate roster entry (~2 Hz) and, for its two
 ring neighbours, the full-rate state; the newer of the two counts (compared by the sender's own
 clock, which is one clock for both). **Ages are measured by local arrival time**, never by the
@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import math
 
-from companion.core.ring import extrapolate_phase
 from companion.flight.machine import AIRBORNE, IN_RING
-from companion.link.autopilot import Vec3
-from companion.link.store import LinkSnapshot, Received
+from companion.law.ring import extrapolate_phase
+from companion.link.autopilot.protocol import Vec3
+from companion.link.swarm.store import LinkSnapshot, Received
 
 #: Others' news that arrived longer ago than this is dropped from ring and guard.
 ROSTER_MAX_AGE_S = 3.0

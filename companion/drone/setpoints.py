@@ -12,7 +12,7 @@ import math
 from typing import Any
 
 from companion.drone.observation import Setpoint
-from companion.link.autopilot import SetpointKind, Vec3
+from companion.link.autopilot.protocol import SetpointKind, Vec3
 
 CARROT_M = 1.0
 ZERO: Vec3 = (0.0, 0.0, 0.0)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import statistics
 from dataclasses import dataclass, field
 
-from companion.link.store import Received
+from companion.link.swarm.store import Received
 
 #: Warn when this drone's clock is this far from the swarm's.
 WARN_OFFSET_S = 1.0

@@ -13,10 +13,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.config import SwarmConfig
+from companion.config.schema import SwarmConfig
 from companion.flight.checks import outside_geofence, position_stale, position_valid
 from companion.flight.machine import AIRBORNE, STREAMING, Input, State
-from companion.link.autopilot import AutopilotStatus, PositionSample, Vec3
+from companion.link.autopilot.protocol import AutopilotStatus, PositionSample, Vec3
 
 LINK_GRACE_S = 1.5
 OFFBOARD_GRACE_S = 2.0

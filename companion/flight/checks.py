@@ -1,12 +1,12 @@
 """Failsafe predicates: pure functions of config and observations (the preflight checklist
-builds on them: :mod:`companion.flight.preflight`)."""
+builds on them: :mod:`companion.checklist.verdicts`)."""
 
 from __future__ import annotations
 
 import math
 
-from companion.config import SwarmConfig
-from companion.link.autopilot import PositionSample
+from companion.config.schema import SwarmConfig
+from companion.link.autopilot.protocol import PositionSample
 
 
 def outside_geofence(cfg: SwarmConfig, pos_ned_m: tuple[float, float, float]) -> bool:

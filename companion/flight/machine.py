@@ -92,7 +92,7 @@ class Action(Enum):
 
 
 #: The operator commands, in one place: their names (``companion swarm NAME``, the wire's
-#: command codes in this order, see :mod:`companion.link.wire`) and the input each one is.
+#: command codes in this order, see :mod:`companion.link.swarm.wire`) and the input each one is.
 OPERATOR_COMMANDS: dict[str, Input] = {
     "start": Input.START, "hold": Input.HOLD, "land": Input.LAND,
     "return": Input.RETURN, "stop": Input.STOP,

@@ -20,11 +20,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.config import load_config, zenoh_json5
-from companion.demo import SwarmRun, secure_demo_config
+from companion.commands.demo import SwarmRun, secure_demo_config
+from companion.config.schema import load_config, zenoh_json5
 from companion.flight.machine import State
-from companion.link.keys import SwarmKeys
-from companion.link.wire import (
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.wire import (
     AgentState,
     OperatorCommand,
     decode_state,
@@ -32,8 +32,8 @@ from companion.link.wire import (
     encode_state,
     operator_id,
 )
-from companion.link.zenoh_config import loopback_config
-from companion.link.zenoh_link import next_counter, send_command
+from companion.link.swarm.zenoh_config import loopback_config
+from companion.link.swarm.zenoh_link import next_counter, send_command
 from tests.swarm_fixtures import truth_rows, write_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -9,8 +9,8 @@ import time
 import pytest
 
 from bench.baseline_mavsdk import Link
-from companion.link.wire import STATE_BYTES
-from swarm_sitl.testing import free_tcp_base
+from companion.link.swarm.wire import STATE_BYTES
+from swarm_sitl.process import free_tcp_base
 
 pytestmark = pytest.mark.integration
 

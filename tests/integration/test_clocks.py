@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import load_config
-from companion.core.ops import ARRAY
-from companion.demo import SwarmRun
+from companion.commands.demo import SwarmRun
+from companion.config.schema import load_config
 from companion.flight.machine import State
+from companion.law.ops import ARRAY
 from tests.swarm_fixtures import side_by_side, truth_rows, write_config
 
 LIBFAKETIME = next(iter(sorted(glob.glob("/usr/lib/*/faketime/libfaketime.so.1")

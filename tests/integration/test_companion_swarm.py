@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from companion.demo import SwarmRun
+from companion.commands.demo import SwarmRun
 from companion.flight.machine import State
-from swarm_sitl.testing import free_tcp_base
+from swarm_sitl.process import free_tcp_base
 
 pytestmark = pytest.mark.integration
 

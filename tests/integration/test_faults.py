@@ -13,10 +13,10 @@ import time
 
 import pytest
 
-from companion.config import load_config
-from companion.demo import SwarmRun
+from companion.commands.demo import SwarmRun
+from companion.commands.status import swarm_rows
+from companion.config.schema import load_config
 from companion.flight.machine import State
-from companion.status import swarm_rows
 from tests.swarm_fixtures import (
     closest_airborne_between_m,
     closest_airborne_m,

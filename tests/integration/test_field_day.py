@@ -11,7 +11,8 @@ here (the README says the same beside the block):
   0. At the end every job still running gets SIGTERM, then SIGKILL after a deadline.
 - ``companion status`` without ``--once`` is the operator watching the live table: its comment
   ``# watch until every drone is STATE[, spacing error below P %]`` is the condition, read
-  from the swarm's roster as the table reads it (:func:`companion.status.swarm_rows`); once it
+  from the swarm's roster as the table reads it (:func:`companion.commands.status.swarm_rows`);
+  once it
   holds, the command is run with ``--once`` and its table must show every drone in STATE.
 - Everything else runs in the foreground and must exit 0; ``companion preflight`` must print
   no ``fail`` line; ``companion analyze`` gets ``--json`` so its summary can be compared.
@@ -38,9 +39,9 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from companion.config import load_config, zenoh_json5
-from companion.status import swarm_rows
-from swarm_sitl.testing import free_tcp_base, free_udp_base, stop_process
+from companion.commands.status import swarm_rows
+from companion.config.schema import load_config, zenoh_json5
+from swarm_sitl.process import free_tcp_base, free_udp_base, stop_process
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
 
 if sys.version_info >= (3, 11):
@@ -175,7 +176,7 @@ class Rehearsal:
 
     # --- the operator watching companion status ---------------------------------------------
     def watch(self, step: Step) -> None:
-        from companion.link.zenoh_link import RosterWatcher
+        from companion.link.swarm.zenoh_link import RosterWatcher
 
         m = WATCH_RE.search(step.comment)
         assert m is not None, f"a live status line needs '# watch until …': {step.line}"

@@ -11,13 +11,13 @@ import math
 
 import pytest
 
-from companion.link.autopilot import GlobalOrigin
-from companion.link.framed import FramedAutopilot, origin_offset_ned_m
-from companion.link.mavsdk_autopilot import MavsdkAutopilot
-from swarm_sitl import commands
-from swarm_sitl.config import DEFAULT_HOME, FleetConfig
+from companion.link.autopilot.framed import FramedAutopilot, origin_offset_ned_m
+from companion.link.autopilot.mavsdk_autopilot import MavsdkAutopilot
+from companion.link.autopilot.protocol import GlobalOrigin
+from swarm_sitl import mav_commands as commands
 from swarm_sitl.fleet import Fleet
-from swarm_sitl.testing import free_udp_base
+from swarm_sitl.fleet_config import DEFAULT_HOME, FleetConfig
+from swarm_sitl.process import free_udp_base
 
 pytestmark = pytest.mark.integration
 

@@ -7,8 +7,8 @@ import asyncio
 
 import pytest
 
-from companion.link.mavsdk_autopilot import MavsdkAutopilot
-from swarm_sitl.testing import SitlProcess, free_udp_base
+from companion.link.autopilot.mavsdk_autopilot import MavsdkAutopilot
+from swarm_sitl.process import SitlProcess, free_udp_base
 from tests.sitl_fixtures import RawPeer, mavlink
 
 pytestmark = pytest.mark.integration

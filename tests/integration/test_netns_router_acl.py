@@ -24,12 +24,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.config import SwarmConfig, load_config, zenoh_json5
-from companion.link.keys import SwarmKeys
-from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
-from companion.link.zenoh_link import ZenohNeighbourLink, next_counter, send_command
-from companion.router import READY_PREFIX
-from swarm_sitl.testing import free_tcp_base
+from companion.commands.router import READY_PREFIX
+from companion.config.schema import SwarmConfig, load_config, zenoh_json5
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.link.swarm.zenoh_link import ZenohNeighbourLink, next_counter, send_command
+from swarm_sitl.process import free_tcp_base
 from tests.netns import REPO, profile_copy
 
 pytestmark = pytest.mark.integration

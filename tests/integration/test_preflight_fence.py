@@ -26,8 +26,8 @@ from mavsdk.plugins.geofence import Circle, FenceType, GeofenceData, Point
 from mavsdk.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
 
-from swarm_sitl.config import DEFAULT_HOME
-from swarm_sitl.testing import SitlProcess, free_tcp_base
+from swarm_sitl.fleet_config import DEFAULT_HOME
+from swarm_sitl.process import SitlProcess, free_tcp_base
 from tests.sitl_fixtures import first, mavsdk_system
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -18,12 +18,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.keys import write_swarm_keys
-from companion.link.keys import SwarmKeys
-from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
-from companion.link.zenoh_config import Secure, loopback_config
-from companion.link.zenoh_link import ZenohNeighbourLink, next_counter, send_command
-from swarm_sitl.testing import free_tcp_base
+from companion.link.swarm.certs import write_swarm_keys
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.link.swarm.zenoh_config import Secure, loopback_config
+from companion.link.swarm.zenoh_link import ZenohNeighbourLink, next_counter, send_command
+from swarm_sitl.process import free_tcp_base
 
 pytestmark = pytest.mark.integration
 SPAN = 4

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.service import companion_command
-from swarm_sitl.testing import SitlProcess, free_tcp_base, free_udp_base
+from companion.commands.service import companion_command
+from swarm_sitl.process import SitlProcess, free_tcp_base, free_udp_base
 from tests.sitl_fixtures import RawPeer
 from tests.unit_file import environment, exec_argv, parse_unit
 

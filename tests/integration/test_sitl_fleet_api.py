@@ -12,9 +12,9 @@ import time
 
 import pytest
 
-from swarm_sitl.config import FleetConfig
 from swarm_sitl.fleet import TRUTH_COLUMNS, Fleet
-from swarm_sitl.testing import READY_PREFIX, free_udp_base
+from swarm_sitl.fleet_config import FleetConfig
+from swarm_sitl.process import READY_PREFIX, free_udp_base
 from tests.sitl_fixtures import RawPeer
 
 pytestmark = pytest.mark.integration

@@ -20,7 +20,7 @@ from mavsdk.plugins.offboard import (
 )
 from mavsdk.plugins.telemetry import FlightMode
 
-from swarm_sitl.testing import SitlProcess
+from swarm_sitl.process import SitlProcess
 from tests.sitl_fixtures import RawPeer, first, mavsdk_system
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

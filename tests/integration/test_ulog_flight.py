@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from pyulog import ULog
 
-from companion.demo import SwarmRun
+from companion.commands.demo import SwarmRun
 from companion.flight.machine import State
-from swarm_sitl.testing import free_tcp_base
+from swarm_sitl.process import free_tcp_base
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
 
 pytestmark = pytest.mark.integration

@@ -18,13 +18,18 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.core.ring import ring_neighbours
 from companion.errors import LinkError
-from companion.link.keys import SwarmKeys
-from companion.link.wire import AgentState, OperatorCommand, encode_state
-from companion.link.zenoh_config import loopback_config
-from companion.link.zenoh_link import RosterWatcher, ZenohNeighbourLink, next_counter, send_command
-from swarm_sitl.testing import free_tcp_base
+from companion.law.ring import ring_neighbours
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.wire import AgentState, OperatorCommand, encode_state
+from companion.link.swarm.zenoh_config import loopback_config
+from companion.link.swarm.zenoh_link import (
+    RosterWatcher,
+    ZenohNeighbourLink,
+    next_counter,
+    send_command,
+)
+from swarm_sitl.process import free_tcp_base
 
 pytestmark = pytest.mark.integration
 
@@ -195,9 +200,9 @@ def test_operator_commands_to_one_and_to_all(base: int, swarm: str) -> None:
 AGENT = textwrap.dedent(
     """
     import json, os, signal, sys, time
-    from companion.link.zenoh_config import loopback_config
-    from companion.link.zenoh_link import ZenohNeighbourLink
-    from companion.link.wire import AgentState
+    from companion.link.swarm.zenoh_config import loopback_config
+    from companion.link.swarm.zenoh_link import ZenohNeighbourLink
+    from companion.link.swarm.wire import AgentState
     base, swarm, i, span = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
     out = sys.argv[5]
     def stop(*_):

@@ -16,8 +16,8 @@ from bench.flights import (
     theory_consensus_s,
 )
 from bench.stack import cost_rows, floor_row, real_time
-from companion.analysis import SpacingSeries
-from companion.flightlog import FlightLog
+from companion.analysis.summary import SpacingSeries
+from companion.logs.flight_log import FlightLog
 from swarm_sitl.intervals import IntervalHistogram
 
 
@@ -125,7 +125,7 @@ def test_setpoint_interval_histogram_per_source():
 def test_the_wait_for_a_quiet_machine_reads_proc_and_gives_up_in_time():
     import time
 
-    from bench.common import idle_fraction, wait_quiet
+    from bench.measure import idle_fraction, wait_quiet
 
     assert 0.0 <= idle_fraction(0.2) <= 1.0
     t0 = time.monotonic()

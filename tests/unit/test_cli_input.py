@@ -7,10 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from companion import app, cli
+from companion import cli
 from companion.cli import main
-from companion.config import DEFAULT_CONFIG
-from companion.link import mavsdk_autopilot, zenoh_link
+from companion.config.schema import DEFAULT_CONFIG
+from companion.link.autopilot import mavsdk_autopilot
+from companion.link.swarm import zenoh_link
+from companion.shell import app
 
 
 def never(*args: object, **kwargs: object) -> None:

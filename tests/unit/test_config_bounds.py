@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
-from companion.config import DEFAULT_CONFIG, SwarmConfig, parse_config
+from companion.config.schema import DEFAULT_CONFIG, SwarmConfig, parse_config
 from companion.errors import ConfigError
 
 if sys.version_info >= (3, 11):

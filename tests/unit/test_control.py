@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from companion.core.control import (
+from companion.law.control import (
     SAT_ACCEL,
     SAT_KNEE,
     SAT_SPEED,
@@ -17,9 +17,9 @@ from companion.core.control import (
     soft_limit,
     validate_gains,
 )
-from companion.core.curves import CURVE_NAMES, make_curve
-from companion.core.frame import CurveFrame
-from companion.core.ops import ARRAY, SCALAR
+from companion.law.curves import CURVE_NAMES, make_curve
+from companion.law.frame import CurveFrame
+from companion.law.ops import ARRAY, SCALAR
 
 angles = st.floats(-10, 10, allow_nan=False)
 

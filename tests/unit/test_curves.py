@@ -5,10 +5,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.core.curves import CURVE_NAMES, gerono_full_twist, make_curve
-from companion.core.frame import CurveFrame
-from companion.core.ops import SCALAR
-from companion.core.safety import lowest_altitude_m, min_self_separation_m
+from companion.law.curves import CURVE_NAMES, gerono_full_twist, make_curve
+from companion.law.frame import CurveFrame
+from companion.law.ops import SCALAR
+from companion.law.safety import lowest_altitude_m, min_self_separation_m
 
 phases = st.floats(-math.pi + 1e-9, math.pi, allow_nan=False)
 names = st.sampled_from(CURVE_NAMES)

@@ -1,6 +1,6 @@
 """The real shell (DroneApp: core, action worker, control loop) in closed loop without sockets.
 
-Every drone runs :class:`companion.app.DroneApp` against :class:`FakeAutopilot` and the
+Every drone runs :class:`companion.shell.app.DroneApp` against :class:`FakeAutopilot` and the
 in-memory bus on one simulated clock (:mod:`companion.testing`), so a minute of flight takes a
 second of test and nothing here re-implements the shell.
 """
@@ -14,11 +14,11 @@ import statistics
 
 import pytest
 
-from companion.analysis import summarize
-from companion.config import parse_config
+from companion.analysis.summary import summarize
+from companion.config.schema import parse_config
 from companion.flight.machine import State
-from companion.testing.autopilot import FakeAutopilot
-from companion.testing.swarm import FakeSwarm, closest_approach_m
+from companion.testing.fake_autopilot import FakeAutopilot
+from companion.testing.fake_swarm import FakeSwarm, closest_approach_m
 
 
 def config(overrides: dict | None = None):

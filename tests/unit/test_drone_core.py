@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from companion.config import parse_config
+from companion.config.schema import parse_config
 from companion.drone import DroneCore, Observation
 from companion.drone.leaving import (
     LAYER_GAP_M,
@@ -19,9 +19,9 @@ from companion.drone.leaving import (
 from companion.drone.setpoints import CARROT_M, shape
 from companion.drone.watch import JOIN_SETTLE_S, JoinSettle
 from companion.flight.machine import Action, Input, State
-from companion.link.autopilot import AutopilotStatus, PositionSample
-from companion.link.store import LinkSnapshot, Received
-from companion.link.wire import AgentState, OperatorCommand
+from companion.link.autopilot.protocol import AutopilotStatus, PositionSample
+from companion.link.swarm.store import LinkSnapshot, Received
+from companion.link.swarm.wire import AgentState, OperatorCommand
 
 FLYING = AutopilotStatus(connected=True, armed=True, in_air=True, flight_mode="OFFBOARD",
                          armable=True, local_position_ok=True)
@@ -68,7 +68,7 @@ def test_guard_pushes_away_from_an_intruder():
 
 
 def test_non_finite_position_fails_safe_with_a_stop_until_px4_takes_the_land():
-    from companion.drone.core import STOP, STOP_STREAM_S
+    from companion.drone.tick import STOP, STOP_STREAM_S
 
     core = core_in(TO_FORMATION)
     out = core.tick(obs(1.0, (math.nan, 0.0, -5.0)))
@@ -269,7 +269,7 @@ def test_the_side_stepped_aside_to_is_kept_while_the_column_drifts():
 
 def test_a_change_of_hold_goes_into_the_roster_on_three_ticks_in_a_row():
     from companion.drone.holding import CHANGE_REPEATS
-    from companion.link.wire import FORMATION_HELD
+    from companion.link.swarm.wire import FORMATION_HELD
 
     core = core_in(TO_FORMATION)
     pos = (2.0, 0.0, -5.0)

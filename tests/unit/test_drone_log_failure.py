@@ -3,12 +3,12 @@ closed loop (:class:`FakeSwarm`) flies on, lands, says so once and exits 3."""
 
 from __future__ import annotations
 
-from companion.app import EXIT_LOG_INCOMPLETE
-from companion.config import parse_config
+from companion.config.schema import parse_config
 from companion.flight.machine import State
-from companion.flightlog import FlightLogWriter, log_meta
-from companion.testing.disk import FullDisk, put_on
-from companion.testing.swarm import FakeSwarm
+from companion.logs.flight_log import FlightLogWriter, log_meta
+from companion.shell.app import EXIT_LOG_INCOMPLETE
+from companion.testing.fake_swarm import FakeSwarm
+from companion.testing.full_disk import FullDisk, put_on
 
 CFG = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
                     "limits": {"join_speed_m_s": 2.0}})

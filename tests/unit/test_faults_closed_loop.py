@@ -7,11 +7,11 @@ import math
 
 import pytest
 
-from companion.analysis import summarize
-from companion.config import parse_config
+from companion.analysis.summary import summarize
+from companion.config.schema import parse_config
 from companion.flight.machine import State
-from companion.testing.autopilot import FakeAutopilot
-from companion.testing.swarm import FakeSwarm
+from companion.testing.fake_autopilot import FakeAutopilot
+from companion.testing.fake_swarm import FakeSwarm
 
 
 def config(extra: dict | None = None):
@@ -120,7 +120,7 @@ SWARM_NAME = "unit"
 def test_a_hold_anywhere_holds_everyone_who_hears_it_and_nobody_passes_it_on():
     """Only drones 2 and 4 lose each other: their own pictures hold; 1 and 3 see nothing
     wrong, but hold for them (holding.py), and all fly on together when the pair relinks."""
-    from companion.link.wire import FORMATION_HELD
+    from companion.link.swarm.wire import FORMATION_HELD
 
     s = FakeSwarm(config(), 4)
 
@@ -236,8 +236,8 @@ def test_a_killed_companion_started_again_rejoins_its_flying_vehicle():
 
 def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
     from companion.drone.obstacles import ObstacleWatch
-    from companion.link.store import LinkSnapshot, Received
-    from companion.link.wire import AP_IN_AIR, AgentState
+    from companion.link.swarm.store import LinkSnapshot, Received
+    from companion.link.swarm.wire import AP_IN_AIR, AgentState
 
     watch = ObstacleWatch(20.0, "hold")
     ready = AgentState(2, 1, 0.0, 0.0, 0.0, int(State.READY), 4, 0.0, (1.0, 2.0, -5.0),
@@ -251,8 +251,8 @@ def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
 
 def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_timeout():
     from companion.drone.obstacles import ObstacleWatch
-    from companion.link.store import LinkSnapshot, Received
-    from companion.link.wire import AgentState
+    from companion.link.swarm.store import LinkSnapshot, Received
+    from companion.link.swarm.wire import AgentState
 
     watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
     flying = AgentState(2, 1, 0.0, 0.0, 0.2, int(State.FORMATION), 3, 0.0, (1.0, 2.0, -5.0))
@@ -282,8 +282,8 @@ def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_time
 
 def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
     from companion.drone.obstacles import ORPHAN_BRAKE_S, ObstacleWatch
-    from companion.link.store import LinkSnapshot, Received
-    from companion.link.wire import AgentState
+    from companion.link.swarm.store import LinkSnapshot, Received
+    from companion.link.swarm.wire import AgentState
 
     watch = ObstacleWatch(20.0, "hold", own_id=1)
 
@@ -391,8 +391,8 @@ def test_an_unheard_leaving_drone_blocks_its_column_up_to_its_layer_until_seen_a
     it stays in the picture past the timeout, while the swarm lands around it."""
     from companion.drone.leaving import layer_altitude_m, path_clear
     from companion.drone.obstacles import ObstacleWatch
-    from companion.link.store import LinkSnapshot, Received
-    from companion.link.wire import AgentState
+    from companion.link.swarm.store import LinkSnapshot, Received
+    from companion.link.swarm.wire import AgentState
 
     watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0, curve_top_m=6.0)
     leaving = AgentState(2, 1, 100.0, 0.0, 0.0, int(State.LEAVING), 3, 0.0, (1.0, 0.0, -5.0),
@@ -422,8 +422,8 @@ def test_blind_is_a_cut_not_a_drone_that_died_before_the_rest_landed_and_went():
     last news of anyone. One that died earlier, the rest landed and gone, is not a cut: the
     last drone to leave then leaves (it held, and then hung in PX4 Hold, before)."""
     from companion.drone.obstacles import QUIET_TOGETHER_S, ObstacleWatch
-    from companion.link.store import LinkSnapshot, Received
-    from companion.link.wire import AgentState
+    from companion.link.swarm.store import LinkSnapshot, Received
+    from companion.link.swarm.wire import AgentState
 
     def state(i: int, t_s: float, st: State) -> AgentState:
         return AgentState(i, 1, t_s, 0.0, 0.2, int(st), 3, 0.0, (float(i), 0.0, -5.0))
@@ -451,7 +451,7 @@ def test_a_held_formation_keeps_each_drone_at_its_point_of_the_curve_while_it_st
     and come back to the point of the curve they held (tracking the phase of wherever they
     were, two that stepped aside passed each other in phase and came back 0.6 m apart: 0.71 m,
     measured); each holds its own formation until it is back, and nobody comes within 1 m."""
-    from companion.core.ops import wrap_2pi
+    from companion.law.ops import wrap_2pi
 
     cfg = config({"curve": {"type": "dumbbell", "radius_m": 1.5}})
     s = FakeSwarm(cfg, 6)
@@ -493,8 +493,8 @@ def test_unheard_are_the_silent_and_the_partitioned_not_a_lone_orphan():
     """A silent drone or one lost in a partition may still fly (its companion lives): a climb
     keeps more room from it (leaving.UNHEARD_DRIFT_M); a lone orphan is held by PX4."""
     from companion.drone.obstacles import ObstacleWatch
-    from companion.link.store import LinkSnapshot, Received
-    from companion.link.wire import AgentState
+    from companion.link.swarm.store import LinkSnapshot, Received
+    from companion.link.swarm.wire import AgentState
 
     def rx(i: int, t_s: float) -> Received:
         st = AgentState(i, 1, 100.0 + t_s, 0.0, 0.0, int(State.FORMATION), 4, 0.0,
@@ -525,7 +525,7 @@ def test_ten_drones_packed_closer_than_the_climb_keeps_never_walk_a_climb_down()
     disarmed there, and its land failed)."""
     import tomllib
 
-    from companion.config import DEFAULT_CONFIG
+    from companion.config.schema import DEFAULT_CONFIG
 
     s = FakeSwarm(parse_config(tomllib.loads(DEFAULT_CONFIG.read_text())), 10)
     began: dict[int, float] = {}

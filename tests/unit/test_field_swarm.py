@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from companion.analysis import summarize
-from companion.config import parse_config
+from companion.analysis.summary import summarize
+from companion.config.schema import parse_config
 from companion.flight.machine import State
-from companion.testing.swarm import FakeSwarm
+from companion.testing.fake_swarm import FakeSwarm
 
 
 def config(extra: dict | None = None):

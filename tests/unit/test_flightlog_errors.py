@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from companion.errors import FlightLogError
-from companion.flightlog import COLUMNS, FlightLogWriter, LogRow, read_flight_logs
-from companion.testing.disk import FullDisk, put_on
+from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow, read_flight_logs
+from companion.testing.full_disk import FullDisk, put_on
 
 
 def row(t_s: float, x_m: float = 0.5) -> LogRow[float]:

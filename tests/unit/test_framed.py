@@ -14,20 +14,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.analysis import summarize
-from companion.config import parse_config
+from companion.analysis.summary import summarize
+from companion.checklist.verdicts import preflight_problems
+from companion.config.schema import parse_config
 from companion.flight.machine import State
-from companion.flight.preflight import preflight_problems
-from companion.link.autopilot import NO_GLOBAL_ORIGIN, AutopilotRefused, GlobalOrigin
-from companion.link.framed import (
+from companion.link.autopilot.framed import (
     ORIGIN_SHIFT_MAX_M,
     FramedAutopilot,
     origin_of,
     origin_offset_ned_m,
     shifted,
 )
-from companion.testing.autopilot import FakeAutopilot
-from companion.testing.swarm import FakeSwarm, grid_homes
+from companion.link.autopilot.protocol import NO_GLOBAL_ORIGIN, AutopilotRefused, GlobalOrigin
+from companion.testing.fake_autopilot import FakeAutopilot
+from companion.testing.fake_swarm import FakeSwarm, grid_homes
 
 SWARM = GlobalOrigin(47.397742, 8.545594, 488.0)  # the SITL's default home
 WGS84_A_M, WGS84_E2 = 6_378_137.0, 6.69437999014e-3

@@ -21,9 +21,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.link.keys import SwarmKeys
-from companion.link.store import LinkStore
-from companion.link.wire import (
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.store import LinkStore
+from companion.link.swarm.wire import (
     MAX_PHASE_RAD,
     MAX_PHASE_RATE_RAD_S,
     MAX_POS_M,

@@ -9,8 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from companion.config import load_config
-from companion.sim import simulate, write_sim_log
+from companion.analysis.batch_sim import simulate, write_sim_log
+from companion.config.schema import load_config
 
 
 def imported_after(code: str) -> set[str]:
@@ -30,14 +30,15 @@ def test_analyze_of_csv_logs_needs_no_config_controller_or_ulog_reader(tmp_path:
         "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
         f"    assert main(['analyze', {str(tmp_path)!r}, '--json']) == 0\n"
         "assert json.loads(out.getvalue())['final_spacing_error_pct'] >= 0.0")
-    assert "companion.flightlog" in mods and "companion.analysis" in mods  # it did analyze
-    heavy = {"pydantic", "companion.config", "companion.core.control", "companion.ulog_reader",
-             "companion.preflight", "companion.drone"}
+    # it did analyze
+    assert "companion.logs.flight_log" in mods and "companion.analysis.summary" in mods
+    heavy = {"pydantic", "companion.config.schema", "companion.law.control",
+             "companion.logs.ulog_reader", "companion.checklist.facts", "companion.drone"}
     assert not heavy & mods, sorted(heavy & mods)
 
 
 def test_the_companion_run_path_has_no_mavlink_dialect_of_its_own() -> None:
-    mods = imported_after("import companion.app, companion.link.mavsdk_autopilot, "
-                          "companion.link.mavlink_pin, companion.link.zenoh_link")
-    assert "companion.link.mavlink_pin" in mods and "mavsdk" in mods
+    mods = imported_after("import companion.shell.app, companion.link.autopilot.mavsdk_autopilot, "
+                          "companion.link.autopilot.pin, companion.link.swarm.zenoh_link")
+    assert "companion.link.autopilot.pin" in mods and "mavsdk" in mods
     assert not {m for m in mods if m.startswith("pymavlink")}

@@ -8,8 +8,7 @@ import math
 
 import pytest
 
-from companion.config import parse_config
-from companion.core.safety import highest_altitude_m
+from companion.config.schema import parse_config
 from companion.drone.joining import (
     JOIN_LAYER_GAP_M,
     JoinPlan,
@@ -18,7 +17,8 @@ from companion.drone.joining import (
     join_slots,
 )
 from companion.flight.machine import State
-from companion.testing.swarm import FakeSwarm
+from companion.law.safety import highest_altitude_m
+from companion.testing.fake_swarm import FakeSwarm
 
 TEN = list(range(1, 11))
 

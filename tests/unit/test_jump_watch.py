@@ -4,7 +4,7 @@ predicted; a gap in the telemetry is not a jump."""
 from __future__ import annotations
 
 from companion.drone.watch import JUMP_MAX_GAP_S, JumpWatch
-from companion.link.autopilot import PositionSample
+from companion.link.autopilot.protocol import PositionSample
 
 
 def sample(x_m: float, t_s: float, vx_m_s: float = 1.0) -> PositionSample:

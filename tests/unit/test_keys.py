@@ -8,7 +8,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 
 from companion.cli import main
-from companion.keys import common_name
+from companion.link.swarm.certs import common_name
 
 
 def test_keys_for_a_swarm(tmp_path, capsys):

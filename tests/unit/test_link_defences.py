@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from companion.link.keys import SwarmKeys
-from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
-from companion.testing.bus import InMemoryBus
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.testing.fake_bus import InMemoryBus
 
 SWARM = "unit"
 KEYS = SwarmKeys(SWARM)

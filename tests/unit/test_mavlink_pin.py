@@ -1,4 +1,4 @@
-"""The pin's own HEARTBEAT reader (:func:`companion.link.mavlink_pin.heartbeats`) against frames
+"""The pin's own HEARTBEAT reader (:func:`companion.link.autopilot.pin.heartbeats`) against frames
 that pymavlink packs: MAVLink 1 and 2, signed, several to a datagram, and damaged ones."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.link.mavlink_pin import PinnedUdp, heartbeats, x25_crc
+from companion.link.autopilot.pin import PinnedUdp, heartbeats, x25_crc
 
 
 def packer(sysid: int, compid: int, v1: bool = False) -> mavlink.MAVLink:

@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import pytest
 from mavsdk.exceptions import MavsdkError
 
-from companion.link import mavsdk_autopilot
-from companion.link.autopilot import AutopilotRefused
-from companion.link.mavsdk_autopilot import MavsdkAutopilot
+from companion.link.autopilot import mavsdk_autopilot
+from companion.link.autopilot.mavsdk_autopilot import MavsdkAutopilot
+from companion.link.autopilot.protocol import AutopilotRefused
 
 
 async def _never() -> None:

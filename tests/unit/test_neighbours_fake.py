@@ -7,11 +7,11 @@ from dataclasses import replace
 import pytest
 
 from companion.errors import LinkError
-from companion.link.keys import SwarmKeys
-from companion.link.neighbours import NeighbourLink, RosterView
-from companion.link.store import LinkStore
-from companion.link.wire import AgentState, OperatorCommand, encode_command, encode_state
-from companion.testing.bus import FakeNeighbourLink, InMemoryBus
+from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.neighbours import NeighbourLink, RosterView
+from companion.link.swarm.store import LinkStore
+from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.testing.fake_bus import FakeNeighbourLink, InMemoryBus
 
 SWARM = "unit"
 

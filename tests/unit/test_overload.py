@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import asyncio
 
-from companion.config import parse_config
+from companion.config.schema import parse_config
 from companion.drone.overload import LATE_FACTOR, LATE_FRACTION, WINDOW_S, LoopWatch
 from companion.flight.machine import State
-from companion.testing.autopilot import FakeAutopilot
-from companion.testing.swarm import FakeSwarm
+from companion.testing.fake_autopilot import FakeAutopilot
+from companion.testing.fake_swarm import FakeSwarm
 
 PERIOD_S = 0.02
 

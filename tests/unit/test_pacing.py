@@ -2,7 +2,7 @@ import itertools
 
 import pytest
 
-from companion.pacing import TickClock
+from companion.shell.pacing import TickClock
 
 
 def run(clock: TickClock, sample_period_s: float, offset_s: float, ticks: int) -> list[float]:

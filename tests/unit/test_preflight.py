@@ -9,10 +9,11 @@ import math
 
 import pytest
 
-from companion.config import SwarmConfig, parse_config
-from companion.flight import preflight as pf
-from companion.flight.preflight import Verdict, evaluate, exit_code, summary
-from companion.link.autopilot import (
+from companion.checklist import verdicts as pf
+from companion.checklist.facts import PX4_FENCE_MARGIN_M, log_dir_facts, plan_fence, upload_fence
+from companion.checklist.verdicts import Verdict, evaluate, exit_code, summary
+from companion.config.schema import SwarmConfig, parse_config
+from companion.link.autopilot.protocol import (
     NO_GLOBAL_ORIGIN,
     AutopilotStatus,
     Geofence,
@@ -20,9 +21,8 @@ from companion.link.autopilot import (
     LinkInfo,
     PositionSample,
 )
-from companion.preflight import PX4_FENCE_MARGIN_M, log_dir_facts, plan_fence, upload_fence
-from companion.testing.autopilot import PX4_DEFAULTS, FakeAutopilot
-from companion.testing.swarm import FakeSwarm
+from companion.testing.fake_autopilot import PX4_DEFAULTS, FakeAutopilot
+from companion.testing.fake_swarm import FakeSwarm
 
 PASS, WARN, FAIL = Verdict.PASS, Verdict.WARN, Verdict.FAIL
 ORIGIN = GlobalOrigin(47.397742, 8.545594, 488.0)

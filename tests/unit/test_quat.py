@@ -3,7 +3,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from companion.core import quat
+from companion.law import quat
 
 finite = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
 q4 = arrays(np.float64, 4, elements=finite)

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from companion.core.ring import (
+from companion.law.ring import (
     TWO_PI,
     extrapolate_phase,
     forward_gap,

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from companion.app import log_path
 from companion.cli import main
-from companion.config import parse_config
-from companion.flightlog import COLUMNS, FlightLogWriter, LogRow, list_runs, read_flight_logs
+from companion.config.schema import parse_config
+from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow, list_runs, read_flight_logs
+from companion.shell.app import log_path
 
 
 def write(path: Path, agent: int, t0: float, n: int = 50) -> None:

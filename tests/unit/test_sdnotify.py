@@ -1,15 +1,16 @@
 """systemd notifications: read from the environment, READY once, WATCHDOG at half the
-interval, and the real shell (:class:`~companion.app.DroneApp`) sending them on simulated time."""
+interval, and the real shell (:class:`~companion.shell.app.DroneApp`) sending them on simulated
+time."""
 
 from __future__ import annotations
 
 import os
 from itertools import pairwise
 
-from companion.config import parse_config
+from companion.config.schema import parse_config
 from companion.flight.machine import State
-from companion.sdnotify import DEFAULT_WATCHDOG_PERIOD_S, SdNotify
-from companion.testing.swarm import FakeSwarm
+from companion.shell.sdnotify import DEFAULT_WATCHDOG_PERIOD_S, SdNotify
+from companion.testing.fake_swarm import FakeSwarm
 
 
 class Recorder(SdNotify):

@@ -3,11 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.analysis import summarize, theory_decay_rate
-from companion.config import parse_config
-from companion.core.control import Controller, Gains
-from companion.flightlog import read_flight_logs
-from companion.sim import RingIndex, simulate, write_sim_log
+from companion.analysis.batch_sim import RingIndex, simulate, write_sim_log
+from companion.analysis.summary import summarize, theory_decay_rate
+from companion.config.schema import parse_config
+from companion.law.control import Controller, Gains
+from companion.logs.flight_log import read_flight_logs
 
 
 def cfg(**sim):
@@ -102,7 +102,7 @@ def test_too_large_log_is_refused_with_the_key():
 
 
 def test_flight_log_writer_flushes_so_a_crash_loses_little(tmp_path):
-    from companion.flightlog import COLUMNS, FlightLogWriter, LogRow
+    from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow
 
     def row(t_s: float, x_m: float) -> LogRow:
         r = LogRow(*([math.nan] * len(COLUMNS)))

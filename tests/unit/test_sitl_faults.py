@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from companion.errors import ConfigError
-from swarm_sitl import config, faults
+from swarm_sitl import faults
+from swarm_sitl import fleet_config as config
 from swarm_sitl.faults import Fault, FaultSyntaxError
 
 

@@ -9,8 +9,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm_sitl.config import DEFAULT_HOME, FleetConfig
 from swarm_sitl.fleet import Fleet
+from swarm_sitl.fleet_config import DEFAULT_HOME, FleetConfig
 from swarm_sitl.geodesy import GeoRef, lla_to_ned
 from swarm_sitl.vehicle import Vehicle
 

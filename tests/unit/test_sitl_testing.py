@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import socket
 
-from swarm_sitl.testing import (
+from swarm_sitl.process import (
     ephemeral_low,
     free_tcp_base,
     free_udp_base,

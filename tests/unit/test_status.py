@@ -1,9 +1,9 @@
 import math
 
+from companion.commands.status import swarm_rows
 from companion.flight.machine import State
-from companion.link.store import Received
-from companion.link.wire import AgentState
-from companion.status import swarm_rows
+from companion.link.swarm.store import Received
+from companion.link.swarm.wire import AgentState
 
 
 def st(i, phase, state=State.FORMATION, t=100.0, err=0.01):
@@ -31,8 +31,8 @@ def test_dead_drones_are_not_listed():
 
 
 def test_command_counts_are_shown_per_drone():
-    from companion.config import parse_config
-    from companion.status import render
+    from companion.commands.status import render
+    from companion.config.schema import parse_config
 
     s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.READY), 1, math.nan, (0.0, 0.0, 0.0), 4, 2)
     rows = swarm_rows({1: Received(s, 100.0)}, frozenset({1}), 100.0)
@@ -51,8 +51,8 @@ def test_expected_drones_that_are_not_live_are_listed_missing():
 
 
 def test_the_autopilots_own_view_is_shown():
-    from companion.link.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES
-    from companion.status import autopilot_view
+    from companion.commands.status import autopilot_view
+    from companion.link.swarm.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES
 
     s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.FORMATION), 1, 0.0, (0.0, 0.0, -5.0),
                    autopilot_flags=AP_ARMED | AP_LOCAL_OK, battery_pct=87, gps_fix=3,

@@ -12,13 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.analysis import summarize
+from companion.analysis.batch_sim import simulate, write_sim_log
+from companion.analysis.summary import summarize
 from companion.cli import main
-from companion.config import load_config
+from companion.config.schema import load_config
 from companion.errors import FlightLogError
-from companion.flightlog import FlightLog, read_flight
-from companion.sim import simulate, write_sim_log
-from companion.ulog_reader import read_ulogs
+from companion.logs.flight_log import FlightLog, read_flight
+from companion.logs.ulog_reader import read_ulogs
 from swarm_sitl.px4_ulog import TOPICS
 from swarm_sitl.ulog import ULogWriter, px4_layout
 

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from pyulog import ULog
 
-from swarm_sitl.autopilot import Setpoint
-from swarm_sitl.config import ConfigError, from_args, from_toml
+from swarm_sitl.fleet_config import ConfigError, from_args, from_toml
 from swarm_sitl.modes import Input, State
+from swarm_sitl.navigator import Setpoint
 from swarm_sitl.px4_ulog import TOPICS, FleetULog
 from swarm_sitl.ulog import MAGIC, ULogError, ULogWriter, px4_layout
 from swarm_sitl.vehicle import Vehicle

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.link.wire import (
+from companion.link.swarm.wire import (
     COMMANDS,
     MAX_AGENT_ID,
     MAX_SEQ,

@@ -1,0 +1,69 @@
+"""What the operator's tools send: one command, counted, under the operator's name — and who
+acknowledged it.
+
+``companion swarm`` and the demo both go through :func:`send_command`; the command's counter
+is this process's :func:`~companion.link.swarm.zenoh_link.next_counter` (UNIX µs, never repeating)
+and
+its operator id that of ``security.operator`` (with ``mtls`` also the certificate the session
+presents), so the drones can refuse replays (:mod:`companion.link.swarm.command_gate`). A drone
+*acknowledges* a command by counting it as accepted in its roster entry (``cmd_accepted``),
+which :func:`send_command` watches for when asked to (``wait_ack_s``), sending the same
+command again (the same counter: each drone takes it once) until every expected drone has.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from companion.config.schema import SwarmConfig, zenoh_json5
+from companion.link.swarm.wire import OperatorCommand, operator_id
+
+#: How long the tool listens to the roster before sending (two roster periods).
+BASELINE_S = 1.0
+#: Not acknowledged by everyone yet: the same command (same counter: taken once) again after.
+RESEND_S = 0.7
+
+
+@dataclass(frozen=True)
+class Sent:
+    heard: bool  # some drone was subscribed to the command's key
+    acked: frozenset[int]  # drones whose accepted-command count went up
+    expected: frozenset[int]  # whom we waited for
+
+    @property
+    def missing(self) -> list[int]:
+        return sorted(self.expected - self.acked)
+
+
+def send_command(cfg: SwarmConfig, command: str, target_id: int | None = None,
+                 wait_ack_s: float = 0.0) -> Sent:
+    """Send ``command`` to drone ``target_id`` (or all); with ``wait_ack_s``, wait that long
+    for the expected drones (the target, else ``swarm.drones``, else all live) to acknowledge."""
+    from companion.link.swarm import zenoh_link
+
+    cmd = OperatorCommand(command, target_id, zenoh_link.next_counter(), time.time(),
+                          operator_id(cfg.security.operator))
+    json5 = zenoh_json5(cfg, None)
+    if wait_ack_s <= 0.0:
+        return Sent(zenoh_link.send_command(json5, cfg.swarm.name, cmd), frozenset(),
+                    frozenset())
+    with zenoh_link.RosterWatcher(json5, cfg.swarm.name) as watcher:
+        time.sleep(BASELINE_S)
+        before = {i: s.cmd_accepted for i, s in watcher.roster().items()}
+        expected = frozenset({target_id} if target_id is not None else
+                             cfg.swarm.drones or watcher.live_ids())
+        heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd)
+        end = time.monotonic() + wait_ack_s
+        acked: frozenset[int] = frozenset()
+        resend_s = time.monotonic() + RESEND_S
+        while time.monotonic() < end:
+            acked = frozenset(i for i, s in watcher.roster().items()
+                              if i in before and s.cmd_accepted > before[i])
+            if expected <= acked:
+                break
+            if time.monotonic() >= resend_s:  # lost on a lossy link: the same counter again
+                heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd) or heard
+                resend_s = time.monotonic() + RESEND_S
+            time.sleep(0.05)
+    return Sent(heard, acked, expected)
