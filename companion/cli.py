@@ -283,7 +283,7 @@ def _add_swarm(sub: Any) -> None:
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from companion.commands.swarm import send_command
+    from companion.commands.operator import send_command
     from companion.config.schema import load_config
 
     cfg = load_config(args.config)

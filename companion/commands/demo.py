@@ -144,7 +144,7 @@ class SwarmRun:
         return len(st) == self.drones and all(s is state for s in st.values())
 
     def command(self, name: str, target_id: int | None = None) -> bool:
-        from companion.commands.swarm import send_command
+        from companion.commands.operator import send_command
 
         return send_command(self.cfg, name, target_id).heard
 
