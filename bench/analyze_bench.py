@@ -22,7 +22,7 @@ TARGET_S, TARGET_MB = 1.0, 150.0
 def write_logs(out: Path, drones: int, minutes: float) -> int:
     """The batch simulator's logs of ``drones`` × ``minutes`` at 50 rows/s; bytes written."""
     from companion.analysis.batch_sim import simulate, write_sim_log
-    from companion.config.schema import load_config
+    from companion.config.load import load_config
 
     cfg = load_config(None, overrides={"sim": {"agents": drones, "duration_s": 60.0 * minutes,
                                                "log_rate_hz": 50.0}})

@@ -18,7 +18,7 @@ def converge(n: int, duration_s: float) -> dict[str, Any]:
     from bench.flights import circle_radius_m, theory_consensus_s
     from companion.analysis.batch_sim import simulate
     from companion.analysis.summary import spacing_series, summarize
-    from companion.config.schema import load_config
+    from companion.config.load import load_config
 
     cfg = load_config(None, overrides={
         "curve": {"type": "circle", "radius_m": circle_radius_m(n)},

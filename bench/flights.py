@@ -1,5 +1,5 @@
 """Real-stack flights for ``python -m bench loop|cost|scale``: the bundled SITL and N companion
-processes (:class:`companion.commands.demo.SwarmRun`), or N bare MAVSDK baselines, on loopback
+processes (:class:`companion.ground.rehearsal.SwarmRun`), or N bare MAVSDK baselines, on loopback
 ports in
 23000-23999.
 
@@ -115,7 +115,7 @@ def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Pa
 
 
 def _spacing_error_pct(run: Any) -> float | None:
-    from companion.commands.status import swarm_rows
+    from companion.ground.status_table import swarm_rows
 
     rows = swarm_rows(run.watcher.roster_received(), run.watcher.live_ids(), time.monotonic())
     errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
@@ -146,9 +146,9 @@ def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
                converge_cap_s: float) -> dict[str, Any]:
     from companion.analysis.summary import min_separation_m, spacing_series, summarize
-    from companion.commands.demo import SwarmRun
+    from companion.ground.rehearsal import SwarmRun
     from companion.flight.machine import State
-    from companion.logs.flight_log import read_flight_logs
+    from companion.logs.reading import read_flight_logs
 
     out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz,
                            "radius_m": round(circle_radius_m(drones), 3)}

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from bench.measure import Row, fmt
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.law.ops import ARRAY, SCALAR
 
 TARGET_STEP_US = 50.0

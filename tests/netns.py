@@ -170,7 +170,7 @@ class NsProcess:
 class NsWatcher:
     """The swarm seen from namespace ``ns``: ``python -m tests.netns watch`` there, read back.
 
-    Offers what :class:`companion.commands.demo.SwarmRun` asks of its in-process ``RosterWatcher``.
+    Offers what :class:`companion.ground.rehearsal.SwarmRun` asks of its in-process ``RosterWatcher``.
     """
 
     def __init__(self, ns: str, config: Path) -> None:
@@ -208,7 +208,7 @@ def profile_copy(name: str, out: Path, *, swarm: str, drones: Sequence[int], key
     renamed, its drones and keys set, and the keys of ``tables`` set; the TOML's path."""
     import tomli_w
 
-    from companion.config.schema import resolve_relative_paths
+    from companion.config.load import resolve_relative_paths
 
     if sys.version_info >= (3, 11):
         import tomllib
@@ -430,7 +430,8 @@ def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: 
 
 def run_watch(config: Path, every_s: float = 0.5) -> None:
     """Print the swarm as seen from here, one JSON line per ``every_s``, until SIGTERM."""
-    from companion.config.schema import load_config, zenoh_json5
+    from companion.link.swarm.session import zenoh_json5
+    from companion.config.load import load_config
     from companion.link.swarm.wire import encode_state
     from companion.link.swarm.zenoh_link import RosterWatcher
 

@@ -12,7 +12,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from companion.commands.demo import SwarmRun
+from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
 from tests.netns import GS_WIFI_ADDR, Lab, NsProcess, NsWatcher, cable_addrs, profile_copy
 

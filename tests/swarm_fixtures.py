@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.commands.demo import SwarmRun
+from companion.ground.rehearsal import SwarmRun
 from swarm_sitl.process import free_tcp_base, free_udp_base
 
 
@@ -73,7 +73,7 @@ def spacing_error_pct(run: SwarmRun, from_unix_s: float, to_unix_s: float) -> fl
     """The formation's worst relative gap error (%), median over [from_unix_s, to_unix_s) of
     wall time, from the companions' flight logs (None: no formation rows in it)."""
     from companion.analysis.summary import spacing_series, time_zero
-    from companion.logs.flight_log import read_flight_logs
+    from companion.logs.reading import read_flight_logs
 
     log = read_flight_logs(run.log_dir)
     series = spacing_series(log)

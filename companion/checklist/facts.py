@@ -1,4 +1,4 @@
-"""Collecting the preflight facts, PX4's geofence, and the ``companion preflight`` command.
+"""Collecting the preflight facts, and PX4's geofence.
 
 The checklist itself is pure (:mod:`companion.checklist.verdicts`); this module reads what it
 judges, the same way for both callers:
@@ -24,12 +24,8 @@ judges, the same way for both callers:
 
 from __future__ import annotations
 
-import asyncio
-import json
 import os
 import shutil
-import sys
-import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -43,13 +39,11 @@ from companion.checklist.verdicts import (
     SwarmFacts,
     Verdict,
     evaluate,
-    exit_code,
     link_line,
-    summary,
     vehicle_lines,
 )
 from companion.config.schema import SwarmConfig
-from companion.errors import ConfigError, LinkError
+from companion.errors import LinkError
 from companion.flight.checks import position_valid
 from companion.link.autopilot.protocol import (
     Autopilot,
@@ -59,7 +53,7 @@ from companion.link.autopilot.protocol import (
 )
 from companion.link.swarm.neighbours import RosterView
 from companion.link.swarm.store import Received
-from companion.shell.clock import Clock, SystemClock, wait_for
+from companion.shell.clock import Clock, wait_for
 
 #: PX4's fence lies this far outside the companion's (radius and ceiling), m.
 PX4_FENCE_MARGIN_M = 1.0
@@ -173,72 +167,3 @@ async def checklist(cfg: SwarmConfig, drone_id: int, ap: Autopilot, clock: Clock
     facts = PreflightFacts(clock.monotonic(), ap.latest(), ap.status(), ap.link_info(),
                            reasons, params, swarm(), log, fence)
     return evaluate(cfg, drone_id, facts)
-
-
-# --- companion preflight ---------------------------------------------------------------------
-def _watcher(cfg: SwarmConfig, drone_id: int) -> tuple[RosterView | None, str | None]:
-    """A read-only roster watcher: with the tools' identity, else the drone's own (a drone's
-    computer holds its own certificate, not the operator's)."""
-    from companion.config.schema import zenoh_json5
-    from companion.link.swarm.zenoh_link import RosterWatcher
-
-    try:
-        try:
-            json5 = zenoh_json5(cfg, None)
-        except ConfigError:
-            json5 = zenoh_json5(cfg, drone_id)
-        return RosterWatcher(json5, cfg.swarm.name), None
-    except (ConfigError, LinkError) as exc:
-        return None, str(exc)
-
-
-def print_lines(lines: list[Line], drone_id: int, as_json: bool) -> None:
-    if as_json:
-        print(json.dumps({"drone": drone_id, "exit": exit_code(lines), "lines": [
-            {"name": ln.name, "verdict": ln.verdict.value, "text": ln.text} for ln in lines]},
-            indent=2))
-        return
-    width = max(len(ln.name) for ln in lines)
-    for ln in lines:
-        print(f"{ln.verdict.value:4}  {ln.name:{width}}  {ln.text}")
-    print(f"preflight of drone {drone_id}: {summary(lines)}")
-
-
-async def run_preflight(cfg: SwarmConfig, drone_id: int, url: str | None, wait_s: float,
-                        as_json: bool) -> int:
-    """``companion preflight``: connect, collect, print; 1 if a line failed, else 0."""
-    from companion.shell.app import real_autopilot
-
-    def say(text: str) -> None:  # the link's own lines: to stderr, stdout may be JSON
-        print(f"preflight: {text}", file=sys.stderr, flush=True)
-
-    clock = SystemClock()
-    view, error = _watcher(cfg, drone_id)
-    ap = real_autopilot(cfg, drone_id, url, say, forward=False)
-    try:
-        timeout_s = min(cfg.mavlink.connect_timeout_s, wait_s)
-        try:
-            await wait_for(clock, ap.connect(timeout_s), timeout_s + 2.0)
-        except (LinkError, TimeoutError) as exc:
-            say(f"cannot connect: {exc or 'timed out'}")
-        lines = await checklist(
-            cfg, drone_id, ap, clock,
-            (lambda: swarm_facts(view, clock)) if view is not None else (
-                lambda: SwarmFacts(error)), log_dir_facts(Path(cfg.log.dir)),
-            wait_s=wait_s, upload=False, min_wait_s=ROSTER_LISTEN_S)
-    finally:
-        await ap.close()
-        if view is not None:
-            view.close()
-    print_lines(lines, drone_id, as_json)
-    return exit_code(lines)
-
-
-def main_preflight(cfg: SwarmConfig, drone_id: int, url: str | None, wait_s: float,
-                   as_json: bool) -> int:
-    start = time.monotonic()
-    try:
-        return asyncio.run(run_preflight(cfg, drone_id, url, wait_s, as_json))
-    except KeyboardInterrupt:
-        print(f"preflight: interrupted after {time.monotonic() - start:.0f} s", file=sys.stderr)
-        return 130

@@ -44,7 +44,8 @@ import statistics
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from companion.config.schema import SwarmConfig, _check_curve, _check_formation
+from companion.config.load import curve_problems, formation_problems
+from companion.config.schema import SwarmConfig
 from companion.drone.joining import layers_fit, layers_top_m
 from companion.drone.leaving import CEILING_MARGIN_M
 from companion.drone.swarm_clock import WARN_OFFSET_S
@@ -170,12 +171,12 @@ def config_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list
         gains = []
     except ValueError as exc:
         gains = [str(exc)]
-    curve_problems = _check_curve(cfg)
+    of_curve = curve_problems(cfg)
     curve, frame = cfg.make_curve(), cfg.curve_frame()
     reach = horizontal_extent_m(curve, frame)
     fence = [f"curve reaches {reach:.1f} m from the origin, beyond limits.geofence_radius_m = "
              f"{lim.geofence_radius_m:g}"] if reach > lim.geofence_radius_m else []
-    altitude = [text for key, text in curve_problems if key == "curve.centre_ned_m"]
+    altitude = [text for key, text in of_curve if key == "curve.centre_ned_m"]
     low, top = lowest_altitude_m(curve, frame), highest_altitude_m(curve, frame)
     return [
         _line("config.gains", gains, [], f"k_v² = {c.k_v**2:g} > 4·k_x = {4 * c.k_x:g} "
@@ -185,7 +186,7 @@ def config_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list
         _line("config.altitude", altitude, [], f"curve flies {low:.1f}..{top:.1f} m up, within "
               f"limits.min_altitude_m = {lim.min_altitude_m:g} and geofence_max_altitude_m = "
               f"{lim.geofence_max_altitude_m:g}"),
-        _separation_line(cfg, curve_problems),
+        _separation_line(cfg, of_curve),
         _join_line(cfg, top),
     ]
 
@@ -218,7 +219,7 @@ def _separations_m(curve_type: str, radius_m: float, n: int) -> tuple[float, flo
 
 def _separation_line(cfg: SwarmConfig, curve_problems: list[tuple[str, str]]) -> Line:
     n = len(cfg.swarm.drones)
-    problems = [text for key, text in curve_problems + _check_formation(cfg)
+    problems = [text for key, text in curve_problems + formation_problems(cfg)
                 if key == "curve.radius_m"]
     self_m, design_m = _separations_m(cfg.curve.type, cfg.curve.radius_m, n)
     design = (f"{n} drones evenly spaced keep ≥ {design_m:.2f} m apart "

@@ -1,194 +1,42 @@
-"""``companion demo``: the bundled SITL fleet and N companion processes on loopback.
-
-:class:`SwarmRun` starts and stops the processes (keeping their PIDs, stopping only those) and
-watches the swarm through the Zenoh roster; the demo and the integration tests share it.
-"""
+"""``companion demo``: the bundled SITL fleet and N companions on loopback, flown through take-off,
+the join, ``--formation-s`` seconds of formation and the landing, then analysed; exit 0 when
+the formation converged (5 % spacing) and every drone landed."""
 
 from __future__ import annotations
 
-import contextlib
-import json
-import os
-import signal
-import subprocess
+import argparse
 import sys
 import time
-from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
-from types import TracebackType
-from typing import TYPE_CHECKING
 
 from companion.analysis.summary import Summary, format_summary, summarize
-from companion.commands.status import swarm_rows
-from companion.config.schema import DEFAULT_CONFIG, SwarmConfig, load_config, zenoh_json5
+from companion.commands.args import EXIT_FAILED, EXIT_OK, int_in, seconds_in, write_figures
+from companion.config.load import DEFAULT_CONFIG
 from companion.errors import LinkError
 from companion.flight.machine import State
-from companion.link.swarm.wire import AgentState
-from companion.logs.flight_log import read_flight_logs
-
-if TYPE_CHECKING:
-    from companion.link.swarm.zenoh_link import RosterWatcher
-    from swarm_sitl.process import SitlProcess
+from companion.ground.rehearsal import SwarmRun
+from companion.logs.reading import read_flight_logs
 
 JOIN_TIMEOUT_S = 120.0
 LAND_TIMEOUT_S = 90.0
+DEMO_DRONES_MAX = 100  # one SITL process and a companion process each, on one machine
 
 
-class SwarmRun:
-    """SITL with ``drones`` vehicles plus one ``companion run`` per vehicle."""
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--drones", type=int_in("--drones", 1, DEMO_DRONES_MAX), default=5,
+                   help=f"number of drones (default 5, at most {DEMO_DRONES_MAX})")
+    p.add_argument("--config", type=Path, default=None,
+                   help="swarm TOML (default configs/sitl.toml)")
+    p.add_argument("--formation-s", type=seconds_in("--formation-s", 3600.0), default=40.0,
+                   help="seconds of formation after every drone has joined (default 40)")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="logs and figures folder")
+    p.add_argument("--secure", action="store_true",
+                   help="fly on the mtls profile with fresh keys in OUT/keys (docs: Security)")
 
-    def __init__(self, config_path: Path, drones: int, out_dir: Path, *,
-                 base_port: int | None = None, autostart: bool = True,
-                 sitl_args: Sequence[str] = (), companion_args: Sequence[str] = (),
-                 env: Callable[[int], dict[str, str]] | None = None) -> None:
-        self.config_path = Path(config_path)
-        self.cfg: SwarmConfig = load_config(self.config_path)
-        self.drones = drones
-        self.out = Path(out_dir)
-        self.base_port = base_port
-        self.autostart = autostart
-        self.sitl_args = list(sitl_args)
-        self.companion_args = list(companion_args)
-        # per drone id: variables added to the companion's environment (libfaketime's…); the
-        # companion itself is the process started, so stop() reaches it by its PID
-        self.env = env
-        self.sitl: SitlProcess | None = None
-        self.procs: dict[int, subprocess.Popen[bytes]] = {}
-        self.watcher: RosterWatcher | None = None
-        self.sitl_exit: dict[str, object] = {}
 
-    @property
-    def log_dir(self) -> Path:
-        return self.out / "logs"
-
-    def start(self) -> SwarmRun:
-        from companion.link.swarm.zenoh_link import RosterWatcher
-        from swarm_sitl.process import SitlProcess, free_udp_base
-
-        self.out.mkdir(parents=True, exist_ok=True)
-        for old in self.log_dir.glob("agent-*.csv"):
-            old.unlink()
-        base = self.base_port or free_udp_base(self.drones)
-        sitl = SitlProcess(count=self.drones, base_port=base, gcs_port=0,
-                           args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args])
-        self.sitl = sitl.start()
-        self.watcher = RosterWatcher(zenoh_json5(self.cfg, None), self.cfg.swarm.name)
-        for i in range(1, self.drones + 1):
-            self.spawn(i)
-        return self
-
-    def spawn(self, i: int) -> subprocess.Popen[bytes]:
-        """Start drone ``i``'s companion (again: a restart appends to its output file)."""
-        assert self.sitl is not None
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", **(self.env(i) if self.env else {})}
-        cmd = [sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
-               "--id", str(i), "--connect", self.sitl.url(i), "--log-dir", str(self.log_dir),
-               *(["--autostart"] if self.autostart else []), *self.companion_args]
-        with (self.out / f"companion-{i}.out").open("ab" if i in self.procs else "wb") as f:
-            self.procs[i] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
-        return self.procs[i]
-
-    # --- watching ----------------------------------------------------------------------
-    def roster(self) -> dict[int, AgentState]:
-        assert self.watcher is not None
-        return self.watcher.roster()
-
-    def states(self) -> dict[int, State]:
-        out = {}
-        for i, s in self.roster().items():
-            with contextlib.suppress(ValueError):
-                out[i] = State(s.flight_state)
-        return out
-
-    def progress_line(self) -> str:
-        assert self.watcher is not None
-        rows = swarm_rows(self.watcher.roster_received(), self.watcher.live_ids(),
-                          time.monotonic())
-        counts = Counter(r.state for r in rows)
-        errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
-        spacing = f", spacing error {max(errs):.1f} %" if errs else ""
-        exited = {i: p.poll() for i, p in self.procs.items() if p.poll() is not None}
-        why = "".join(f"; drone {i} exited {code}: {self.last_words(i)}"
-                      for i, code in sorted(exited.items()) if code != 0)
-        return (f"{len(rows)} live ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))})"
-                f"{spacing}" + (f", {len(exited)} exited" if exited else "") + why)
-
-    def last_words(self, i: int) -> str:
-        """The last line drone ``i``'s companion printed itself (MAVSDK's own log skipped)."""
-        path = self.out / f"companion-{i}.out"
-        try:
-            lines = path.read_text(errors="replace").splitlines()
-        except OSError:
-            return "(no output)"
-        own = [ln for ln in lines if ln.strip() and not ln.startswith("\x1b[")]
-        return own[-1].strip() if own else "(no output)"
-
-    def wait_until(self, done: Callable[[], bool], timeout_s: float,
-                   say: Callable[[str], None] | None = None, every_s: float = 5.0) -> bool:
-        end = time.monotonic() + timeout_s
-        last = 0.0
-        while time.monotonic() < end:
-            if done():
-                return True
-            if any(p.poll() not in (None, 0) for p in self.procs.values()):
-                return False  # a companion failed: no point waiting
-            if say is not None and time.monotonic() - last >= every_s:
-                say(self.progress_line())
-                last = time.monotonic()
-            time.sleep(0.25)
-        return done()
-
-    def all_in(self, state: State) -> bool:
-        st = self.states()
-        return len(st) == self.drones and all(s is state for s in st.values())
-
-    def command(self, name: str, target_id: int | None = None) -> bool:
-        from companion.commands.operator import send_command
-
-        return send_command(self.cfg, name, target_id).heard
-
-    def wait_exit(self, timeout_s: float) -> dict[int, int | None]:
-        end = time.monotonic() + timeout_s
-        for p in self.procs.values():
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(max(0.0, end - time.monotonic()))
-        return {i: p.poll() for i, p in self.procs.items()}
-
-    def summary(self) -> Summary:
-        return summarize(read_flight_logs(self.log_dir))
-
-    # --- stopping ------------------------------------------------------------------------
-    def stop(self) -> None:
-        """SIGINT the companions still running (they land), then SIGKILL; then the SITL."""
-        live = [p for p in self.procs.values() if p.poll() is None]
-        for p in live:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p.pid, signal.SIGINT)
-        deadline = time.monotonic() + 20.0
-        for p in live:
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGKILL)
-                p.wait()
-        if self.watcher is not None:
-            self.watcher.close()
-            self.watcher = None
-        if self.sitl is not None:
-            sitl, self.sitl = self.sitl, None
-            sitl.stop()
-            for line in sitl.output:
-                if line.startswith("sitl: exit "):
-                    self.sitl_exit = json.loads(line[len("sitl: exit "):])
-
-    def __enter__(self) -> SwarmRun:
-        return self.start()
-
-    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
+def run(args: argparse.Namespace) -> int:
+    return run_demo(args.config, args.drones, args.formation_s, args.out, args.secure)
 
 
 def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
@@ -198,7 +46,7 @@ def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
     """
     import tomli_w
 
-    from companion.config.schema import resolve_relative_paths
+    from companion.config.load import resolve_relative_paths
     from companion.link.swarm.certs import write_swarm_keys
 
     if sys.version_info >= (3, 11):
@@ -221,25 +69,11 @@ def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
     return path
 
 
-def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
-             secure: bool = False) -> int:
-    """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
-
-    def say(text: str) -> None:
-        print(f"[demo {time.monotonic() - t0:5.1f} s] {text}", flush=True)
-
-    t0 = time.monotonic()
-    if drones < 1:
-        print("config error: --drones: must be ≥ 1", file=sys.stderr)
-        return 2
-    config = config or DEFAULT_CONFIG
-    if secure:
-        config = secure_demo_config(config, drones, out)
-        say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
-    run = SwarmRun(config, drones, out)
+def _fly(run: SwarmRun, drones: int, formation_s: float, say: Callable[[str], None]) -> bool:
+    """Take off, join, fly ``formation_s`` in formation and land; whether all went well."""
     ok = True
     try:
-        say(f"starting the SITL fleet and {drones} companions (logs in {out}/)")
+        say(f"starting the SITL fleet and {drones} companions (logs in {run.out}/)")
         run.start()
         say("taking off and joining the curve")
         if not run.wait_until(lambda: run.all_in(State.FORMATION), JOIN_TIMEOUT_S, say):
@@ -264,21 +98,46 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
         ok = False
     finally:
         run.stop()
+    return ok
+
+
+def _report(run: SwarmRun, out: Path, say: Callable[[str], None]) -> Summary | None:
+    """Analyse the flight logs, print the summary and the SITL's truth, write the figures."""
     try:
         log = read_flight_logs(run.log_dir)
     except Exception as exc:
         say(f"no flight logs to analyse: {exc}")
-        return 1
+        return None
     summary = summarize(log)
     print(format_summary(summary))
     sep = run.sitl_exit.get("min_separation_airborne_m")
     if sep is not None:
         print(f"SITL ground truth: minimum airborne separation {sep} m")
-    from companion.analysis.plots import write_plots
+    write_figures(log, out, "--out", to_stderr=False)
+    return summary
 
-    for path in write_plots(log, out):
-        print(f"figure: {path}")
+
+def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
+             secure: bool = False) -> int:
+    """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
+    t0 = time.monotonic()
+
+    def say(text: str) -> None:
+        print(f"[demo {time.monotonic() - t0:5.1f} s] {text}", flush=True)
+
+    if drones < 1:
+        print("config error: --drones: must be ≥ 1", file=sys.stderr)
+        return 2
+    config = config or DEFAULT_CONFIG
+    if secure:
+        config = secure_demo_config(config, drones, out)
+        say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
+    run = SwarmRun(config, drones, out)
+    ok = _fly(run, drones, formation_s, say)
+    summary = _report(run, out, say)
+    if summary is None:
+        return EXIT_FAILED
     if summary.time_to_spacing_5pct_s is None:
         say("the formation did not converge to 5 % spacing")
         ok = False
-    return 0 if ok else 1
+    return EXIT_OK if ok else EXIT_FAILED

@@ -1,143 +1,22 @@
-"""``companion status``: a live table of the swarm, from liveliness and the low-rate roster.
-
-The table is computed by :func:`swarm_rows` (pure) and drawn with rich.
-"""
+"""``companion status``: the live table of the swarm from its Zenoh roster (``--once``: one
+table after ``--wait`` seconds)."""
 
 from __future__ import annotations
 
-import math
-import time
-from dataclasses import dataclass
+import argparse
+from pathlib import Path
 
-from rich.console import Console
-from rich.live import Live
-from rich.table import Table
-
-from companion.config.schema import SwarmConfig
-from companion.flight.machine import IN_RING, State
-from companion.law.ring import ring_neighbours, wrap_2pi
-from companion.link.swarm.neighbours import RosterView
-from companion.link.swarm.store import Received
-from companion.link.swarm.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES, UNKNOWN_U8, AgentState
-
-TWO_PI = 2.0 * math.pi
+from companion.commands.args import seconds_in
+from companion.config.load import load_config
+from companion.ground.status_table import run_status
 
 
-@dataclass(frozen=True)
-class Row:
-    agent_id: int
-    state: str
-    phase_rad: float
-    gap_ahead_rad: float | None
-    gap_behind_rad: float | None
-    spacing_error_pct: float | None
-    pos_error_m: float
-    n_live: int
-    age_s: float
-    cmd_accepted: int = 0
-    cmd_refused: int = 0
-    autopilot: str = "–"  # the autopilot's own view: mode, armed, battery, GPS/EKF
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, required=True, help="the swarm's TOML")
+    p.add_argument("--once", action="store_true", help="print one table after --wait and exit")
+    p.add_argument("--wait", type=seconds_in("--wait", 600.0), default=1.5,
+                   help="seconds to listen before --once (0..600)")
 
 
-def _state_label(code: int) -> str:
-    try:
-        return State(code).label
-    except ValueError:
-        return f"?{code}"
-
-
-def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
-               expected: tuple[int, ...] = ()) -> list[Row]:
-    """One row per live drone, and one per expected drone that is not live ("missing").
-
-    ``now_s`` is this computer's monotonic time: ages and phases go by arrival time, so a
-    drone whose wall clock is off shows right. Gaps are measured among the drones in the ring.
-    """
-    ring_codes = {int(s) for s in IN_RING}
-    entries = {i: r for i, r in roster.items() if i in live}
-    ring = {i: r.state.phase_rad + r.state.phase_rate_rad_s * max(0.0, now_s - r.rx_mono_s)
-            for i, r in entries.items() if r.state.flight_state in ring_codes}
-    target = TWO_PI / len(ring) if ring else None
-    rows = []
-    for i in sorted(live | set(expected)):
-        r = entries.get(i)
-        if r is None:
-            label = "alive, no roster yet" if i in live else "missing"
-            rows.append(Row(i, label, math.nan, None, None, None, math.nan, 0, math.nan))
-            continue
-        s = r.state
-        ahead = behind = err = None
-        if i in ring and len(ring) > 1 and target is not None:
-            lead, lag = ring_neighbours(i, ring[i], ring)
-            ahead = wrap_2pi(ring[lead] - ring[i])
-            behind = wrap_2pi(ring[i] - ring[lag])
-            err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
-        rows.append(Row(i, _state_label(s.flight_state), wrap_2pi(s.phase_rad), ahead, behind,
-                        err, s.pos_error_m, s.n_live, now_s - r.rx_mono_s, s.cmd_accepted,
-                        s.cmd_rejected, autopilot_view(s)))
-    return rows
-
-
-GPS_FIX = {0: "no GPS", 1: "no fix", 2: "2D", 3: "3D", 4: "DGPS", 5: "RTK float",
-           6: "RTK fixed", 7: "static", 8: "PPP"}
-
-
-def autopilot_view(s: AgentState) -> str:
-    """``OFFBOARD armed 87% 3D EKF ok`` — the autopilot's mode, armed state, battery and GPS/EKF."""
-    mode = FLIGHT_MODES[s.flight_mode] if s.flight_mode < len(FLIGHT_MODES) else "?"
-    parts = [mode, "armed" if s.autopilot_flags & AP_ARMED else "disarmed"]
-    if s.battery_pct != UNKNOWN_U8:
-        parts.append(f"{s.battery_pct}%")
-    if s.gps_fix != UNKNOWN_U8:
-        parts.append(GPS_FIX.get(s.gps_fix, f"fix {s.gps_fix}"))
-    parts.append("EKF ok" if s.autopilot_flags & AP_LOCAL_OK else "EKF not ok")
-    return " ".join(parts)
-
-
-def _num(v: float | None, fmt: str) -> str:
-    return "–" if v is None or math.isnan(v) else format(v, fmt)
-
-
-def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
-    n_ring = sum(1 for r in rows if r.gap_ahead_rad is not None)
-    missing = [r.agent_id for r in rows if r.state == "missing"]
-    title = (f"swarm '{cfg.swarm.name}': {len(rows) - len(missing)} live, {n_ring} in formation"
-             + (f", MISSING {missing}" if missing else "")
-             + (f", target gap {TWO_PI / n_ring:.3f} rad" if n_ring else ""))
-    t = Table(title=title)
-    for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
-                "pos err m", "N_live", "age s", "cmds ok/refused", "autopilot"):
-        t.add_column(col, justify="left" if col == "state" else "right", no_wrap=True)
-    for r in rows:
-        t.add_row(str(r.agent_id), r.state, _num(r.phase_rad, ".3f"), _num(r.gap_ahead_rad, ".3f"),
-                  _num(r.gap_behind_rad, ".3f"), _num(r.spacing_error_pct, ".1f"),
-                  _num(r.pos_error_m, ".3f"), str(r.n_live) if r.n_live else "–",
-                  _num(r.age_s, ".1f"), f"{r.cmd_accepted}/{r.cmd_refused}", r.autopilot)
-    return t
-
-
-def _snapshot(view: RosterView, expected: tuple[int, ...]) -> list[Row]:
-    return swarm_rows(view.roster_received(), view.live_ids(), time.monotonic(), expected)
-
-
-def run_status(cfg: SwarmConfig, once: bool = False, wait_s: float = 1.5) -> int:
-    """Show the table until Ctrl-C (or once, after ``wait_s``). 0, or 1 if nobody was seen."""
-    from companion.config.schema import zenoh_json5
-    from companion.link.swarm.zenoh_link import RosterWatcher
-
-    console = Console()
-    if not console.is_terminal:  # piped into a file or a script: do not squeeze the columns
-        console = Console(width=200)
-    with RosterWatcher(zenoh_json5(cfg, None), cfg.swarm.name) as watcher:
-        if once:
-            time.sleep(wait_s)
-            rows = _snapshot(watcher, cfg.swarm.drones)
-            console.print(render(cfg, rows))
-            return 0 if any(r.state != "missing" for r in rows) else 1
-        try:
-            with Live(render(cfg, []), console=console, refresh_per_second=4) as live:
-                while True:
-                    time.sleep(0.5)
-                    live.update(render(cfg, _snapshot(watcher, cfg.swarm.drones)))
-        except KeyboardInterrupt:
-            return 0
+def run(args: argparse.Namespace) -> int:
+    return run_status(load_config(args.config), once=args.once, wait_s=args.wait)

@@ -13,11 +13,16 @@ during it. A run is named after its first row's time, ``run-YYYYmmdd-HHMMSS`` (U
 from __future__ import annotations
 
 import datetime as dt
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.errors import FlightLogError
+
+if TYPE_CHECKING:
+    from companion.config.schema import SwarmConfig
 
 #: Files whose spans are closer than this belong to one run (s).
 RUN_GAP_S = 60.0
@@ -59,3 +64,17 @@ def choose(runs: list[Run], name: str | None, where: str) -> Run:
             return r
     raise FlightLogError(where, f"no run {name!r} here (runs: "
                          f"{', '.join(r.name for r in runs)})")
+
+
+def log_path(cfg: SwarmConfig, drone_id: int, log_dir: Path | None) -> Path:
+    """A new file for this run, beside the old ones: ``agent-NNN-YYYYmmdd-HHMMSS[-k].csv``
+    (UTC start; a restart never overwrites the log of the run before, see
+    :func:`group_runs`)."""
+    folder = log_dir or Path(cfg.log.dir)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    path = folder / f"agent-{drone_id:03d}-{stamp}.csv"
+    k = 1
+    while path.exists():
+        k += 1
+        path = folder / f"agent-{drone_id:03d}-{stamp}-{k}.csv"
+    return path

@@ -45,7 +45,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.config.schema import SwarmConfig, load_config
+from companion.config.load import load_config
+from companion.config.schema import SwarmConfig
 from companion.drone.watch import JOIN_SETTLE_S, JOIN_TOLERANCE_M
 from companion.errors import FlightLogError
 from companion.law.control import Controller

@@ -18,26 +18,25 @@ import asyncio
 import contextlib
 import math
 import signal
-import sys
-import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Protocol
 
 from companion.checklist.facts import checklist, log_dir_facts, swarm_facts
 from companion.checklist.verdicts import Verdict, failed, summary
-from companion.config.schema import SwarmConfig, mavlink_url, zenoh_json5
+from companion.config.schema import SwarmConfig
 from companion.drone import DroneCore, Observation, TickOut
-from companion.errors import ConfigError, LinkError, ProtocolError
+from companion.errors import LinkError, ProtocolError
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
-from companion.link.autopilot.protocol import Autopilot, AutopilotRefused, GlobalOrigin
+from companion.link.autopilot.protocol import Autopilot, AutopilotRefused
 from companion.link.swarm.neighbours import NeighbourLink
-from companion.logs.flight_log import FlightLogWriter, LogRow, log_meta
+from companion.logs.flight_log import LogRow
 from companion.shell.clock import Clock, SystemClock, wait_for
+from companion.shell.journal import DroneLog
 from companion.shell.pacing import SAMPLE_LEAD, SAMPLE_WINDOW, TickClock
 from companion.shell.sdnotify import SdNotify
 
-PREFLIGHT_WAIT_S = 20.0
+RUN_CHECKLIST_WAIT_S = 20.0
 FINAL_LAND_TIMEOUT_S = 3.0
 #: Extra time the connect call gets beyond ``mavlink.connect_timeout_s`` before it is cut.
 CONNECT_SLACK_S = 2.0
@@ -59,16 +58,6 @@ class RowSink(Protocol):
     def close(self) -> None: ...
 
 
-class Say:
-    """One line per event on stdout, prefixed by the drone id (flushed: the demo reads it)."""
-
-    def __init__(self, drone_id: int) -> None:
-        self.prefix = f"drone {drone_id}:"
-
-    def __call__(self, text: str) -> None:
-        print(self.prefix, text, flush=True)
-
-
 class DroneApp:
     """One drone's companion: the core, its actions, its control loop, its shutdown."""
 
@@ -80,7 +69,9 @@ class DroneApp:
         self.core = DroneCore(cfg, drone_id, autostart, link.instance)
         self.autopilot, self.link, self.log = autopilot, link, log
         self.clock: Clock = clock or SystemClock()
-        self.say = say or Say(drone_id)
+        self.say = say or DroneLog(drone_id)
+        if isinstance(self.say, DroneLog):
+            self.say.state_of = lambda: self.core.state.value
         self.notifier = notifier or SdNotify(None)  # systemd's READY/WATCHDOG (sdnotify.py)
         self.actions: asyncio.Queue[Action] = asyncio.Queue()
         self.signals = 0
@@ -156,11 +147,11 @@ class DroneApp:
     async def _preflight(self) -> None:
         """The checklist of ``companion preflight`` (:mod:`companion.checklist.facts`), waiting up
         to
-        ``PREFLIGHT_WAIT_S`` for the autopilot, with PX4's geofence uploaded first; a fail
+        ``RUN_CHECKLIST_WAIT_S`` for the autopilot, with PX4's geofence uploaded first; a fail
         refuses to arm. Says the fence, every warn and fail, and the count."""
         lines = await checklist(self.cfg, self.id, self.autopilot, self.clock,
                                 lambda: swarm_facts(self.link, self.clock),
-                                log_dir_facts(self.log_dir), wait_s=PREFLIGHT_WAIT_S,
+                                log_dir_facts(self.log_dir), wait_s=RUN_CHECKLIST_WAIT_S,
                                 upload=True)
         for line in lines:
             if line.verdict is not Verdict.PASS or line.name == "px4.geofence":
@@ -390,70 +381,3 @@ class DroneApp:
             self.say(f"link: {c.received} messages received, {c.rejected} rejected; "
                      f"{self.overruns} control overruns in {self.ticks} ticks; separation "
                      f"guard active {self.core.guard.activations} times")
-
-
-def log_path(cfg: SwarmConfig, drone_id: int, log_dir: Path | None) -> Path:
-    """A new file for this run, beside the old ones: ``agent-NNN-YYYYmmdd-HHMMSS[-k].csv``
-    (UTC start; a restart never overwrites the log of the run before, see
-    :mod:`companion.logs.runs`)."""
-    folder = log_dir or Path(cfg.log.dir)
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    path = folder / f"agent-{drone_id:03d}-{stamp}.csv"
-    k = 1
-    while path.exists():
-        k += 1
-        path = folder / f"agent-{drone_id:03d}-{stamp}-{k}.csv"
-    return path
-
-
-def real_autopilot(cfg: SwarmConfig, drone_id: int, url: str | None,
-                   say: Callable[[str], None], *, forward: bool = True) -> Autopilot:
-    """MAVSDK to drone ``drone_id``'s autopilot (``url`` overrides ``mavlink.url``), in the
-    swarm frame (README "Frames"); ``forward``: to ``mavlink.forward_url`` too, if set."""
-    from companion.link.autopilot.framed import FramedAutopilot
-    from companion.link.autopilot.mavsdk_autopilot import MavsdkAutopilot
-
-    autopilot: Autopilot = MavsdkAutopilot(
-        url or mavlink_url(cfg, drone_id), system_id=cfg.mavlink.system_id, say=say,
-        forward_url=cfg.mavlink.forward_url if forward else None)
-    origin = cfg.frame.origin if cfg.frame.mode == "geodetic" else None
-    if origin is not None:  # positions into the swarm frame
-        autopilot = FramedAutopilot(autopilot, GlobalOrigin(*origin), say=say)
-    return autopilot
-
-
-async def run_drone(cfg: SwarmConfig, drone_id: int, *, autostart: bool, url: str | None,
-                    log_dir: Path | None) -> int:
-    """Fly drone ``drone_id`` with the real MAVSDK and Zenoh links; return the exit code."""
-    from companion.link.swarm.zenoh_link import ZenohNeighbourLink
-
-    path = log_path(cfg, drone_id, log_dir)
-    try:  # first: an unwritable folder is a configuration error, before anything connects
-        writer = FlightLogWriter(path, {**log_meta(cfg, "companion"), "agent_id": drone_id})
-    except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
-        raise ConfigError("log.dir", f"cannot write {path}: "
-                          f"{getattr(exc, 'strerror', None) or exc}") from None
-    with writer:
-        link = ZenohNeighbourLink(zenoh_json5(cfg, drone_id), cfg.swarm.name, drone_id)
-        say = Say(drone_id)
-        autopilot = real_autopilot(cfg, drone_id, url, say)
-        try:
-            app = DroneApp(cfg, drone_id, autopilot, link, writer, autostart=autostart, say=say,
-                           notifier=SdNotify.from_env())
-            app.log_dir = path.parent
-            await app.run()
-            app.check_log()  # the log's last flush, when run() closed it, can fail too
-            return app.exit_code
-        finally:
-            link.close()
-            await autopilot.close()
-
-
-def main_run(cfg: SwarmConfig, drone_id: int, autostart: bool, url: str | None,
-             log_dir: Path | None) -> int:
-    try:
-        return asyncio.run(run_drone(cfg, drone_id, autostart=autostart, url=url,
-                                     log_dir=log_dir))
-    except KeyboardInterrupt:
-        print(f"drone {drone_id}: interrupted", file=sys.stderr)
-        return 130

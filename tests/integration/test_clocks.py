@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.commands.demo import SwarmRun
-from companion.config.schema import load_config
+from companion.ground.rehearsal import SwarmRun
+from companion.config.load import load_config
 from companion.flight.machine import State
 from companion.law.ops import ARRAY
 from tests.swarm_fixtures import side_by_side, truth_rows, write_config

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.commands.demo import SwarmRun
+from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
 from swarm_sitl.process import free_tcp_base
 

@@ -13,9 +13,9 @@ import time
 
 import pytest
 
-from companion.commands.demo import SwarmRun
-from companion.commands.status import swarm_rows
-from companion.config.schema import load_config
+from companion.ground.rehearsal import SwarmRun
+from companion.ground.status_table import swarm_rows
+from companion.config.load import load_config
 from companion.flight.machine import State
 from tests.swarm_fixtures import (
     closest_airborne_between_m,

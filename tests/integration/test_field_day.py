@@ -11,7 +11,7 @@ here (the README says the same beside the block):
   0. At the end every job still running gets SIGTERM, then SIGKILL after a deadline.
 - ``companion status`` without ``--once`` is the operator watching the live table: its comment
   ``# watch until every drone is STATE[, spacing error below P %]`` is the condition, read
-  from the swarm's roster as the table reads it (:func:`companion.commands.status.swarm_rows`);
+  from the swarm's roster as the table reads it (:func:`companion.ground.status_table.swarm_rows`);
   once it
   holds, the command is run with ``--once`` and its table must show every drone in STATE.
 - Everything else runs in the foreground and must exit 0; ``companion preflight`` must print
@@ -39,8 +39,9 @@ from pathlib import Path
 import pytest
 import tomli_w
 
-from companion.commands.status import swarm_rows
-from companion.config.schema import load_config, zenoh_json5
+from companion.ground.status_table import swarm_rows
+from companion.link.swarm.session import zenoh_json5
+from companion.config.load import load_config
 from swarm_sitl.process import free_tcp_base, free_udp_base, stop_process
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
 

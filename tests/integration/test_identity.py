@@ -15,7 +15,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.commands.demo import SwarmRun
+from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
 from swarm_sitl.process import SitlProcess, free_tcp_base
 from tests.swarm_fixtures import write_config

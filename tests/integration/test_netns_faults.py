@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.config.schema import load_config
+from companion.config.load import load_config
 from companion.flight.machine import State
 from tests.netns import Lab, unavailable_reason
 from tests.netns_swarm import field_swarm, land_everyone

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.commands.service import companion_command
+from companion.shell.systemd_unit import companion_command
 from swarm_sitl.process import SitlProcess, free_tcp_base, free_udp_base
 from tests.sitl_fixtures import RawPeer
 from tests.unit_file import environment, exec_argv, parse_unit

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.commands.demo import SwarmRun
+from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
 from tests.integration.test_companion_swarm import write_config
 from tests.swarm_fixtures import side_by_side

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from companion import cli
 from companion.cli import main
-from companion.config.schema import DEFAULT_CONFIG
+from companion.config.load import DEFAULT_CONFIG
 from companion.link.autopilot import mavsdk_autopilot
-from companion.link.swarm import zenoh_link
-from companion.shell import app
+from companion.commands import demo, operate, status
+from companion.commands import run as run_cmd
 
 
 def never(*args: object, **kwargs: object) -> None:
@@ -22,9 +21,9 @@ def never(*args: object, **kwargs: object) -> None:
 @pytest.fixture(autouse=True)
 def nothing_flies(monkeypatch):
     """A check that fails to refuse would fly, send or listen: make that fail the test."""
-    monkeypatch.setattr(app, "main_run", never)
-    for name in ("cmd_swarm", "cmd_status", "cmd_demo"):
-        monkeypatch.setattr(cli, name, never)
+    monkeypatch.setattr(run_cmd, "main_run", never)
+    for verb in (operate, status, demo):
+        monkeypatch.setattr(verb, "run", never)
 
 
 def one_config_error(capsys, argv: list[str], flag: str) -> str:
@@ -61,7 +60,7 @@ def test_run_refuses_an_id_whose_mavlink_port_passes_65535(tmp_path, capsys):
 
 def test_an_explicit_connect_url_needs_no_mavlink_port(tmp_path, monkeypatch):
     cfg = toml(tmp_path, "[mavlink]\nbase_port = 65000\n")
-    monkeypatch.setattr(app, "main_run", lambda *a: 0)
+    monkeypatch.setattr(run_cmd, "main_run", lambda *a: 0)
     assert main(["run", "--config", cfg, "--id", "600",
                  "--connect", "serial:///dev/ttyAMA0:921600"]) == 0
 
@@ -76,7 +75,7 @@ def test_run_refuses_an_id_whose_loopback_zenoh_port_passes_65535(tmp_path, caps
 def test_run_refuses_an_unwritable_log_dir_before_connecting(tmp_path, capsys, monkeypatch,
                                                               log_dir):
     monkeypatch.undo()  # the real main_run, with links that must never be opened
-    monkeypatch.setattr(zenoh_link, "ZenohNeighbourLink", never)
+    monkeypatch.setattr(run_cmd, "ZenohNeighbourLink", never)
     monkeypatch.setattr(mavsdk_autopilot, "MavsdkAutopilot", never)
     blocker = tmp_path / "FILE"
     blocker.write_text("a file, not a folder")

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from companion import cli
-from companion.checklist import facts as preflight
+from companion.commands import preflight
 from companion.link.swarm.store import LinkCounters
 from companion.testing.fake_autopilot import FakeAutopilot
 
@@ -45,7 +45,7 @@ class Roster:
 @pytest.fixture
 def ap(monkeypatch) -> FakeAutopilot:
     fake = FakeAutopilot(home_ned_m=(-5.0, 0.0, 0.0), now_s=time.monotonic())
-    monkeypatch.setattr("companion.shell.app.real_autopilot",
+    monkeypatch.setattr("companion.commands.preflight.real_autopilot",
                         lambda cfg, drone_id, url, say, forward=True: fake)
     monkeypatch.setattr(preflight, "_watcher", lambda cfg, drone_id: (Roster({2}), None))
     monkeypatch.setattr(preflight, "ROSTER_LISTEN_S", 0.0)

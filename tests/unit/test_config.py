@@ -2,7 +2,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.config.schema import DEFAULT_CONFIG, load_config, parse_config
+from companion.config.load import DEFAULT_CONFIG, load_config, parse_config
 from companion.errors import ConfigError
 
 
@@ -96,8 +96,8 @@ SHIPPED = sorted(CONFIGS.glob("*.toml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.name for p in SHIPPED])
 def test_every_shipped_config_loads_for_each_of_its_drones(path):
-    from companion.cli import check_ports
-    from companion.config.schema import mavlink_url
+    from companion.commands.args import check_ports
+    from companion.link.autopilot.connect import mavlink_url
 
     cfg = load_config(path)
     for drone_id in cfg.swarm.drones or (1,):
@@ -109,7 +109,7 @@ def test_every_shipped_config_loads_for_each_of_its_drones(path):
 def test_the_px4_gazebo_config_follows_px4s_instance_convention():
     """PX4 instance i is MAV_SYS_ID i + 1 and sends its offboard link to 14540 + i (README
     "PX4 SITL (Gazebo) recipe"); each drone takes only its own system id."""
-    from companion.config.schema import mavlink_url
+    from companion.link.autopilot.connect import mavlink_url
 
     path = CONFIGS / "px4-gazebo.toml"
     assert path in SHIPPED

@@ -15,7 +15,7 @@ import statistics
 import pytest
 
 from companion.analysis.summary import summarize
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.flight.machine import State
 from companion.testing.fake_autopilot import FakeAutopilot
 from companion.testing.fake_swarm import FakeSwarm, closest_approach_m

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.drone import DroneCore, Observation
 from companion.drone.leaving import (
     LAYER_GAP_M,

@@ -3,7 +3,7 @@ closed loop (:class:`FakeSwarm`) flies on, lands, says so once and exits 3."""
 
 from __future__ import annotations
 
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.flight.machine import State
 from companion.logs.flight_log import FlightLogWriter, log_meta
 from companion.shell.app import EXIT_LOG_INCOMPLETE

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from companion.analysis.summary import summarize
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.flight.machine import State
 from companion.testing.fake_autopilot import FakeAutopilot
 from companion.testing.fake_swarm import FakeSwarm
@@ -525,7 +525,7 @@ def test_ten_drones_packed_closer_than_the_climb_keeps_never_walk_a_climb_down()
     disarmed there, and its land failed)."""
     import tomllib
 
-    from companion.config.schema import DEFAULT_CONFIG
+    from companion.config.load import DEFAULT_CONFIG
 
     s = FakeSwarm(parse_config(tomllib.loads(DEFAULT_CONFIG.read_text())), 10)
     began: dict[int, float] = {}

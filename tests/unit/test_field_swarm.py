@@ -8,7 +8,7 @@ import math
 import pytest
 
 from companion.analysis.summary import summarize
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.flight.machine import State
 from companion.testing.fake_swarm import FakeSwarm
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from companion.errors import FlightLogError
-from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow, read_flight_logs
+from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow
+from companion.logs.reading import read_flight_logs
 from companion.testing.full_disk import FullDisk, put_on
 
 

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from companion.analysis.summary import summarize
 from companion.checklist.verdicts import preflight_problems
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.flight.machine import State
 from companion.link.autopilot.framed import (
     ORIGIN_SHIFT_MAX_M,

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from companion.analysis.batch_sim import simulate, write_sim_log
-from companion.config.schema import load_config
+from companion.config.load import load_config
 
 
 def imported_after(code: str) -> set[str]:

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.drone.joining import (
     JOIN_LAYER_GAP_M,
     JoinPlan,

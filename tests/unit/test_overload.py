@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.drone.overload import LATE_FACTOR, LATE_FRACTION, WINDOW_S, LoopWatch
 from companion.flight.machine import State
 from companion.testing.fake_autopilot import FakeAutopilot

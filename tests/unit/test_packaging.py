@@ -7,7 +7,7 @@ import sys
 from fnmatch import fnmatch
 from pathlib import Path
 
-from companion.config.schema import DEFAULT_CONFIG, load_config
+from companion.config.load import DEFAULT_CONFIG, load_config
 
 if sys.version_info >= (3, 11):
     import tomllib

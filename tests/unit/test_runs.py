@@ -6,9 +6,10 @@ import math
 from pathlib import Path
 
 from companion.cli import main
-from companion.config.schema import parse_config
-from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow, list_runs, read_flight_logs
-from companion.shell.app import log_path
+from companion.config.load import parse_config
+from companion.logs.flight_log import COLUMNS, FlightLogWriter, LogRow
+from companion.logs.reading import list_runs, read_flight_logs
+from companion.logs.runs import log_path
 
 
 def write(path: Path, agent: int, t0: float, n: int = 50) -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from itertools import pairwise
 
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.flight.machine import State
 from companion.shell.sdnotify import DEFAULT_WATCHDOG_PERIOD_S, SdNotify
 from companion.testing.fake_swarm import FakeSwarm

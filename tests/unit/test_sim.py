@@ -5,9 +5,9 @@ import pytest
 
 from companion.analysis.batch_sim import RingIndex, simulate, write_sim_log
 from companion.analysis.summary import summarize, theory_decay_rate
-from companion.config.schema import parse_config
+from companion.config.load import parse_config
 from companion.law.control import Controller, Gains
-from companion.logs.flight_log import read_flight_logs
+from companion.logs.reading import read_flight_logs
 
 
 def cfg(**sim):

@@ -1,6 +1,6 @@
 import math
 
-from companion.commands.status import swarm_rows
+from companion.ground.status_table import swarm_rows
 from companion.flight.machine import State
 from companion.link.swarm.store import Received
 from companion.link.swarm.wire import AgentState
@@ -31,8 +31,8 @@ def test_dead_drones_are_not_listed():
 
 
 def test_command_counts_are_shown_per_drone():
-    from companion.commands.status import render
-    from companion.config.schema import parse_config
+    from companion.ground.status_table import render
+    from companion.config.load import parse_config
 
     s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.READY), 1, math.nan, (0.0, 0.0, 0.0), 4, 2)
     rows = swarm_rows({1: Received(s, 100.0)}, frozenset({1}), 100.0)
@@ -51,7 +51,7 @@ def test_expected_drones_that_are_not_live_are_listed_missing():
 
 
 def test_the_autopilots_own_view_is_shown():
-    from companion.commands.status import autopilot_view
+    from companion.ground.status_table import autopilot_view
     from companion.link.swarm.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES
 
     s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.FORMATION), 1, 0.0, (0.0, 0.0, -5.0),

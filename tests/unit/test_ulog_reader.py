@@ -15,9 +15,10 @@ import pytest
 from companion.analysis.batch_sim import simulate, write_sim_log
 from companion.analysis.summary import summarize
 from companion.cli import main
-from companion.config.schema import load_config
+from companion.config.load import load_config
 from companion.errors import FlightLogError
-from companion.logs.flight_log import FlightLog, read_flight
+from companion.logs.flight_log import FlightLog
+from companion.logs.reading import read_flight
 from companion.logs.ulog_reader import read_ulogs
 from swarm_sitl.px4_ulog import TOPICS
 from swarm_sitl.ulog import ULogWriter, px4_layout

@@ -16,7 +16,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from companion.config.schema import SwarmConfig, zenoh_json5
+from companion.config.schema import SwarmConfig
+from companion.link.swarm.session import zenoh_json5
 from companion.link.swarm.wire import OperatorCommand, operator_id
 
 #: How long the tool listens to the roster before sending (two roster periods).

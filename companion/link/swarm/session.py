@@ -1,0 +1,124 @@
+"""The Zenoh session configs a swarm's TOML describes: a drone's or a tool's
+(:func:`zenoh_json5`: the configured file, the inline table, or the loopback recipe) and the
+router's (:func:`router_json5`), each with the ``mtls`` profile's TLS and access control put in.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from companion.config.schema import SwarmConfig
+from companion.errors import ConfigError
+from companion.link.swarm.zenoh_config import Secure, loopback_config, security_blocks
+
+
+def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
+    """The Zenoh session config: the configured file, the inline table, or the loopback recipe.
+
+    ``drone_id`` ``None`` is a tool (``status``, ``swarm``, the demo's watcher).
+    """
+    z = cfg.zenoh
+    if z.config_file:
+        return _secured(_read(z.config_file, "zenoh.config_file"), cfg, drone_id,
+                        "zenoh.config_file")
+    if z.config is not None:
+        return _secured(json.dumps(z.config), cfg, drone_id, "zenoh.config")
+    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms,
+                           secure=secure_session(cfg, drone_id, verify_names=True))
+
+
+def _read(path: str, key: str) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(key, f"cannot read {path}: {exc}") from None
+
+
+def router_json5(cfg: SwarmConfig, listen: Sequence[str] = ()) -> str:
+    """The session config of ``companion router``: ``zenoh.router_config_file`` (mode
+    ``router``) with its listen endpoints replaced by ``listen`` if given, secured like
+    :func:`zenoh_json5` but with ``security.router``'s certificate and the router's access
+    control (:func:`~companion.link.swarm.zenoh_config.security_blocks` with ``router=True``)."""
+    key = "zenoh.router_config_file"
+    if not cfg.zenoh.router_config_file:
+        raise ConfigError(key, "companion router needs a Zenoh JSON5 file in mode \"router\" "
+                          "(e.g. configs/zenoh/field-router.json5)")
+    import zenoh
+
+    try:
+        zc = zenoh.Config.from_json5(_read(cfg.zenoh.router_config_file, key))
+        mode = json.loads(zc.get_json("mode") or "null")
+    except (zenoh.ZError, ValueError) as exc:
+        raise ConfigError(key, f"not a valid Zenoh config: {exc}") from None
+    if mode != "router":
+        raise ConfigError(key, f"mode must be \"router\", got {json.dumps(mode)}")
+    if listen:
+        try:
+            zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        except zenoh.ZError as exc:
+            raise ConfigError("--listen", f"{', '.join(listen)}: {exc}") from None
+    return _secured(str(zc), cfg, None, key, router=True)
+
+
+def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,
+                   router: bool = False) -> Secure | None:
+    """The ``mtls`` profile's part of a session's config (``None`` with ``profile = "none"``).
+
+    Drones present ``drone-<id>``, tools ``security.operator``, the router (``router``)
+    ``security.router``; every file must be there.
+    """
+    sec = cfg.security
+    if sec.profile == "none":
+        return None
+    if router and sec.router is None:
+        raise ConfigError("security.router", "companion router needs the router's certificate "
+                          "name (make it with 'companion keys --routers NAME')")
+    cn = (sec.router if router else None) or (
+        sec.operator if drone_id is None else f"drone-{drone_id}")
+    keys = Path(sec.keys_dir)
+    missing = [f for f in ("ca.pem", f"{cn}.pem", f"{cn}.key") if not (keys / f).is_file()]
+    if missing:
+        raise ConfigError("security.keys_dir", f"{keys} lacks {', '.join(missing)} (make them "
+                          "with 'companion keys', see README 'Security')")
+    return Secure(str(keys.resolve()), cn, cfg.swarm.name, cfg.swarm.drone_ids(),
+                  sec.operators, verify_names, router_cn=None if router else sec.router)
+
+
+def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str,
+             router: bool = False) -> str:
+    """A user's Zenoh config with the ``mtls`` profile's TLS and access control put in.
+
+    Its endpoints must be ``tls/`` (no plain listener may stay open); peer names are not
+    verified against the addresses dialled (field addresses are in no certificate).
+    """
+    sec = secure_session(cfg, drone_id, verify_names=False, router=router)
+    if sec is None:
+        return json5
+    import zenoh
+
+    try:
+        zc = zenoh.Config.from_json5(json5)
+        mode = json.loads(zc.get_json("mode") or '"peer"')
+        endpoints = [e for path in ("listen/endpoints", "connect/endpoints")
+                     for e in _per_mode(json.loads(zc.get_json(path) or "[]"), mode)]
+    except (zenoh.ZError, ValueError) as exc:
+        raise ConfigError(key, f"not a valid Zenoh config: {exc}") from None
+    plain = [e for e in endpoints if not str(e).startswith("tls/")]
+    if plain:
+        raise ConfigError(key, f"security.profile = \"mtls\" needs tls/ endpoints only, got "
+                          f"{', '.join(map(str, plain))}")
+    tls, acl = security_blocks(sec, drone_id, router=router)
+    zc.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    zc.insert_json5("transport/link/tls", json.dumps(tls))
+    zc.insert_json5("access_control", json.dumps(acl))
+    return str(zc)
+
+
+def _per_mode(value: Any, mode: str) -> list[Any]:
+    """Zenoh endpoint lists are a list, or a table by mode (its defaults: ``{peer: [...]}``)."""
+    if isinstance(value, dict):
+        value = value.get(mode) or []
+    return list(value) if isinstance(value, list) else []
