@@ -146,8 +146,8 @@ def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
                converge_cap_s: float) -> dict[str, Any]:
     from companion.analysis.summary import min_separation_m, spacing_series, summarize
-    from companion.ground.rehearsal import SwarmRun
     from companion.flight.machine import State
+    from companion.ground.rehearsal import SwarmRun
     from companion.logs.reading import read_flight_logs
 
     out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz,

@@ -19,8 +19,8 @@ from pathlib import Path
 
 from bench.measure import cpu_s
 from companion.commands.demo import secure_demo_config
-from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from swarm_sitl.process import free_tcp_base
 
 

@@ -430,8 +430,8 @@ def run_switch(ports: list[str], impaired: set[str], loss_pct: float, delay_ms: 
 
 def run_watch(config: Path, every_s: float = 0.5) -> None:
     """Print the swarm as seen from here, one JSON line per ``every_s``, until SIGTERM."""
-    from companion.link.swarm.session import zenoh_json5
     from companion.config.load import load_config
+    from companion.link.swarm.session import zenoh_json5
     from companion.link.swarm.wire import encode_state
     from companion.link.swarm.zenoh_link import RosterWatcher
 

@@ -12,8 +12,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from tests.netns import GS_WIFI_ADDR, Lab, NsProcess, NsWatcher, cable_addrs, profile_copy
 
 LEFT = (State.LEAVING, State.LANDING, State.DONE)

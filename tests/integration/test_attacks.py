@@ -21,11 +21,11 @@ import pytest
 import zenoh
 
 from companion.commands.demo import secure_demo_config
-from companion.ground.rehearsal import SwarmRun
-from companion.link.swarm.session import zenoh_json5
 from companion.config.load import load_config
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.session import zenoh_json5
 from companion.link.swarm.wire import (
     AgentState,
     OperatorCommand,

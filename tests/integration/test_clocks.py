@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.ground.rehearsal import SwarmRun
 from companion.config.load import load_config
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from companion.law.ops import ARRAY
 from tests.swarm_fixtures import side_by_side, truth_rows, write_config
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from swarm_sitl.process import free_tcp_base
 
 pytestmark = pytest.mark.integration

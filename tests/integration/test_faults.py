@@ -13,10 +13,10 @@ import time
 
 import pytest
 
-from companion.ground.rehearsal import SwarmRun
-from companion.ground.status_table import swarm_rows
 from companion.config.load import load_config
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
+from companion.ground.status_table import swarm_rows
 from tests.swarm_fixtures import (
     closest_airborne_between_m,
     closest_airborne_m,

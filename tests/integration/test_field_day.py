@@ -39,9 +39,9 @@ from pathlib import Path
 import pytest
 import tomli_w
 
+from companion.config.load import load_config
 from companion.ground.status_table import swarm_rows
 from companion.link.swarm.session import zenoh_json5
-from companion.config.load import load_config
 from swarm_sitl.process import free_tcp_base, free_udp_base, stop_process
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
 

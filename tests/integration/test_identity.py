@@ -15,8 +15,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from swarm_sitl.process import SitlProcess, free_tcp_base
 from tests.swarm_fixtures import write_config
 

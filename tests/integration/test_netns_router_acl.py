@@ -24,11 +24,11 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.ground.router_node import READY_PREFIX
-from companion.config.schema import SwarmConfig
-from companion.link.swarm.session import zenoh_json5
 from companion.config.load import load_config
+from companion.config.schema import SwarmConfig
+from companion.ground.router_node import READY_PREFIX
 from companion.link.swarm.key_exprs import SwarmKeys
+from companion.link.swarm.session import zenoh_json5
 from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
 from companion.link.swarm.zenoh_link import ZenohNeighbourLink, next_counter, send_command
 from swarm_sitl.process import free_tcp_base

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from tests.integration.test_companion_swarm import write_config
 from tests.swarm_fixtures import side_by_side
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from pyulog import ULog
 
-from companion.ground.rehearsal import SwarmRun
 from companion.flight.machine import State
+from companion.ground.rehearsal import SwarmRun
 from swarm_sitl.process import free_tcp_base
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
 

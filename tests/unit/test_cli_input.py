@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
-from companion.config.load import DEFAULT_CONFIG
-from companion.link.autopilot import mavsdk_autopilot
 from companion.commands import demo, operate, status
 from companion.commands import run as run_cmd
+from companion.config.load import DEFAULT_CONFIG
+from companion.link.autopilot import mavsdk_autopilot
 
 
 def never(*args: object, **kwargs: object) -> None:

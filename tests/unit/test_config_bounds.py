@@ -19,8 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
-from companion.config.schema import SwarmConfig
 from companion.config.load import DEFAULT_CONFIG, parse_config
+from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError
 
 if sys.version_info >= (3, 11):

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
-from companion.shell.systemd_unit import companion_command, make_spec, render_unit, systemd_quote
 from companion.config.load import DEFAULT_CONFIG, parse_config
+from companion.shell.systemd_unit import companion_command, make_spec, render_unit, systemd_quote
 from tests.unit_file import environment, exec_argv, parse_unit
 
 

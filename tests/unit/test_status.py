@@ -1,7 +1,7 @@
 import math
 
-from companion.ground.status_table import swarm_rows
 from companion.flight.machine import State
+from companion.ground.status_table import swarm_rows
 from companion.link.swarm.store import Received
 from companion.link.swarm.wire import AgentState
 
@@ -31,8 +31,8 @@ def test_dead_drones_are_not_listed():
 
 
 def test_command_counts_are_shown_per_drone():
-    from companion.ground.status_table import render
     from companion.config.load import parse_config
+    from companion.ground.status_table import render
 
     s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.READY), 1, math.nan, (0.0, 0.0, 0.0), 4, 2)
     rows = swarm_rows({1: Received(s, 100.0)}, frozenset({1}), 100.0)
