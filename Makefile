@@ -7,7 +7,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo sim test lint bench sitl clean install
+.PHONY: demo sim test quick lint docs bench sitl clean install
 
 $(BIN)/python:
 	@test -n "$(PYTHON)" || { echo "error: Python >= 3.10 not found (set PYTHON=/path/to/python3)"; exit 1; }
@@ -44,6 +44,15 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -m solo || status=$$?; \
 	exit $$status
 
+# The unit tests alone (no sockets, no SITL): the quick loop while working.
+quick: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -m "not integration"
+
+# The docs site (docs/, mkdocs.yml) into site/; --strict: a broken link or a page missing from
+# the nav fails.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --quiet
+
 lint: $(STAMP)
 	$(BIN)/ruff check companion sitl bench tests
 	$(BIN)/mypy companion sitl
@@ -53,4 +62,4 @@ bench: $(STAMP)
 	$(BIN)/python -m bench core
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) runs site .pytest_cache .mypy_cache .ruff_cache

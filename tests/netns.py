@@ -170,7 +170,8 @@ class NsProcess:
 class NsWatcher:
     """The swarm seen from namespace ``ns``: ``python -m tests.netns watch`` there, read back.
 
-    Offers what :class:`companion.ground.rehearsal.SwarmRun` asks of its in-process ``RosterWatcher``.
+    Offers what :class:`companion.ground.rehearsal.SwarmRun` asks of its in-process
+    ``RosterWatcher``.
     """
 
     def __init__(self, ns: str, config: Path) -> None:

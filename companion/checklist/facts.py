@@ -29,19 +29,15 @@ import shutil
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
-from companion.checklist.verdicts import (
-    PARAMS,
-    WAIT_FOR,
+from companion.checklist.lines import (
     FenceFacts,
     Line,
     LogDirFacts,
     PreflightFacts,
     SwarmFacts,
     Verdict,
-    evaluate,
-    link_line,
-    vehicle_lines,
 )
+from companion.checklist.verdicts import PARAMS, WAIT_FOR, evaluate, link_line, vehicle_lines
 from companion.config.schema import SwarmConfig
 from companion.errors import LinkError
 from companion.flight.checks import position_valid

@@ -37,13 +37,19 @@ or exits 1 (``preflight``); a ``warn`` is said and flown with; nothing here does
 
 from __future__ import annotations
 
-import enum
 import functools
 import math
 import statistics
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping
 
+from companion.checklist.lines import (
+    Check,
+    Line,
+    PreflightFacts,
+    Verdict,
+    judged,
+)
+from companion.checklist.px4_lines import fence_lines, param_lines
 from companion.config.load import curve_problems, formation_problems
 from companion.config.schema import SwarmConfig
 from companion.drone.joining import layers_fit, layers_top_m
@@ -54,7 +60,6 @@ from companion.law.control import validate_gains
 from companion.law.curves import make_curve
 from companion.law.safety import (
     formation_min_separation_m,
-    formation_speeds_m_s,
     highest_altitude_m,
     horizontal_extent_m,
     lowest_altitude_m,
@@ -63,104 +68,21 @@ from companion.law.safety import (
 from companion.link.autopilot.protocol import (
     NO_GLOBAL_ORIGIN,
     AutopilotStatus,
-    Geofence,
-    LinkInfo,
     PositionSample,
 )
 
 BATTERY_WARN_PCT = 50.0
 BATTERY_FAIL_PCT = 25.0
 #: PX4 flies the last setpoint this long after the companion stops (its default): more warns.
-OFFBOARD_LOSS_MAX_S = 1.0
 CLOCK_WARN_S = WARN_OFFSET_S
 LOG_WARN_BYTES = 1_000_000_000
 LOG_FAIL_BYTES = 100_000_000
 GPS_3D_FIX = 3
 #: PX4's COM_OBL_RC_ACT values (PX4 ≥ 1.14); 4 and 5 are the safe ones for a swarm.
-OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Manual", 3: "Return", 4: "Land",
-               5: "Hold", 6: "Terminate", 7: "Disarm"}
-OBL_SAFE = frozenset({4, 5})
-#: PX4's GF_ACTION values; 2, 3 and 5 stop a fly-away.
-GF_ACTIONS = {0: "none", 1: "warning only", 2: "hold", 3: "return", 4: "terminate", 5: "land"}
-GF_SAFE = frozenset({2, 3, 5})
-#: The PX4 parameters the checklist reads.
 PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_XY_VEL_MAX", "MPC_ACC_HOR_MAX",
           "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "GF_ACTION")
 #: Lines the shell waits for (up to 20 s) before it evaluates the rest: the autopilot's own.
 WAIT_FOR = ("mavlink.link", "px4.health", "px4.gps", "px4.ekf")
-
-
-class Verdict(enum.Enum):
-    PASS = "pass"
-    WARN = "warn"
-    FAIL = "fail"
-
-
-@dataclass(frozen=True, slots=True)
-class Line:
-    name: str
-    verdict: Verdict
-    text: str
-
-    def __str__(self) -> str:
-        return f"{self.verdict.value} {self.name}: {self.text}"
-
-
-@dataclass(frozen=True, slots=True)
-class LogDirFacts:
-    """The flight-log folder: ``error`` why it cannot be written (``None``: it can), free
-    space on its disk (``None``: not on a disk, e.g. a test's in-memory sink)."""
-
-    path: str
-    error: str | None = None
-    free_bytes: int | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class SwarmFacts:
-    """The swarm network: ``error`` why it could not be opened; the live ids; each roster
-    entry's sender UNIX time minus the local UNIX time at its arrival (s)."""
-
-    error: str | None = None
-    live_ids: frozenset[int] = frozenset()
-    clock_offsets_s: Mapping[int, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True, slots=True)
-class FenceFacts:
-    """What the geofence upload did: the fence PX4 took (``None``: refused, or the link
-    failed) and what went wrong (with a fence: only part of it could be placed)."""
-
-    uploaded: Geofence | None
-    error: str | None = None
-
-
-@dataclass(frozen=True)
-class PreflightFacts:
-    """Everything the checklist needs beyond the config, collected by
-    :mod:`companion.checklist.facts` (``now_s`` on the clock of ``sample.arrival_s``)."""
-
-    now_s: float
-    sample: PositionSample | None
-    status: AutopilotStatus
-    link: LinkInfo
-    health_reasons: tuple[str, ...] = ()
-    params: Mapping[str, float] = field(default_factory=dict)
-    swarm: SwarmFacts = SwarmFacts()
-    log: LogDirFacts = LogDirFacts("")
-    fence: FenceFacts | None = None  # None: not uploaded (``companion preflight`` only reads)
-
-
-Check = Callable[[SwarmConfig, int, PreflightFacts], list[Line]]
-
-
-def _line(name: str, problems: list[str], warnings: list[str], ok: str) -> Line:
-    """Fail with the problems, else warn with the warnings, else pass with ``ok``."""
-    if problems:
-        return Line(name, Verdict.FAIL, "; ".join(problems))
-    if warnings:
-        return Line(name, Verdict.WARN, "; ".join(warnings))
-    return Line(name, Verdict.PASS, ok)
 
 
 # --- config ----------------------------------------------------------------------------------
@@ -179,11 +101,11 @@ def config_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list
     altitude = [text for key, text in of_curve if key == "curve.centre_ned_m"]
     low, top = lowest_altitude_m(curve, frame), highest_altitude_m(curve, frame)
     return [
-        _line("config.gains", gains, [], f"k_v² = {c.k_v**2:g} > 4·k_x = {4 * c.k_x:g} "
+        judged("config.gains", gains, [], f"k_v² = {c.k_v**2:g} > 4·k_x = {4 * c.k_x:g} "
               "(overdamped)"),
-        _line("config.fence", fence, [], f"curve reaches {reach:.1f} m of "
+        judged("config.fence", fence, [], f"curve reaches {reach:.1f} m of "
               f"limits.geofence_radius_m = {lim.geofence_radius_m:g} m"),
-        _line("config.altitude", altitude, [], f"curve flies {low:.1f}..{top:.1f} m up, within "
+        judged("config.altitude", altitude, [], f"curve flies {low:.1f}..{top:.1f} m up, within "
               f"limits.min_altitude_m = {lim.min_altitude_m:g} and geofence_max_altitude_m = "
               f"{lim.geofence_max_altitude_m:g}"),
         _separation_line(cfg, of_curve),
@@ -225,7 +147,7 @@ def _separation_line(cfg: SwarmConfig, curve_problems: list[tuple[str, str]]) ->
     design = (f"{n} drones evenly spaced keep ≥ {design_m:.2f} m apart "
               f"(safety.min_separation_m = {cfg.safety.min_separation_m:g} m)" if n >= 2
               else "swarm.drones lists fewer than 2 drones: no spacing to check")
-    return _line("config.separation", problems, [], f"{design}; the curve keeps "
+    return judged("config.separation", problems, [], f"{design}; the curve keeps "
                  f"≥ {self_m:.2f} m from itself (safety.min_self_separation_m = "
                  f"{cfg.safety.min_self_separation_m:g} m)")
 
@@ -239,7 +161,7 @@ def link_line(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[Li
     ok = f"autopilot system {link.system_id}{where} ({link.url})"
     warn = [f"{ok}; {link.foreign_datagrams} datagrams from other senders dropped"
             ] if link.foreign_datagrams else []
-    return [_line("mavlink.link", [], warn, ok)]
+    return [judged("mavlink.link", [], warn, ok)]
 
 
 def health_problems(status: AutopilotStatus, reasons: tuple[str, ...] = ()) -> list[str]:
@@ -275,12 +197,12 @@ def vehicle_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> lis
     where = ("" if sample is None else "N {:.2f} E {:.2f} D {:.2f} m".format(*sample.pos_ned_m))
     origin = ", GPS global origin valid" if cfg.frame.mode == "geodetic" else ""
     return [
-        _line("px4.health", health_problems(st, facts.health_reasons), [],
+        judged("px4.health", health_problems(st, facts.health_reasons), [],
               "armed and in the air: rejoining (no arming, no take-off)"
               if st.armed and st.in_air else "armable"),
         _battery_line(st.battery_pct),
         _gps_line(cfg, st.gps_fix),
-        _line("px4.ekf", ekf_problems(cfg, sample, st, facts.now_s), [],
+        judged("px4.ekf", ekf_problems(cfg, sample, st, facts.now_s), [],
               f"local position valid at {where} (swarm frame){origin}"),
     ]
 
@@ -305,87 +227,6 @@ def _gps_line(cfg: SwarmConfig, fix: int) -> Line:
     return Line("px4.gps", Verdict.PASS, f"{text} (not needed with frame.mode = local)")
 
 
-# --- PX4 parameters --------------------------------------------------------------------------
-def param_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[Line]:
-    p, lim = facts.params, cfg.limits
-    loss_s, act = p.get("COM_OF_LOSS_T"), p.get("COM_OBL_RC_ACT")
-    drift = ("" if loss_s is None else
-             f"{lim.speed_max_m_s * loss_s:.1f} m at limits.speed_max_m_s, more if it "
-             "accelerates")
-    lines = [
-        _missing("COM_OF_LOSS_T") if loss_s is None else _line(
-            "px4.COM_OF_LOSS_T", [], [] if loss_s <= OFFBOARD_LOSS_MAX_S else [
-                f"{loss_s:g} s (> {OFFBOARD_LOSS_MAX_S:g} s): a dead companion's last setpoint "
-                f"is flown that long: {drift}"],
-            f"{loss_s:g} s: a dead companion's last setpoint is flown that long ({drift})"),
-        _missing("COM_OBL_RC_ACT") if act is None else _line(
-            "px4.COM_OBL_RC_ACT", [], [] if int(act) in OBL_SAFE else [
-                f"{int(act)} ({OBL_ACTIONS.get(int(act), '?')}): after offboard loss PX4 "
-                "should Land (4) or Hold (5)"],
-            f"{int(act)} ({OBL_ACTIONS.get(int(act), '?')}): "
-            "a dead companion ends in a safe action"),
-    ]
-    return lines + _limit_lines(cfg, p) + [_gf_action_line(p.get("GF_ACTION"))]
-
-
-def _missing(name: str) -> Line:
-    return Line(f"px4.{name}", Verdict.WARN, "not read (PX4 did not answer for it)")
-
-
-def _limit_lines(cfg: SwarmConfig, p: Mapping[str, float]) -> list[Line]:
-    lim = cfg.limits
-    hor, up, down, acc = formation_speeds_m_s(cfg.make_curve(), cfg.curve_frame(),
-                                              cfg.control.phase_rate_rad_s)
-    speed = max(lim.speed_max_m_s, lim.join_speed_m_s)
-    wants = (("MPC_XY_VEL_MAX", hor, speed, "speed_max_m_s", "m/s"),
-             ("MPC_Z_VEL_MAX_UP", up, speed, "speed_max_m_s", "m/s"),
-             ("MPC_Z_VEL_MAX_DN", down, speed, "speed_max_m_s", "m/s"),
-             ("MPC_ACC_HOR_MAX", acc, lim.accel_max_m_s2, "accel_max_m_s2", "m/s²"))
-    lines = []
-    for name, needed, asked, key, unit in wants:
-        have = p.get(name)
-        if have is None:
-            lines.append(_missing(name))
-            continue
-        fail = [f"{have:g} {unit} < {needed:.2f} {unit} the formation needs: PX4 would clip "
-                "it"] if have < needed else []
-        warn = [f"{have:g} {unit} < limits.{key} = {asked:g} {unit}: PX4 may clip the "
-                "companion's corrections"] if have < asked else []
-        lines.append(_line(f"px4.{name}", fail, warn,
-                           f"{have:g} {unit} ≥ limits.{key} = {asked:g} {unit}"))
-    return lines
-
-
-def _gf_action_line(action: float | None) -> Line:
-    if action is None:
-        return _missing("GF_ACTION")
-    a = int(action)
-    words = f"{a} ({GF_ACTIONS.get(a, '?')})"
-    if a in GF_SAFE:
-        return Line("px4.GF_ACTION", Verdict.PASS, f"{words}: PX4 stops a fence breach itself")
-    return Line("px4.GF_ACTION", Verdict.WARN, f"{words}: a breach with a dead companion "
-                "would not be stopped safely (use 2 hold, 3 return or 5 land)")
-
-
-def fence_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[Line]:
-    f = facts.fence
-    if f is None:
-        return []
-    if f.uploaded is None:
-        return [Line("px4.geofence", Verdict.FAIL, f"not uploaded, PX4 cannot enforce it: "
-                     f"{f.error}")]
-    text = "uploaded: " + describe_fence(f.uploaded)
-    return [_line("px4.geofence", [], [f"{text}; {f.error}"] if f.error else [], text)]
-
-
-def describe_fence(g: Geofence) -> str:
-    circle = ("no circle (no GPS global origin)" if g.centre is None else
-              f"circle {g.radius_m:g} m around {g.centre.lat_deg:.7f}, {g.centre.lon_deg:.7f}")
-    ceiling = ("" if g.max_above_home_m is None
-               else f", ceiling {g.max_above_home_m:.1f} m above home (GF_MAX_VER_DIST)")
-    return circle + ceiling
-
-
 # --- the swarm and the disk ------------------------------------------------------------------
 def swarm_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[Line]:
     sw = facts.swarm
@@ -395,7 +236,7 @@ def swarm_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[
     expected = [i for i in cfg.swarm.drones if i != drone_id]
     missing = [i for i in expected if i not in sw.live_ids]
     seen = ", ".join(map(str, others)) or "none"
-    zenoh = _line("swarm.zenoh", [], [f"reachable; live: {seen}; not live: "
+    zenoh = judged("swarm.zenoh", [], [f"reachable; live: {seen}; not live: "
                                       f"{', '.join(map(str, missing))}"] if missing else [],
                   f"reachable; live: {seen}" + (" (all of swarm.drones)" if expected else ""))
     return [zenoh, _clock_line(sw.clock_offsets_s, drone_id)]
@@ -416,7 +257,7 @@ def _clock_line(offsets_s: Mapping[int, float], drone_id: int) -> Line:
         warn.append("drones off the swarm's clock: " + ", ".join(
             f"{i} {o:+.1f} s" for i, o in sorted(off.items())))
     spread = max(abs(o - swarm_s) for o in [0.0, *peers.values()])
-    return _line("swarm.clock", [], warn, f"within {spread:.2f} s of the swarm's "
+    return judged("swarm.clock", [], warn, f"within {spread:.2f} s of the swarm's "
                  f"({len(peers)} drones heard)")
 
 
@@ -427,7 +268,7 @@ def log_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[Li
     if log.free_bytes is None:
         return [Line("log.dir", Verdict.PASS, f"{log.path or 'flight log'}: not on a disk")]
     free = f"{log.path}: {log.free_bytes / 1e9:.2f} GB free"
-    return [_line("log.dir", [f"{free}, below {LOG_FAIL_BYTES / 1e6:g} MB"]
+    return [judged("log.dir", [f"{free}, below {LOG_FAIL_BYTES / 1e6:g} MB"]
                   if log.free_bytes < LOG_FAIL_BYTES else [],
                   [f"{free}, below {LOG_WARN_BYTES / 1e9:g} GB"]
                   if log.free_bytes < LOG_WARN_BYTES else [], f"{free}, writable")]

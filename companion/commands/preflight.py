@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 from companion.checklist.facts import ROSTER_LISTEN_S, checklist, log_dir_facts, swarm_facts
-from companion.checklist.verdicts import Line, SwarmFacts, exit_code, summary
+from companion.checklist.lines import Line, SwarmFacts
+from companion.checklist.verdicts import exit_code, summary
 from companion.commands.args import EXIT_INTERRUPTED, check_ports, int_in, seconds_in
 from companion.config.load import load_config
 from companion.config.schema import SwarmConfig

@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Protocol
 
 from companion.checklist.facts import checklist, log_dir_facts, swarm_facts
-from companion.checklist.verdicts import Verdict, failed, summary
+from companion.checklist.lines import Verdict
+from companion.checklist.verdicts import failed, summary
 from companion.config.schema import SwarmConfig
 from companion.drone import DroneCore, Observation, TickOut
 from companion.errors import LinkError, ProtocolError

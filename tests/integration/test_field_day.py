@@ -1,4 +1,4 @@
-"""The field day rehearsed exactly as README "Rehearse the field day in SITL" writes it.
+"""The field day rehearsed exactly as docs/field-day.md "Rehearse the field day in SITL" writes it.
 
 The test reads the ``$ `` commands of that section's ``console`` block and runs them one after
 the other, so the manual and the test cannot drift apart. What the block's conventions mean
@@ -70,7 +70,7 @@ class Step:
     comment: str
 
 
-def rehearsal_steps(readme: Path = ROOT / "README.md") -> list[Step]:
+def rehearsal_steps(readme: Path = ROOT / "docs" / "field-day.md") -> list[Step]:
     """The ``$ `` lines of the first ``console`` block under :data:`SECTION`."""
     text = readme.read_text(encoding="utf-8")
     start = text.index(SECTION)

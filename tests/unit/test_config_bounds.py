@@ -1,7 +1,7 @@
-"""Every number of the config has the finite range README's "Bounds" table documents.
+"""Every number of the config has the finite range the "Bounds" table documents.
 
-The table is read from README.md itself, so the documentation and the models cannot drift
-apart; the property test mutates the default config at random and checks that
+The table is read from docs/configuration.md itself, so the documentation and the models cannot
+drift apart; the property test mutates the default config at random and checks that
 ``parse_config`` either returns a config inside those bounds or a ``ConfigError`` of one
 line per problem, each naming its key — never any other exception.
 """
@@ -28,7 +28,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10: the same parser, as a package
     import tomli as tomllib
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+README = Path(__file__).resolve().parents[2] / "docs" / "configuration.md"
 ROW = re.compile(r"^\| `([a-z_]+\.[a-z0-9_]+)` \| ([^|]+) \|")
 RANGE = re.compile(r"^(-?[\d.]+)(<|≤)x(<|≤)(-?[\d.]+)$")
 PART = r'([A-Za-z0-9_-]+|"([^"\\]|\\.)*")'  # a bare or a quoted TOML key

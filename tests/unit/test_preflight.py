@@ -9,9 +9,10 @@ import math
 
 import pytest
 
-from companion.checklist import verdicts as pf
+from companion.checklist import lines as pf
 from companion.checklist.facts import PX4_FENCE_MARGIN_M, log_dir_facts, plan_fence, upload_fence
-from companion.checklist.verdicts import Verdict, evaluate, exit_code, summary
+from companion.checklist.lines import Verdict
+from companion.checklist.verdicts import evaluate, exit_code, summary
 from companion.config.load import parse_config
 from companion.config.schema import SwarmConfig
 from companion.link.autopilot.protocol import (
