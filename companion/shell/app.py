@@ -72,7 +72,7 @@ class DroneApp:
         self.clock: Clock = clock or SystemClock()
         self.say = say or DroneLog(drone_id)
         if isinstance(self.say, DroneLog):
-            self.say.state_of = lambda: self.core.state.value
+            self.say.state_of = lambda: self.core.state.label
         self.notifier = notifier or SdNotify(None)  # systemd's READY/WATCHDOG (sdnotify.py)
         self.actions: asyncio.Queue[Action] = asyncio.Queue()
         self.signals = 0
