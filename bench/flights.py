@@ -22,11 +22,14 @@ import tempfile
 import time
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.measure import cpu_s, rss_mb, tcp_base, udp_base, wait_quiet
+
+if TYPE_CHECKING:
+    from companion.ground.rehearsal import SwarmRun
 
 SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
@@ -143,6 +146,21 @@ def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
     return _cache[key]
 
 
+def _wait_settled(run: SwarmRun, cap_s: float) -> None:
+    """Until the spacing error has stayed within 5 % for 3 s, or ``cap_s`` has passed."""
+    settled_since: float | None = None
+    end = time.monotonic() + cap_s
+    while time.monotonic() < end:
+        err = _spacing_error_pct(run)
+        if err is not None and err <= 5.0:
+            settled_since = settled_since or time.monotonic()
+            if time.monotonic() - settled_since >= 3.0:
+                return
+        else:
+            settled_since = None
+        time.sleep(0.5)
+
+
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
                converge_cap_s: float) -> dict[str, Any]:
     from companion.analysis.summary import min_separation_m, spacing_series, summarize
@@ -170,17 +188,7 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
                 cpu, rss = _sample([*pids, run.sitl.pid], measure_s)
                 out.update(companion_cpu_pct=cpu[:-1], companion_rss_mb=rss[:-1],
                            sitl_cpu_pct=cpu[-1], sitl_rss_mb=rss[-1])
-                settled_since: float | None = None
-                end = time.monotonic() + converge_cap_s
-                while time.monotonic() < end:  # settle within 5 % for 3 s, or give up at the cap
-                    err = _spacing_error_pct(run)
-                    if err is not None and err <= 5.0:
-                        settled_since = settled_since or time.monotonic()
-                        if time.monotonic() - settled_since >= 3.0:
-                            break
-                    else:
-                        settled_since = None
-                    time.sleep(0.5)
+                _wait_settled(run, converge_cap_s)
             run.command("land")
             run.wait_exit(60.0)
         finally:

@@ -121,14 +121,6 @@ def test_three_drones_spread_and_an_operator_lands_one_mid_flight(tmp_path):
     assert_converged(run, 3)
 
 
-@pytest.mark.solo
-@pytest.mark.timeout(400)
-def test_ten_drones_converge_to_even_spacing_and_land(tmp_path):
-    run, codes = fly(tmp_path, 10, formation_s=25.0)
-    assert codes == dict.fromkeys(range(1, 11), 0)
-    assert_converged(run, 10)
-
-
 def test_bad_config_is_one_line_and_nothing_starts(tmp_path):
     cfg = write_config(tmp_path, "[control]\nk_v = 3.0\n")
     proc = subprocess.run(

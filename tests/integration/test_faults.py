@@ -212,12 +212,15 @@ def test_a_full_disk_in_flight_stops_the_log_not_the_flight(tmp_path):
 
 
 @pytest.mark.solo
-@pytest.mark.timeout(420)
-def test_ten_drones_join_from_the_spawn_grid_without_the_guard(tmp_path):
+@pytest.mark.timeout(480)
+def test_ten_drones_join_from_the_spawn_grid_without_the_guard_converge_and_land(tmp_path):
     """Ten drones take off together from the SITL's grid (two rows of five, 2.5 m apart) onto
     a dumbbell sized for ten (radius 2 m: 1.2 m apart in formation) with ``swarm.drones``
     known: the deconflicted join (climb to one's own layer, cross, descend onto one's slot)
-    never brings two closer than ``safety.min_separation_m`` and never wakes the guard."""
+    never brings two closer than ``safety.min_separation_m`` and never wakes the guard; then
+    the formation converges to even spacing (5 % and below) with sub-decimetre tracking, and
+    all ten land on ``companion swarm land`` and exit 0, never closer than that distance
+    (SITL truth, the whole flight)."""
     cfg = write_config(tmp_path, "[curve]\nradius_m = 2.0\n",
                        swarm=f"drones = {list(range(1, 11))}\n")
     run = SwarmRun(cfg, 10, tmp_path / "run")
@@ -225,7 +228,7 @@ def test_ten_drones_join_from_the_spawn_grid_without_the_guard(tmp_path):
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 240.0), run.progress_line()
         t_formed = truth_time_s(run)
-        time.sleep(5.0)
+        run.wait_until(lambda: False, 25.0)
         assert run.command("land")
         codes = run.wait_exit(120.0)
     finally:
@@ -239,8 +242,16 @@ def test_ten_drones_join_from_the_spawn_grid_without_the_guard(tmp_path):
         assert found is not None, out
         guard[i] = int(found.group(1))
     want = load_config(run.config_path).safety.min_separation_m
-    closest = closest_airborne_between_m(run, 0.0, t_formed)
+    closest_join = closest_airborne_between_m(run, 0.0, t_formed)
     print(f"\n10-drone join: in formation {t_formed:.1f} s after the SITL started; closest "
-          f"{closest:.2f} m (truth); guard activations {guard}")
-    assert closest >= want, closest
+          f"{closest_join:.2f} m (truth); guard activations {guard}")
+    assert closest_join >= want, closest_join
     assert guard == dict.fromkeys(range(1, 11), 0), guard
+    s = run.summary()
+    assert s.agents == 10
+    assert s.time_to_spacing_5pct_s is not None, s
+    assert s.final_spacing_error_pct is not None and s.final_spacing_error_pct < 5.0, s
+    for agent, r in s.rmse_m.items():
+        assert max(r.values()) < 0.1, (agent, r)
+    assert s.latency_ms_median is not None and s.latency_ms_median < 25.0, s
+    assert run.sitl_exit["min_separation_airborne_m"] >= want, run.sitl_exit

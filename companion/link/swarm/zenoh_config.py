@@ -128,15 +128,6 @@ def security_blocks(sec: Secure, agent_id: int | None, *, router: bool = False
     rules above on its ingress — on every link, so a drone's certificate still cannot speak
     for another drone or command — and everything it took forwarded on egress.
     """
-    keys = Path(sec.keys_dir)
-    key, cert = str(keys / f"{sec.cn}.key"), str(keys / f"{sec.cn}.pem")
-    tls = {
-        "root_ca_certificate": str(keys / "ca.pem"),
-        "listen_private_key": key, "listen_certificate": cert,
-        "connect_private_key": key, "connect_certificate": cert,
-        "enable_mtls": True, "verify_name_on_connect": sec.verify_names,
-        "close_link_on_expiration": False,
-    }
     p = f"swarm/{sec.swarm}"
     subjects: list[dict[str, Any]] = [
         {"id": "drones", "cert_common_names": [f"drone-{j}" for j in sec.drone_ids]},
@@ -166,6 +157,29 @@ def security_blocks(sec: Secure, agent_id: int | None, *, router: bool = False
     if router:
         rules.append(_rule("forward", ["egress"], _FORWARDED, [f"{p}/**"]))
         policies.append(_policy("p_forward", ["forward"], ["drones", "operators"]))
+    _per_drone_ingress(sec, agent_id, subjects, rules, policies)
+    acl = {"enabled": True, "default_permission": "deny", "rules": rules,
+           "subjects": subjects, "policies": policies}
+    return _tls_block(sec), acl
+
+
+def _tls_block(sec: Secure) -> dict[str, Any]:
+    """Mutual TLS against the swarm's CA with the session's own certificate ``sec.cn``."""
+    keys = Path(sec.keys_dir)
+    key, cert = str(keys / f"{sec.cn}.key"), str(keys / f"{sec.cn}.pem")
+    return {
+        "root_ca_certificate": str(keys / "ca.pem"),
+        "listen_private_key": key, "listen_certificate": cert,
+        "connect_private_key": key, "connect_certificate": cert,
+        "enable_mtls": True, "verify_name_on_connect": sec.verify_names,
+        "close_link_on_expiration": False,
+    }
+
+
+def _per_drone_ingress(sec: Secure, agent_id: int | None, subjects: list[dict[str, Any]],
+                       rules: list[dict[str, Any]], policies: list[dict[str, Any]]) -> None:
+    """Each other drone ``j``'s keys and token are taken from ``drone-<j>`` alone."""
+    p = f"swarm/{sec.swarm}"
     for j in sec.drone_ids:
         if j == agent_id:
             continue
@@ -174,9 +188,6 @@ def security_blocks(sec: Secure, agent_id: int | None, *, router: bool = False
                         [f"{p}/agent/{j}/**", f"{p}/roster/{j}"]),
                   _rule(f"token{j}", ["ingress"], ["liveliness_token"], [f"{p}/alive/{j}"])]
         policies.append(_policy(f"p{j}", [f"in{j}", f"token{j}"], [f"d{j}"]))
-    acl = {"enabled": True, "default_permission": "deny", "rules": rules,
-           "subjects": subjects, "policies": policies}
-    return tls, acl
 
 
 #: What a router forwards: every publication and liveliness token of the swarm.
