@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from companion.analysis.summary import ring_rows, time_zero
 from companion.logs.flight_log import FlightLog
@@ -57,21 +58,45 @@ def write_plots(log: FlightLog, out_dir: str | Path) -> list[Path]:
     axes[0].set_title("Position − reference")
     paths.append(_save(fig, out / FIGURES[1]))
 
-    fig = plt.figure(figsize=(13, 4.5))
-    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
-    axy = fig.add_subplot(1, 3, 2)
-    ayz = fig.add_subplot(1, 3, 3)
+    paths.append(_save_views(log, out / FIGURES[2]))
+    return paths
+
+
+def _span(*values: np.ndarray) -> float:
+    """The widest range of finite values among ``values`` (at least 0.1 m)."""
+    finite = [v[np.isfinite(v)] for v in values]
+    return max([0.1] + [float(np.ptp(v)) for v in finite if len(v)])
+
+
+def _save_views(log: FlightLog, path: Path) -> Path:
+    """3D on the left; on the right the top view (east–north, to scale) over the side view
+    from the south (east–up), sharing the east axis."""
+    c, ids = log.columns, log.agent_ids()
+    n, e, up = c["x_m"], c["y_m"], -c["z_m"]
+    fig = plt.figure(figsize=(12, 6))
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.25], wspace=0.12, hspace=0.35,
+                            left=0.02, right=0.97, bottom=0.09, top=0.93)
+    ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+    axy = fig.add_subplot(grid[0, 1])
+    axz = fig.add_subplot(grid[1, 1], sharex=axy)
     for agent in ids:
         m = c["id"] == agent
-        n, e, up = c["x_m"][m], c["y_m"][m], -c["z_m"][m]
-        ax3.plot(e, n, up, lw=0.8)
-        axy.plot(e, n, lw=0.8)
-        ayz.plot(n, up, lw=0.8)
-    ax3.set(xlabel="east (m)", ylabel="north (m)", zlabel="up (m)", title="Trajectories")
-    axy.set(xlabel="east (m)", ylabel="north (m)", title="XY (top view)", aspect="equal")
-    ayz.set(xlabel="north (m)", ylabel="up (m)", title="YZ (side view)", aspect="equal")
-    paths.append(_save(fig, out / FIGURES[2]))
-    return paths
+        ax3.plot(e[m], n[m], up[m], lw=0.8)
+        axy.plot(e[m], n[m], lw=0.8)
+        axz.plot(e[m], up[m], lw=0.8)
+    ax3.set(xlabel="east (m)", ylabel="north (m)", title="Trajectories")
+    ax3.set_zlabel("up (m)")
+    ax3.yaxis.set_major_locator(MaxNLocator(3))
+    widest_m = max(_span(e), _span(n), _span(up))
+    ax3.set_box_aspect(tuple(max(s, 0.4 * widest_m) for s in (_span(e), _span(n), _span(up))),
+                       zoom=0.9)
+    axy.set(ylabel="north (m)", title="Top view", aspect="equal", adjustable="datalim")
+    axz.set(xlabel="east (m)", ylabel="up (m)", title="Side view (from the south)")
+    for ax in (axy, axz):
+        ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _save(fig: Figure, path: Path) -> Path:
