@@ -34,25 +34,29 @@ step from inside to outside the vehicle acts on ``GF_ACTION``: 0 nothing, 1 a wa
 3 Return, 4 terminate (motors off: it falls), 5 Land, with a critical STATUSTEXT
 (``Geofence breached, holding``); it acts again only after it has been inside once more, and
 not while it is still in that action's mode (a vehicle holding at the fence that drifts out
-again is left holding).
+again is left holding). :meth:`Geofence.check` decides and returns the :class:`Breach`; the
+vehicle (``sitl.vehicle``) acts on it.
+
+The fence works on the vehicle's :class:`~sitl.state.VehicleState`; mission-protocol messages
+reach it through the vehicle by :data:`MISSION_HANDLERS`, and its replies go out on the link
+the request came in on.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from .geodesy import lla_to_ned
 from .modes import Input, State
-
-if TYPE_CHECKING:
-    from .peer_link import Link
-    from .vehicle import Vehicle
+from .peer_link import Link
+from .state import VehicleState
 
 FENCE: int = mavlink.MAV_MISSION_TYPE_FENCE
 ALL_TYPES: int = mavlink.MAV_MISSION_TYPE_ALL
@@ -188,6 +192,16 @@ def outside(shapes: list[Shape], p: NE) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class Breach:
+    """A step from inside to outside that GF_ACTION acts on: why, the STATUSTEXT's last words,
+    and the mode-machine input to run (``None``: a warning only)."""
+
+    why: str
+    words: str
+    inp: Input | None
+
+
 @dataclass
 class Upload:
     """A transfer in progress: how many items, those received so far, the link it came on."""
@@ -199,11 +213,11 @@ class Upload:
 
 
 class Geofence:
-    """Vehicle ``v``'s fence: the mission-protocol side and the breach check (see the module
+    """A vehicle's fence: the mission-protocol side and the breach check (see the module
     docstring)."""
 
-    def __init__(self, v: Vehicle) -> None:
-        self.v = v
+    def __init__(self, vs: VehicleState) -> None:
+        self.vs = vs
         self.items: list[Item] = []
         self.shapes: list[Shape] = []
         self.upload: Upload | None = None
@@ -239,7 +253,7 @@ class Geofence:
     def on_item(self, msg: Any, link: Link) -> None:
         up = self.upload
         if msg.mission_type != FENCE:
-            self.v.counters.ignored_message += 1
+            self.vs.counters.ignored_message += 1
             return
         if up is None:  # the last item again: our ACK was lost
             last = self._last_ack
@@ -258,7 +272,7 @@ class Geofence:
         self._commit(up)
 
     def _commit(self, up: Upload) -> None:
-        parsed = parse_items(up.items, self.v.home_lla)
+        parsed = parse_items(up.items, self.vs.home_lla)
         if isinstance(parsed, int):
             self._ack(up.link, up.peer, parsed, FENCE)
             return
@@ -295,7 +309,7 @@ class Geofence:
     # ---------------------------------------------------------------- the breach check
     def violation(self) -> str | None:
         """Why the vehicle's true position breaches the fence or the GF_MAX_* limits."""
-        v = self.v
+        v = self.vs
         p, home = v.body.pos, v.spawn
         max_hor_m, max_ver_m = v.param("GF_MAX_HOR_DIST"), v.param("GF_MAX_VER_DIST")
         if max_hor_m > 0.0 and math.hypot(p[0] - home[0], p[1] - home[1]) > max_hor_m:
@@ -304,25 +318,34 @@ class Geofence:
             return "too high above home"
         return outside(self.shapes, (p[0], p[1]))
 
-    def check(self) -> None:
-        """Each tick: act on GF_ACTION on the step from inside to outside (airborne only)."""
-        v = self.v
-        if v.state is State.DISARMED or v.body.landed:
+    def check(self) -> Breach | None:
+        """Each tick: the breach GF_ACTION acts on, on the step from inside to outside
+        (airborne only); ``None`` when there is nothing to do."""
+        v = self.vs
+        if v.mode is State.DISARMED or v.body.landed:
             self.breached = False
-            return
+            return None
         why = self.violation()
         if why is None or self.breached:
             self.breached = why is not None
-            return
+            return None
         self.breached = True
         action = ACTIONS.get(int(v.param("GF_ACTION")))
         if action is None:  # GF_ACTION 0: none
-            return
+            return None
         inp, words = action
-        if inp is not None and ACTION_STATES.get(inp) is v.state:
-            return  # holding at the fence and drifting out again: already done
-        v.events.append((v.now, f"geofence breach: {why} -> {words}"))
-        v.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Geofence breached, {words}")
-        if inp is not None:
-            v.counters.failsafes += 1
-            v.apply(inp)
+        if inp is not None and ACTION_STATES.get(inp) is v.mode:
+            return None  # holding at the fence and drifting out again: already done
+        return Breach(why, words, inp)
+
+
+# mission-protocol message type -> the geofence's handler (MISSION_ACK of a download: nothing)
+MISSION_HANDLERS: dict[str, Callable[[Geofence, Any, Link], None]] = {
+    "MISSION_COUNT": Geofence.on_count,
+    "MISSION_ITEM_INT": Geofence.on_item,
+    "MISSION_REQUEST_LIST": Geofence.on_request_list,
+    "MISSION_REQUEST_INT": Geofence.on_request,
+    "MISSION_REQUEST": Geofence.on_request,
+    "MISSION_CLEAR_ALL": Geofence.on_clear,
+    "MISSION_ACK": lambda fence, msg, link: None,
+}

@@ -130,9 +130,11 @@ class Fleet:
         for i, (n, e) in enumerate(spawns):
             origin = (n, e, 0.0) if cfg.local_origin == "spawn" else (0.0, 0.0, 0.0)
             self.vehicles.append(Vehicle(
-                i + 1, (n, e), origin, cfg.home, cfg.seed, cfg.offboard_loss,
-                dict(cfg.params), cfg.attitude_hz, cfg.lag_s, cfg.pos_noise_m,
-                cfg.vel_noise_m_s, cfg.wind_m_s2, links, cfg.battery_pct,
+                sysid=i + 1, spawn_ne=(n, e), origin_ned=origin, home_lla=cfg.home,
+                seed=cfg.seed, offboard_loss=cfg.offboard_loss, params=dict(cfg.params),
+                attitude_hz=cfg.attitude_hz, lag_s=cfg.lag_s, pos_noise_m=cfg.pos_noise_m,
+                vel_noise_m_s=cfg.vel_noise_m_s, wind_m_s2=cfg.wind_m_s2, links=links,
+                battery_pct=cfg.battery_pct,
             ))
         self.faults: list[Fault] = list(cfg.faults)
         self._fault_times: list[float] = faults_mod.transitions(self.faults)

@@ -1,12 +1,13 @@
 """COMMAND_LONG / COMMAND_INT: one handler per MAV_CMD, always answered by one COMMAND_ACK.
 
-A handler (:data:`COMMANDS`) looks at the seven parameters and returns a :class:`Reply`: a
-MAV_RESULT, optionally a mode-machine :class:`~sitl.modes.Input` to run, and optionally an
-action to run after the ack (REQUEST_MESSAGE sends the message after acknowledging it, as PX4
-does). :func:`handle` runs the input; if the mode machine refuses it the ack becomes
-TEMPORARILY_REJECTED and the reason goes out as a critical STATUSTEXT. A command nobody handles
-is UNSUPPORTED (counted as ``unknown_command``); DENIED means malformed parameters
-(``rejected_command``).
+A handler (:data:`COMMANDS`) looks at the seven parameters and the vehicle's
+:class:`~sitl.state.VehicleState` and returns a :class:`Reply`: a MAV_RESULT, optionally a
+mode-machine :class:`~sitl.modes.Input` to run, and optionally a stream to send once after the
+ack (REQUEST_MESSAGE sends the message after acknowledging it, as PX4 does). :func:`decide`
+picks the handler; the vehicle (``sitl.vehicle``) runs the input and queues the ack with
+:func:`ack_result`: if the mode machine refuses the input the ack becomes TEMPORARILY_REJECTED
+and the reason goes out as a critical STATUSTEXT. A command nobody handles is UNSUPPORTED
+(counted as ``unknown_command``); DENIED means malformed parameters (``rejected_command``).
 
 PX4 conventions kept: ARM_DISARM with param2 = 21196 forces the disarm (MAVSDK ``kill``);
 NAV_TAKEOFF param7 is an AMSL altitude (relative to ``home_lla``) that, when more than 0.5 m
@@ -20,17 +21,15 @@ import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import modes, physics, telemetry
 from .modes import Input
-
-if TYPE_CHECKING:
-    from .peer_link import Link
-    from .vehicle import Vehicle
+from .peer_link import Link
+from .state import VehicleState
 
 PX4_FORCE_DISARM_MAGIC = 21196  # ARM_DISARM param2: disarm even in the air (PX4 convention)
 MIN_TAKEOFF_ALT_M = 0.5  # a NAV_TAKEOFF altitude at most this far above home is ignored
@@ -44,7 +43,7 @@ class Reply:
 
     result: int = mavlink.MAV_RESULT_ACCEPTED
     inp: Input | None = None
-    then: Callable[[], None] | None = None  # run after the COMMAND_ACK is queued
+    stream: int | None = None  # a stream (telemetry.ENCODERS) to send after the COMMAND_ACK
 
 
 def params_of(msg: Any) -> Params:
@@ -55,33 +54,31 @@ def params_of(msg: Any) -> Params:
     return (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
 
 
-def handle(v: Vehicle, cmd: int, ps: Params, link: Link, src: Any) -> None:
-    """Handle one command from ``src`` (the message) on ``link``; queue exactly one ack."""
+def decide(v: VehicleState, cmd: int, ps: Params, link: Link) -> Reply:
+    """What to do about command ``cmd`` arriving on ``link``: its handler's :class:`Reply`."""
     handler = COMMANDS.get(cmd)
     if handler is None:
         v.counters.unknown_command += 1
-        reply = Reply(mavlink.MAV_RESULT_UNSUPPORTED)
-    else:
-        reply = handler(v, ps, link)
-    result = reply.result
-    if reply.inp is not None:
-        out = v.apply(reply.inp)
-        if not out.accepted:
-            v.counters.rejected_command += 1
-            result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-            v.statustext(mavlink.MAV_SEVERITY_CRITICAL, out.reason, link)
-    elif result == mavlink.MAV_RESULT_DENIED:
+        return Reply(mavlink.MAV_RESULT_UNSUPPORTED)
+    return handler(v, ps, link)
+
+
+def ack_result(v: VehicleState, reply: Reply, refused: bool) -> int:
+    """The COMMAND_ACK's MAV_RESULT once the mode machine has run ``reply.inp`` (``refused``:
+    it did not accept it); counts ``rejected_command``."""
+    if refused:
         v.counters.rejected_command += 1
-    v.io.ack(link, cmd, result, src)
-    if reply.then is not None:
-        reply.then()
+        return int(mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+    if reply.inp is None and reply.result == mavlink.MAV_RESULT_DENIED:
+        v.counters.rejected_command += 1
+    return reply.result
 
 
 def _msgid(p: float) -> int:
     return int(p) if math.isfinite(p) else -1
 
 
-def _arm_disarm(v: Vehicle, ps: Params, link: Link) -> Reply:
+def _arm_disarm(v: VehicleState, ps: Params, link: Link) -> Reply:
     if ps[0] == 1.0:
         return Reply(inp=Input.ARM)
     if ps[0] == 0.0:
@@ -89,20 +86,20 @@ def _arm_disarm(v: Vehicle, ps: Params, link: Link) -> Reply:
     return Reply(mavlink.MAV_RESULT_DENIED)
 
 
-def _takeoff(v: Vehicle, ps: Params, link: Link) -> Reply:
+def _takeoff(v: VehicleState, ps: Params, link: Link) -> Reply:
     above_home_m = ps[6] - v.home_lla[2]
-    v.autopilot.takeoff_alt_override = (
+    v.takeoff_alt_override = (
         above_home_m if math.isfinite(ps[6]) and above_home_m > MIN_TAKEOFF_ALT_M else None
     )
     return Reply(inp=Input.TAKEOFF)
 
 
-def _mode_input(inp: Input) -> Callable[[Vehicle, Params, Link], Reply]:
+def _mode_input(inp: Input) -> Callable[[VehicleState, Params, Link], Reply]:
     """A command that is just one mode-machine input (LAND, RTL)."""
     return lambda v, ps, link: Reply(inp=inp)
 
 
-def _set_mode(v: Vehicle, ps: Params, link: Link) -> Reply:
+def _set_mode(v: VehicleState, ps: Params, link: Link) -> Reply:
     offboard = math.isfinite(ps[1]) and ps[1] == modes.PX4_MAIN_OFFBOARD
     if not physics.finite(ps[1], ps[2]) and not offboard:  # offboard needs no sub mode
         return Reply(mavlink.MAV_RESULT_DENIED)
@@ -110,15 +107,16 @@ def _set_mode(v: Vehicle, ps: Params, link: Link) -> Reply:
     main = int(ps[1])
     inp = modes.SET_MODE_INPUTS.get((main, 0 if main == modes.PX4_MAIN_OFFBOARD else sub))
     if inp is None:
-        v.statustext(mavlink.MAV_SEVERITY_WARNING, f"mode {main}/{sub} not supported", link)
+        telemetry.statustext(v, mavlink.MAV_SEVERITY_WARNING, f"mode {main}/{sub} not supported",
+                             link)
         return Reply(mavlink.MAV_RESULT_UNSUPPORTED)
     return Reply(inp=inp)
 
 
-def _set_message_interval(v: Vehicle, ps: Params, link: Link) -> Reply:
+def _set_message_interval(v: VehicleState, ps: Params, link: Link) -> Reply:
     """param1 msgid, param2 interval µs: 0 = default rate, < 0 = off."""
     if not physics.finite(ps[0], ps[1]):
-        v.counters.rejected_command += 1  # and once more by handle(), for DENIED
+        v.counters.rejected_command += 1  # and once more by ack_result(), for DENIED
         return Reply(mavlink.MAV_RESULT_DENIED)
     mid, us = int(ps[0]), ps[1]
     if mid not in telemetry.ENCODERS or mid == telemetry.AUTOPILOT_VERSION:
@@ -132,7 +130,7 @@ def _set_message_interval(v: Vehicle, ps: Params, link: Link) -> Reply:
     return Reply()
 
 
-def _get_message_interval(v: Vehicle, ps: Params, link: Link) -> Reply:
+def _get_message_interval(v: VehicleState, ps: Params, link: Link) -> Reply:
     mid = _msgid(ps[0])
     if mid not in link.intervals:
         return Reply(mavlink.MAV_RESULT_UNSUPPORTED)
@@ -141,18 +139,18 @@ def _get_message_interval(v: Vehicle, ps: Params, link: Link) -> Reply:
     return Reply()
 
 
-def _request_message(v: Vehicle, ps: Params, link: Link) -> Reply:
+def _request_message(v: VehicleState, ps: Params, link: Link) -> Reply:
     mid = _msgid(ps[0])
     if mid not in telemetry.ENCODERS:
         return Reply(mavlink.MAV_RESULT_UNSUPPORTED)
-    return Reply(then=lambda: telemetry.send_stream(v, mid, link))
+    return Reply(stream=mid)
 
 
-def _request_capabilities(v: Vehicle, ps: Params, link: Link) -> Reply:
-    return Reply(then=lambda: telemetry.send_stream(v, telemetry.AUTOPILOT_VERSION, link))
+def _request_capabilities(v: VehicleState, ps: Params, link: Link) -> Reply:
+    return Reply(stream=telemetry.AUTOPILOT_VERSION)
 
 
-COMMANDS: dict[int, Callable[[Vehicle, Params, Link], Reply]] = {
+COMMANDS: dict[int, Callable[[VehicleState, Params, Link], Reply]] = {
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
     mavlink.MAV_CMD_NAV_TAKEOFF: _takeoff,
     mavlink.MAV_CMD_NAV_LAND: _mode_input(Input.LAND),

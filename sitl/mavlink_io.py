@@ -1,22 +1,27 @@
 """MAVLink input of one vehicle: parse, check the target, dispatch; setpoints; parameters.
 
-:meth:`MavlinkIO.receive` parses one datagram from a link and hands every message to the
-handler for its type in :data:`HANDLERS`; any other type is counted as ``ignored_message``.
-Nothing here raises on bad input: garbage is counted as ``malformed`` (an exception in a
-handler too, with a rate-limited warning), messages addressed to another system or component
-as ``foreign_target``. Replies go out on the link the request came in on, except PARAM_VALUE
-after PARAM_SET, which PX4 broadcasts on every link.
+:meth:`MavlinkIO.parse` parses one datagram from a link; the vehicle (``sitl.vehicle``) hands
+every message to :meth:`MavlinkIO.handle`, which runs the handler for its type in
+:data:`HANDLERS` (any other type is counted as ``ignored_message``) and returns what only the
+vehicle can carry out, an :data:`Intent`: a decided command (:class:`Command`: run its
+mode-machine input, then the ack), a new setpoint for the autopilot (:class:`NewSetpoint`),
+changed parameters (:class:`ParamsChanged`) or a mission-protocol message for the geofence
+(:class:`Mission`). Nothing raises on bad input: garbage is counted as ``malformed`` (an
+exception while handling a message too, with a rate-limited warning, :meth:`MavlinkIO.failed`),
+messages addressed to another system or component as ``foreign_target``. Replies go out on the
+link the request came in on, except PARAM_VALUE after PARAM_SET, which PX4 broadcasts on every
+link.
 
 * SET_POSITION_TARGET_LOCAL_NED is decoded by :func:`decode_setpoint`: only MAV_FRAME_LOCAL_NED,
   and each of the position, velocity and acceleration groups of ``type_mask`` is used whole or
   ignored whole (as MAVSDK sends them); force, partial groups and "nothing used" are refused,
   and so is NaN/inf in a used field. The autopilot flies the last accepted setpoint.
-* COMMAND_LONG / COMMAND_INT go to ``sitl.commands`` (one COMMAND_ACK each).
+* COMMAND_LONG / COMMAND_INT go to ``sitl.mav_commands`` (one COMMAND_ACK each).
 * PARAM_REQUEST_LIST / _READ / PARAM_SET: the table of ``sitl.params``.
 * MISSION_COUNT / _ITEM_INT / _REQUEST(_INT) / _REQUEST_LIST / _CLEAR_ALL / _ACK: the
   geofence's mission protocol (:class:`~sitl.fence.Geofence`, ``mission_type`` FENCE).
 * SET_GPS_GLOBAL_ORIGIN moves the vehicle's local origin (an EKF origin reset, see
-  :meth:`~sitl.vehicle.Vehicle.set_origin`); GPS_GLOBAL_ORIGIN then goes out on every link.
+  :meth:`~sitl.state.VehicleState.set_origin`); GPS_GLOBAL_ORIGIN then goes out on every link.
 * PING and TIMESYNC requests are answered; HEARTBEAT of peers is accepted silently.
 
 Warnings (STATUSTEXT) about bad input are sent at most once a second per kind, so a bad stream
@@ -27,25 +32,21 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import mav_commands, physics
-from .fence import Geofence
+from .fence import MISSION_HANDLERS
 from .geodesy import lla_to_ned
 from .navigator import Setpoint
-from .peer_link import COMPONENT_ID
+from .peer_link import COMPONENT_ID, Link
+from .state import VehicleState
+from .telemetry import statustext
 
-if TYPE_CHECKING:
-    from .peer_link import Link
-    from .vehicle import Vehicle
-
-STATUSTEXT_MAX_CHARS = 50
 WARN_INTERVAL_S = 1.0
 
 # type_mask bits of SET_POSITION_TARGET_LOCAL_NED (1 = ignore)
@@ -109,174 +110,196 @@ def decode_setpoint(msg: Any) -> Setpoint | Refused:
     return sp
 
 
+@dataclass(frozen=True)
+class Command:
+    """A command decided by ``sitl.mav_commands``: its id, the handler's reply, the message."""
+
+    command: int
+    reply: mav_commands.Reply
+    src: Any
+
+
+@dataclass(frozen=True)
+class NewSetpoint:
+    """An accepted offboard setpoint, for the autopilot."""
+
+    setpoint: Setpoint
+
+
+@dataclass(frozen=True)
+class ParamsChanged:
+    """A PARAM_SET changed a value: the controller limits are to be recomputed."""
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A mission-protocol message addressed to this vehicle, for its geofence."""
+
+    msg: Any
+
+
+#: What a handled message leaves for the vehicle to do (``None``: nothing).
+Intent = Command | NewSetpoint | ParamsChanged | Mission | None
+
+
 def _param_name(msg: Any) -> str:
     return msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
 
 
 class MavlinkIO:
-    """Receives and answers MAVLink for vehicle ``v``; also its STATUSTEXT and acks."""
+    """Receives and answers MAVLink for the vehicle whose state is ``vs``; also its acks."""
 
-    def __init__(self, v: Vehicle) -> None:
-        self.v = v
+    def __init__(self, vs: VehicleState) -> None:
+        self.vs = vs
         self._last_warn: dict[str, float] = {}
 
     # ---------------------------------------------------------------- output
-    def statustext(self, severity: int, text: str, link: Link | None = None) -> None:
-        """Queue a STATUSTEXT (≤ 50 chars) on one or all links."""
-        raw = text.encode("ascii", "replace")[:STATUSTEXT_MAX_CHARS]
-        for lk in [link] if link is not None else self.v.links:
-            lk.mav.statustext_send(severity, raw)
-        if self.v.on_statustext is not None:
-            self.v.on_statustext(severity, text)
-
     def warn_limited(self, key: str, text: str, link: Link | None) -> None:
         """STATUSTEXT at most once a second per kind, so a bad stream cannot flood the link."""
-        now = self.v.now
+        now = self.vs.now
         if now - self._last_warn.get(key, -math.inf) >= WARN_INTERVAL_S:
             self._last_warn[key] = now
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, text, link)
+            statustext(self.vs, mavlink.MAV_SEVERITY_WARNING, text, link)
 
     def ack(self, link: Link, command: int, result: int, src: Any) -> None:
         link.mav.command_ack_send(command, result, 0, 0, src.get_srcSystem(),
                                   src.get_srcComponent())
 
     # ---------------------------------------------------------------- input
-    def receive(self, data: bytes, link: Link) -> None:
-        """Parse one datagram from a peer and handle every message in it. Never raises."""
-        counters = self.v.counters
+    def parse(self, data: bytes, link: Link) -> list[Any]:
+        """The good messages of one datagram from a peer (garbage counted). Never raises."""
+        counters = self.vs.counters
         try:
             msgs = link.mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some garbage even in robust mode
             counters.malformed += 1
-            return
+            return []
+        good = []
         for msg in msgs:
             counters.rx_packets += 1
             if msg.get_type() == "BAD_DATA":
                 counters.malformed += 1
-                continue
-            try:
-                self.handle(msg, link)
-            except Exception as e:  # a bug must not kill the fleet; count it as malformed
-                counters.malformed += 1
-                self.warn_limited("exc", f"input error: {type(e).__name__}", link)
+            else:
+                good.append(msg)
+        return good
 
-    def handle(self, msg: Any, link: Link) -> None:
-        """Handle one decoded MAVLink message arriving on ``link``."""
+    def failed(self, e: Exception, link: Link) -> None:
+        """Handling a message raised ``e``: a bug must not kill the fleet; count it as
+        malformed."""
+        self.vs.counters.malformed += 1
+        self.warn_limited("exc", f"input error: {type(e).__name__}", link)
+
+    def handle(self, msg: Any, link: Link) -> Intent:
+        """Handle one decoded MAVLink message arriving on ``link``; what is left to do."""
         handler = HANDLERS.get(msg.get_type())
         if handler is None:
-            self.v.counters.ignored_message += 1
-            return
-        handler(self, msg, link)
+            self.vs.counters.ignored_message += 1
+            return None
+        return handler(self, msg, link)
 
     def _for_me(self, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
-        if ts not in (0, self.v.sysid) or tc not in (0, COMPONENT_ID):
-            self.v.counters.foreign_target += 1
+        if ts not in (0, self.vs.sysid) or tc not in (0, COMPONENT_ID):
+            self.vs.counters.foreign_target += 1
             return False
         return True
 
     # ---------------------------------------------------------------- handlers
-    def _heartbeat(self, msg: Any, link: Link) -> None:
-        pass  # a peer's heartbeat: nothing to do (the fleet already learnt its address)
+    def _heartbeat(self, msg: Any, link: Link) -> Intent:
+        return None  # a peer's heartbeat: nothing to do (the fleet already learnt its address)
 
-    def _set_position_target(self, msg: Any, link: Link) -> None:
+    def _set_position_target(self, msg: Any, link: Link) -> Intent:
         if not self._for_me(msg):
-            return
+            return None
         sp = decode_setpoint(msg)
         if isinstance(sp, Refused):
             if sp.bad:
-                self.v.counters.bad_setpoint += 1
+                self.vs.counters.bad_setpoint += 1
             else:
-                self.v.counters.unsupported_setpoint += 1
+                self.vs.counters.unsupported_setpoint += 1
             self.warn_limited(sp.key, sp.text, link)
-            return
-        self.v.autopilot.offboard_setpoint(sp)
-        if self.v.setpoint_intervals is not None:
-            self.v.setpoint_intervals.event(self.v.sysid, time.monotonic())
+            return None
+        return NewSetpoint(sp)
 
-    def _command(self, msg: Any, link: Link) -> None:
-        if self._for_me(msg):
-            mav_commands.handle(self.v, msg.command, mav_commands.params_of(msg), link, msg)
-
-    def _param_request_list(self, msg: Any, link: Link) -> None:
-        if self._for_me(msg):
-            for i in range(len(self.v.params)):
-                self.send_param(i, link)
-
-    def _param_request_read(self, msg: Any, link: Link) -> None:
+    def _command(self, msg: Any, link: Link) -> Intent:
         if not self._for_me(msg):
-            return
-        params, name = self.v.params, _param_name(msg)
+            return None
+        reply = mav_commands.decide(self.vs, msg.command, mav_commands.params_of(msg), link)
+        return Command(msg.command, reply, msg)
+
+    def _param_request_list(self, msg: Any, link: Link) -> Intent:
+        if self._for_me(msg):
+            for i in range(len(self.vs.params)):
+                self.send_param(i, link)
+        return None
+
+    def _param_request_read(self, msg: Any, link: Link) -> Intent:
+        if not self._for_me(msg):
+            return None
+        params, name = self.vs.params, _param_name(msg)
         idx = params.index(name, -1) if msg.param_index < 0 else msg.param_index
         if idx is None or not 0 <= idx < len(params):
-            self.v.counters.bad_param += 1
+            self.vs.counters.bad_param += 1
             self.warn_limited("param", f"unknown parameter {name[:30]}", link)
-            return
+            return None
         self.send_param(idx, link)
+        return None
 
-    def _param_set(self, msg: Any, link: Link) -> None:
+    def _param_set(self, msg: Any, link: Link) -> Intent:
         if not self._for_me(msg):
-            return
-        v, name = self.v, _param_name(msg)
+            return None
+        v, name = self.vs, _param_name(msg)
         idx = v.params.index(name)
         if idx is None:
             v.counters.bad_param += 1
             self.warn_limited("param", f"unknown parameter {name[:30]}", link)
-            return
+            return None
         p = v.params[idx]
         value = p.decode(msg.param_value, msg.param_type)
-        if p.accepts(value):
+        changed = p.accepts(value)
+        if changed:
             p.set(value)
-            v.autopilot.apply_params()
         else:
             v.counters.bad_param += 1
             self.warn_limited("param", f"{name}: value refused", link)
         for lk in v.links:  # PX4 broadcasts the (new or unchanged) value
             self.send_param(idx, lk)
+        return ParamsChanged() if changed else None
 
     def send_param(self, i: int, link: Link) -> None:
-        p = self.v.params[i]
-        link.mav.param_value_send(p.name.encode(), p.wire_value, p.wire_type, len(self.v.params),
+        p = self.vs.params[i]
+        link.mav.param_value_send(p.name.encode(), p.wire_value, p.wire_type, len(self.vs.params),
                                   i)
 
-    def _set_gps_global_origin(self, msg: Any, link: Link) -> None:
+    def _set_gps_global_origin(self, msg: Any, link: Link) -> Intent:
         if not self._for_me(msg):
-            return
+            return None
         lat, lon = msg.latitude / 1e7, msg.longitude / 1e7
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            self.v.counters.ignored_message += 1
+            self.vs.counters.ignored_message += 1
             self.warn_limited("origin", "SET_GPS_GLOBAL_ORIGIN out of range", link)
-            return
-        self.v.set_origin(lla_to_ned((lat, lon, msg.altitude / 1000.0), self.v.home_lla))
+            return None
+        self.vs.set_origin(lla_to_ned((lat, lon, msg.altitude / 1000.0), self.vs.home_lla))
+        return None
 
-    def _mission(self, msg: Any, link: Link) -> None:
-        if self._for_me(msg):
-            MISSION_HANDLERS[msg.get_type()](self.v.fence, msg, link)
+    def _mission(self, msg: Any, link: Link) -> Intent:
+        return Mission(msg) if self._for_me(msg) else None
 
-    def _ping(self, msg: Any, link: Link) -> None:
+    def _ping(self, msg: Any, link: Link) -> Intent:
         if msg.target_system == 0:  # a request (a reply names its target)
             link.mav.ping_send(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                msg.get_srcComponent())
+        return None
 
-    def _timesync(self, msg: Any, link: Link) -> None:
+    def _timesync(self, msg: Any, link: Link) -> Intent:
         if msg.tc1 == 0:  # a request (a reply carries our time in tc1)
-            link.mav.timesync_send(int(self.v.now * 1e9), msg.ts1)
+            link.mav.timesync_send(int(self.vs.now * 1e9), msg.ts1)
+        return None
 
-
-# mission-protocol message type -> the geofence's handler (MISSION_ACK of a download: nothing)
-MISSION_HANDLERS: dict[str, Callable[[Geofence, Any, Link], None]] = {
-    "MISSION_COUNT": Geofence.on_count,
-    "MISSION_ITEM_INT": Geofence.on_item,
-    "MISSION_REQUEST_LIST": Geofence.on_request_list,
-    "MISSION_REQUEST_INT": Geofence.on_request,
-    "MISSION_REQUEST": Geofence.on_request,
-    "MISSION_CLEAR_ALL": Geofence.on_clear,
-    "MISSION_ACK": lambda fence, msg, link: None,
-}
 
 # message type -> handler; any other type is counted as ignored_message
-HANDLERS: dict[str, Callable[[MavlinkIO, Any, Link], None]] = {
+HANDLERS: dict[str, Callable[[MavlinkIO, Any, Link], Intent]] = {
     "HEARTBEAT": MavlinkIO._heartbeat,
     "SET_POSITION_TARGET_LOCAL_NED": MavlinkIO._set_position_target,
     "COMMAND_LONG": MavlinkIO._command,

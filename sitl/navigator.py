@@ -21,17 +21,18 @@ RETURN at that altitude to above the spawn point → DESCEND at MPC_LAND_SPEED; 
 once RETURN has begun) disarms.
 
 Targets are kept in the shared frame (``target``); the estimate is in the vehicle's reported
-local frame (``Vehicle.local``/``Vehicle.shared`` convert).
+local frame (``VehicleState.local``/``VehicleState.shared`` convert). The autopilot works on
+the vehicle's :class:`~sitl.state.VehicleState`: it writes the mode, the RTL phase and the
+estimate there, and says what it does with STATUSTEXT and an immediate HEARTBEAT on every mode
+change (``sitl.telemetry``).
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
@@ -39,9 +40,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import modes, physics
 from .modes import Input, State
 from .params import PX4_OBL_ACT_LAND
-
-if TYPE_CHECKING:
-    from .vehicle import Vehicle
+from .state import ZERO, RtlPhase, VehicleState
+from .telemetry import send_heartbeat, statustext
 
 SETPOINT_STREAM_TIMEOUT_S = 0.5  # PX4: offboard needs a setpoint younger than this (> 2 Hz)
 TAKEOFF_REACHED_M = 0.1  # altitude error at which TAKEOFF hands over to HOLD
@@ -50,20 +50,6 @@ RTL_ALT_REACHED_M = 0.3  # RTL climb done within this of the return altitude
 RTL_HOME_REACHED_M = 0.3  # RTL return done within this (horizontal) of home
 AUTO_ACC_HOR_MAX_M_S2 = 3.0  # horizontal acceleration cap in the auto modes
 ON_GROUND_TARGET_D_M = -0.05  # a HOLD target at most this high, on the ground: stay idle
-ZERO: physics.Vec3 = (0.0, 0.0, 0.0)
-ON_GROUND: int = mavlink.MAV_LANDED_STATE_ON_GROUND
-TAKING_OFF: int = mavlink.MAV_LANDED_STATE_TAKEOFF
-IN_AIR: int = mavlink.MAV_LANDED_STATE_IN_AIR
-LANDING: int = mavlink.MAV_LANDED_STATE_LANDING
-
-
-class RtlPhase(enum.IntEnum):
-    """Where an RTL is: entered, climbing, returning at altitude, descending over home."""
-
-    START = 0
-    CLIMB = 1
-    RETURN = 2
-    DESCEND = 3
 
 
 @dataclass
@@ -78,28 +64,29 @@ class Setpoint:
 
 
 class Autopilot:
-    """Mode state, targets and controller of one vehicle (``v``)."""
+    """Targets and controller of one vehicle; its mode, RTL phase and estimate are in ``vs``
+    (read by telemetry, the fence and the logs)."""
 
-    def __init__(self, v: Vehicle) -> None:
-        self.v = v
-        self.state = State.DISARMED
+    def __init__(self, vs: VehicleState) -> None:
+        self.vs = vs
+        vs.mode = State.DISARMED
         self.setpoint = Setpoint()
         self.last_setpoint_t = -math.inf
-        self.target: physics.Vec3 = v.spawn  # hold / takeoff / land target (shared frame)
-        self.target_takeoff: physics.Vec3 = v.spawn
-        self.takeoff_alt_override: float | None = None  # from NAV_TAKEOFF param7, m
-        self.rtl_phase = RtlPhase.START
+        self.target: physics.Vec3 = vs.spawn  # hold / takeoff / land target (shared frame)
+        self.target_takeoff: physics.Vec3 = vs.spawn
+        vs.takeoff_alt_override = None
+        vs.rtl_phase = RtlPhase.START
         self.landed_since: float | None = 0.0
         self.has_flown = False
         self.armed_at = 0.0
-        self.est_pos: physics.Vec3 = v.local(v.body.pos)
-        self.est_vel: physics.Vec3 = ZERO
+        vs.est_pos = vs.local(vs.body.pos)
+        vs.est_vel = ZERO
         self.apply_params()
 
     # ---------------------------------------------------------------- parameters and inputs
     def apply_params(self) -> None:
         """Recompute the controller limits from the MPC_* parameters (after any change)."""
-        g = self.v.param
+        g = self.vs.param
         self.limits = physics.Limits(
             acc_hor_max_m_s2=g("MPC_ACC_HOR_MAX"), acc_up_max_m_s2=g("MPC_ACC_UP_MAX"),
             acc_down_max_m_s2=g("MPC_ACC_DOWN_MAX"), vel_hor_max_m_s=g("MPC_XY_VEL_MAX"),
@@ -115,91 +102,91 @@ class Autopilot:
 
     @property
     def takeoff_alt_m(self) -> float:
-        if self.takeoff_alt_override is not None:
-            return self.takeoff_alt_override
-        return self.v.param("MIS_TAKEOFF_ALT")
+        if self.vs.takeoff_alt_override is not None:
+            return self.vs.takeoff_alt_override
+        return self.vs.param("MIS_TAKEOFF_ALT")
 
     def offboard_setpoint(self, sp: Setpoint) -> None:
         """A new (validated) offboard setpoint arrived now."""
         self.setpoint = sp
-        self.last_setpoint_t = self.v.now
+        self.last_setpoint_t = self.vs.now
 
     def setpoints_streaming(self) -> bool:
         """PX4's rule: the last setpoint is younger than 0.5 s (stream > 2 Hz)."""
-        return self.v.now - self.last_setpoint_t < SETPOINT_STREAM_TIMEOUT_S
+        return self.vs.now - self.last_setpoint_t < SETPOINT_STREAM_TIMEOUT_S
 
     # ---------------------------------------------------------------- mode machine
     def context(self) -> modes.Context:
         return modes.Context(
-            landed=self.v.body.landed, healthy=self.v.healthy,
+            landed=self.vs.body.landed, healthy=self.vs.healthy,
             setpoints_streaming=self.setpoints_streaming(),
         )
 
     def apply(self, inp: Input) -> modes.Outcome:
         """Run one mode-machine input and perform the entry actions of the new state."""
-        prev = self.state
+        prev = self.vs.mode
         out = modes.step(prev, inp, self.context())
         if not out.accepted:
             return out
-        self.state = out.state
+        self.vs.mode = out.state
         if out.state is not prev or inp in (Input.TAKEOFF, Input.HOLD):
             self._enter(out.state, prev, inp)
         return out
 
     def _enter(self, st: State, prev: State, inp: Input) -> None:
-        v = self.v
+        v = self.vs
         if st is State.DISARMED:
             by_landing = inp is Input.TOUCHDOWN or inp is Input.AUTO_DISARM
-            v.statustext(mavlink.MAV_SEVERITY_INFO, "Disarmed" + (" by landing" if by_landing
+            statustext(v, mavlink.MAV_SEVERITY_INFO, "Disarmed" + (" by landing" if by_landing
                                                                   else ""))
         elif prev is State.DISARMED:
             self.armed_at = v.now
             self.has_flown = False
-            v.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
+            statustext(v, mavlink.MAV_SEVERITY_INFO, "Armed")
         entry = _ENTRY.get(st)
         if entry is not None:
             entry(self, prev)
         if st is not prev:
             v.events.append((v.now, f"{prev.value}->{st.value} ({inp.value})"))
             if (st is not State.DISARMED and prev is not State.DISARMED) or st is State.HOLD:
-                v.statustext(mavlink.MAV_SEVERITY_INFO, f"{modes.mode_name(st)} mode")
-            v.send_heartbeat()  # report the new mode at once (MAVSDK waits for it)
+                statustext(v, mavlink.MAV_SEVERITY_INFO, f"{modes.mode_name(st)} mode")
+            send_heartbeat(v)  # report the new mode at once (MAVSDK waits for it)
 
     def _enter_hold(self, prev: State) -> None:
-        p, on_ground = self.v.body.pos, self.v.body.on_ground
+        p, on_ground = self.vs.body.pos, self.vs.body.on_ground
         self.target = (p[0], p[1], p[2] if not on_ground else 0.0)
         if prev is State.TAKEOFF:
             self.target = self.target_takeoff
 
     def _enter_takeoff(self, prev: State) -> None:
-        p, alt = self.v.body.pos, self.takeoff_alt_m
-        self.target_takeoff = (p[0], p[1], -alt if self.v.body.on_ground else min(p[2], -alt))
+        p, alt = self.vs.body.pos, self.takeoff_alt_m
+        self.target_takeoff = (p[0], p[1], -alt if self.vs.body.on_ground else min(p[2], -alt))
         self.target = self.target_takeoff
 
     def _enter_land(self, prev: State) -> None:
-        p = self.v.body.pos
+        p = self.vs.body.pos
         self.target = (p[0], p[1], 0.0)
 
     def _enter_rtl(self, prev: State) -> None:
-        self.rtl_phase = RtlPhase.START
+        self.vs.rtl_phase = RtlPhase.START
 
     def _mode_events(self) -> None:
         """The inputs the vehicle raises itself: failsafe, takeoff done, touchdown, disarm."""
-        v, st, now = self.v, self.state, self.v.now
+        v, st, now = self.vs, self.vs.mode, self.vs.now
         landed_for = now - self.landed_since if self.landed_since is not None else -1.0
         if st is State.OFFBOARD and now - self.last_setpoint_t > v.param("COM_OF_LOSS_T"):
             land = int(v.param("COM_OBL_RC_ACT")) == PX4_OBL_ACT_LAND
             v.counters.failsafes += 1
-            v.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, " +
+            statustext(v, mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, " +
                          ("landing" if land else "holding"))
             self.apply(Input.OFFBOARD_LOSS_LAND if land else Input.OFFBOARD_LOSS_HOLD)
         elif st is State.TAKEOFF and \
-                abs(self.est_pos[2] - v.local(self.target)[2]) < TAKEOFF_REACHED_M:
+                abs(self.vs.est_pos[2] - v.local(self.target)[2]) < TAKEOFF_REACHED_M:
             self.apply(Input.TAKEOFF_DONE)
         elif st in (State.LAND, State.RTL) and landed_for >= TOUCHDOWN_LANDED_S:
-            if st is State.RTL and self.rtl_phase < RtlPhase.RETURN:
+            if st is State.RTL and self.vs.rtl_phase < RtlPhase.RETURN:
                 return
-            v.statustext(mavlink.MAV_SEVERITY_INFO, "Landing detected")
+            statustext(v, mavlink.MAV_SEVERITY_INFO, "Landing detected")
             self.apply(Input.TOUCHDOWN)
         elif st in (State.HOLD, State.OFFBOARD) and landed_for >= 0.0:
             limit = v.param("COM_DISARM_LAND" if self.has_flown else "COM_DISARM_PRFLT")
@@ -216,11 +203,11 @@ class Autopilot:
 
     def after_step(self, dt: float) -> None:
         """After the physics step: offboard yaw, the has-flown flag and the land detector."""
-        v, b = self.v, self.v.body
+        v, b = self.vs, self.vs.body
         sp = self.setpoint
-        if self.state is State.OFFBOARD:
+        if self.vs.mode is State.OFFBOARD:
             b.yaw_rad = physics.step_yaw(b.yaw_rad, sp.yaw, sp.yaw_rate, dt)
-        if self.state is not State.DISARMED and not b.on_ground:
+        if self.vs.mode is not State.DISARMED and not b.on_ground:
             self.has_flown = True
         if b.landed:
             if self.landed_since is None:
@@ -230,7 +217,7 @@ class Autopilot:
 
     def _estimate(self) -> None:
         """Truth in the reported local frame, plus noise and the position-jump fault."""
-        v = self.v
+        v = self.vs
         jn, je, jd = v.faults.jump
         pn, pe, pd = v.local(v.body.pos)
         vn, ve, vd = v.body.vel
@@ -242,66 +229,54 @@ class Autopilot:
             g = v.rng.gauss
             s = v.vel_noise_m_s
             vn, ve, vd = vn + g(0, s), ve + g(0, s), vd + g(0, s)
-        self.est_pos = (pn + jn, pe + je, pd + jd)
-        self.est_vel = (vn, ve, vd)
+        self.vs.est_pos = (pn + jn, pe + je, pd + jd)
+        self.vs.est_vel = (vn, ve, vd)
 
     def _control(self) -> tuple[physics.Vec3, physics.Limits]:
         """Acceleration command (NED, no gravity) for the current mode, and its limits."""
-        st = self.state
-        pe, ve = self.est_pos, self.est_vel
+        st = self.vs.mode
+        pe, ve = self.vs.est_pos, self.vs.est_vel
         if st is State.DISARMED:
             return ZERO, self.limits
         if st is State.OFFBOARD:
             sp = self.setpoint
             return physics.control(pe, ve, sp.pos, sp.vel, sp.acc, self.limits), self.limits
-        if st is State.HOLD and self.v.body.on_ground and self.target[2] >= ON_GROUND_TARGET_D_M:
+        if st is State.HOLD and self.vs.body.on_ground and self.target[2] >= ON_GROUND_TARGET_D_M:
             return ZERO, self.limits  # idle on the ground
         if st is State.LAND:
-            tgt = self.v.local(self.target)
+            tgt = self.vs.local(self.target)
             return self._descend(pe, ve, tgt), self.auto_limits
         if st is State.RTL:
             return self._rtl(pe, ve), self.auto_limits
-        tgt = self.v.local(self.target)
+        tgt = self.vs.local(self.target)
         return physics.control(pe, ve, tgt, None, None, self.auto_limits), self.auto_limits
 
     def _descend(self, pe: physics.Vec3, ve: physics.Vec3, above: physics.Vec3) -> physics.Vec3:
         """Hold North/East over ``above`` and sink at MPC_LAND_SPEED."""
         return physics.control(pe, ve, (above[0], above[1], pe[2]),
-                               (0.0, 0.0, self.v.param("MPC_LAND_SPEED")), None,
+                               (0.0, 0.0, self.vs.param("MPC_LAND_SPEED")), None,
                                self.auto_limits)
 
     def _rtl(self, pe: physics.Vec3, ve: physics.Vec3) -> physics.Vec3:
-        v = self.v
+        v = self.vs
         home = v.local(v.spawn)
         alt_d = min(-v.param("RTL_RETURN_ALT"), v.local(v.body.pos)[2])
-        if self.rtl_phase is RtlPhase.START:  # climb to the return altitude
+        if self.vs.rtl_phase is RtlPhase.START:  # climb to the return altitude
             self.target = v.shared((pe[0], pe[1], alt_d))
-            self.rtl_phase = RtlPhase.CLIMB
-        if self.rtl_phase is RtlPhase.CLIMB:
+            self.vs.rtl_phase = RtlPhase.CLIMB
+        if self.vs.rtl_phase is RtlPhase.CLIMB:
             tgt = v.local(self.target)
             if abs(pe[2] - tgt[2]) < RTL_ALT_REACHED_M:
                 self.target = v.shared((home[0], home[1], tgt[2]))
-                self.rtl_phase = RtlPhase.RETURN
-                v.statustext(mavlink.MAV_SEVERITY_INFO, "RTL: return at altitude")
-        if self.rtl_phase is RtlPhase.RETURN and \
+                self.vs.rtl_phase = RtlPhase.RETURN
+                statustext(v, mavlink.MAV_SEVERITY_INFO, "RTL: return at altitude")
+        if self.vs.rtl_phase is RtlPhase.RETURN and \
                 math.hypot(pe[0] - home[0], pe[1] - home[1]) < RTL_HOME_REACHED_M:
-            self.rtl_phase = RtlPhase.DESCEND
-            v.statustext(mavlink.MAV_SEVERITY_INFO, "RTL: landing")
-        if self.rtl_phase is RtlPhase.DESCEND:
+            self.vs.rtl_phase = RtlPhase.DESCEND
+            statustext(v, mavlink.MAV_SEVERITY_INFO, "RTL: landing")
+        if self.vs.rtl_phase is RtlPhase.DESCEND:
             return self._descend(pe, ve, home)
         return physics.control(pe, ve, v.local(self.target), None, None, self.auto_limits)
-
-    # ---------------------------------------------------------------- reported state
-    def landed_state(self) -> int:
-        """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
-        st = self.state
-        if st is State.DISARMED or (self.v.body.landed and st is not State.TAKEOFF):
-            return ON_GROUND
-        if st is State.TAKEOFF:
-            return TAKING_OFF
-        if st is State.LAND or (st is State.RTL and self.rtl_phase is RtlPhase.DESCEND):
-            return LANDING
-        return IN_AIR
 
 
 # mode entry actions beyond arming/disarming (state -> action(autopilot, previous state))

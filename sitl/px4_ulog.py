@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .modes import State
-from .navigator import RtlPhase
+from .state import RtlPhase
 from .telemetry import EARTH_RADIUS_M, PX4_VERSION
 from .ulog import Format, ULogWriter, px4_layout
 from .vehicle import Vehicle
@@ -196,7 +196,8 @@ class VehicleULog:
             yawspeed = NAN if sp.yaw_rate is None else sp.yaw_rate
         else:
             pos, vel, acc = v.local(ap.target), (NAN, NAN, NAN), (NAN, NAN, NAN)
-            if v.state is State.LAND or (v.state is State.RTL and ap.rtl_phase is RtlPhase.DESCEND):
+            descending = v.state is State.RTL and v.vs.rtl_phase is RtlPhase.DESCEND
+            if v.state is State.LAND or descending:
                 pos, vel = (pos[0], pos[1], NAN), (NAN, NAN, v.param("MPC_LAND_SPEED"))
         values = (t_us, *pos, *vel, *acc, NAN, NAN, NAN, yaw, yawspeed)
         self.w.write(self.ids["trajectory_setpoint"],

@@ -1,6 +1,6 @@
 """Telemetry: the vehicle's MAVLink streams, their default rates and their encoders.
 
-Every stream is a message id with an encoder in :data:`ENCODERS` (``encoder(vehicle, mav)``
+Every stream is a message id with an encoder in :data:`ENCODERS` (``encoder(state, mav)``
 queues one message on the link's encoder ``mav``). Each :class:`~sitl.link.Link` keeps a period
 per stream (``intervals``, seeded from :func:`onboard_rates` or :func:`gcs_rates`, changed by
 SET_MESSAGE_INTERVAL) and the time it is next due; :func:`send_due` queues every stream that is
@@ -10,10 +10,13 @@ fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
 
 Positions and velocities are the autopilot's *estimate* (with noise and faults), except
 GPS_RAW_INT, which reports the true position. Latitude/longitude/altitude come from the
-vehicle's own local origin (``Vehicle.origin_lla``, see ``sitl.geodesy``), as PX4 derives its
+vehicle's own local origin (``VehicleState.origin_lla``, see ``sitl.geodesy``), as PX4 derives its
 global position from the EKF origin; HOME_POSITION is the spawn point. GPS_GLOBAL_ORIGIN (the
 origin itself) goes out on every link when the origin is set (:func:`send_due`, as PX4 does)
 and on REQUEST_MESSAGE, which is how MAVSDK's ``get_gps_global_origin`` asks for it.
+
+Everything here reads a :class:`~sitl.state.VehicleState` and queues on its links; STATUSTEXT
+(:func:`statustext`) is sent from here too, by every part that has something to say.
 """
 
 from __future__ import annotations
@@ -21,17 +24,15 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import modes, physics
 from .modes import State
-
-if TYPE_CHECKING:
-    from .peer_link import Link
-    from .vehicle import Vehicle
+from .peer_link import Link
+from .state import RtlPhase, VehicleState
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
@@ -70,6 +71,11 @@ UNKNOWN = -1  # current consumed / energy consumed / current: not known
 GPS_EPH_CM, GPS_EPV_CM, GPS_SATELLITES = 80, 120, 12
 ODOMETRY_QUALITY_PCT = 100
 MIN_STREAM_INTERVAL_S = 0.002  # SET_MESSAGE_INTERVAL faster than 500 Hz is capped
+STATUSTEXT_MAX_CHARS = 50
+ON_GROUND: int = mavlink.MAV_LANDED_STATE_ON_GROUND
+TAKING_OFF: int = mavlink.MAV_LANDED_STATE_TAKEOFF
+IN_AIR: int = mavlink.MAV_LANDED_STATE_IN_AIR
+LANDING: int = mavlink.MAV_LANDED_STATE_LANDING
 
 
 def onboard_rates(attitude_hz: float) -> dict[int, float]:
@@ -91,7 +97,7 @@ def gcs_rates() -> dict[int, float]:
 
 
 # ---------------------------------------------------------------- scheduling
-def send_due(v: Vehicle, now: float) -> None:
+def send_due(v: VehicleState, now: float) -> None:
     """Queue every stream message that is due at ``now`` on every link (and a new origin)."""
     stopped = v.faults.telemetry_stopped
     if v.origin_pending and not stopped:
@@ -112,7 +118,7 @@ def send_due(v: Vehicle, now: float) -> None:
             send_stream(v, mid, lk)
 
 
-def send_stream(v: Vehicle, mid: int, link: Link) -> None:
+def send_stream(v: VehicleState, mid: int, link: Link) -> None:
     """Queue one message of stream ``mid`` (a key of :data:`ENCODERS`) on ``link``."""
     if mid == LOCAL_POSITION_NED:  # the hot path, skip the dict
         local_position(v, link.mav)
@@ -120,53 +126,74 @@ def send_stream(v: Vehicle, mid: int, link: Link) -> None:
     ENCODERS[mid](v, link.mav)
 
 
-def send_heartbeat(v: Vehicle) -> None:
+def send_heartbeat(v: VehicleState) -> None:
     """HEARTBEAT on every link now (also sent at once on every mode change)."""
     for lk in v.links:
         heartbeat(v, lk.mav)
 
 
+def statustext(v: VehicleState, severity: int, text: str, link: Link | None = None) -> None:
+    """Queue a STATUSTEXT (≤ 50 chars) on one or all links, and tell ``v.on_statustext``."""
+    raw = text.encode("ascii", "replace")[:STATUSTEXT_MAX_CHARS]
+    for lk in [link] if link is not None else v.links:
+        lk.mav.statustext_send(severity, raw)
+    if v.on_statustext is not None:
+        v.on_statustext(severity, text)
+
+
 # ---------------------------------------------------------------- encoders
-def _boot_ms(v: Vehicle) -> int:
+def landed_state(v: VehicleState) -> int:
+    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
+    st = v.mode
+    if st is State.DISARMED or (v.body.landed and st is not State.TAKEOFF):
+        return ON_GROUND
+    if st is State.TAKEOFF:
+        return TAKING_OFF
+    if st is State.LAND or (st is State.RTL and v.rtl_phase is RtlPhase.DESCEND):
+        return LANDING
+    return IN_AIR
+
+
+def _boot_ms(v: VehicleState) -> int:
     return int(v.now * 1000) & 0xFFFFFFFF
 
 
-def _lla(v: Vehicle, p: physics.Vec3) -> tuple[int, int, int]:
+def _lla(v: VehicleState, p: physics.Vec3) -> tuple[int, int, int]:
     """Local-frame NED point → (lat 1e7 deg, lon 1e7 deg, alt mm AMSL)."""
     lat, lon, alt = v.geo.lla(p)
     return round(lat * 1e7), round(lon * 1e7), round(alt * 1000)
 
 
-def _attitude_now(v: Vehicle) -> physics.Vec3:
+def _attitude_now(v: VehicleState) -> physics.Vec3:
     """(roll, pitch, yaw) rad: the tilt that produces the applied acceleration (0 disarmed)."""
     b = v.body
-    if v.state is State.DISARMED:
+    if v.mode is State.DISARMED:
         return 0.0, 0.0, b.yaw_rad
     return physics.attitude_from_acc((b.acc[0], b.acc[1], b.acc[2]), b.yaw_rad)
 
 
-def _battery_mv(v: Vehicle) -> int:
+def _battery_mv(v: VehicleState) -> int:
     return int(BATTERY_EMPTY_MV + (BATTERY_FULL_MV - BATTERY_EMPTY_MV) * v.battery_pct / 100)
 
 
-def heartbeat(v: Vehicle, m: Any) -> None:
-    st = v.state
+def heartbeat(v: VehicleState, m: Any) -> None:
+    st = v.mode
     status = mavlink.MAV_STATE_ACTIVE if st is not State.DISARMED else mavlink.MAV_STATE_STANDBY
     m.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, modes.base_mode(st),
                      modes.custom_mode(st), status)
 
 
-def local_position(v: Vehicle, m: Any) -> None:
+def local_position(v: VehicleState, m: Any) -> None:
     p, vel = v.est_pos, v.est_vel
     m.local_position_ned_send(_boot_ms(v), p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
 
-def attitude(v: Vehicle, m: Any) -> None:
+def attitude(v: VehicleState, m: Any) -> None:
     r, p, y = _attitude_now(v)
     m.attitude_send(_boot_ms(v), r, p, y, 0.0, 0.0, 0.0)
 
 
-def odometry(v: Vehicle, m: Any) -> None:
+def odometry(v: VehicleState, m: Any) -> None:
     p, vel = v.est_pos, v.est_vel
     r, pt, y = _attitude_now(v)
     q = physics.euler_to_quat(r, pt, y)
@@ -179,7 +206,7 @@ def odometry(v: Vehicle, m: Any) -> None:
                     no_covariance, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, ODOMETRY_QUALITY_PCT)
 
 
-def global_position(v: Vehicle, m: Any) -> None:
+def global_position(v: VehicleState, m: Any) -> None:
     ps = v.shared(v.est_pos)
     lat, lon, alt = _lla(v, v.est_pos)
     vel = v.est_vel
@@ -188,7 +215,7 @@ def global_position(v: Vehicle, m: Any) -> None:
                                int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), hdg_cdeg)
 
 
-def gps_raw(v: Vehicle, m: Any) -> None:
+def gps_raw(v: VehicleState, m: Any) -> None:
     b = v.body.pos
     lat, lon, alt = _lla(v, v.local(b))
     vel = v.body.vel
@@ -196,46 +223,46 @@ def gps_raw(v: Vehicle, m: Any) -> None:
                        GPS_EPV_CM, int(math.hypot(vel[0], vel[1]) * 100), 0, GPS_SATELLITES)
 
 
-def sys_status(v: Vehicle, m: Any) -> None:
+def sys_status(v: VehicleState, m: Any) -> None:
     health = SENSORS if v.healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     m.sys_status_send(SENSORS, SENSORS, health, 100, _battery_mv(v), UNKNOWN,
                       int(v.battery_pct), 0, 0, 0, 0, 0, 0)
 
 
-def extended_sys_state(v: Vehicle, m: Any) -> None:
-    m.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, v.autopilot.landed_state())
+def extended_sys_state(v: VehicleState, m: Any) -> None:
+    m.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state(v))
 
 
-def battery(v: Vehicle, m: Any) -> None:
-    armed = v.state is not State.DISARMED
+def battery(v: VehicleState, m: Any) -> None:
+    armed = v.mode is not State.DISARMED
     current_ca = BATTERY_CURRENT_ARMED_CA if armed else BATTERY_CURRENT_IDLE_CA
     m.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                           UNKNOWN_TEMPERATURE, [_battery_mv(v)] + [UNUSED_CELL] * 9, current_ca,
                           UNKNOWN, UNKNOWN, int(v.battery_pct))
 
 
-def home_position(v: Vehicle, m: Any) -> None:
+def home_position(v: VehicleState, m: Any) -> None:
     h = v.local(v.spawn)
     lat, lon, alt = _lla(v, h)
     m.home_position_send(lat, lon, alt, h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
                          0.0, 0.0, 0.0, int(v.now * 1e6))
 
 
-def gps_global_origin(v: Vehicle, m: Any) -> None:
+def gps_global_origin(v: VehicleState, m: Any) -> None:
     """The local frame's origin (PX4: the EKF origin), rounded to the message's units."""
     lat, lon, alt = v.origin_lla
     m.gps_global_origin_send(round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
                              int(v.now * 1e6))
 
 
-def autopilot_version(v: Vehicle, m: Any) -> None:
+def autopilot_version(v: VehicleState, m: Any) -> None:
     major, minor, patch = PX4_VERSION
     ver = (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
     m.autopilot_version_send(CAPABILITIES, ver, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                              v.sysid)
 
 
-Encoder = Callable[["Vehicle", Any], None]
+Encoder = Callable[[VehicleState, Any], None]
 
 # stream message id -> encoder; REQUEST_MESSAGE / SET_MESSAGE_INTERVAL accept exactly these
 ENCODERS: dict[int, Encoder] = {

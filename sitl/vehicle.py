@@ -1,67 +1,51 @@
 """One simulated vehicle, sans-I/O: MAVLink messages in, encoded MAVLink bytes out.
 
-A :class:`Vehicle` owns a :class:`~sitl.physics.Body` (the truth), one
-:class:`~sitl.link.Link` per peer (the offboard/companion link and the ground-station link) and
-is composed of
+A :class:`Vehicle` owns a :class:`~sitl.state.VehicleState` (``vs``: the truth, one
+:class:`~sitl.peer_link.Link` per peer — the offboard/companion link and the ground-station
+link —, parameters, faults, counters, the reported mode and estimate, the reported frame) and
+composes the parts that work on it:
 
-* :class:`~sitl.autopilot.Autopilot` — mode machine state, estimate, failsafes, position
-  controller, RTL;
+* :class:`~sitl.navigator.Autopilot` — mode entry, estimate, failsafes, position controller,
+  RTL;
 * :class:`~sitl.mavlink_io.MavlinkIO` — MAVLink input (dispatch, setpoints, parameters; the
-  commands in ``sitl.commands``), STATUSTEXT and acks;
-* ``sitl.telemetry`` — the streams and their encoders;
+  commands in ``sitl.mav_commands``) and acks;
+* ``sitl.telemetry`` — the streams, their encoders and STATUSTEXT;
 * :class:`~sitl.fence.Geofence` — the uploaded fence (mission protocol) and its breach check.
+
+The parts never see the vehicle: what one of them decides that another must carry out comes
+back here as an intent (:data:`sitl.mavlink_io.Intent`) or a result (a
+:class:`~sitl.fence.Breach`), and :class:`Vehicle` routes it.
 
 The fleet (``sitl.fleet``) feeds it received datagrams with :meth:`Vehicle.receive`, advances it
 with :meth:`Vehicle.tick`, queues due telemetry with :meth:`Vehicle.telemetry`, and drains
 ``link.outbox``. Nothing here touches a socket or a clock: times ``now`` are seconds on the
-fleet's clock (boot = 0).
-
-Frames: the body lives in the fleet's *shared* local NED frame; the vehicle reports positions
-in its own local frame, whose origin is ``origin`` in the shared frame (:meth:`Vehicle.local`,
-:meth:`Vehicle.shared`). ``home_lla`` is the latitude/longitude/altitude of the shared origin,
-``origin_lla`` that of the vehicle's own origin (its GPS_GLOBAL_ORIGIN, ``sitl.geodesy``);
-:meth:`Vehicle.set_origin` moves it as an EKF origin reset does (SET_GPS_GLOBAL_ORIGIN).
+fleet's clock (boot = 0). Frames: see ``sitl.state``.
 """
 
 from __future__ import annotations
 
+import os
 import random
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
-from . import modes, physics
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from . import mav_commands, modes, physics
 from .faults import ActiveFaults
-from .fence import Geofence
+from .fence import MISSION_HANDLERS, Breach, Geofence
 from .fleet_config import DEFAULT_HOME
-from .geodesy import GeoRef, ned_to_lla
 from .intervals import IntervalHistogram
-from .mavlink_io import MavlinkIO
+from .mavlink_io import Command, Intent, MavlinkIO, Mission, NewSetpoint, ParamsChanged
 from .modes import Input, State
 from .navigator import Autopilot
 from .params import ParamTable, default_params
 from .peer_link import Link
-from .telemetry import gcs_rates, onboard_rates, send_due, send_heartbeat
+from .state import LLA, Counters, VehicleState
+from .telemetry import gcs_rates, onboard_rates, send_due, send_heartbeat, send_stream, statustext
 
 BATTERY_DRAIN_PCT_S = 100.0 / 1200.0  # 20 minutes of flight when armed
-
-
-@dataclass
-class Counters:
-    """Bad or unexpected input, counted (printed at exit, exposed by the fleet)."""
-
-    rx_packets: int = 0
-    malformed: int = 0
-    foreign_target: int = 0
-    unknown_command: int = 0
-    rejected_command: int = 0
-    bad_setpoint: int = 0
-    unsupported_setpoint: int = 0
-    bad_param: int = 0
-    ignored_message: int = 0
-    failsafes: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
 
 
 class Vehicle:
@@ -69,10 +53,11 @@ class Vehicle:
 
     def __init__(
         self,
+        *,
         sysid: int,
         spawn_ne: tuple[float, float],
         origin_ned: physics.Vec3 = (0.0, 0.0, 0.0),
-        home_lla: tuple[float, float, float] = DEFAULT_HOME,
+        home_lla: LLA = DEFAULT_HOME,
         seed: int = 0,
         offboard_loss: str = "hold",
         params: dict[str, float] | None = None,
@@ -84,70 +69,142 @@ class Vehicle:
         links: tuple[str, ...] = ("offboard", "gcs"),
         battery_pct: float = 100.0,
     ) -> None:
-        self.sysid = sysid
-        self.spawn: physics.Vec3 = (spawn_ne[0], spawn_ne[1], 0.0)
-        self.home_lla = home_lla  # lat/lon/alt of the shared frame origin
-        self.set_origin(origin_ned)
-        self.rng = random.Random(seed * 7919 + sysid)
-        self.body = physics.Body(pos=[spawn_ne[0], spawn_ne[1], 0.0])
-        self.healthy = True
-        self.lag_s = lag_s
-        self.pos_noise_m = pos_noise_m
-        self.vel_noise_m_s = vel_noise_m_s
-        self.gust = physics.Gust(sigma_m_s2=wind_m_s2)
-        self.faults = ActiveFaults()
-        self.counters = Counters()
-        self.params = ParamTable(default_params(sysid, offboard_loss), params)
-        self.links = [
-            Link(n, onboard_rates(attitude_hz) if n == "offboard" else gcs_rates(), sysid)
-            for n in links
-        ]
-        self.battery_pct = battery_pct
-        self.now = 0.0
-        self.events: list[tuple[float, str]] = []  # (t, text) of mode changes and failsafes
-        self.on_statustext: Callable[[int, str], None] | None = None
-        #: the fleet's setpoint-interval histogram (:mod:`sitl.intervals`), fed on arrival
-        self.setpoint_intervals: IntervalHistogram | None = None
-        self.autopilot = Autopilot(self)
-        self.io = MavlinkIO(self)
-        self.fence = Geofence(self)
+        self.vs = VehicleState(
+            sysid=sysid, spawn=(spawn_ne[0], spawn_ne[1], 0.0), home_lla=home_lla,
+            origin=origin_ned, rng=random.Random(seed * 7919 + sysid),
+            body=physics.Body(pos=[spawn_ne[0], spawn_ne[1], 0.0]),
+            lag_s=lag_s, pos_noise_m=pos_noise_m, vel_noise_m_s=vel_noise_m_s,
+            gust=physics.Gust(sigma_m_s2=wind_m_s2),
+            params=ParamTable(default_params(sysid, offboard_loss), params),
+            links=[Link(n, onboard_rates(attitude_hz) if n == "offboard" else gcs_rates(), sysid)
+                   for n in links],
+            battery_pct=battery_pct,
+        )
+        self.autopilot = Autopilot(self.vs)
+        self.io = MavlinkIO(self.vs)
+        self.fence = Geofence(self.vs)
+
+    # ---------------------------------------------------------------- the shared state
+    @property
+    def sysid(self) -> int:
+        return self.vs.sysid
+
+    @property
+    def spawn(self) -> physics.Vec3:
+        return self.vs.spawn
+
+    @property
+    def home_lla(self) -> LLA:
+        """Latitude/longitude/altitude of the shared frame's origin."""
+        return self.vs.home_lla
+
+    @property
+    def origin(self) -> physics.Vec3:
+        """The reported local frame's origin, in the shared frame."""
+        return self.vs.origin
+
+    @property
+    def origin_lla(self) -> LLA:
+        return self.vs.origin_lla
+
+    @property
+    def body(self) -> physics.Body:
+        return self.vs.body
+
+    @property
+    def params(self) -> ParamTable:
+        return self.vs.params
+
+    @property
+    def links(self) -> list[Link]:
+        return self.vs.links
+
+    @property
+    def counters(self) -> Counters:
+        return self.vs.counters
+
+    @property
+    def events(self) -> list[tuple[float, str]]:
+        """(t, text) of mode changes, failsafes and faults."""
+        return self.vs.events
+
+    @property
+    def now(self) -> float:
+        return self.vs.now
+
+    @property
+    def battery_pct(self) -> float:
+        return self.vs.battery_pct
+
+    @property
+    def pos_noise_m(self) -> float:
+        return self.vs.pos_noise_m
+
+    @property
+    def vel_noise_m_s(self) -> float:
+        return self.vs.vel_noise_m_s
+
+    @property
+    def faults(self) -> ActiveFaults:
+        return self.vs.faults
+
+    @faults.setter
+    def faults(self, value: ActiveFaults) -> None:
+        self.vs.faults = value
+
+    @property
+    def healthy(self) -> bool:
+        return self.vs.healthy
+
+    @healthy.setter
+    def healthy(self, value: bool) -> None:
+        self.vs.healthy = value
+
+    @property
+    def on_statustext(self) -> Callable[[int, str], None] | None:
+        return self.vs.on_statustext
+
+    @on_statustext.setter
+    def on_statustext(self, value: Callable[[int, str], None] | None) -> None:
+        self.vs.on_statustext = value
+
+    @property
+    def setpoint_intervals(self) -> IntervalHistogram | None:
+        return self.vs.setpoint_intervals
+
+    @setpoint_intervals.setter
+    def setpoint_intervals(self, value: IntervalHistogram | None) -> None:
+        self.vs.setpoint_intervals = value
 
     # ---------------------------------------------------------------- frames and params
     def set_origin(self, origin_ned: physics.Vec3) -> None:
-        """Put the reported local frame's origin at ``origin_ned`` (shared frame). Like an EKF
-        origin reset: reported positions jump, the vehicle does not move (its targets are kept
-        in the shared frame), and GPS_GLOBAL_ORIGIN goes out with the next telemetry."""
-        self.origin = origin_ned
-        self.origin_lla = ned_to_lla(origin_ned, self.home_lla)
-        self.geo = GeoRef(self.origin_lla)
-        self.origin_pending = True
+        """Move the reported local frame's origin (an EKF origin reset, see ``sitl.state``)."""
+        self.vs.set_origin(origin_ned)
 
     def local(self, p: list[float] | physics.Vec3) -> physics.Vec3:
         """Shared-frame point → this vehicle's reported local frame."""
-        o = self.origin
-        return (p[0] - o[0], p[1] - o[1], p[2] - o[2])
+        return self.vs.local(p)
 
     def shared(self, p: physics.Vec3) -> physics.Vec3:
         """Reported local-frame point → the shared frame."""
-        o = self.origin
-        return (p[0] + o[0], p[1] + o[1], p[2] + o[2])
+        return self.vs.shared(p)
 
     def param(self, name: str) -> float:
-        return self.params.value(name)
+        return self.vs.param(name)
 
     # ---------------------------------------------------------------- autopilot state
     @property
     def state(self) -> State:
-        return self.autopilot.state
+        return self.vs.mode
 
     @property
     def est_pos(self) -> physics.Vec3:
         """Estimated position, reported local frame (what telemetry and control use)."""
-        return self.autopilot.est_pos
+        return self.vs.est_pos
 
     @property
     def est_vel(self) -> physics.Vec3:
-        return self.autopilot.est_vel
+        return self.vs.est_vel
 
     @property
     def takeoff_alt_m(self) -> float:
@@ -163,31 +220,73 @@ class Vehicle:
     # ---------------------------------------------------------------- MAVLink
     def receive(self, data: bytes, link_index: int) -> None:
         """Parse one datagram from a peer and handle every message in it. Never raises."""
-        self.io.receive(data, self.links[link_index])
+        link = self.vs.links[link_index]
+        for msg in self.io.parse(data, link):
+            try:
+                self._route(self.io.handle(msg, link), link)
+            except Exception as e:  # a bug must not kill the fleet
+                self.io.failed(e, link)
+
+    def _route(self, intent: Intent, link: Link) -> None:
+        """Carry out what handling one message left to do."""
+        if isinstance(intent, NewSetpoint):
+            self.autopilot.offboard_setpoint(intent.setpoint)
+            if self.vs.setpoint_intervals is not None:
+                self.vs.setpoint_intervals.event(self.vs.sysid, time.monotonic())
+        elif isinstance(intent, Command):
+            self._command(intent, link)
+        elif isinstance(intent, ParamsChanged):
+            self.autopilot.apply_params()
+        elif isinstance(intent, Mission):
+            MISSION_HANDLERS[intent.msg.get_type()](self.fence, intent.msg, link)
+
+    def _command(self, c: Command, link: Link) -> None:
+        """Run a command's mode-machine input, queue its one COMMAND_ACK, then its stream."""
+        reply = c.reply
+        refused = False
+        if reply.inp is not None:
+            out = self.apply(reply.inp)
+            refused = not out.accepted
+            if refused:
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, out.reason, link)
+        self.io.ack(link, c.command, mav_commands.ack_result(self.vs, reply, refused), c.src)
+        if reply.stream is not None:
+            send_stream(self.vs, reply.stream, link)
 
     def statustext(self, severity: int, text: str, link: Link | None = None) -> None:
         """Queue a STATUSTEXT (≤ 50 chars) on one or all links."""
-        self.io.statustext(severity, text, link)
+        statustext(self.vs, severity, text, link)
 
     def send_heartbeat(self) -> None:
-        send_heartbeat(self)
+        send_heartbeat(self.vs)
 
     def telemetry(self, now: float) -> None:
         """Queue every stream message that is due at ``now`` on every link."""
-        send_due(self, now)
+        send_due(self.vs, now)
 
     # ---------------------------------------------------------------- simulation
     def tick(self, now: float, dt: float, external_acc: physics.Vec3 = (0.0, 0.0, 0.0)) -> None:
         """Advance the vehicle by ``dt``: failsafes, mode logic, controller, physics."""
-        self.now = now
+        vs = self.vs
+        vs.now = now
+        breach = self.fence.check()
+        if breach is not None:
+            self._breach(breach)
         ap = self.autopilot
-        self.fence.check()
         acc, lim = ap.update()
-        gust = self.gust.step(self.rng, dt)
+        gust = vs.gust.step(vs.rng, dt)
         dist = (gust[0] + external_acc[0], gust[1] + external_acc[1],
                 gust[2] + external_acc[2])
-        armed = ap.state is not State.DISARMED
-        physics.step(self.body, acc, dt, lim, armed, self.lag_s, dist)
+        armed = vs.mode is not State.DISARMED
+        physics.step(vs.body, acc, dt, lim, armed, vs.lag_s, dist)
         ap.after_step(dt)
         if armed:
-            self.battery_pct = max(0.0, self.battery_pct - BATTERY_DRAIN_PCT_S * dt)
+            vs.battery_pct = max(0.0, vs.battery_pct - BATTERY_DRAIN_PCT_S * dt)
+
+    def _breach(self, b: Breach) -> None:
+        """Act on a geofence breach: the event, a critical STATUSTEXT, GF_ACTION's input."""
+        self.vs.events.append((self.vs.now, f"geofence breach: {b.why} -> {b.words}"))
+        self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Geofence breached, {b.words}")
+        if b.inp is not None:
+            self.vs.counters.failsafes += 1
+            self.apply(b.inp)

@@ -55,7 +55,7 @@ def circle(v: Vehicle, radius_m: float, n_m: float = 0.0, e_m: float = 0.0, seq:
 
 
 def test_circle_and_polygon_upload_as_mavsdk_sends_them_and_download() -> None:
-    v = Vehicle(1, (0.0, 0.0), links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), links=("offboard",))
     g = Gcs(v)
     square = [item(v, k, fence.VERTEX_IN, 4.0, n, e)
               for k, (n, e) in enumerate([(-10, -10), (10, -10), (10, 10), (-10, 10)])]
@@ -74,7 +74,7 @@ def test_circle_and_polygon_upload_as_mavsdk_sends_them_and_download() -> None:
 
 
 def test_lost_messages_are_recovered_as_px4_does() -> None:
-    v = Vehicle(1, (0.0, 0.0), links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), links=("offboard",))
     g = Gcs(v)
     a, b = circle(v, 30.0), item(v, 1, fence.CIRCLE_OUT, 2.0, 5.0, 5.0)
     g.send(mavlink.MAVLink_mission_count_message(1, 1, 2, FENCE))
@@ -97,7 +97,7 @@ def test_lost_messages_are_recovered_as_px4_does() -> None:
     ("two vertices", mavlink.MAV_MISSION_INVALID_PARAM1),
 ])
 def test_a_bad_fence_is_refused_whole_and_the_old_one_stays(bad: str, result: int) -> None:
-    v = Vehicle(1, (0.0, 0.0), links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), links=("offboard",))
     g = Gcs(v)
     assert upload(g, [circle(v, 20.0)]) == mavlink.MAV_MISSION_ACCEPTED
     items = {
@@ -112,7 +112,7 @@ def test_a_bad_fence_is_refused_whole_and_the_old_one_stays(bad: str, result: in
 
 
 def test_too_many_items_clear_and_other_mission_types() -> None:
-    v = Vehicle(1, (0.0, 0.0), links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), links=("offboard",))
     g = Gcs(v)
     r = g.send(mavlink.MAVLink_mission_count_message(1, 1, fence.MAX_FENCE_ITEMS + 1, FENCE))
     assert of_type(r, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_NO_SPACE

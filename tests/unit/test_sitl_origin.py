@@ -47,7 +47,7 @@ class Peer:
 
 def vehicle(origin: str) -> tuple[Vehicle, Peer]:
     o = (SPAWN[0], SPAWN[1], 0.0) if origin == "spawn" else (0.0, 0.0, 0.0)
-    v = Vehicle(1, SPAWN, o, DEFAULT_HOME, links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=SPAWN, origin_ned=o, home_lla=DEFAULT_HOME, links=("offboard",))
     return v, Peer(v)
 
 

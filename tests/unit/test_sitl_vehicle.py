@@ -63,7 +63,7 @@ def run(v: Vehicle, seconds: float, stream: Gcs | None = None, **sp: float) -> N
 
 
 def airborne(offboard_loss: str = "hold") -> tuple[Vehicle, Gcs]:
-    v = Vehicle(1, (0.0, 0.0), offboard_loss=offboard_loss, links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), offboard_loss=offboard_loss, links=("offboard",))
     g = Gcs(v)
     assert g.cmd(400, 1) == 0
     assert g.cmd(22) == 0
@@ -151,14 +151,14 @@ def test_unsupported_frame_mask_and_command() -> None:
 def test_arm_refused_in_air_disarm_refused_in_air() -> None:
     v, g = airborne()
     assert g.cmd(400, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and v.state is State.HOLD
-    v2 = Vehicle(2, (0.0, 0.0), links=("offboard",))
+    v2 = Vehicle(sysid=2, spawn_ne=(0.0, 0.0), links=("offboard",))
     v2.healthy = False
     g2 = Gcs(v2)
     assert g2.cmd(400, 1, target=2) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 def test_malformed_bytes_never_crash() -> None:
-    v = Vehicle(1, (0.0, 0.0), links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), links=("offboard",))
     good = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(
         mavlink.MAVLink(None, 255, 190))
     for junk in (b"", b"\xfd", b"\xfd\xff" + b"\x00" * 300, bytes(range(256)),
@@ -168,7 +168,7 @@ def test_malformed_bytes_never_crash() -> None:
 
 
 def test_params_read_set_and_message_interval() -> None:
-    v = Vehicle(1, (0.0, 0.0), links=("offboard",))
+    v = Vehicle(sysid=1, spawn_ne=(0.0, 0.0), links=("offboard",))
     g = Gcs(v)
     r = g.send(mavlink.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 4.0, 9))
     assert [m.param_value for m in r if m.get_type() == "PARAM_VALUE"] == [4.0]

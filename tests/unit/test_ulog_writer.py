@@ -109,7 +109,8 @@ def fly(vehicles: list[Vehicle], log: FleetULog, t_s: float, until_s: float) -> 
 
 
 def test_sitl_vehicle_ulog_has_px4_topics_modes_and_values(tmp_path: Path) -> None:
-    vs = [Vehicle(1, (0.0, 0.0)), Vehicle(2, (0.0, 2.5), origin_ned=(0.0, 2.5, 0.0))]
+    vs = [Vehicle(sysid=1, spawn_ne=(0.0, 0.0)),
+          Vehicle(sysid=2, spawn_ne=(0.0, 2.5), origin_ned=(0.0, 2.5, 0.0))]
     log = FleetULog(tmp_path, vs, physics_hz=200.0)
     v = vs[0]
     t = fly(vs, log, 0.0, 1.0)
