@@ -2,9 +2,9 @@
 
 Sources, later ones win: defaults → ``--config FILE`` (TOML) → command-line flags.
 
-Errors are the project's :class:`companion.errors.ConfigError` (re-exported here): every problem
-found is reported at once, one ``key: message`` line each, where the key is the field / TOML
-key (``count``, ``spawn``, …) or the flag (``--home``) at fault.
+Errors are the SITL's own :class:`ConfigError` (the SITL never imports the companion): every
+problem found is reported at once, one ``key: message`` line each, where the key is the field /
+TOML key (``count``, ``spawn``, …) or the flag (``--home``) at fault.
 """
 
 from __future__ import annotations
@@ -17,8 +17,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from companion.errors import ConfigError
-
 from . import faults as faults_mod
 
 if sys.version_info >= (3, 11):
@@ -27,6 +25,20 @@ else:  # Python 3.10: the same parser, as a package
     import tomli as tomllib
 
 __all__ = ["DEFAULT_HOME", "ConfigError", "FleetConfig", "from_args", "from_toml", "validate"]
+
+class ConfigError(Exception):
+    """A fleet configuration value is missing, of the wrong type or out of range.
+
+    ``problems`` is one ``(key, message)`` per problem; ``str(err)`` is one line per problem,
+    each starting with the key, e.g. ``count: must be 1..250, got 0``.
+    """
+
+    def __init__(self, problems: list[tuple[str, str]] | str, message: str | None = None):
+        if isinstance(problems, str):
+            problems = [(problems, message or "invalid value")]
+        self.problems = problems
+        super().__init__("\n".join(f"{key}: {msg}" for key, msg in problems))
+
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL default home (Zurich): lat, lon, alt m
 MAX_VEHICLES = 250

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from companion.errors import ConfigError
 from swarm_sitl import faults
 from swarm_sitl import fleet_config as config
 from swarm_sitl.faults import Fault, FaultSyntaxError
@@ -87,7 +86,7 @@ def test_every_config_problem_is_reported_one_line_each_naming_the_key() -> None
     with pytest.raises(config.ConfigError) as info:
         config.from_args(argv)
     err = info.value
-    assert isinstance(err, ConfigError)  # the project's error: sitl's is the companion's
+    assert type(err) is config.ConfigError  # the SITL's own error: it never imports companion
     keys = ["--home", "--fault", "--param", "gcs_port", "physics_hz", "truth_hz", "spawn",
             "fault", "wind_m_s2"]
     assert sorted(k for k, _ in err.problems) == sorted(keys)
