@@ -8,60 +8,31 @@ This is the only module that touches sockets. Use it in-process from a test::
         ...
     fleet.summary()                      # min separation, counters
 
-or as a process with ``python -m sitl`` (see sitl/__main__.py and sitl/testing.py).
+or as a process with ``python -m swarm_sitl`` (see sitl/__main__.py and sitl/process.py). The
+pairwise distances (minimum separation, downwash) are ``sitl.proximity``'s, the ground-truth
+CSV ``sitl.truth_log``'s.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import csv
-import json
-import math
 import random
 import socket
 from dataclasses import dataclass, field
-from typing import IO, Any
-
-import numpy as np
+from typing import Any
 
 from . import faults as faults_mod
+from . import proximity
 from .faults import ActiveFaults, Fault
 from .fleet_config import FleetConfig, validate
 from .intervals import IntervalHistogram
-from .modes import State
+from .proximity import SEPARATION_HZ, Separation
 from .px4_ulog import FleetULog
+from .truth_log import TRUTH_COLUMNS, TruthLog
 from .vehicle import Vehicle
 
-TRUTH_COLUMNS = (
-    "t_s", "sysid", "mode", "armed", "landed", "n_m", "e_m", "d_m", "vn_m_s", "ve_m_s",
-    "vd_m_s", "an_m_s2", "ae_m_s2", "ad_m_s2", "yaw_rad",
-)
-SEPARATION_HZ = 50.0  # how often min separation and downwash are evaluated
-
-
-@dataclass
-class Separation:
-    """Minimum 3D distance seen between two vehicles (all, and both airborne)."""
-
-    min_m: float = math.inf
-    pair: tuple[int, int] = (0, 0)
-    t_s: float = 0.0
-    min_airborne_m: float = math.inf
-    pair_airborne: tuple[int, int] = (0, 0)
-    t_airborne_s: float = 0.0
-
-    def as_dict(self) -> dict[str, Any]:
-        def f(x: float) -> float | None:
-            return None if math.isinf(x) else round(x, 4)
-
-        return {
-            "min_separation_m": f(self.min_m), "pair": list(self.pair), "t_s": round(self.t_s, 3),
-            "min_separation_airborne_m": f(self.min_airborne_m),
-            "pair_airborne": list(self.pair_airborne),
-            "t_airborne_s": round(self.t_airborne_s, 3),
-        }
-
+__all__ = ["DRAIN_MAX", "TRUTH_COLUMNS", "Fleet", "Separation"]
 
 #: Datagrams read from one socket in one go before the loop's other work gets a turn.
 DRAIN_MAX = 1000
@@ -72,9 +43,9 @@ class _Endpoint:
 
     PX4's MAVLink receiver is a thread of its own that keeps up with its link. asyncio's datagram
     transport reads one datagram per pass of the loop, and a pass of a busy fleet is long (up
-    to 20 physics steps of every vehicle): with 30 drones on two cores the SITL flew 1–5 s old
-    setpoints and commands (one drone reached 11 m/s against its 3 m/s limit; 2026-12-17).
-    Draining the socket keeps every vehicle on its newest setpoint however far behind it is.
+    to 20 physics steps of every vehicle), so a vehicle read that way flies old setpoints and
+    commands. Draining the socket keeps every vehicle on its newest setpoint however far behind
+    it is.
     """
 
     def __init__(self, fleet: Fleet, vi: int, li: int, sock: socket.socket,
@@ -149,8 +120,7 @@ class Fleet:
         self._task: asyncio.Task[None] | None = None
         self._t0 = 0.0
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._truth: IO[str] | None = None
-        self._truth_writer: Any = None
+        self._truth: TruthLog | None = None
         self._ulog: FleetULog | None = None
         self._downwash = [0.0] * len(self.vehicles)
         self.stopped = asyncio.Event()
@@ -244,10 +214,7 @@ class Fleet:
             self._close_sockets()
             raise
         if cfg.truth_log:
-            self._truth = open(cfg.truth_log, "w", newline="")  # noqa: SIM115 - closed in stop
-            self._truth_writer = csv.writer(self._truth)
-            self._truth.write(f"# sitl ground truth: shared local NED frame, home={cfg.home}\n")
-            self._truth_writer.writerow(TRUTH_COLUMNS)
+            self._truth = TruthLog(cfg.truth_log, cfg.home)
         if cfg.ulog_dir:
             try:
                 self._ulog = FleetULog(cfg.ulog_dir, self.vehicles, cfg.physics_hz)
@@ -273,12 +240,8 @@ class Fleet:
             self._ulog.close()
             self._ulog = None
         if self._truth is not None:
-            s = self.summary()
-            self._truth.write("# summary " + json.dumps(s) + "\n")
-            self._truth.close()
+            self._truth.close(self.summary())
             self._truth = None
-            with open(str(self.cfg.truth_log) + ".summary.json", "w") as f:
-                json.dump(s, f, indent=2)
         self.stopped.set()
 
     async def wait(self) -> None:
@@ -322,9 +285,9 @@ class Fleet:
                     v.tick(t_sim, dt, (0.0, 0.0, dw[i]) if dw[i] else (0.0, 0.0, 0.0))
                 if self._ulog is not None:
                     self._ulog.tick(t_sim)
-                if self._truth_writer is not None and t_sim >= next_truth:
+                if self._truth is not None and t_sim >= next_truth:
                     next_truth += truth_dt
-                    self._log_truth(t_sim)
+                    self._truth.rows(t_sim, self.vehicles)
                 if steps >= 20:  # far behind (suspended?): drop time instead of spinning
                     self.stats["overruns"] += 1
                     t_sim = now
@@ -335,49 +298,14 @@ class Fleet:
             await asyncio.sleep(max(0.0, t_sim + dt - (loop.time() - self._t0)))
 
     def _pairs(self, t: float) -> None:
-        """Pairwise distances: minimum separation bookkeeping and downwash, vectorised."""
-        n = len(self.vehicles)
-        if n < 2:
+        """Pairwise distances: minimum separation bookkeeping and downwash."""
+        if len(self.vehicles) < 2:
             return
-        p = np.array([v.body.pos for v in self.vehicles])
-        diff = p[:, None, :] - p[None, :, :]
-        d = np.sqrt((diff**2).sum(axis=2))
-        iu = np.triu_indices(n, 1)
-        dd = d[iu]
-        k = int(np.argmin(dd))
-        if dd[k] < self.separation.min_m:
-            s = self.separation
-            s.min_m, s.pair, s.t_s = float(dd[k]), (int(iu[0][k]) + 1, int(iu[1][k]) + 1), t
-        air = np.array([not v.body.on_ground for v in self.vehicles])
-        both = air[iu[0]] & air[iu[1]]
-        if both.any():
-            da = np.where(both, dd, np.inf)
-            k = int(np.argmin(da))
-            if da[k] < self.separation.min_airborne_m:
-                s = self.separation
-                s.min_airborne_m = float(da[k])
-                s.pair_airborne = (int(iu[0][k]) + 1, int(iu[1][k]) + 1)
-                s.t_airborne_s = t
         cfg = self.cfg
-        if cfg.downwash_m_s2 > 0 and cfg.downwash_radius_m > 0 and air.sum() >= 1:
-            depth = 3.0
-            h = np.sqrt((diff[:, :, :2] ** 2).sum(axis=2))
-            dz = p[:, None, 2] - p[None, :, 2]  # dz[i, j] = D_i - D_j > 0: j is above i
-            mask = (dz > 0) & (dz < depth) & (h < cfg.downwash_radius_m) & air[None, :]
-            w = np.where(mask, (1 - h / cfg.downwash_radius_m) * (1 - dz / depth), 0.0)
-            push = cfg.downwash_m_s2 * w.sum(axis=1)
-            self._downwash = [float(x) if a else 0.0 for x, a in zip(push, air, strict=True)]
-        else:
-            self._downwash = [0.0] * n
-
-    def _log_truth(self, t: float) -> None:
-        w = self._truth_writer
-        for v in self.vehicles:
-            b = v.body
-            w.writerow((
-                f"{t:.3f}", v.sysid, v.state.value, int(v.state is not State.DISARMED),
-                int(b.landed), *(f"{x:.4f}" for x in (*b.pos, *b.vel, *b.acc, b.yaw_rad)),
-            ))
+        self._downwash = proximity.pairs(
+            self.separation, [v.body.pos for v in self.vehicles],
+            [not v.body.on_ground for v in self.vehicles], t, cfg.downwash_m_s2,
+            cfg.downwash_radius_m)
 
     def _update_faults(self, t: float | None = None) -> None:
         t = self.now_s if t is None else t
