@@ -1,11 +1,11 @@
 """Telemetry: the vehicle's MAVLink streams, their default rates and their encoders.
 
 Every stream is a message id with an encoder in :data:`ENCODERS` (``encoder(state, mav)``
-queues one message on the link's encoder ``mav``). Each :class:`~sitl.link.Link` keeps a period
-per stream (``intervals``, seeded from :func:`onboard_rates` or :func:`gcs_rates`, changed by
-SET_MESSAGE_INTERVAL) and the time it is next due; :func:`send_due` queues every stream that is
-due. A stream that falls behind skips ahead instead of bursting. While the ``telemetry=stop``
-fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
+queues one message on the link's encoder ``mav``). Each :class:`~sitl.peer_link.Link` keeps a
+period per stream (``intervals``, seeded from :func:`onboard_rates` or :func:`gcs_rates`,
+changed by SET_MESSAGE_INTERVAL) and the time it is next due; :func:`send_due` queues every
+stream that is due. A stream that falls behind skips ahead instead of bursting. While the
+``telemetry=stop`` fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
 (:func:`send_stream`), AUTOPILOT_VERSION only on request.
 
 Positions and velocities are the autopilot's *estimate* (with noise and faults), except

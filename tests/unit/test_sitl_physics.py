@@ -8,7 +8,7 @@ import random
 from hypothesis import given
 from hypothesis import strategies as st
 
-from swarm_sitl import physics
+from swarm_sitl import physics, proximity
 from swarm_sitl.physics import Body, Limits
 
 LIM = Limits()
@@ -93,3 +93,14 @@ def test_attitude_tilts_towards_acceleration() -> None:
     assert roll > 0
     w, x, y, z = physics.euler_to_quat(0.1, -0.2, 1.0)
     assert math.isclose(w * w + x * x + y * y + z * z, 1.0)
+
+
+def test_proximity_records_the_closest_pairs_and_pushes_only_the_one_below() -> None:
+    sep = proximity.Separation()
+    pos = [(0.0, 0.0, -2.0), (0.1, 0.0, -3.0), (5.0, 0.0, 0.0)]  # 2 above 1; 3 on the ground
+    push = proximity.pairs(sep, pos, [True, True, False], 1.5, 2.0, 0.6)
+    assert push[0] > 0.0 and push[1] == 0.0 and push[2] == 0.0
+    assert sep.pair == (1, 2) and sep.pair_airborne == (1, 2) and sep.t_s == 1.5
+    assert math.isclose(sep.min_m, math.hypot(0.1, 1.0))
+    assert proximity.pairs(sep, pos, [True, True, False], 2.0, 0.0, 0.6) == [0.0, 0.0, 0.0]
+    assert sep.t_s == 1.5  # not closer than before: the record stands
