@@ -164,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.zenoh_base is None:
         return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds))
-    link = Link(a.zenoh_base, a.id, a.drones, a.rate, a.state_rate, a.lease_ms)
+    link = Link(port_base=a.zenoh_base, agent_id=a.id, drones=a.drones, rate_hz=a.rate,
+                state_rate_hz=a.state_rate, lease_ms=a.lease_ms)
     try:
         return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds, link))
     finally:

@@ -264,7 +264,8 @@ class Geofence:
         if msg.seq != expected:
             self._request(up, expected)
             return
-        up.items.append(Item(msg.seq, msg.frame, msg.command, msg.param1, msg.x, msg.y))
+        up.items.append(Item(seq=msg.seq, frame=msg.frame, command=msg.command, param1=msg.param1,
+                             x=msg.x, y=msg.y))
         if len(up.items) < up.count:
             self._request(up, len(up.items))
             return

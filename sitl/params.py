@@ -70,9 +70,9 @@ def default_params(sysid: int, offboard_loss: str) -> list[Param]:
     return [
         Param("MIS_TAKEOFF_ALT", 2.5, minimum=0.5, maximum=100.0),
         Param("COM_OF_LOSS_T", 1.0, minimum=0.1, maximum=60.0),
-        Param("COM_OBL_RC_ACT",
-              float(PX4_OBL_ACT_LAND if offboard_loss == "land" else PX4_OBL_ACT_HOLD),
-              True, False, 0, 7),
+        Param(name="COM_OBL_RC_ACT",
+              value=float(PX4_OBL_ACT_LAND if offboard_loss == "land" else PX4_OBL_ACT_HOLD),
+              is_int=True, read_only=False, minimum=0, maximum=7),
         Param("COM_DISARM_LAND", 2.0, minimum=-1.0, maximum=20.0),
         Param("COM_DISARM_PRFLT", 10.0, minimum=-1.0, maximum=60.0),
         Param("MPC_XY_VEL_MAX", 12.0, minimum=0.5, maximum=30.0),
@@ -85,10 +85,12 @@ def default_params(sysid: int, offboard_loss: str) -> list[Param]:
         Param("MPC_TKO_SPEED", 1.5, minimum=0.5, maximum=5.0),
         Param("MPC_LAND_SPEED", 0.7, minimum=0.2, maximum=3.0),
         Param("RTL_RETURN_ALT", 5.0, minimum=0.0, maximum=150.0),
-        Param("MAV_SYS_ID", float(sysid), True, True, 1, 254),
+        Param(name="MAV_SYS_ID", value=float(sysid), is_int=True, read_only=True, minimum=1,
+              maximum=254),
         # geofence (sitl.fence): breach action (0 none, 1 warning, 2 hold, 3 return,
         # 4 terminate, 5 land) and PX4's distance limits from home (0 = off)
-        Param("GF_ACTION", float(PX4_GF_ACTION_HOLD), True, False, 0, 5),
+        Param(name="GF_ACTION", value=float(PX4_GF_ACTION_HOLD), is_int=True, read_only=False,
+              minimum=0, maximum=5),
         Param("GF_MAX_HOR_DIST", 0.0, minimum=0.0, maximum=10_000.0),
         Param("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10_000.0),
     ]

@@ -160,6 +160,8 @@ async def checklist(cfg: SwarmConfig, drone_id: int, ap: Autopilot, clock: Clock
                                          READ_TIMEOUT_S)
     except TimeoutError:
         params, reasons = {}, ()
-    facts = PreflightFacts(clock.monotonic(), ap.latest(), ap.status(), ap.link_info(),
-                           reasons, params, swarm(), log, fence)
+    facts = PreflightFacts(now_s=clock.monotonic(), sample=ap.latest(), status=ap.status(),
+                           link=ap.link_info(),
+                           health_reasons=reasons, params=params, swarm=swarm(), log=log,
+                           fence=fence)
     return evaluate(cfg, drone_id, facts)

@@ -63,7 +63,9 @@ def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
         r = entries.get(i)
         if r is None:
             label = "alive, no roster yet" if i in live else "missing"
-            rows.append(Row(i, label, math.nan, None, None, None, math.nan, 0, math.nan))
+            rows.append(Row(agent_id=i, state=label, phase_rad=math.nan, gap_ahead_rad=None,
+                            gap_behind_rad=None, spacing_error_pct=None, pos_error_m=math.nan,
+                            n_live=0, age_s=math.nan))
             continue
         s = r.state
         ahead = behind = err = None
@@ -72,9 +74,11 @@ def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
             ahead = wrap_2pi(ring[lead] - ring[i])
             behind = wrap_2pi(ring[i] - ring[lag])
             err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
-        rows.append(Row(i, _state_label(s.flight_state), wrap_2pi(s.phase_rad), ahead, behind,
-                        err, s.pos_error_m, s.n_live, now_s - r.rx_mono_s, s.cmd_accepted,
-                        s.cmd_rejected, autopilot_view(s)))
+        rows.append(Row(agent_id=i, state=_state_label(s.flight_state),
+                        phase_rad=wrap_2pi(s.phase_rad), gap_ahead_rad=ahead, gap_behind_rad=behind,
+                        spacing_error_pct=err, pos_error_m=s.pos_error_m, n_live=s.n_live,
+                        age_s=now_s - r.rx_mono_s, cmd_accepted=s.cmd_accepted,
+                        cmd_refused=s.cmd_rejected, autopilot=autopilot_view(s)))
     return rows
 
 

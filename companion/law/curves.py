@@ -288,10 +288,12 @@ def make_curve(name: str, radius_m: float) -> Curve:
     except KeyError:
         choices = ", ".join(CURVE_NAMES)
         raise ValueError(f"unknown curve {name!r}; choose one of {choices}") from None
-    return Curve(name, radius_m, shape, twist, table, sep)
+    return Curve(name=name, radius_m=radius_m, shape=shape, twist=twist, table=table,
+                 separator_rad=sep)
 
 
 def gerono_full_twist(radius_m: float) -> Curve:
     """The Gerono twist with θ = φ: a self-intersecting curve the safety check must refuse."""
-    return Curve("gerono-full-twist", radius_m, _gerono_full_twist, _full_twist_twist,
-                 _table_full_twist, math.pi / 2)
+    return Curve(name="gerono-full-twist", radius_m=radius_m, shape=_gerono_full_twist,
+                 twist=_full_twist_twist,
+                 table=_table_full_twist, separator_rad=math.pi / 2)

@@ -172,9 +172,11 @@ def load_track(path: Path, ids: dict[str, int]) -> Track:
     ts = _topic(ulog, "trajectory_setpoint")
     names = [f"{g}[{k}]" for g in ("position", "velocity", "acceleration") for k in range(3)]
     spc = _cols(ts, ["timestamp", *names], path) if ts is not None else np.zeros((0, 10))
-    return Track(path, _agent_id(path, ulog, ids), xyz[:, 0] * 1e-6, xyz[:, 1:4], xyz[:, 4:7],
-                 stc[:, 0] * 1e-6, stc[:, 1].astype(np.int64), stc[:, 2].astype(np.int64),
-                 spc[:, 0] * 1e-6, spc[:, 1:], _utc_offset_s(ulog))
+    return Track(path=path, agent=_agent_id(path, ulog, ids), t_s=xyz[:, 0] * 1e-6,
+                 pos=xyz[:, 1:4], vel=xyz[:, 4:7],
+                 status_t_s=stc[:, 0] * 1e-6, nav_state=stc[:, 1].astype(np.int64),
+                 arming_state=stc[:, 2].astype(np.int64),
+                 sp_t_s=spc[:, 0] * 1e-6, sp=spc[:, 1:], utc_offset_s=_utc_offset_s(ulog))
 
 
 def _utc_offset_s(ulog: Any) -> float | None:

@@ -94,9 +94,10 @@ def make_spec(cfg: SwarmConfig, drone_id: int, config: Path, user: str | None,
         if _CONTROL.search(str(path)):
             raise ConfigError(flag, f"control characters in the path {str(path)!r}")
     start_s = cfg.mavlink.connect_timeout_s + CONNECT_SLACK_S + RUN_CHECKLIST_WAIT_S
-    return UnitSpec(drone_id, config.absolute(), user, folder, companion_command(),
-                    math.ceil(start_s) + TIMEOUT_SLACK_S,
-                    math.ceil(cfg.flight.shutdown_timeout_s) + TIMEOUT_SLACK_S)
+    return UnitSpec(drone_id=drone_id, config=config.absolute(), user=user, workdir=folder,
+                    command=companion_command(),
+                    timeout_start_s=math.ceil(start_s) + TIMEOUT_SLACK_S,
+                    timeout_stop_s=math.ceil(cfg.flight.shutdown_timeout_s) + TIMEOUT_SLACK_S)
 
 
 def systemd_quote(arg: str) -> str:

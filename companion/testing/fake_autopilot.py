@@ -146,8 +146,10 @@ class FakeAutopilot:
         return self._sample
 
     def status(self) -> AutopilotStatus:
-        return AutopilotStatus(self.connected_ and self.link_up, self.armed, self.in_air,
-                               self.mode, self.armable, True, battery_pct=self.battery_pct,
+        return AutopilotStatus(connected=self.connected_ and self.link_up, armed=self.armed,
+                               in_air=self.in_air,
+                               flight_mode=self.mode, armable=self.armable, local_position_ok=True,
+                               battery_pct=self.battery_pct,
                                gps_fix=self.gps_fix)
 
     def link_info(self) -> LinkInfo:

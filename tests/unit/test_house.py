@@ -155,3 +155,19 @@ def test_no_two_modules_share_a_name() -> None:
         if leaf not in {"__main__"} and m not in PACKAGES:
             by_name.setdefault(leaf, []).append(m)
     assert {k: v for k, v in by_name.items() if len(v) > 1} == {}
+
+
+def test_objects_of_more_than_five_fields_are_built_with_keywords() -> None:
+    """A call to a class (a capitalised name) passes at most five arguments by position;
+    pymavlink's message constructors (``MAVLink_*_message``, its generated API) aside."""
+    positional = {}
+    for m, p in modules().items():
+        for node in ast.walk(ast.parse(p.read_text("utf-8"))):
+            if not isinstance(node, ast.Call) or len(node.args) <= 5:
+                continue
+            f = node.func
+            name = (f.id if isinstance(f, ast.Name)
+                    else f.attr if isinstance(f, ast.Attribute) else "")
+            if name[:1].isupper() and not name.startswith("MAVLink_"):
+                positional[f"{m}:{node.lineno}"] = f"{name} with {len(node.args)}"
+    assert positional == {}

@@ -183,8 +183,9 @@ class MavsdkAutopilot:
 
     def status(self) -> AutopilotStatus:
         connected = bool(self._system is not None and self._system._system.is_connected())
-        return AutopilotStatus(connected, self._armed, self._in_air, self._mode, self._armable,
-                               self._local_ok, battery_pct=self._battery_pct,
+        return AutopilotStatus(connected=connected, armed=self._armed, in_air=self._in_air,
+                               flight_mode=self._mode, armable=self._armable,
+                               local_position_ok=self._local_ok, battery_pct=self._battery_pct,
                                gps_fix=self._gps_fix)
 
     def link_info(self) -> LinkInfo:

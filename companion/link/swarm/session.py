@@ -83,8 +83,10 @@ def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,
     if missing:
         raise ConfigError("security.keys_dir", f"{keys} lacks {', '.join(missing)} (make them "
                           "with 'companion keys', see README 'Security')")
-    return Secure(str(keys.resolve()), cn, cfg.swarm.name, cfg.swarm.drone_ids(),
-                  sec.operators, verify_names, router_cn=None if router else sec.router)
+    return Secure(keys_dir=str(keys.resolve()), cn=cn, swarm=cfg.swarm.name,
+                  drone_ids=cfg.swarm.drone_ids(),
+                  operators=sec.operators, verify_names=verify_names,
+                  router_cn=None if router else sec.router)
 
 
 def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str,

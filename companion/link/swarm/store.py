@@ -291,14 +291,15 @@ class LinkStore:
         with self._lock:
             live = frozenset(self._live if self._own is None else self._live | {self._own})
             snap = LinkSnapshot(
-                live,
-                MappingProxyType({i: r for i, r in self._roster.items() if i in live}),
-                MappingProxyType(dict(self._latest)),
-                self._gate.drain(),
-                self._c["cmd_received"] - self._c["cmd_duplicate"] - self._c["cmd_replayed"],
-                self._c["cmd_rejected"] + self._c["cmd_replayed"],
-                self._duplicate,
-                MappingProxyType(dict(self._lost)),
+                live=live,
+                roster=MappingProxyType({i: r for i, r in self._roster.items() if i in live}),
+                latest=MappingProxyType(dict(self._latest)),
+                commands=self._gate.drain(),
+                cmd_accepted=(self._c["cmd_received"] - self._c["cmd_duplicate"]
+                              - self._c["cmd_replayed"]),
+                cmd_refused=self._c["cmd_rejected"] + self._c["cmd_replayed"],
+                duplicate=self._duplicate,
+                lost=MappingProxyType(dict(self._lost)),
             )
             return snap
 
