@@ -1,4 +1,4 @@
-"""Helpers for tests (this project's and the companion's): free ports and a SITL subprocess.
+"""Free ports and a SITL subprocess (for ``companion demo``, the benches and the tests).
 
     from swarm_sitl.process import SitlProcess, free_udp_base
 
@@ -65,43 +65,13 @@ def _tcp_free(port: int) -> bool:
     return True
 
 
-def xdist_worker() -> tuple[int, int] | None:
-    """``(K, W)`` inside pytest-xdist worker ``gwK`` of ``W`` workers; ``None`` outside one or
-    with a single worker."""
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or "1")
-    if count <= 1 or not worker.startswith("gw"):
-        return None
-    return int(worker[2:]) % count, count
-
-
-def worker_slice(lo: int, top: int) -> tuple[int, int]:
-    """``[lo, top)``, or in pytest-xdist worker ``gwK`` of ``W`` the K-th of W equal slices
-    of it: tests running at once in different workers then never pick the same ports."""
-    worker = xdist_worker()
-    if worker is None:
-        return lo, top
-    k, count = worker
-    width = (top - lo) // count
-    return lo + k * width, lo + (k + 1) * width
-
-
-def worker_cpus(cpus: Sequence[int]) -> list[int]:
-    """``cpus``, or in pytest-xdist worker ``gwK`` of ``W`` every W-th of them from the K-th:
-    the CPUs this worker keeps to (all of them when there are fewer CPUs than workers)."""
-    worker = xdist_worker()
-    if worker is None:
-        return list(cpus)
-    k, count = worker
-    return list(cpus)[k::count] or list(cpus)
-
-
 def _free_base(span: int, free: Callable[[int], bool], lo: int, hi: int | None, tries: int) -> int:
-    """A random ``base`` with ``base .. base+span-1`` all ``free`` now, none handed out before
-    by this process, all below the ephemeral range (and in this test worker's slice of it).
-    Racy by nature across other processes, so the range is picked at random to make
-    collisions unlikely."""
-    lo, top = worker_slice(lo, min(hi, ephemeral_low()) if hi is not None else ephemeral_low())
+    """A random ``base`` in ``[lo, hi)`` with ``base .. base+span-1`` all ``free`` now, none
+    handed out before by this process, all below the ephemeral range. Racy by nature across
+    other processes, so the base is picked at random to make collisions unlikely (callers
+    running side by side keep apart by passing ranges of their own: the tests' are in
+    ``tests/workers.py``)."""
+    top = min(hi, ephemeral_low()) if hi is not None else ephemeral_low()
     rnd = random.Random(os.getpid() ^ time.monotonic_ns())
     with _lock:
         for _ in range(tries):
@@ -116,14 +86,14 @@ def _free_base(span: int, free: Callable[[int], bool], lo: int, hi: int | None, 
 
 
 def free_udp_base(n: int, lo: int = 20000, hi: int | None = None, tries: int = 200) -> int:
-    """A base port such that ``base .. base+n-1`` are free UDP ports (on 127.0.0.1 and
-    0.0.0.0) right now (see :func:`_free_base`)."""
+    """A base port in ``[lo, hi)`` such that ``base .. base+n-1`` are free UDP ports (on
+    127.0.0.1 and 0.0.0.0) right now (see :func:`_free_base`)."""
     return _free_base(n, _udp_free, lo, hi, tries)
 
 
 def free_tcp_base(span: int, lo: int = 20000, hi: int | None = None, tries: int = 200) -> int:
-    """A base port such that ``base .. base+span-1`` are free TCP ports on 127.0.0.1 right now
-    (for Zenoh listeners in tests; see :func:`_free_base`)."""
+    """A base port in ``[lo, hi)`` such that ``base .. base+span-1`` are free TCP ports on
+    127.0.0.1 right now (for Zenoh listeners; see :func:`_free_base`)."""
     return _free_base(span, _tcp_free, lo, hi, tries)
 
 

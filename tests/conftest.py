@@ -1,18 +1,22 @@
-"""``make test`` runs all but the ``solo`` tests in two pytest-xdist workers (``-n 2``).
+"""Everything under ``tests/integration`` is marked ``integration`` by its folder, so
+``-m "not integration"`` selects exactly the unit tests (``tests/unit``).
 
-Each worker then keeps to CPUs of its own, and everything it starts (the SITL, the companions)
-inherits them: a test starting its processes (a few CPU-seconds of imports and config checks
-each, on every core they can get) would otherwise starve the other worker's flight of its
-control ticks, and a companion whose loop is late holds (``companion/drone/overload.py``).
-Ports need nothing here: each worker picks them in its own slice
-(``swarm_sitl.process.worker_slice``).
+``make test`` runs all but the ``solo`` tests in two pytest-xdist workers (``-n 2``); each
+worker keeps to CPUs of its own, and everything it starts (the SITL, the companions) inherits
+them (:func:`tests.workers.worker_cpus`). Ports need nothing here: the tests pick them in their
+worker's own slice (:func:`tests.workers.free_udp_base`).
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
-from swarm_sitl.process import worker_cpus
+import pytest
+
+from tests.workers import worker_cpus
+
+INTEGRATION = Path(__file__).resolve().parent / "integration"
 
 
 def _keep_to_own_cpus() -> None:
@@ -22,6 +26,14 @@ def _keep_to_own_cpus() -> None:
     mine = worker_cpus(cpus)
     if len(mine) < len(cpus):
         os.sched_setaffinity(0, mine)
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by marker
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test in a file under ``tests/integration`` ``integration``."""
+    for item in items:
+        if INTEGRATION in item.path.parents:
+            item.add_marker(pytest.mark.integration)
 
 
 _keep_to_own_cpus()

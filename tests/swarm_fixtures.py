@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from companion.commands.demo import SwarmRun
-from swarm_sitl.process import free_tcp_base, free_udp_base
+from tests.workers import free_tcp_base, free_udp_base
 
 
 def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
@@ -26,6 +26,14 @@ def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
     cfg.write_text(f'[swarm]\nname = "t{uuid.uuid4().hex[:10]}"\n{swarm}'
                    f"[zenoh]\nport_base = {free_tcp_base(17)}\n{extra}")
     return cfg
+
+
+def swarm_run(config_path: Path, drones: int, out_dir: Path, **kwargs: Any) -> SwarmRun:
+    """A :class:`SwarmRun` whose SITL is on ports of this test worker's own
+    (:func:`tests.workers.free_udp_base`) unless ``base_port`` is given."""
+    if kwargs.get("base_port") is None:
+        kwargs["base_port"] = free_udp_base(drones)
+    return SwarmRun(config_path, drones, out_dir, **kwargs)
 
 
 def side_by_side(*flights: Callable[[int], Any], drones: int) -> list[Any]:

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from companion.commands.demo import SwarmRun, secure_demo_config
+from companion.commands.demo import secure_demo_config
 from companion.config.schema import load_config, zenoh_json5
 from companion.flight.machine import State
 from companion.link.swarm.key_exprs import SwarmKeys
@@ -34,9 +34,9 @@ from companion.link.swarm.wire import (
 )
 from companion.link.swarm.zenoh_config import loopback_config
 from companion.link.swarm.zenoh_link import next_counter, send_command
-from tests.swarm_fixtures import truth_rows, write_config
+from tests.swarm_fixtures import swarm_run, truth_rows, write_config
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 
 def base_config(tmp_path: Path) -> Path:
@@ -92,7 +92,7 @@ def attacker_sessions(cfg_path: Path) -> list[zenoh.Session]:
 @pytest.mark.timeout(300)  # it waits up to 60 s for READY and 120 s for formation
 def test_secure_swarm_ignores_strangers_and_impostors(tmp_path):
     cfg_path = secure_demo_config(base_config(tmp_path), 3, tmp_path / "run")
-    run = SwarmRun(cfg_path, 3, tmp_path / "run", autostart=False)
+    run = swarm_run(cfg_path, 3, tmp_path / "run", autostart=False)
     sessions: list[zenoh.Session] = []
     stop = threading.Event()
     keys = SwarmKeys(run.cfg.swarm.name)
@@ -161,7 +161,7 @@ def test_secure_swarm_ignores_strangers_and_impostors(tmp_path):
 
 @pytest.mark.timeout(240)
 def test_insecure_guard_stays_bounded_under_a_flood_of_fake_neighbours(tmp_path):
-    run = SwarmRun(base_config(tmp_path), 2, tmp_path / "run")
+    run = swarm_run(base_config(tmp_path), 2, tmp_path / "run")
     stop = threading.Event()
     keys = SwarmKeys(run.cfg.swarm.name)
     session = None

@@ -6,13 +6,9 @@ from __future__ import annotations
 
 import time
 
-import pytest
-
 from bench.baseline_mavsdk import Link
 from companion.link.swarm.wire import STATE_BYTES
-from swarm_sitl.process import free_tcp_base
-
-pytestmark = pytest.mark.integration
+from tests.workers import free_tcp_base
 
 
 def test_the_floor_link_puts_states_and_rosters_at_the_companions_rates_and_hears_its_ring():

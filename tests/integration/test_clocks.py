@@ -24,11 +24,11 @@ from companion.commands.demo import SwarmRun
 from companion.config.schema import load_config
 from companion.flight.machine import State
 from companion.law.ops import ARRAY
-from tests.swarm_fixtures import side_by_side, truth_rows, write_config
+from tests.swarm_fixtures import side_by_side, swarm_run, truth_rows, write_config
 
 LIBFAKETIME = next(iter(sorted(glob.glob("/usr/lib/*/faketime/libfaketime.so.1")
                                + glob.glob("/usr/lib/faketime/libfaketime.so.1"))), None)
-pytestmark = [pytest.mark.integration, pytest.mark.slow,
+pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(LIBFAKETIME is None,
                                  reason="libfaketime is not installed (apt-get install faketime)")]
 OFFSETS_S = {1: 0.0, 2: -60.0, 3: -2.0, 4: 2.0, 5: 60.0}
@@ -67,8 +67,8 @@ def truth_spacing_error_pct(run: SwarmRun, t0_s: float, t1_s: float) -> float:
 
 def fly(tmp_path: Path, offsets: dict[int, float], base_port: int
         ) -> tuple[SwarmRun, float, dict]:
-    run = SwarmRun(write_config(tmp_path), len(offsets), tmp_path / "run",
-                   env=lambda i: shifted_clock(offsets.get(i, 0.0)), base_port=base_port)
+    run = swarm_run(write_config(tmp_path), len(offsets), tmp_path / "run",
+                    env=lambda i: shifted_clock(offsets.get(i, 0.0)), base_port=base_port)
     try:
         run.start()
         assert run.sitl is not None

@@ -18,9 +18,8 @@ import pytest
 
 from companion.commands.demo import SwarmRun
 from companion.flight.machine import State
-from swarm_sitl.process import free_tcp_base
-
-pytestmark = pytest.mark.integration
+from tests.swarm_fixtures import swarm_run
+from tests.workers import free_tcp_base
 
 
 def write_config(tmp_path: Path, extra: str = "") -> Path:
@@ -44,7 +43,7 @@ def companion_cli(*args: str) -> subprocess.CompletedProcess[str]:
 
 def fly(tmp_path: Path, n: int, formation_s: float, mid_flight=None, finish=None,
         autostart: bool = True):
-    run = SwarmRun(write_config(tmp_path), n, tmp_path / "run", autostart=autostart)
+    run = swarm_run(write_config(tmp_path), n, tmp_path / "run", autostart=autostart)
     try:
         run.start()
         if not autostart:  # on the ground, disarmed, until the operator says start

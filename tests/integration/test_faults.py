@@ -13,7 +13,6 @@ import time
 
 import pytest
 
-from companion.commands.demo import SwarmRun
 from companion.commands.status import swarm_rows
 from companion.config.schema import load_config
 from companion.flight.machine import State
@@ -21,18 +20,19 @@ from tests.swarm_fixtures import (
     closest_airborne_between_m,
     closest_airborne_m,
     spacing_error_pct,
+    swarm_run,
     truth_time_s,
     write_config,
 )
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
 def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_path, how):
-    run = SwarmRun(write_config(tmp_path, "[safety]\norphan_timeout_s = 15.0\n"), 4,
-                   tmp_path / "run")
+    run = swarm_run(write_config(tmp_path, "[safety]\norphan_timeout_s = 15.0\n"), 4,
+                    tmp_path / "run")
     try:
         run.start()
         assert run.sitl is not None
@@ -62,8 +62,8 @@ def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_
 
 @pytest.mark.timeout(300)
 def test_a_mavlink_cut_ends_in_a_landing_that_is_retried_until_it_happens(tmp_path):
-    run = SwarmRun(write_config(tmp_path), 3, tmp_path / "run",
-                   sitl_args=["--fault", "vehicle=1 at=30 link=cut for=3"])
+    run = swarm_run(write_config(tmp_path), 3, tmp_path / "run",
+                    sitl_args=["--fault", "vehicle=1 at=30 link=cut for=3"])
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 29.0), run.progress_line()
@@ -88,8 +88,8 @@ def test_telemetry_stopped_then_a_position_jump(tmp_path):
     """Vehicle 1's telemetry stops for 3 s at 40 s (its companion loses its position: failsafe
     land, the others hold while it is in the air, then fly on as three); vehicle 3's estimate
     jumps 1 m at 62 s (noted and flown on: the vehicle itself moves 1 m)."""
-    run = SwarmRun(write_config(tmp_path), 4, tmp_path / "run",
-                   sitl_args=["--fault", "vehicle=1 at=40 telemetry=stop for=3",
+    run = swarm_run(write_config(tmp_path), 4, tmp_path / "run",
+                    sitl_args=["--fault", "vehicle=1 at=40 telemetry=stop for=3",
                               "--fault", "vehicle=3 at=62 jump=1.0,0.0,0.0"])
     try:
         run.start()
@@ -130,7 +130,7 @@ def test_a_killed_companion_restarted_in_the_air_rejoins_the_formation(tmp_path)
     """SIGKILL drone 2's companion mid-formation (its vehicle hovers: PX4's offboard loss),
     start it again 3 s later: it finds its vehicle armed and in the air, skips arming and
     take-off and rejoins; the others hold while it is out, then fly on as four."""
-    run = SwarmRun(write_config(tmp_path), 4, tmp_path / "run")
+    run = swarm_run(write_config(tmp_path), 4, tmp_path / "run")
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
@@ -170,7 +170,7 @@ def test_a_full_disk_in_flight_stops_the_log_not_the_flight(tmp_path):
     (mount)."""
     if os.geteuid() != 0 or shutil.which("mount") is None:
         pytest.skip("needs root to mount a small tmpfs")
-    run = SwarmRun(write_config(tmp_path), 3, tmp_path / "run")
+    run = swarm_run(write_config(tmp_path), 3, tmp_path / "run")
     run.log_dir.mkdir(parents=True)
     mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=120m", "tmpfs",
                               str(run.log_dir)], capture_output=True, text=True)
@@ -220,7 +220,7 @@ def test_ten_drones_join_from_the_spawn_grid_without_the_guard(tmp_path):
     never brings two closer than ``safety.min_separation_m`` and never wakes the guard."""
     cfg = write_config(tmp_path, "[curve]\nradius_m = 2.0\n",
                        swarm=f"drones = {list(range(1, 11))}\n")
-    run = SwarmRun(cfg, 10, tmp_path / "run")
+    run = swarm_run(cfg, 10, tmp_path / "run")
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 240.0), run.progress_line()

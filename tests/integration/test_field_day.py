@@ -41,15 +41,16 @@ import tomli_w
 
 from companion.commands.status import swarm_rows
 from companion.config.schema import load_config, zenoh_json5
-from swarm_sitl.process import free_tcp_base, free_udp_base, stop_process
+from swarm_sitl.process import stop_process
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
+from tests.workers import free_tcp_base, free_udp_base
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # Python 3.10: the same parser, as a package
     import tomli as tomllib
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
 SECTION = "### Rehearse the field day in SITL"

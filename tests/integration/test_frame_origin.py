@@ -17,9 +17,7 @@ from companion.link.autopilot.protocol import GlobalOrigin
 from swarm_sitl import mav_commands as commands
 from swarm_sitl.fleet import Fleet
 from swarm_sitl.fleet_config import DEFAULT_HOME, FleetConfig
-from swarm_sitl.process import free_udp_base
-
-pytestmark = pytest.mark.integration
+from tests.workers import free_udp_base
 
 
 @pytest.mark.timeout(60)

@@ -15,12 +15,11 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.commands.demo import SwarmRun
 from companion.flight.machine import State
-from swarm_sitl.process import SitlProcess, free_tcp_base
-from tests.swarm_fixtures import write_config
+from tests.swarm_fixtures import swarm_run, write_config
+from tests.workers import free_tcp_base, sitl_process
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 
 def rogue_heartbeats(port: int, stop: threading.Event) -> int:
@@ -39,7 +38,7 @@ def rogue_heartbeats(port: int, stop: threading.Event) -> int:
 
 
 def test_a_second_mavlink_sender_is_ignored_in_flight(tmp_path):
-    run = SwarmRun(write_config(tmp_path), 1, tmp_path / "run")
+    run = swarm_run(write_config(tmp_path), 1, tmp_path / "run")
     stop = threading.Event()
     try:
         run.start()
@@ -63,7 +62,7 @@ def test_a_second_mavlink_sender_is_ignored_in_flight(tmp_path):
 
 def test_a_second_process_with_a_flying_id_refuses_and_the_first_flies_on(tmp_path):
     cfg_path = write_config(tmp_path)
-    run = SwarmRun(cfg_path, 2, tmp_path / "run")
+    run = swarm_run(cfg_path, 2, tmp_path / "run")
     dup_cfg = tmp_path / "dup.toml"
     base = int(cfg_path.read_text().split("port_base = ")[1].split()[0])
     dup_port = free_tcp_base(1)
@@ -75,7 +74,7 @@ listen = {{ endpoints = ["tcp/127.0.0.1:{dup_port}"] }}
 connect = {{ endpoints = [{swarm_ports}] }}
 scouting = {{ multicast = {{ enabled = false }} }}
 """)
-    other = SitlProcess(count=1, gcs_port=0)
+    other = sitl_process(count=1, gcs_port=0)
     proc = None
     try:
         run.start()

@@ -5,13 +5,9 @@ from __future__ import annotations
 
 import asyncio
 
-import pytest
-
 from companion.link.autopilot.mavsdk_autopilot import MavsdkAutopilot
-from swarm_sitl.process import SitlProcess, free_udp_base
 from tests.sitl_fixtures import RawPeer, mavlink
-
-pytestmark = pytest.mark.integration
+from tests.workers import free_udp_base, sitl_process
 
 
 def from_autopilot(kind: str):
@@ -23,7 +19,7 @@ def test_a_ground_station_sees_the_vehicle_and_reaches_it_through_the_companion(
     port = free_udp_base(1)
     ground = RawPeer(port)  # a ground station listening on its UDP port, as QGroundControl
     said: list[str] = []
-    with SitlProcess(count=1, gcs_port=0) as sitl:  # no direct ground link: only the companion's
+    with sitl_process(count=1, gcs_port=0) as sitl:  # no direct ground link: only the companion's
 
         async def main() -> None:
             ap = MavsdkAutopilot(sitl.url(1), forward_url=f"udpout://127.0.0.1:{port}",

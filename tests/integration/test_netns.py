@@ -22,7 +22,7 @@ from companion.flight.machine import State
 from tests.netns import Lab, unavailable_reason
 from tests.netns_swarm import NetnsSwarmRun, field_swarm, land_everyone
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 DRONES = 3
 LOSS_PCT, DELAY_MS = 10.0, 20.0

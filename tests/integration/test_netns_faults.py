@@ -33,7 +33,7 @@ from tests.netns import Lab, unavailable_reason
 from tests.netns_swarm import field_swarm, land_everyone
 from tests.swarm_fixtures import closest_airborne_between_m, spacing_error_pct, truth_time_s
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 DRONES = 6
 LOSS_PCT, DELAY_MS = 20.0, 50.0

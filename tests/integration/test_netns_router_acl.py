@@ -29,10 +29,8 @@ from companion.config.schema import SwarmConfig, load_config, zenoh_json5
 from companion.link.swarm.key_exprs import SwarmKeys
 from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
 from companion.link.swarm.zenoh_link import ZenohNeighbourLink, next_counter, send_command
-from swarm_sitl.process import free_tcp_base
 from tests.netns import REPO, profile_copy
-
-pytestmark = pytest.mark.integration
+from tests.workers import free_tcp_base
 
 
 def until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:

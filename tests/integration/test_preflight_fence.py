@@ -27,10 +27,10 @@ from mavsdk.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
 
 from swarm_sitl.fleet_config import DEFAULT_HOME
-from swarm_sitl.process import SitlProcess, free_tcp_base
 from tests.sitl_fixtures import first, mavsdk_system
+from tests.workers import free_tcp_base, sitl_process
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 EXPECTED = ["config.gains", "config.fence", "config.altitude", "config.separation", "config.join",
             "mavlink.link", "px4.health", "px4.battery", "px4.gps", "px4.ekf",
@@ -64,7 +64,7 @@ def preflight(cfg: Path, url: str) -> tuple[int, dict[str, dict]]:
 
 
 def test_preflight_passes_against_the_sitl(tmp_path):
-    with SitlProcess(count=1, gcs_port=0) as sitl:
+    with sitl_process(count=1, gcs_port=0) as sitl:
         code, lines = preflight(write_config(tmp_path), sitl.url(1))
     assert code == 0 and list(lines) == EXPECTED
     assert {n for n, x in lines.items() if x["verdict"] != "pass"} <= {"px4.MPC_Z_VEL_MAX_DN"}
@@ -75,7 +75,7 @@ def test_preflight_passes_against_the_sitl(tmp_path):
 
 def test_a_low_battery_fails_and_a_bad_offboard_loss_action_warns(tmp_path):
     args = ["--battery", "20", "--param", "COM_OBL_RC_ACT=0"]  # 0: PX4's Position mode
-    with SitlProcess(count=1, gcs_port=0, args=args) as sitl:
+    with sitl_process(count=1, gcs_port=0, args=args) as sitl:
         code, lines = preflight(write_config(tmp_path), sitl.url(1))
     assert code == 1
     assert lines["px4.battery"] == {"name": "px4.battery", "verdict": "fail",
@@ -110,7 +110,7 @@ async def flown_out_of_a_circle(url: str) -> tuple[list[str], float]:
 
 
 def test_mavsdk_uploads_a_fence_and_the_sitl_holds_a_flyaway():
-    with SitlProcess(count=1, gcs_port=0) as sitl:
+    with sitl_process(count=1, gcs_port=0) as sitl:
         texts, out_m = asyncio.run(flown_out_of_a_circle(sitl.url(1)))
     assert "Geofence breached, holding" in texts
     assert 8.0 < out_m < 10.0, out_m  # stopped just past the fence
@@ -168,7 +168,7 @@ join_speed_m_s = 2.0
 geofence_radius_m = 6.0
 """)
     # PX4 flies a dead companion's last acceleration setpoint for COM_OF_LOSS_T: a fly-away
-    with SitlProcess(count=1, gcs_port=None, args=["--param", "COM_OF_LOSS_T=60"]) as sitl:
+    with sitl_process(count=1, gcs_port=None, args=["--param", "COM_OF_LOSS_T=60"]) as sitl:
         proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config",
                                  str(cfg), "--id", "1", "--connect", sitl.url(1), "--autostart"],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

@@ -23,9 +23,8 @@ from companion.link.swarm.key_exprs import SwarmKeys
 from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
 from companion.link.swarm.zenoh_config import Secure, loopback_config
 from companion.link.swarm.zenoh_link import ZenohNeighbourLink, next_counter, send_command
-from swarm_sitl.process import free_tcp_base
+from tests.workers import free_tcp_base
 
-pytestmark = pytest.mark.integration
 SPAN = 4
 IDS = (1, 2, 3)
 

@@ -17,11 +17,12 @@ from pathlib import Path
 import pytest
 
 from companion.commands.service import companion_command
-from swarm_sitl.process import SitlProcess, free_tcp_base, free_udp_base
+from swarm_sitl.process import SitlProcess
 from tests.sitl_fixtures import RawPeer
 from tests.unit_file import environment, exec_argv, parse_unit
+from tests.workers import free_tcp_base, free_udp_base, sitl_process
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 #: What systemd gives a system service with ``User=`` (plus the unit's ``Environment=``).
 SERVICE_ENV = {"PATH": "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
@@ -71,7 +72,7 @@ def test_the_units_command_line_notifies_waits_on_the_ground_and_stops_on_sigter
     notify.setblocking(False)
     truth = tmp_path / "truth.csv"
     out = tmp_path / "companion.out"
-    with SitlProcess(count=1, gcs_port=0, args=["--truth-log", str(truth)]) as sitl:
+    with sitl_process(count=1, gcs_port=0, args=["--truth-log", str(truth)]) as sitl:
         unit = render(drone_config(tmp_path, sitl, ground.sock.getsockname()[1]), workdir)
         env = {**SERVICE_ENV, **environment(unit["Environment"]),
                "NOTIFY_SOCKET": str(tmp_path / "notify"),

@@ -14,10 +14,9 @@ import pytest
 
 from swarm_sitl.fleet import TRUTH_COLUMNS, Fleet
 from swarm_sitl.fleet_config import FleetConfig
-from swarm_sitl.process import READY_PREFIX, free_udp_base
+from swarm_sitl.process import READY_PREFIX
 from tests.sitl_fixtures import RawPeer
-
-pytestmark = pytest.mark.integration
+from tests.workers import free_udp_base
 
 
 def test_fleet_api_inject_fault_and_truth_log(tmp_path) -> None:

@@ -22,8 +22,9 @@ from mavsdk.plugins.telemetry import FlightMode
 
 from swarm_sitl.process import SitlProcess
 from tests.sitl_fixtures import RawPeer, first, mavsdk_system
+from tests.workers import sitl_process
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 
 def exit_summary(sitl: SitlProcess) -> dict:
@@ -99,7 +100,7 @@ async def fly(url: str, sysid: int) -> None:
 
 
 def test_three_vehicles_fly_every_setpoint_kind_and_land() -> None:
-    with SitlProcess(count=3, gcs_port=0) as sitl:
+    with sitl_process(count=3, gcs_port=0) as sitl:
         async def main() -> None:
             await asyncio.gather(*(fly(sitl.url(i), i) for i in (1, 2, 3)))
 
@@ -111,7 +112,7 @@ def test_three_vehicles_fly_every_setpoint_kind_and_land() -> None:
 
 
 def test_offboard_refused_without_stream_and_loss_failsafe() -> None:
-    with SitlProcess(count=1, gcs_port=None) as sitl:
+    with sitl_process(count=1, gcs_port=None) as sitl:
         peer = RawPeer(sitl.gcs_port)  # watches the vehicle on the ground-station link
 
         async def main() -> None:
@@ -147,7 +148,7 @@ def test_offboard_refused_without_stream_and_loss_failsafe() -> None:
 
 def test_setpoints_and_commands_for_another_system_are_ignored() -> None:
     # MAVSDK on the shared ground-station port sends everything to every vehicle it heard.
-    with SitlProcess(count=2, gcs_port=None) as sitl:
+    with sitl_process(count=2, gcs_port=None) as sitl:
         async def main() -> None:
             async with mavsdk_system(sitl.gcs_url()) as (m, _, _):
                 async def both_seen() -> None:
@@ -176,7 +177,7 @@ def test_setpoints_and_commands_for_another_system_are_ignored() -> None:
 def test_scheduled_faults_happen_when_scheduled() -> None:
     args = ["--fault", "vehicle=1 at=4 link=cut for=2",
             "--fault", "vehicle=2 at=4 telemetry=stop for=2"]
-    with SitlProcess(count=2, gcs_port=0, args=args) as sitl:
+    with sitl_process(count=2, gcs_port=0, args=args) as sitl:
         t0 = sitl.ready_monotonic
         peer2 = RawPeer(sitl.base_port + 1)
         stamps: list[float] = []
@@ -216,7 +217,7 @@ def test_scheduled_faults_happen_when_scheduled() -> None:
 
 
 def test_return_to_launch_flies_home_lands_and_disarms() -> None:
-    with SitlProcess(count=1, gcs_port=0) as sitl:
+    with sitl_process(count=1, gcs_port=0) as sitl:
         async def main() -> None:
             async with mavsdk_system(sitl.url(1)) as (_, _, system):
                 tel, act, off = await take_off(system)

@@ -16,12 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from companion.commands.demo import SwarmRun
 from companion.flight.machine import State
 from tests.integration.test_companion_swarm import write_config
-from tests.swarm_fixtures import side_by_side
+from tests.swarm_fixtures import side_by_side, swarm_run
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.slow
 
 HOME = (47.397742, 8.545594, 488.0)
 DRONES = 5
@@ -54,8 +53,8 @@ def fly(tmp_path: Path, geodetic: bool, base_port: int) -> dict[str, object]:
     home = ",".join(str(x) for x in HOME)
     folder = tmp_path / name
     folder.mkdir()
-    run = SwarmRun(write_config(folder, frame_table(geodetic)), DRONES, folder / "run",
-                   sitl_args=["--local-origin", origin, "--home", home], base_port=base_port)
+    run = swarm_run(write_config(folder, frame_table(geodetic)), DRONES, folder / "run",
+                    sitl_args=["--local-origin", origin, "--home", home], base_port=base_port)
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()

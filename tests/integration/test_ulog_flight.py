@@ -14,12 +14,9 @@ from pathlib import Path
 import pytest
 from pyulog import ULog
 
-from companion.commands.demo import SwarmRun
 from companion.flight.machine import State
-from swarm_sitl.process import free_tcp_base
-from tests.swarm_fixtures import assert_ulog_and_csv_agree
-
-pytestmark = pytest.mark.integration
+from tests.swarm_fixtures import assert_ulog_and_csv_agree, swarm_run
+from tests.workers import free_tcp_base
 
 
 def analyze(*args: str) -> dict:
@@ -35,7 +32,7 @@ def test_ulogs_and_companion_logs_of_one_flight_agree(tmp_path: Path) -> None:
     cfg.write_text(f'[swarm]\nname = "u{uuid.uuid4().hex[:10]}"\n[zenoh]\n'
                    f"port_base = {free_tcp_base(17)}\n[flight]\nshutdown_timeout_s = 40.0\n")
     ulogs = tmp_path / "ulog"
-    run = SwarmRun(cfg, 2, tmp_path / "run", sitl_args=["--ulog-dir", str(ulogs)])
+    run = swarm_run(cfg, 2, tmp_path / "run", sitl_args=["--ulog-dir", str(ulogs)])
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()

@@ -29,9 +29,7 @@ from companion.link.swarm.zenoh_link import (
     next_counter,
     send_command,
 )
-from swarm_sitl.process import free_tcp_base
-
-pytestmark = pytest.mark.integration
+from tests.workers import free_tcp_base
 
 SPAN = 8
 REPO = Path(__file__).resolve().parents[2]

@@ -1,0 +1,77 @@
+"""pytest-xdist workers side by side: each keeps to its own CPUs and its own ports.
+
+``make test`` runs the tests in two workers (``-n 2``). A test starting its processes (the
+SITL, the companions: a few CPU-seconds of imports and config checks each, on every core they
+can get) would otherwise starve the other worker's flight of its control ticks, and a companion
+whose loop is late holds (``companion/drone/overload.py``); two tests picking ports at once in
+two workers could otherwise pick the same ones. ``tests/conftest.py`` applies
+:func:`worker_cpus`; tests pick their ports with :func:`free_udp_base` and
+:func:`free_tcp_base` here (in :func:`port_range`), and start a SITL with :func:`sitl_process`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+from swarm_sitl import process
+
+#: The lowest port tests pick (the product's pickers' default too).
+PORTS_LO = 20000
+
+
+def xdist_worker() -> tuple[int, int] | None:
+    """``(K, W)`` inside pytest-xdist worker ``gwK`` of ``W`` workers; ``None`` outside one or
+    with a single worker."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or "1")
+    if count <= 1 or not worker.startswith("gw"):
+        return None
+    return int(worker[2:]) % count, count
+
+
+def worker_slice(lo: int, top: int) -> tuple[int, int]:
+    """``[lo, top)``, or in pytest-xdist worker ``gwK`` of ``W`` the K-th of W equal slices
+    of it: tests running at once in different workers then never pick the same ports."""
+    worker = xdist_worker()
+    if worker is None:
+        return lo, top
+    k, count = worker
+    width = (top - lo) // count
+    return lo + k * width, lo + (k + 1) * width
+
+
+def worker_cpus(cpus: Sequence[int]) -> list[int]:
+    """``cpus``, or in pytest-xdist worker ``gwK`` of ``W`` every W-th of them from the K-th:
+    the CPUs this worker keeps to (all of them when there are fewer CPUs than workers)."""
+    worker = xdist_worker()
+    if worker is None:
+        return list(cpus)
+    k, count = worker
+    return list(cpus)[k::count] or list(cpus)
+
+
+def port_range() -> tuple[int, int]:
+    """``(lo, hi)``: this worker's slice of the ports below the kernel's ephemeral range."""
+    return worker_slice(PORTS_LO, process.ephemeral_low())
+
+
+def free_udp_base(n: int) -> int:
+    """:func:`swarm_sitl.process.free_udp_base` in this worker's :func:`port_range`."""
+    lo, hi = port_range()
+    return process.free_udp_base(n, lo=lo, hi=hi)
+
+
+def free_tcp_base(span: int) -> int:
+    """:func:`swarm_sitl.process.free_tcp_base` in this worker's :func:`port_range`."""
+    lo, hi = port_range()
+    return process.free_tcp_base(span, lo=lo, hi=hi)
+
+
+def sitl_process(count: int = 3, gcs_port: int | None = 0, **kwargs: Any) -> process.SitlProcess:
+    """A :class:`~swarm_sitl.process.SitlProcess` on ports of this worker's own (``gcs_port``
+    ``None``: a free one of them, ``0``: no ground-station link)."""
+    return process.SitlProcess(count=count, base_port=free_udp_base(count),
+                               gcs_port=free_udp_base(1) if gcs_port is None else gcs_port,
+                               **kwargs)
