@@ -5,17 +5,10 @@ from __future__ import annotations
 from companion.link.swarm.key_exprs import SwarmKeys
 from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
 from companion.testing.fake_bus import InMemoryBus
+from companion.testing.manual_clock import ManualClock
 
 SWARM = "unit"
 KEYS = SwarmKeys(SWARM)
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def state(i: int, t: float, pos=(0.0, 0.0, -5.0), seq: int = 0) -> AgentState:
@@ -57,30 +50,30 @@ def test_roster_entries_only_from_live_members():
 
 
 def test_a_far_future_timestamp_does_not_displace_the_real_neighbour():
-    clock = Clock()
-    bus = InMemoryBus(clock=clock)
+    clock = ManualClock(start_s=100.0)
+    bus = InMemoryBus(clock=clock.monotonic)
     me, real = bus.link(SWARM, 1), bus.link(SWARM, 3)
     me.set_neighbours(3, None)
     t = 1.7e9
     for k in range(50):
         real.publish_state(state(3, t + 0.02 * k, seq=k))
         bus.inject(KEYS.state(3), encode_state(state(3, t + 3600.0, seq=9_999)))  # forged
-        clock.t += 0.02
+        clock.advance(0.02)
     got = me.latest(3)
     assert got is not None and got.state.seq == 49
     assert me.counters().state_implausible == 50
 
 
 def test_an_impossible_jump_of_position_is_ignored_and_counted():
-    clock = Clock()
-    bus = InMemoryBus(clock=clock)
+    clock = ManualClock(start_s=100.0)
+    bus = InMemoryBus(clock=clock.monotonic)
     me, other = bus.link(SWARM, 1), bus.link(SWARM, 2)
     other.publish_roster(state(2, 1.7e9, (0.0, 0.0, -5.0)))
-    clock.t += 0.1
+    clock.advance(0.1)
     other.publish_roster(state(2, 1.7e9 + 0.1, (40.0, 0.0, -5.0)))  # 400 m/s
     assert me.roster()[2].pos_ned_m == (0.0, 0.0, -5.0)
     assert me.counters().roster_implausible == 1
-    clock.t += 1.0  # the held entry is stale now: a drone whose estimate reset recovers
+    clock.advance(1.0)  # the held entry is stale now: a drone whose estimate reset recovers
     other.publish_roster(state(2, 1.7e9 + 1.1, (40.0, 0.0, -5.0)))
     assert me.roster()[2].pos_ned_m == (40.0, 0.0, -5.0)
 

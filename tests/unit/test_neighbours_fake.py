@@ -12,16 +12,9 @@ from companion.link.swarm.neighbours import NeighbourLink, RosterView
 from companion.link.swarm.store import LinkStore
 from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
 from companion.testing.fake_bus import FakeNeighbourLink, InMemoryBus
+from companion.testing.manual_clock import ManualClock
 
 SWARM = "unit"
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def st(i: int, seq: int = 0, t: float = 1.0, phase: float = 0.0) -> AgentState:
@@ -138,38 +131,38 @@ def test_commands_to_one_and_to_all_drained_and_deduplicated() -> None:
 
 
 def test_crash_with_lease() -> None:
-    clock = Clock()
-    bus = InMemoryBus(clock=clock)
+    clock = ManualClock(start_s=100.0)
+    bus = InMemoryBus(clock=clock.monotonic)
     links = ring(bus, 3)
     links[0].set_neighbours(1, 2)
     bus.crash(SWARM, 2, lease_s=0.5)
     links[2].publish_state(st(2))  # a crashed agent says nothing
     assert links[0].latest(2) is None
     assert links[0].live_ids() == {0, 1, 2}
-    clock.t += 0.6
+    clock.advance(0.6)
     assert links[0].live_ids() == {0, 1}
 
 
 def test_delay_with_a_driven_clock() -> None:
-    clock = Clock()
-    bus = InMemoryBus(delay_s=0.02, clock=clock)
+    clock = ManualClock(start_s=100.0)
+    bus = InMemoryBus(delay_s=0.02, clock=clock.monotonic)
     me, other = ring(bus, 2)
     me.set_neighbours(1, 1)
     other.publish_state(st(1))
     assert me.latest(1) is None
-    clock.t += 0.021
+    clock.advance(0.021)
     got = me.latest(1)
-    assert got is not None and got.rx_mono_s == clock.t
+    assert got is not None and got.rx_mono_s == clock.now_s
 
 
 def test_jitter_reordering_keeps_the_newest() -> None:
-    clock = Clock()
-    bus = InMemoryBus(delay_s=0.01, jitter_s=0.05, seed=3, clock=clock)
+    clock = ManualClock(start_s=100.0)
+    bus = InMemoryBus(delay_s=0.01, jitter_s=0.05, seed=3, clock=clock.monotonic)
     me, other = ring(bus, 2)
     me.set_neighbours(1, None)
     for seq in range(50):
         other.publish_state(st(1, seq, t=1.0 + seq * 0.001))
-    clock.t += 1.0
+    clock.advance(1.0)
     got = me.latest(1)
     assert got is not None and got.state.seq == 49
     c = me.counters()

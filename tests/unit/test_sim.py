@@ -73,7 +73,11 @@ def test_seeded_runs_repeat_and_seeds_differ():
 
 def test_delay_and_noise_still_converge():
     log = simulate(cfg(agents=5, duration_s=40.0, neighbour_delay_s=0.2, position_noise_m=0.01))
-    assert summarize(log).time_to_spacing_5pct_s is not None
+    # even spacing at the end (the noise leaves about 1 % on a gap), reached well within the run
+    np.testing.assert_allclose(gaps_at_end(log), 2 * math.pi / 5, rtol=0.03)
+    s = summarize(log)
+    assert s.time_to_spacing_5pct_s is not None and s.time_to_spacing_5pct_s < 20
+    assert s.final_spacing_error_pct is not None and s.final_spacing_error_pct < 3.0
 
 
 def test_ring_by_phase():
