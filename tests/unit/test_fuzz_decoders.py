@@ -1,13 +1,14 @@
 """Fuzzing every decoder: 100 000+ messages, no exception, nothing absurd accepted.
 
 Messages are built field by field with the real layout (right magic and version, so they get
-past the header) from values that include NaN, ±inf, huge and negative numbers, plus raw bytes
-of any length; each goes through the wire decoders and through a :class:`LinkStore` on a key
-of the right or the wrong kind. The 100 000 (50 000 states, 50 000 commands) come from a
-seeded generator (most fields plausible, one or two wild: any double's bit pattern, the awkward
-values, integer bounds; a few seconds);
-hypothesis searches the same layouts for 2 000 more of each with its own edge cases (it took
-two minutes for the 100 000). Marked ``slow``: ``-m "not slow"`` skips.
+past the header) from values that include NaN, ±inf, huge and negative numbers, plus the same
+messages a few bytes too long or too short, plus raw bytes of any length; each goes through the
+wire decoders and through a :class:`LinkStore` on a key of the right or the wrong kind. The
+100 000 (50 000 states, 50 000 commands) come from a seeded generator (most fields plausible,
+one or two wild: any double's bit pattern, the awkward values, integer bounds; a few seconds);
+hypothesis searches the same layouts for 2 000 more of each with its own edge cases. The fuzz
+is shown to catch a decoder whose bound is loosened
+(:func:`test_a_loosened_bound_fails_the_state_fuzz`). Marked ``slow``: ``-m "not slow"`` skips.
 """
 
 from __future__ import annotations
@@ -21,14 +22,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from companion.link.swarm import wire
 from companion.link.swarm.key_exprs import SwarmKeys
 from companion.link.swarm.store import LinkStore
 from companion.link.swarm.wire import (
+    FLIGHT_MODES,
+    MAX_FLAGS,
     MAX_PHASE_RAD,
     MAX_PHASE_RATE_RAD_S,
     MAX_POS_M,
     MAX_TIME_S,
+    MAX_UPTIME_S,
+    STATE_BYTES,
     STATE_VERSION,
+    UNKNOWN_U8,
     VERSION,
     AgentState,
     OperatorCommand,
@@ -59,18 +66,32 @@ def f32(x: float) -> float:
 
 STATE_LAYOUT = "<BBHIdddBHffffHHIfBBBBB"  # wire.py's state, written out: 68 bytes
 COMMAND_LAYOUT = "<BBBHHQd"  # 23 bytes
-state_bytes = st.builds(
+COMMAND_BYTES = struct.calcsize(COMMAND_LAYOUT)
+full_state_bytes = st.builds(
     lambda aid, seq, t, ph, rate, fs, n, err, p, acc, rej, inst, up, fl, bat, gps, mode, layer:
     struct.pack(STATE_LAYOUT, 0x53, STATE_VERSION, aid, seq, t, ph, rate, fs, n, f32(err),
                 *(f32(x) for x in p), acc, rej, inst, f32(up), fl, bat, gps, mode, layer),
     u16, u32, wild, wild, wild, u8, u16, wild, st.tuples(wild, wild, wild), u16, u16, u32, wild,
     u8, u8, u8, u8, u8,
-) | st.binary(max_size=80)
-command_bytes = st.builds(
+)
+full_command_bytes = st.builds(
     lambda code, target, op, counter, t: struct.pack(COMMAND_LAYOUT, 0x43, VERSION, code,
                                                      target, op, counter, t),
     u8, u16, u16, u64, wild,
-) | st.binary(max_size=40)
+)
+
+
+def misframed(full: st.SearchStrategy[bytes]) -> st.SearchStrategy[bytes]:
+    """``full`` messages 1..16 bytes too long, or 1..8 bytes too short: header right, length
+    wrong."""
+    longer = st.builds(lambda m, tail: m + tail, full, st.binary(min_size=1, max_size=16))
+    shorter = st.builds(lambda m, cut: m[:-cut], full, st.integers(1, 8))
+    return longer | shorter
+
+
+state_bytes = full_state_bytes | misframed(full_state_bytes) | st.binary(max_size=2 * STATE_BYTES)
+command_bytes = (full_command_bytes | misframed(full_command_bytes)
+                 | st.binary(max_size=2 * COMMAND_BYTES))
 KEY_CHOICES = [KEYS.state(3), KEYS.roster(3), KEYS.cmd(None), KEYS.cmd(3), KEYS.state(4),
                "swarm/other/agent/3/state", "swarm/fuzz/agent/x/state"]
 keys = st.sampled_from(KEY_CHOICES)
@@ -111,9 +132,22 @@ class Seeded:
     def raw(self, max_size: int) -> bytes:
         return self.rng.randbytes(self.rng.randint(0, max_size))
 
+    def misframe(self, full: bytes) -> bytes:
+        """``full`` with 1..16 bytes more (any) or 1..8 bytes fewer."""
+        if self.rng.random() < 0.5:
+            return full + self.raw(15) + b"\x00"
+        return full[:-self.rng.randint(1, 8)]
+
     def state(self) -> bytes:
-        if self.rng.random() < 0.1:
-            return self.raw(80)
+        r = self.rng.random()
+        if r < 0.05:
+            return self.raw(2 * STATE_BYTES)
+        if r < 0.1:
+            return self.misframe(self.full_state())
+        return self.full_state()
+
+    def full_state(self) -> bytes:
+        """A state of the wire's length and header, each field plausible or (rarely) wild."""
         n, u, k = self.num, self.uint, self.small
         pos = [f32(n(-100.0, 100.0)) for _ in range(3)]
         return struct.pack(STATE_LAYOUT, 0x53, STATE_VERSION, k(1, 30, 16), u(32),
@@ -122,8 +156,14 @@ class Seeded:
                            k(0, 0x1F, 8), k(0, 100, 8), k(0, 8, 8), k(0, 14, 8), u(8))
 
     def command(self) -> bytes:
-        if self.rng.random() < 0.1:
-            return self.raw(40)
+        r = self.rng.random()
+        if r < 0.05:
+            return self.raw(2 * COMMAND_BYTES)
+        if r < 0.1:
+            return self.misframe(self.full_command())
+        return self.full_command()
+
+    def full_command(self) -> bytes:
         return struct.pack(COMMAND_LAYOUT, 0x43, VERSION, self.small(1, 5, 8),
                            self.small(0, 4, 16), self.uint(16), self.uint(64),
                            self.num(0.0, 2e9))
@@ -133,20 +173,26 @@ class Seeded:
 
 
 def seeded(check: Callable[[bytes, str], bool], make: Callable[[Seeded], bytes],
-           seed: int) -> None:
-    """``SEEDED`` messages through ``check`` (which says whether the decoder took it); a fuzz
+           seed: int, count: int = SEEDED) -> None:
+    """``count`` messages through ``check`` (which says whether the decoder took it); a fuzz
     whose layout drifted from the wire's would have every message rejected at the header, and
-    test nothing (the state fuzz did: 67 bytes of version 2 against 68 of version 3)."""
+    test nothing (which is why the layouts are checked against the wire's length too)."""
     gen = Seeded(seed)
-    taken = sum(check(make(gen), gen.key()) for _ in range(SEEDED))
-    assert taken >= SEEDED // 50, f"only {taken} of {SEEDED} decoded: is the layout the wire's?"
+    taken = sum(check(make(gen), gen.key()) for _ in range(count))
+    assert taken >= count // 50, f"only {taken} of {count} decoded: is the layout the wire's?"
 
 
 def plausible_state(s: AgentState) -> bool:
+    """The fuzz's own statement of the wire's bounds (its constants as imported, so a decoder
+    whose bound is loosened at run time is judged by the bound as written)."""
     return (0.0 <= s.time_s <= MAX_TIME_S and abs(s.phase_rad) <= MAX_PHASE_RAD
             and abs(s.phase_rate_rad_s) <= MAX_PHASE_RATE_RAD_S
             and all(math.isnan(v) or abs(v) <= MAX_POS_M for v in s.pos_ned_m)
-            and (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m <= MAX_POS_M))
+            and (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m <= MAX_POS_M)
+            and 0.0 <= s.uptime_s <= MAX_UPTIME_S and 0 <= s.autopilot_flags <= MAX_FLAGS
+            and (s.battery_pct == UNKNOWN_U8 or 0 <= s.battery_pct <= 100)
+            and (s.gps_fix == UNKNOWN_U8 or 0 <= s.gps_fix <= 8)
+            and 0 <= s.flight_mode < len(FLIGHT_MODES) and s.n_live >= 1)
 
 
 def fresh_store() -> LinkStore:
@@ -159,34 +205,86 @@ def fresh_store() -> LinkStore:
 STORE = fresh_store()
 
 
-def check_state(raw: bytes, key: str) -> bool:
+def check_state(raw: bytes, key: str, store: LinkStore = STORE) -> bool:
     try:
         s = decode_state(raw)
     except WireError:
         s = None
     if s is not None:
+        assert len(raw) == STATE_BYTES, f"took {len(raw)} bytes for a state"
         assert plausible_state(s), s
-    for ingest in (STORE.on_state, STORE.on_roster, STORE.on_command):
+    for ingest in (store.on_state, store.on_roster, store.on_command):
         ingest(key, raw)  # must not raise, whatever the key
-    snap = STORE.snapshot()
-    assert all(plausible_state(r.state) for r in snap.roster.values())
-    assert all(plausible_state(r.state) for r in snap.latest.values())
+    snap = store.snapshot()
+    for r in [*snap.roster.values(), *snap.latest.values()]:
+        assert plausible_state(r.state), r.state
     return s is not None
 
 
-def check_command(raw: bytes, key: str) -> bool:
+def check_command(raw: bytes, key: str, store: LinkStore = STORE) -> bool:
     try:
         c: OperatorCommand | None = decode_command(raw)
     except WireError:
         c = None
     if c is not None:
+        assert len(raw) == COMMAND_BYTES, f"took {len(raw)} bytes for a command"
         assert 0.0 <= c.time_s <= MAX_TIME_S and c.command in ("start", "hold", "land",
                                                                "return", "stop"), c
-    STORE.on_command(key, raw)
-    STORE.on_state(key, raw)
-    for cmd in STORE.snapshot().commands:
-        assert cmd.target_id in (None, 3) and 0.0 <= cmd.time_s <= MAX_TIME_S
+    store.on_command(key, raw)
+    store.on_state(key, raw)
+    for cmd in store.snapshot().commands:
+        assert cmd.target_id in (None, 3) and 0.0 <= cmd.time_s <= MAX_TIME_S, cmd
     return c is not None
+
+
+def test_the_layouts_are_the_wires() -> None:
+    """The fuzz writes its messages by its own layouts: they must be the wire's lengths, and
+    a plausible message by them must decode (else the fuzz only exercises the length check)."""
+    assert struct.calcsize(STATE_LAYOUT) == STATE_BYTES
+    assert len(wire.encode_command(OperatorCommand("land", None, 1, 1.0))) == COMMAND_BYTES
+    gen = Seeded(0)
+    gen.WILD = 0.0  # every field plausible
+    for _ in range(200):
+        assert decode_state(gen.full_state()) is not None
+        assert decode_command(gen.full_command()) is not None
+
+
+def test_a_message_of_the_wrong_length_is_never_taken_even_with_a_good_header() -> None:
+    gen = Seeded(3)
+    gen.WILD = 0.0
+    for _ in range(2_000):
+        for full, decode in ((gen.full_state(), decode_state),
+                             (gen.full_command(), decode_command)):
+            decode(full)  # plausible: taken
+            for wrong in (full + b"\x00", full + full[:7], full[:-1], full[:-8]):
+                with pytest.raises(WireError, match=r"expected \d+ bytes"):
+                    decode(wrong)
+
+
+#: A decoder bound and a looser value for it: the state fuzz must catch each loosening.
+LOOSENED_STATE_BOUNDS = [("MAX_TIME_S", 1e300), ("MAX_PHASE_RAD", 1e6),
+                         ("MAX_PHASE_RATE_RAD_S", 1e9), ("MAX_POS_M", 1e30),
+                         ("MAX_UPTIME_S", 1e30)]
+
+
+@pytest.mark.parametrize(("bound", "looser"), LOOSENED_STATE_BOUNDS,
+                         ids=[b for b, _ in LOOSENED_STATE_BOUNDS])
+def test_a_loosened_bound_fails_the_state_fuzz(monkeypatch, bound: str, looser: float) -> None:
+    """A mutant decoder (one bound loosened in ``wire``, as a careless edit would) lets absurd
+    states through, and the fuzz says so; the same fuzz passes the real decoder (above)."""
+    monkeypatch.setattr(wire, bound, looser)
+    store = fresh_store()
+    with pytest.raises(AssertionError, match=r"AgentState\("):
+        seeded(lambda raw, key: check_state(raw, key, store), Seeded.state, seed=1,
+               count=SEEDED // 5)
+
+
+def test_a_loosened_time_bound_fails_the_command_fuzz(monkeypatch) -> None:
+    monkeypatch.setattr(wire, "MAX_TIME_S", 1e300)
+    store = fresh_store()
+    with pytest.raises(AssertionError, match=r"OperatorCommand\("):
+        seeded(lambda raw, key: check_command(raw, key, store), Seeded.command, seed=2,
+               count=SEEDED // 5)
 
 
 def test_state_decoders_never_raise_and_accept_nothing_absurd() -> None:
