@@ -1,4 +1,6 @@
-"""The in-memory neighbour link: the Protocol's behaviour, without sockets."""
+"""The in-memory neighbour link's own behaviour: its failure injection (dropped tokens, crashes,
+delay, jitter, seeded loss) and its exact tallies. What every neighbour link does, the fake
+included, is the contract: ``tests/unit/test_neighbour_link_contract.py``."""
 
 from __future__ import annotations
 
@@ -6,9 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from companion.errors import LinkError
 from companion.link.swarm.key_exprs import SwarmKeys
-from companion.link.swarm.neighbours import NeighbourLink, RosterView
 from companion.link.swarm.store import LinkStore
 from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
 from companion.testing.fake_bus import FakeNeighbourLink, InMemoryBus
@@ -25,70 +25,14 @@ def ring(bus: InMemoryBus, n: int) -> list[FakeNeighbourLink]:
     return [bus.link(SWARM, i) for i in range(n)]
 
 
-def test_fake_implements_the_protocols() -> None:
-    bus = InMemoryBus()
-    link = bus.link(SWARM, 0)
-    assert isinstance(link, NeighbourLink)
-    assert isinstance(bus.watcher(SWARM), RosterView)
-
-
-def test_links_see_each_other_live_including_self() -> None:
-    bus = InMemoryBus()
-    links = ring(bus, 4)
-    for link in links:
-        assert link.live_ids() == {0, 1, 2, 3}
-    links[3].close()
-    assert links[0].live_ids() == {0, 1, 2}
-
-
-def test_only_neighbours_streams_arrive() -> None:
-    bus = InMemoryBus()
-    links = ring(bus, 5)
-    links[0].set_neighbours(1, 4)
-    for seq in range(10):
-        for link in links:
-            link.publish_state(st(link.agent_id, seq, t=1.0 + seq * 0.02))  # 50 Hz
-    c = links[0].counters()
-    assert c.state_from == {1: 10, 4: 10}
-    assert links[0].latest(1) is not None and links[0].latest(1).state.seq == 9  # type: ignore[union-attr]
-    assert links[0].latest(2) is None
-    assert links[0].neighbours() == {1, 4}
-
-
-def test_set_neighbours_relinks_and_forgets_old() -> None:
-    bus = InMemoryBus()
-    links = ring(bus, 4)
-    me = links[0]
-    me.set_neighbours(1, 2)
-    links[1].publish_state(st(1))
-    links[2].publish_state(st(2))
-    me.set_neighbours(2, 3)
-    assert me.latest(1) is None and me.latest(2) is not None
-    links[1].publish_state(st(1, 1, 2.0))
-    links[3].publish_state(st(3, 1, 2.0))
-    assert me.counters().state_from == {1: 1, 2: 1, 3: 1}
-    assert me.latest(3) is not None
-
-
-def test_self_and_none_are_not_subscribed() -> None:
-    bus = InMemoryBus()
-    me = bus.link(SWARM, 0)
-    me.set_neighbours(0, None)
-    assert me.neighbours() == frozenset()
-    me.publish_state(st(0))
-    assert me.latest(0) is None
-
-
-def test_roster_shows_everyone_live_and_drops_the_gone() -> None:
+def test_a_dropped_token_takes_the_roster_entry_until_the_next_roster_message() -> None:
     bus = InMemoryBus()
     links = ring(bus, 3)
     watcher = bus.watcher(SWARM)
     for link in links:
         link.publish_roster(replace(st(link.agent_id, phase=link.agent_id),
                                     instance=link.instance))
-    assert set(links[0].roster()) == {0, 1, 2}  # its own entry too (same instance)
     assert set(watcher.roster()) == {0, 1, 2}
-    assert watcher.live_ids() == {0, 1, 2}
     bus.drop_liveliness(SWARM, 2)
     assert set(watcher.roster()) == {0, 1} and watcher.live_ids() == {0, 1}
     bus.restore_liveliness(SWARM, 2)
@@ -115,19 +59,6 @@ def test_malformed_messages_are_rejected_and_counted() -> None:
     assert me.latest(1) is None and me.poll_commands() == []
     other.publish_state(st(1))
     assert me.latest(1) is not None  # still working
-
-
-def test_commands_to_one_and_to_all_drained_and_deduplicated() -> None:
-    bus = InMemoryBus()
-    links = ring(bus, 3)
-    land1 = OperatorCommand("land", 1, 11, 1.0)
-    hold = OperatorCommand("hold", None, 12, 1.0)
-    for c in (land1, land1, hold, hold):
-        bus.send_command(SWARM, c)
-    assert links[1].poll_commands() == [land1, hold]
-    assert links[1].poll_commands() == []
-    assert links[0].poll_commands() == [hold]
-    assert links[1].counters().cmd_duplicate == 2
 
 
 def test_crash_with_lease() -> None:
@@ -184,17 +115,6 @@ def test_seeded_loss_is_deterministic_and_per_sender() -> None:
     assert run(7) == run(7)
     from_a, from_b = run(7)
     assert 60 < from_a < 140 and from_b == 200
-
-
-def test_publishing_misuse() -> None:
-    bus = InMemoryBus()
-    me = bus.link(SWARM, 0)
-    with pytest.raises(ValueError, match="cannot publish"):
-        me.publish_state(st(1))
-    me.close()
-    me.close()  # idempotent
-    with pytest.raises(LinkError):
-        me.publish_state(st(0))
 
 
 def test_swarm_keys() -> None:
