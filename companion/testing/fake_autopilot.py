@@ -228,6 +228,8 @@ class FakeAutopilot:
 
     def send_setpoint(self, kind: SetpointKind, pos_ned_m: Vec3, vel_ned_m_s: Vec3,
                       acc_ned_m_s2: Vec3) -> None:
+        if not all(math.isfinite(x) for x in (*pos_ned_m, *vel_ned_m_s, *acc_ned_m_s2)):
+            raise ValueError("refusing to send a non-finite setpoint (fake)")  # as MAVSDK's
         if not self.link_up:
             return
         self._sp = (kind, pos_ned_m, vel_ned_m_s, acc_ned_m_s2)
