@@ -5,11 +5,12 @@ Each ``check_*`` is a coroutine stating one thing every
 takes an :class:`AutopilotRig`: one fresh vehicle on the ground behind a not yet connected
 autopilot, and the rig's time. The unit tests run every check against
 :class:`companion.testing.fake_autopilot.FakeAutopilot` stepped on simulated time
-(``tests/unit/test_autopilot_contract.py``), the integration tests against
+(``tests/unit/test_autopilot_contract_fake.py``), the integration tests against
 :class:`companion.link.autopilot.mavsdk_autopilot.MavsdkAutopilot` on the bundled SITL over
-loopback UDP, in real time (``tests/integration/test_autopilot_contract.py``), as trio runs one
-``check_two_way_stream`` against its memory and SSL streams. What only one of them does (the
-fake's injected failures, MAVSDK's stuck commands, forwarding) stays in that one's own tests.
+loopback UDP, in real time (``tests/integration/test_autopilot_contract_mavsdk.py``), as trio
+runs one ``check_two_way_stream`` against its memory and SSL streams. What only one of them
+does (the fake's injected failures, MAVSDK's stuck commands, forwarding) stays in that one's own
+tests.
 
 The checks ask only what PX4 does too: the flight modes by MAVSDK's names, take-off to the
 altitude asked for, OFFBOARD refused before a setpoint, land and return ending disarmed on the

@@ -4,11 +4,12 @@ Each ``check_*`` states one thing every :class:`~companion.link.swarm.neighbours
 does, whatever carries it, and takes a :class:`LinkRig`: a swarm of its own in which to open
 links, a roster watcher and an operator's tool, and the rig's notion of waiting. The unit tests
 run every check against :class:`companion.testing.fake_bus.FakeNeighbourLink` on an
-:class:`~companion.testing.fake_bus.InMemoryBus` (``tests/unit/test_neighbour_link_contract.py``),
-the integration tests against :class:`companion.link.swarm.zenoh_link.ZenohNeighbourLink` on real
-Zenoh sessions on loopback (``tests/integration/test_neighbour_link_contract.py``), as trio runs
-one ``check_two_way_stream`` against its memory and SSL streams. What only one of them does
-(seeded loss, leases, subprocesses, config) stays in that one's own tests.
+:class:`~companion.testing.fake_bus.InMemoryBus`
+(``tests/unit/test_neighbour_link_contract_fake.py``), the integration tests against
+:class:`companion.link.swarm.zenoh_link.ZenohNeighbourLink` on real Zenoh sessions on loopback
+(``tests/integration/test_neighbour_link_contract_zenoh.py``), as trio runs one
+``check_two_way_stream`` against its memory and SSL streams. What only one of them does (seeded
+loss, leases, subprocesses, config) stays in that one's own tests.
 """
 
 from __future__ import annotations

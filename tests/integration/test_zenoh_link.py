@@ -1,6 +1,6 @@
 """The Zenoh neighbour link's own behaviour on 127.0.0.1: agent processes that mesh without their
 seeds, and its config. What every neighbour link does, this one included, is the contract:
-``tests/integration/test_neighbour_link_contract.py``."""
+``tests/integration/test_neighbour_link_contract_zenoh.py``."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The in-memory neighbour link's own behaviour: its failure injection (dropped tokens, crashes,
 delay, jitter, seeded loss) and its exact tallies. What every neighbour link does, the fake
-included, is the contract: ``tests/unit/test_neighbour_link_contract.py``."""
+included, is the contract: ``tests/unit/test_neighbour_link_contract_fake.py``."""
 
 from __future__ import annotations
 
