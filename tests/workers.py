@@ -44,12 +44,13 @@ def worker_slice(lo: int, top: int) -> tuple[int, int]:
 
 def worker_cpus(cpus: Sequence[int]) -> list[int]:
     """``cpus``, or in pytest-xdist worker ``gwK`` of ``W`` every W-th of them from the K-th:
-    the CPUs this worker keeps to (all of them when there are fewer CPUs than workers)."""
+    the CPUs this worker keeps to. With more workers than CPUs, worker K keeps to CPU K mod C:
+    the workers share the CPUs evenly, none of them spreading over all."""
     worker = xdist_worker()
     if worker is None:
         return list(cpus)
     k, count = worker
-    return list(cpus)[k::count] or list(cpus)
+    return list(cpus)[k::count] or [list(cpus)[k % len(cpus)]]
 
 
 def port_range() -> tuple[int, int]:

@@ -77,4 +77,9 @@ def test_each_xdist_worker_keeps_to_cpus_of_its_own(monkeypatch):
     assert worker_cpus([0, 1]) == [0] and worker_cpus([0, 1, 2, 3]) == [0, 2]
     monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw1")
     assert worker_cpus([0, 1]) == [1] and worker_cpus([0, 1, 2, 3]) == [1, 3]
-    assert worker_cpus([5]) == [5]  # fewer CPUs than workers: gw1 keeps them all
+    assert worker_cpus([5]) == [5]  # fewer CPUs than workers: gw1 shares the one there is
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "3")
+    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw2")
+    assert worker_cpus([0, 1]) == [0]  # three workers on two CPUs: gw0 and gw2 share CPU 0
+    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw1")
+    assert worker_cpus([0, 1]) == [1]
