@@ -48,6 +48,7 @@ from companion.flight.machine import (
     OPERATOR_COMMANDS,
     STREAMING,
     Action,
+    Effect,
     FlightMachine,
     Input,
     State,
@@ -170,27 +171,33 @@ class DroneCore:
 
     # --- inputs from outside a tick (action outcomes, signals) ---------------------------
     def handle(self, inp: Input, now_s: float) -> tuple[Action, ...]:
-        """Apply one input at ``now_s``; raise :class:`TransitionRefused` if not accepted."""
-        before = self.machine.state
-        actions = self.machine.handle(inp)
-        if self.machine.state is not before:
+        """Apply one input at ``now_s``; raise :class:`TransitionRefused` if not accepted.
+        The machine says what the move does (:data:`~companion.flight.machine.ON_ENTRY`,
+        :data:`~companion.flight.machine.ON_ACTION`); this performs it."""
+        step = self.machine.step(inp)
+        for effect in step.effects:
+            self._perform(effect, now_s)
+        return step.actions
+
+    def _perform(self, effect: Effect, now_s: float) -> None:
+        if effect is Effect.START_STATE_CLOCK:
             self.entered_s = now_s
+        elif effect is Effect.RESTART_SETTLE:
             self.settle.reset()
+        elif effect is Effect.DROP_STEP_ASIDE:
             self.aside = StepAside()
-            if self.machine.state is State.LEAVING:
-                self.leave = LeavePlan()
-            if self.machine.state is State.JOINING:
-                self.join_plan, self.join_decided = None, False
-        for a in actions:
-            if a in MODE_OF:
-                self.commanded_s = now_s
-            if a is Action.START_OFFBOARD:
-                self.offboard_since_s = None  # until the shell reports the switch
-            elif a is Action.EXIT_OK:
-                self.exit_code = 0
-            elif a is Action.EXIT_FAILED:
-                self.exit_code = 1
-        return actions
+        elif effect is Effect.NEW_LEAVE_PLAN:
+            self.leave = LeavePlan()
+        elif effect is Effect.NEW_JOIN:
+            self.join_plan, self.join_decided = None, False
+        elif effect is Effect.MODE_COMMANDED:
+            self.commanded_s = now_s
+        elif effect is Effect.OFFBOARD_PENDING:
+            self.offboard_since_s = None  # until the shell reports the switch
+        elif effect is Effect.EXIT_OK:
+            self.exit_code = 0
+        elif effect is Effect.EXIT_FAILED:
+            self.exit_code = 1
 
     def on_armed(self, sample: PositionSample | None) -> None:
         """Armed: where it stands now is where it will come back to land."""
@@ -310,11 +317,15 @@ class DroneCore:
         self.seq += 1
         n_live = max(1, self.n_live)
         flags, battery, gps, mode = autopilot_cells(obs.status)
-        msg = AgentState(self.id, self.seq & MAX_SEQ, obs.unix_s, phase, rate, int(self.state),
-                         n_live, pos_err, pos, min(obs.link.cmd_accepted, MAX_U16),
-                         min(obs.link.cmd_refused, MAX_U16), self.instance, self.uptime_s(obs),
-                         flags | (FORMATION_HELD if self.holds_own else 0), battery, gps, mode,
-                         self.leave.layer if self.state is State.LEAVING else 0)
+        msg = AgentState(
+            agent_id=self.id, seq=self.seq & MAX_SEQ, time_s=obs.unix_s, phase_rad=phase,
+            phase_rate_rad_s=rate, flight_state=int(self.state), n_live=n_live,
+            pos_error_m=pos_err, pos_ned_m=pos, cmd_accepted=min(obs.link.cmd_accepted, MAX_U16),
+            cmd_rejected=min(obs.link.cmd_refused, MAX_U16), instance=self.instance,
+            uptime_s=self.uptime_s(obs),
+            autopilot_flags=flags | (FORMATION_HELD if self.holds_own else 0),
+            battery_pct=battery, gps_fix=gps, flight_mode=mode,
+            layer=self.leave.layer if self.state is State.LEAVING else 0)
         roster_due = self._roster_due(obs.now_s)
         state_due = roster_due or self.seq % self.state_every == 0
         row.t_s, row.id, row.state = self.clock.swarm_unix_s(obs.unix_s), self.id, self.state.label
