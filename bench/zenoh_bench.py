@@ -57,7 +57,8 @@ try:
         if el >= warm + seconds:
             c1, tc1, cpu1 = link.counters(), now, time.process_time()
             break
-        s = AgentState(i, k, time.time(), phases[i], 0.5, 3, n)
+        s = AgentState(agent_id=i, seq=k, time_s=time.time(), phase_rad=phases[i],
+                       phase_rate_rad_s=0.5, flight_state=3, n_live=n)
         link.publish_state(s)
         if k % every == 0:
             link.publish_roster(s)

@@ -68,8 +68,9 @@ def keep_forging(stop: threading.Event, session: zenoh.Session, keys: SwarmKeys,
 
 def forged(keys: SwarmKeys, command: str) -> list[tuple[str, bytes]]:
     cmd = OperatorCommand(command, None, next_counter(), time.time(), operator_id("operator"))
-    near = AgentState(3, 1, time.time(), 0.0, 0.2, int(State.FORMATION), 3, 0.0,
-                      (0.0, 0.0, -5.0))
+    near = AgentState(agent_id=3, seq=1, time_s=time.time(), phase_rad=0.0, phase_rate_rad_s=0.2,
+                      flight_state=int(State.FORMATION), n_live=3, pos_error_m=0.0,
+                      pos_ned_m=(0.0, 0.0, -5.0))
     return [(keys.cmd(None), encode_command(cmd)), (keys.cmd(1), encode_command(cmd)),
             (keys.state(3), encode_state(near)), (keys.roster(3), encode_state(near))]
 
@@ -183,8 +184,9 @@ def test_insecure_guard_stays_bounded_under_a_flood_of_fake_neighbours(tmp_path)
                 return []
             n, e, d = me.pos_ned_m
             return [(keys.roster(i), encode_state(AgentState(
-                i, 1, time.time(), 0.0, 0.2, int(State.FORMATION), 2, 0.0,
-                (n + 0.05, e + 0.001 * i, d)))) for i in range(100, 120)]
+                agent_id=i, seq=1, time_s=time.time(), phase_rad=0.0, phase_rate_rad_s=0.2,
+                flight_state=int(State.FORMATION), n_live=2, pos_error_m=0.0,
+                pos_ned_m=(n + 0.05, e + 0.001 * i, d)))) for i in range(100, 120)]
 
         t0 = time.monotonic() - ready_mono
         keep_forging(stop, session, keys, fakes)

@@ -99,7 +99,8 @@ def clients(cfg_path: Path) -> Iterator[dict[int, ZenohNeighbourLink]]:
 
 def forge(s: zenoh.Session, keys: SwarmKeys) -> list[zenoh.LivelinessToken]:
     """Drone 3's state and roster entry, ``land`` commands; the tokens of drones 3 and 9."""
-    fake = AgentState(3, 1000, time.time(), 0.0, 0.2, 6, 3, 0.0, (0.0, 0.0, -5.0))
+    fake = AgentState(agent_id=3, seq=1000, time_s=time.time(), phase_rad=0.0, phase_rate_rad_s=0.2,
+                      flight_state=6, n_live=3, pos_error_m=0.0, pos_ned_m=(0.0, 0.0, -5.0))
     tokens = [s.liveliness().declare_token(keys.alive(i)) for i in (3, 9)]
     for _ in range(20):
         for key in (keys.state(3), keys.roster(3)):
@@ -121,7 +122,8 @@ def test_behind_the_router_a_drone_certificate_cannot_speak_for_another_or_comma
         d1.set_neighbours(3, None)
 
         def heard_3() -> bool:
-            d3.publish_state(AgentState(3, 7, time.time(), 0.5, 0.2, 6, 2))
+            d3.publish_state(AgentState(agent_id=3, seq=7, time_s=time.time(), phase_rad=0.5,
+                                        phase_rate_rad_s=0.2, flight_state=6, n_live=2))
             return d1.latest(3) is not None
         assert until(heard_3)  # drone 3's own state does get through the router
         hold = OperatorCommand("hold", None, next_counter(), time.time(), 7)

@@ -85,7 +85,8 @@ def with_cert(keys: Path, swarm: str, base: int, cn: str) -> str:
 
 
 def forge_everything(s: zenoh.Session, keys_: SwarmKeys) -> None:
-    forged = AgentState(3, 1, time.time(), 0.0, 0.2, 6, 3, 0.0, (0.0, 0.0, -5.0))
+    forged = AgentState(agent_id=3, seq=1, time_s=time.time(), phase_rad=0.0, phase_rate_rad_s=0.2,
+                        flight_state=6, n_live=3, pos_error_m=0.0, pos_ned_m=(0.0, 0.0, -5.0))
     cmd = OperatorCommand("start", None, next_counter(), time.time())
     token = s.liveliness().declare_token(keys_.alive(9))
     try:
@@ -137,7 +138,8 @@ def test_a_drone_certificate_cannot_speak_for_another_drone_or_command(keys):
             forge_everything(s, SwarmKeys(swarm))
             # its own keys do get through: it is a member, just not a commander
             s.put(SwarmKeys(swarm).roster(2), encode_state(
-                AgentState(2, 5, time.time(), 0.0, 0.2, 2, 1)))
+                AgentState(agent_id=2, seq=5, time_s=time.time(), phase_rad=0.0,
+                           phase_rate_rad_s=0.2, flight_state=2, n_live=1)))
             token = s.liveliness().declare_token(SwarmKeys(swarm).alive(2))
             assert wait_until(lambda: 2 in links[1].live_ids())
             assert len(list(s.info.peers_zid())) == 2

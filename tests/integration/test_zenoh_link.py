@@ -73,7 +73,8 @@ def open_links(base: int, swarm: str, ids: list[int]) -> Iterator[list[ZenohNeig
 
 
 def state(i: int, seq: int = 0, phase: float = 0.0, n: int = 1) -> AgentState:
-    return AgentState(i, seq, time.time(), phase, 0.5, 1, n)
+    return AgentState(agent_id=i, seq=seq, time_s=time.time(), phase_rad=phase,
+                      phase_rate_rad_s=0.5, flight_state=1, n_live=n)
 
 
 def test_peers_find_each_other_and_the_roster_shows_everyone(base: int, swarm: str) -> None:
@@ -219,7 +220,9 @@ AGENT = textwrap.dedent(
                     json.dump(live, f)
                 os.replace(out + ".tmp", out)
                 last = live
-            link.publish_roster(AgentState(i, 0, time.time(), 0.0, 0.0, 0, len(live)))
+            link.publish_roster(AgentState(agent_id=i, seq=0, time_s=time.time(), phase_rad=0.0,
+                                           phase_rate_rad_s=0.0, flight_state=0,
+                                           n_live=len(live)))
             time.sleep(0.05)
     finally:
         link.close()

@@ -56,8 +56,9 @@ def test_guard_pushes_away_from_an_intruder():
     cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
                         "control": {"setpoint": "velocity"}})
     pos = (2.0, 0.0, -5.0)
-    intruder = AgentState(2, 1, 1.7e9 + 1.0, 0.0, 0.2, int(State.FORMATION), 2, 0.0,
-                          (2.3, 0.0, -5.0))
+    intruder = AgentState(agent_id=2, seq=1, time_s=1.7e9 + 1.0, phase_rad=0.0,
+                          phase_rate_rad_s=0.2, flight_state=int(State.FORMATION), n_live=2,
+                          pos_error_m=0.0, pos_ned_m=(2.3, 0.0, -5.0))
     alone, guarded = core_in(TO_FORMATION, cfg), core_in(TO_FORMATION, cfg)
     plain = alone.tick(obs(1.0, pos)).setpoint
     out = guarded.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, 2}), {2: Received(intruder, 1.0)})))
@@ -179,8 +180,9 @@ def test_of_two_drones_climbing_to_one_layer_the_higher_id_moves():
         return core
 
     def other(i: int, layer: int) -> AgentState:
-        return AgentState(i, 1, 1.7e9 + 1.0, 0.0, 0.0, int(State.LEAVING), 2, 0.0,
-                          (5.0, 5.0, -5.0), layer=layer)
+        return AgentState(agent_id=i, seq=1, time_s=1.7e9 + 1.0, phase_rad=0.0,
+                          phase_rate_rad_s=0.0, flight_state=int(State.LEAVING), n_live=2,
+                          pos_error_m=0.0, pos_ned_m=(5.0, 5.0, -5.0), layer=layer)
 
     pos = (2.0, 0.0, -5.0)
     for me, them, moves in ((2, 1, True), (1, 2, False)):
@@ -216,8 +218,10 @@ def test_guard_push_is_bounded_under_a_flood_of_fake_neighbours():
     cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
                         "control": {"setpoint": "velocity"}})
     pos = (2.0, 0.0, -5.0)
-    fakes = {i: AgentState(i, 1, 1.7e9 + 1.0, 0.0, 0.2, int(State.FORMATION), 2, 0.0,
-                           (pos[0] + 0.05, pos[1] + 0.001 * i, pos[2]))  # all on one side
+    fakes = {i: AgentState(agent_id=i, seq=1, time_s=1.7e9 + 1.0, phase_rad=0.0,
+                           phase_rate_rad_s=0.2, flight_state=int(State.FORMATION), n_live=2,
+                           pos_error_m=0.0,  # all on one side:
+                           pos_ned_m=(pos[0] + 0.05, pos[1] + 0.001 * i, pos[2]))
              for i in range(2, 42)}
     core = core_in(TO_FORMATION, cfg)
     rx = {i: Received(f, 1.0) for i, f in fakes.items()}
@@ -252,8 +256,9 @@ def test_the_side_stepped_aside_to_is_kept_while_the_column_drifts():
     ref = core.ref_ned_m
 
     def failing_above(dn_m: float, t: float):
-        st = AgentState(2, 1, 1.7e9 + t, 0.0, 0.0, int(State.FAILSAFE), 2, 0.0,
-                        (ref[0] + dn_m, ref[1], ref[2] - 2.0))
+        st = AgentState(agent_id=2, seq=1, time_s=1.7e9 + t, phase_rad=0.0, phase_rate_rad_s=0.0,
+                        flight_state=int(State.FAILSAFE), n_live=2, pos_error_m=0.0,
+                        pos_ned_m=(ref[0] + dn_m, ref[1], ref[2] - 2.0))
         rx = {2: Received(st, t)}
         return LinkSnapshot(frozenset({1, 2}), roster=rx)
 
@@ -275,7 +280,9 @@ def test_a_change_of_hold_goes_into_the_roster_on_three_ticks_in_a_row():
     pos = (2.0, 0.0, -5.0)
     for k in range(CHANGE_REPEATS + 1):  # the state change, then the period
         core.tick(obs(1.0 + 0.02 * k, pos, LinkSnapshot(frozenset({1}))))
-    held = AgentState(2, 1, 1.7e9, 0.0, 0.0, int(State.HOLDING), 2, 0.0, (9.0, 9.0, -5.0))
+    held = AgentState(agent_id=2, seq=1, time_s=1.7e9, phase_rad=0.0, phase_rate_rad_s=0.0,
+                      flight_state=int(State.HOLDING), n_live=2, pos_error_m=0.0,
+                      pos_ned_m=(9.0, 9.0, -5.0))
     link = LinkSnapshot(frozenset({1, 2}), roster={2: Received(held, 1.1)})
     outs = [core.tick(obs(1.1 + 0.02 * k, pos, link)) for k in range(CHANGE_REPEATS + 1)]
     assert all(o.state_msg.autopilot_flags & FORMATION_HELD for o in outs)

@@ -240,9 +240,12 @@ def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
     from companion.link.swarm.wire import AP_IN_AIR, AgentState
 
     watch = ObstacleWatch(20.0, "hold")
-    ready = AgentState(2, 1, 0.0, 0.0, 0.0, int(State.READY), 4, 0.0, (1.0, 2.0, -5.0),
-                       autopilot_flags=AP_IN_AIR)
-    grounded = AgentState(3, 1, 0.0, 0.0, 0.0, int(State.READY), 4, 0.0, (1.0, 9.0, 0.0))
+    ready = AgentState(agent_id=2, seq=1, time_s=0.0, phase_rad=0.0, phase_rate_rad_s=0.0,
+                       flight_state=int(State.READY), n_live=4, pos_error_m=0.0,
+                       pos_ned_m=(1.0, 2.0, -5.0), autopilot_flags=AP_IN_AIR)
+    grounded = AgentState(agent_id=3, seq=1, time_s=0.0, phase_rad=0.0, phase_rate_rad_s=0.0,
+                          flight_state=int(State.READY), n_live=4, pos_error_m=0.0,
+                          pos_ned_m=(1.0, 9.0, 0.0))
     pic, _ = watch.update(LinkSnapshot(), {2: Received(ready, 0.0), 3: Received(grounded, 0.0)},
                           0.0)
     assert pic.positions == [(1.0, 2.0, -5.0)]
@@ -255,7 +258,9 @@ def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_time
     from companion.link.swarm.wire import AgentState
 
     watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
-    flying = AgentState(2, 1, 0.0, 0.0, 0.2, int(State.FORMATION), 3, 0.0, (1.0, 2.0, -5.0))
+    flying = AgentState(agent_id=2, seq=1, time_s=0.0, phase_rad=0.0, phase_rate_rad_s=0.2,
+                        flight_state=int(State.FORMATION), n_live=3, pos_error_m=0.0,
+                        pos_ned_m=(1.0, 2.0, -5.0))
     heard = Received(flying, 10.0)
 
     def tick(now_s: float, rx: Received = heard):
@@ -288,8 +293,9 @@ def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
     watch = ObstacleWatch(20.0, "hold", own_id=1)
 
     def state(t_s: float, north_m: float) -> AgentState:
-        return AgentState(2, 1, t_s, 0.0, 0.2, int(State.FORMATION), 3, 0.0,
-                          (north_m, 0.0, -5.0))
+        return AgentState(agent_id=2, seq=1, time_s=t_s, phase_rad=0.0, phase_rate_rad_s=0.2,
+                          flight_state=int(State.FORMATION), n_live=3, pos_error_m=0.0,
+                          pos_ned_m=(north_m, 0.0, -5.0))
 
     a, b = Received(state(100.0, 0.0), 10.0), Received(state(100.1, 0.1), 10.1)  # 1 m/s north
     for rx, now in ((a, 10.0), (b, 10.1)):
@@ -395,8 +401,9 @@ def test_an_unheard_leaving_drone_blocks_its_column_up_to_its_layer_until_seen_a
     from companion.link.swarm.wire import AgentState
 
     watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0, curve_top_m=6.0)
-    leaving = AgentState(2, 1, 100.0, 0.0, 0.0, int(State.LEAVING), 3, 0.0, (1.0, 0.0, -5.0),
-                         layer=2)
+    leaving = AgentState(agent_id=2, seq=1, time_s=100.0, phase_rad=0.0, phase_rate_rad_s=0.0,
+                         flight_state=int(State.LEAVING), n_live=3, pos_error_m=0.0,
+                         pos_ned_m=(1.0, 0.0, -5.0), layer=2)
     rx = Received(leaving, 10.0)
     watch.update(LinkSnapshot(live=frozenset({1, 2}), roster={2: rx}), {2: rx}, 10.0)
     lost = LinkSnapshot(live=frozenset({1}), lost={2: rx})
@@ -426,7 +433,9 @@ def test_blind_is_a_cut_not_a_drone_that_died_before_the_rest_landed_and_went():
     from companion.link.swarm.wire import AgentState
 
     def state(i: int, t_s: float, st: State) -> AgentState:
-        return AgentState(i, 1, t_s, 0.0, 0.2, int(st), 3, 0.0, (float(i), 0.0, -5.0))
+        return AgentState(agent_id=i, seq=1, time_s=t_s, phase_rad=0.0, phase_rate_rad_s=0.2,
+                          flight_state=int(st), n_live=3, pos_error_m=0.0,
+                          pos_ned_m=(float(i), 0.0, -5.0))
 
     watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
     died = Received(state(3, 100.0, State.FORMATION), 10.0)
@@ -497,8 +506,9 @@ def test_unheard_are_the_silent_and_the_partitioned_not_a_lone_orphan():
     from companion.link.swarm.wire import AgentState
 
     def rx(i: int, t_s: float) -> Received:
-        st = AgentState(i, 1, 100.0 + t_s, 0.0, 0.0, int(State.FORMATION), 4, 0.0,
-                        (float(i), 0.0, -5.0))
+        st = AgentState(agent_id=i, seq=1, time_s=100.0 + t_s, phase_rad=0.0, phase_rate_rad_s=0.0,
+                        flight_state=int(State.FORMATION), n_live=4, pos_error_m=0.0,
+                        pos_ned_m=(float(i), 0.0, -5.0))
         return Received(st, t_s)
 
     watch = ObstacleWatch(20.0, "land", own_id=1, silent_after_s=1.0)

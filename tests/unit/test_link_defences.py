@@ -19,7 +19,8 @@ class Clock:
 
 
 def state(i: int, t: float, pos=(0.0, 0.0, -5.0), seq: int = 0) -> AgentState:
-    return AgentState(i, seq, t, 0.0, 0.2, 6, 2, 0.0, pos)
+    return AgentState(agent_id=i, seq=seq, time_s=t, phase_rad=0.0, phase_rate_rad_s=0.2,
+                      flight_state=6, n_live=2, pos_error_m=0.0, pos_ned_m=pos)
 
 
 def test_a_captured_command_replayed_later_is_rejected():

@@ -25,7 +25,8 @@ class Clock:
 
 
 def st(i: int, seq: int = 0, t: float = 1.0, phase: float = 0.0) -> AgentState:
-    return AgentState(i, seq, t, phase, 0.5, 1, 3)
+    return AgentState(agent_id=i, seq=seq, time_s=t, phase_rad=phase, phase_rate_rad_s=0.5,
+                      flight_state=1, n_live=3)
 
 
 def ring(bus: InMemoryBus, n: int) -> list[FakeNeighbourLink]:

@@ -8,8 +8,9 @@ from companion.link.swarm.wire import AgentState
 
 def st(i, phase, state=State.FORMATION, t=100.0, err=0.01):
     # arrived at local monotonic time t; the sender's wall clock is far off (it must not matter)
-    return Received(AgentState(i, 1, t + 3600.0, phase, 0.0, int(state), 3, err,
-                               (0.0, 0.0, -5.0)), t)
+    return Received(AgentState(agent_id=i, seq=1, time_s=t + 3600.0, phase_rad=phase,
+                               phase_rate_rad_s=0.0, flight_state=int(state), n_live=3,
+                               pos_error_m=err, pos_ned_m=(0.0, 0.0, -5.0)), t)
 
 
 def test_rows_gaps_and_spacing_error():
@@ -34,7 +35,9 @@ def test_command_counts_are_shown_per_drone():
     from companion.commands.status import render
     from companion.config.schema import parse_config
 
-    s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.READY), 1, math.nan, (0.0, 0.0, 0.0), 4, 2)
+    s = AgentState(agent_id=1, seq=1, time_s=100.0, phase_rad=0.0, phase_rate_rad_s=0.0,
+                   flight_state=int(State.READY), n_live=1, pos_error_m=math.nan,
+                   pos_ned_m=(0.0, 0.0, 0.0), cmd_accepted=4, cmd_rejected=2)
     rows = swarm_rows({1: Received(s, 100.0)}, frozenset({1}), 100.0)
     assert (rows[0].cmd_accepted, rows[0].cmd_refused) == (4, 2)
     from rich.console import Console
@@ -54,8 +57,11 @@ def test_the_autopilots_own_view_is_shown():
     from companion.commands.status import autopilot_view
     from companion.link.swarm.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES
 
-    s = AgentState(1, 1, 100.0, 0.0, 0.0, int(State.FORMATION), 1, 0.0, (0.0, 0.0, -5.0),
-                   autopilot_flags=AP_ARMED | AP_LOCAL_OK, battery_pct=87, gps_fix=3,
-                   flight_mode=FLIGHT_MODES.index("OFFBOARD"))
+    s = AgentState(agent_id=1, seq=1, time_s=100.0, phase_rad=0.0, phase_rate_rad_s=0.0,
+                   flight_state=int(State.FORMATION), n_live=1, pos_error_m=0.0,
+                   pos_ned_m=(0.0, 0.0, -5.0), autopilot_flags=AP_ARMED | AP_LOCAL_OK,
+                   battery_pct=87, gps_fix=3, flight_mode=FLIGHT_MODES.index("OFFBOARD"))
     assert autopilot_view(s) == "OFFBOARD armed 87% 3D EKF ok"
-    assert autopilot_view(AgentState(2, 1, 100.0, 0.0, 0.0, 2, 1)) == "UNKNOWN disarmed EKF not ok"
+    assert autopilot_view(AgentState(agent_id=2, seq=1, time_s=100.0, phase_rad=0.0,
+                                     phase_rate_rad_s=0.0, flight_state=2,
+                                     n_live=1)) == "UNKNOWN disarmed EKF not ok"

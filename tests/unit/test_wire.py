@@ -55,7 +55,8 @@ commands = st.builds(
     operator_id=st.integers(0, 0xFFFF),
 )
 
-GOOD = AgentState(3, 7, 1.7e9, 1.25, 0.5, 4, 5, 0.25)
+GOOD = AgentState(agent_id=3, seq=7, time_s=1.7e9, phase_rad=1.25, phase_rate_rad_s=0.5,
+                  flight_state=4, n_live=5, pos_error_m=0.25)
 
 
 @given(states)
@@ -68,13 +69,18 @@ def test_state_round_trip(s: AgentState) -> None:
 
 
 def test_state_without_reference_carries_nan_error() -> None:
-    s = AgentState(3, 7, 1.7e9, 1.25, 0.5, 2, 1)
+    s = AgentState(agent_id=3, seq=7, time_s=1.7e9, phase_rad=1.25, phase_rate_rad_s=0.5,
+                   flight_state=2, n_live=1)
     assert math.isnan(decode_state(encode_state(s)).pos_error_m)
     for bad in (-1.0, math.inf):
         with pytest.raises(WireError, match="pos_error_m"):
-            encode_state(AgentState(3, 7, 1.7e9, 1.25, 0.5, 2, 1, bad))
+            encode_state(AgentState(agent_id=3, seq=7, time_s=1.7e9, phase_rad=1.25,
+                                    phase_rate_rad_s=0.5, flight_state=2, n_live=1,
+                                    pos_error_m=bad))
     with pytest.raises(WireError, match="pos_ned_m"):
-        encode_state(AgentState(3, 7, 1.7e9, 1.25, 0.5, 2, 1, 0.0, (0.0, math.inf, 0.0)))
+        encode_state(AgentState(agent_id=3, seq=7, time_s=1.7e9, phase_rad=1.25,
+                                phase_rate_rad_s=0.5, flight_state=2, n_live=1, pos_error_m=0.0,
+                                pos_ned_m=(0.0, math.inf, 0.0)))
     assert all(math.isnan(v) for v in decode_state(encode_state(s)).pos_ned_m)
 
 

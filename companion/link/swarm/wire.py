@@ -46,10 +46,10 @@ from dataclasses import dataclass
 from typing import Final
 
 from companion.errors import ProtocolError
-from companion.flight.machine import OPERATOR_COMMANDS
 
 __all__ = [
     "COMMANDS",
+    "COMMAND_CODES",
     "MAX_AGENT_ID",
     "MAX_SEQ",
     "MAX_TIME_S",
@@ -95,9 +95,12 @@ _COMMAND: Final = struct.Struct("<BBBHHQd")
 #: An encoded state's length, bytes.
 STATE_BYTES: Final = _STATE.size
 
-#: Operator commands in wire order (the code on the wire is the index + 1).
-COMMANDS: Final[tuple[str, ...]] = tuple(OPERATOR_COMMANDS)
-_COMMAND_CODE: Final = {name: i + 1 for i, name in enumerate(COMMANDS)}
+#: Each operator command's code on the wire, written out: a code, once sent, never changes
+#: (the names are :data:`companion.flight.machine.OPERATOR_COMMANDS`' keys).
+COMMAND_CODES: Final[dict[str, int]] = {"start": 1, "hold": 2, "land": 3, "return": 4, "stop": 5}
+#: The operator commands in wire-code order.
+COMMANDS: Final[tuple[str, ...]] = ("start", "hold", "land", "return", "stop")
+_COMMAND_NAME: Final = {code: name for name, code in COMMAND_CODES.items()}
 
 
 class WireError(ProtocolError, ValueError):
@@ -107,9 +110,10 @@ class WireError(ProtocolError, ValueError):
     """
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class AgentState:
     """One drone's ring state, as published at ``control.state_rate_hz`` and in the roster.
+    Built with keywords only (18 fields).
 
     ``time_s`` is the sender's UNIX time (s) at which ``phase_rad`` was sampled, so that the
     receiver can extrapolate by ``phase_rate_rad_s``. ``seq`` counts the sender's messages.
@@ -215,7 +219,7 @@ def _check_state(s: AgentState) -> None:
 
 
 def _check_command(c: OperatorCommand) -> None:
-    if c.command not in _COMMAND_CODE:
+    if c.command not in COMMAND_CODES:
         raise WireError(f"command must be one of {', '.join(COMMANDS)}, got {c.command!r}")
     if c.target_id is not None:
         _check_int("target_id", c.target_id, 0, MAX_AGENT_ID)
@@ -272,8 +276,11 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state", STATE_VERSION)
     (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
      instance, uptime, flags, battery, gps, mode, layer) = _STATE.unpack(raw)
-    s = AgentState(agent_id, seq, time_s, phase, rate, flight_state, n_live, err, (n, e, d),
-                   acc, rej, instance, uptime, flags, battery, gps, mode, layer)
+    s = AgentState(agent_id=agent_id, seq=seq, time_s=time_s, phase_rad=phase,
+                   phase_rate_rad_s=rate, flight_state=flight_state, n_live=n_live,
+                   pos_error_m=err, pos_ned_m=(n, e, d), cmd_accepted=acc, cmd_rejected=rej,
+                   instance=instance, uptime_s=uptime, autopilot_flags=flags,
+                   battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer)
     _check_state(s)
     return s
 
@@ -282,7 +289,7 @@ def encode_command(c: OperatorCommand) -> bytes:
     """Encode ``c`` in 23 bytes; raise :class:`WireError` for an unknown command or range."""
     _check_command(c)
     target = _ALL_TARGET if c.target_id is None else c.target_id
-    return _COMMAND.pack(_COMMAND_MAGIC, VERSION, _COMMAND_CODE[c.command], target,
+    return _COMMAND.pack(_COMMAND_MAGIC, VERSION, COMMAND_CODES[c.command], target,
                          c.operator_id, c.counter, float(c.time_s))
 
 
@@ -291,9 +298,9 @@ def decode_command(data: bytes | bytearray | memoryview) -> OperatorCommand:
     raw = _as_bytes(data)
     _check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command", VERSION)
     _, _, code, target, operator, counter, time_s = _COMMAND.unpack(raw)
-    if not 1 <= code <= len(COMMANDS):
+    if code not in _COMMAND_NAME:
         raise WireError(f"command: unknown command code {code}")
     target_id = None if target == _ALL_TARGET else target
-    c = OperatorCommand(COMMANDS[code - 1], target_id, counter, time_s, operator)
+    c = OperatorCommand(_COMMAND_NAME[code], target_id, counter, time_s, operator)
     _check_command(c)
     return c
