@@ -66,3 +66,15 @@ class StepAside:
             self.away = False
             self.notes.append("back at its point of the curve")
         return spot
+
+    def push(self, push: Vec3, pos_ned_m: Vec3, ref_ned_m: Vec3, columns: list[Vec3],
+             climbs: list[Vec3], others: list[Vec3], clear_m: float, tie_north: bool,
+             kp_1_s: float) -> Vec3:
+        """``push`` (m/s) plus the velocity that moves this drone from its point of the curve
+        (``ref_ned_m``, the last tick's reference: the formation holds while anything descends
+        or climbs) to the spot of :meth:`shift`, at gain ``kp_1_s``."""
+        spot = self.shift(pos_ned_m, ref_ned_m, columns, climbs, others, clear_m, tie_north)
+        if spot is None:
+            return push
+        return (push[0] + kp_1_s * (spot[0] - ref_ned_m[0]),
+                push[1] + kp_1_s * (spot[1] - ref_ned_m[1]), push[2])

@@ -14,7 +14,8 @@ already, since that one is silent to it.
 
 from __future__ import annotations
 
-from companion.drone.ring_view import RING_CODES
+from companion.drone.joining import Slot, in_layers
+from companion.drone.ring_view import RING_CODES, states_of
 from companion.link.swarm.store import Received
 from companion.link.swarm.wire import FORMATION_HELD
 
@@ -29,3 +30,23 @@ def held_by(others: dict[int, Received]) -> int | None:
     return min((i for i, rx in others.items()
                 if rx.state.flight_state in RING_CODES  # flying the formation
                 and rx.state.autopilot_flags & FORMATION_HELD), default=None)
+
+
+def hold_reason(obstacle_reason: str | None, slots: dict[int, Slot] | None, curve_top_m: float,
+                others: dict[int, Received], stepping_aside: bool) -> tuple[str | None, bool]:
+    """Why a drone flying the formation holds it (``None``: it flies on), and whether that is
+    a reason of its own: an obstacle (obstacles.py), a drone joining above the curve
+    (joining.py), its own step aside (aside.py) — or else another's hold it hears."""
+    reason = obstacle_reason
+    if reason is None and slots is not None:
+        joining = in_layers(slots, curve_top_m, states_of(others))
+        if joining is not None:
+            reason = f"drone {joining} is joining above the curve"
+    if reason is None and stepping_aside:
+        reason = "stepping aside from a descending or climbing drone's path"
+    own = reason is not None
+    if reason is None:  # a hold anywhere holds everyone
+        holder = held_by(others)
+        if holder is not None:
+            reason = f"drone {holder}'s formation holds"
+    return reason, own

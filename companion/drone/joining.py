@@ -197,3 +197,28 @@ class JoinPlan:
             return True  # not joining (on the ground, leaving, …): not waited for
         slot = self.slots[i]
         return at_layer(slot, pos) if self.leg == 0 else over_entry(slot, pos)
+
+
+class JoinLegs:
+    """Whether drone ``drone_id``'s join flies the deconflicted legs (``plan``): decided on its
+    first tick — with slots, and no formation flying already — and kept until the join ends."""
+
+    def __init__(self, drone_id: int, slots: dict[int, Slot] | None) -> None:
+        self.id, self.slots = drone_id, slots
+        self.plan: JoinPlan | None = None
+        self.decided = False  # whether this join is deconflicted was decided
+
+    def reset(self) -> None:
+        """A new join: decided again on its first tick."""
+        self.plan, self.decided = None, False
+
+    def flying(self, ctl: Controller, now_s: float,
+               others: Mapping[int, tuple[int, Vec3]]) -> bool:
+        """Whether this join flies the legs now (decided on the first call), until entered;
+        ``others``: id → (state, position)."""
+        if not self.decided:
+            self.decided = True
+            if self.slots is not None and formation_flying(ctl, others) is None:
+                self.plan = JoinPlan(self.id, self.slots, now_s)
+                self.plan.begin()
+        return self.plan is not None and not self.plan.entered

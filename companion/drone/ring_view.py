@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from companion.flight.machine import AIRBORNE, IN_RING
-from companion.law.ring import extrapolate_phase
+from companion.law.ring import extrapolate_phase, ring_neighbours
 from companion.link.autopilot.protocol import Vec3
 from companion.link.swarm.store import LinkSnapshot, Received
 
@@ -23,6 +23,11 @@ from companion.link.swarm.store import LinkSnapshot, Received
 ROSTER_MAX_AGE_S = 3.0
 RING_CODES = frozenset(int(s) for s in IN_RING)
 AIRBORNE_CODES = frozenset(int(s) for s in AIRBORNE)
+
+
+def states_of(others: dict[int, Received]) -> dict[int, tuple[int, Vec3]]:
+    """Each other's flight-state code and position: id → (state, position)."""
+    return {i: (rx.state.flight_state, rx.state.pos_ned_m) for i, rx in others.items()}
 
 
 def newest_others(link: LinkSnapshot, own_id: int, now_s: float) -> dict[int, Received]:
@@ -73,3 +78,23 @@ def fresh_phase(link: LinkSnapshot, agent_id: int, own_id: int, now_s: float,
     if roster is not None and now_s - roster.rx_mono_s <= timeout_s:
         return phases[agent_id]
     return math.nan
+
+
+#: My ring neighbours and their phases now: lead id, lag id, lead phase, lag phase (rad; NaN:
+#: fly at the nominal rate).
+Ring = tuple[int | None, int | None, float, float]
+
+
+def ring_of(link: LinkSnapshot, others: dict[int, Received], own_id: int, phase_rad: float,
+            in_ring: bool, now_s: float, timeout_s: float) -> tuple[int, Ring]:
+    """How many are in the ring (this drone too when ``in_ring``), and its neighbours there."""
+    phases = ring_phases(others, now_s)
+    n_live = len(phases) + (1 if in_ring else 0)
+    if not (in_ring and phases):
+        return n_live, (None, None, math.nan, math.nan)
+    lead_id, lag_id = ring_neighbours(own_id, phase_rad, phases)
+    lead_ph, lag_ph = (fresh_phase(link, i, own_id, now_s, timeout_s, phases)
+                       for i in (lead_id, lag_id))
+    if math.isnan(lead_ph) or math.isnan(lag_ph):
+        lead_ph = lag_ph = math.nan  # half a ring is no ring: fly at the nominal rate
+    return n_live, (lead_id, lag_id, lead_ph, lag_ph)

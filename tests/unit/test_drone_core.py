@@ -52,6 +52,28 @@ def test_tick_is_a_function_of_the_observation():
     assert out_a.row is not None and out_a.row.state == "formation"
 
 
+def test_the_core_performs_what_the_machine_says_a_move_does():
+    """flight/machine.py's ON_ENTRY and ON_ACTION, carried out: the state clock, a new way down
+    on leaving, the mode's retry clock, the exit code; an input taken in place changes none."""
+    core = core_in(TO_FORMATION)
+    old_plan = core.leave
+    core.handle(Input.LAND, 5.0)  # formation → leaving
+    assert core.state is State.LEAVING and core.entered_s == 5.0 and core.leave is not old_plan
+    plan = core.leave
+    core.handle(Input.LAND, 6.0)  # taken in place: already leaving
+    assert core.entered_s == 5.0 and core.leave is plan
+    assert core.handle(Input.LEFT, 7.0) == (Action.LAND,)
+    assert core.entered_s == 7.0 and core.modes.commanded_s == 7.0 and core.exit_code is None
+    core.handle(Input.LANDED, 9.0)
+    assert core.state is State.DONE and core.exit_code == 0
+    failed = core_in([Input.CONNECTED, Input.PREFLIGHT_FAILED])
+    assert failed.exit_code == 1
+    rejoin = core_in([*TO_FORMATION[:4], Input.HOLD])
+    rejoin.on_offboard_started(3.0)
+    rejoin.handle(Input.START, 4.0)  # holding → joining: offboard pending, the join decided anew
+    assert rejoin.offboard_since_s is None and not rejoin.join.decided
+
+
 def test_guard_pushes_away_from_an_intruder():
     cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
                         "control": {"setpoint": "velocity"}})
@@ -69,7 +91,7 @@ def test_guard_pushes_away_from_an_intruder():
 
 
 def test_non_finite_position_fails_safe_with_a_stop_until_px4_takes_the_land():
-    from companion.drone.tick import STOP, STOP_STREAM_S
+    from companion.drone.mode_confirm import STOP, STOP_STREAM_S
 
     core = core_in(TO_FORMATION)
     out = core.tick(obs(1.0, (math.nan, 0.0, -5.0)))
