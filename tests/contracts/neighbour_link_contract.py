@@ -63,7 +63,8 @@ RigFactory = Callable[[], AbstractContextManager[LinkRig]]
 
 
 def state(i: int, seq: int = 0, phase_rad: float = 0.0, n_live: int = 1) -> AgentState:
-    return AgentState(i, seq, time.time(), phase_rad, 0.5, 1, n_live)
+    return AgentState(agent_id=i, seq=seq, time_s=time.time(), phase_rad=phase_rad,
+                      phase_rate_rad_s=0.5, flight_state=1, n_live=n_live)
 
 
 def links_up(rig: LinkRig, ids: list[int]) -> list[NeighbourLink]:

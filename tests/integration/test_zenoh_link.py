@@ -73,7 +73,9 @@ AGENT = textwrap.dedent(
                     json.dump(live, f)
                 os.replace(out + ".tmp", out)
                 last = live
-            link.publish_roster(AgentState(i, 0, time.time(), 0.0, 0.0, 0, len(live)))
+            link.publish_roster(AgentState(agent_id=i, seq=0, time_s=time.time(), phase_rad=0.0,
+                                           phase_rate_rad_s=0.0, flight_state=0,
+                                           n_live=len(live)))
             time.sleep(0.05)
     finally:
         link.close()
