@@ -32,7 +32,7 @@ from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.offboard import AccelerationNed
 
 K_X, K_V = 4.0, 5.0  # the companion's default gains
-ROSTER_RATE_HZ = 2.0  # the companion's roster (companion.drone.tick.ROSTER_PERIOD_S)
+ROSTER_RATE_HZ = 2.0  # the companion's roster (companion.drone.announce.ROSTER_PERIOD_S)
 
 
 class Hold:

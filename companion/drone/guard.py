@@ -11,12 +11,12 @@ the air (its offboard-loss action may land it) — threatens the whole column be
 its point: :func:`column_yield_m` moves a drone whose reference lies under such a column (or
 less than the clearance above its top) sideways until it is clear by ``clear_m``, as a shift of
 its reference (the velocity loop's ``k_x/k_v`` times the shift, added like the push), so the
-formation holding below a failing drone steps aside before it comes down (measured: 0.45 m
-from a failsafe landing above a drone holding at the dumbbell's crossing, before this). A
+formation holding below a failing drone steps aside before it comes down (a failsafe landing
+above a drone holding at the dumbbell's crossing). A
 leaving drone climbs straight up to its transit layer: its **climb** threatens the column above
 it (and less than the clearance below its bottom), never what lies below it (a drone crossing
-at its layer is above the whole formation; measured before: 0.70 m from a climb past a drone
-that had not yet heard the land, under 20 % loss).
+at its layer is above the whole formation, including a drone that has not yet heard the land
+under loss).
 
 The total push is capped at ``safety.avoid_speed_m_s`` however many drones are near (one real
 neighbour at contact already gets the full push), so the commanded speed never exceeds

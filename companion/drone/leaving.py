@@ -20,21 +20,19 @@ moves to another while it is still climbing. A climb never passes another
 airborne drone: while one is above it, less than :data:`CLIMB_CLEAR_SHARE` of the step-aside
 clearance (1.2 m) away sideways and below
 its layer, the climb stops :data:`CLIMB_KEEP_M` under it (a drone that left earlier crossing at
-its layer moves on; a formation drone above steps aside, guard.py) — measured before: 0.52 m,
-a late leaver climbing through an earlier one's crossing. A crossing never passes under a
+its layer moves on; a formation drone above steps aside, guard.py), so a late leaver never
+climbs through an earlier one's crossing. A crossing never passes under a
 descending drone (one landing over its take-off spot from a higher layer, or failing safe):
 while its way to above home runs through such a column (guard.py's clearance), it waits where
-it is — measured before: 0.37 m, a crossing under a drone landing from the layer above — or,
-in the column's clearance already, out of it on the side away (0.45 m before, flying on). It
+it is — or, in the column's clearance already, moves out of it on the side away. It
 waits so beside a drone still climbing to its layer (:func:`climb_column`), too.
 
 A leaving drone cut off from the drones in the air (its Wi-Fi cut: obstacles.py's blind, they
 went quiet together) **holds where it is** (:meth:`LeavePlan.blind`): the others cannot see it
 climb or cross either, and picture it where they heard it last, an obstacle with its column up
-to its layer (obstacles.py) — measured before: 0.89 m, a drone cut off mid-climb flying its
-leave blind. It leaves on once it hears anyone again; blind past ``safety.orphan_timeout_s`` it
-does what the others then take a lost drone to do (``safety.orphan_action``): land where it
-is, or hold (PX4 Hold).
+to its layer (obstacles.py). It leaves on once it hears anyone again; blind past
+``safety.orphan_timeout_s`` it does what the others then take a lost drone to do
+(``safety.orphan_action``): land where it is, or hold (PX4 Hold).
 """
 
 from __future__ import annotations
@@ -66,8 +64,8 @@ CLIMB_CLEAR_SHARE = 0.8
 CLIMB_KEEP_M = 1.25
 #: A drone unheard that may still be flying (silent, or lost in a partition: its companion
 #: lives) may have flown on this far before it heard of the hold, or stepped aside: a climb
-#: keeps that much more room from it (measured before: 0.96 m, a drone leaving
-#: by itself after a partition climbed past one pictured 0.7 m from where it was).
+#: keeps that much more room from it (a drone leaving by itself after a partition may climb
+#: past one pictured 0.7 m from where it is).
 UNHEARD_DRIFT_M = 1.0
 #: A crossing's way is checked for descending columns at points this far apart.
 PATH_STEP_M = 0.25
@@ -249,8 +247,7 @@ def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float
     """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
     other drone above ``pos`` closer than ``clear_m`` sideways (module docstring) — but never
     below ``pos``: a climb waits, it does not come down (under drones packed closer than that,
-    each kept its distance under the one above, and the lowest was walked down to the ground
-    in offboard: the ten-drone landing, CI 2026-12-17)."""
+    each keeping its distance under the one above would walk the lowest down to the ground)."""
     down = target[2]
     for o in others:
         if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < clear_m

@@ -32,9 +32,9 @@ from companion.link.swarm.wire import AP_IN_AIR
 #: Drones lost within this long of each other count as one partition.
 PARTITION_WINDOW_S = 1.0
 #: Lost in these states, a drone is an orphan in the formation's way. Leaving among them: a
-#: leaving drone that hears nobody holds where it is (core.py's blind leave), and one whose
-#: companion died is held or landed there by PX4 (measured before: 0.89 m, a formation drone
-#: that dropped a leaving drone cut off mid-climb). Not when landing or taking off: those fly
+#: leaving drone that hears nobody holds where it is (leaving.py's blind leave), and one whose
+#: companion died is held or landed there by PX4: the formation keeps clear of it. Not when
+#: landing or taking off: those fly
 #: over their take-off spot, and PX4 finishes a landing by itself.
 ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State.HOLDING,
                                            State.RETURNING, State.FAILSAFE, State.LEAVING))

@@ -117,8 +117,10 @@ class DroneCore:
                             cfg.limits.geofence_max_altitude_m)
                  if drone_id in drones else None)
         self.join = JoinLegs(drone_id, slots)
-        self.transit = Transit(cfg, drone_id, self.curve_top_m, self.ctl.gains,
-                               self.join_ctl.limits, self.kind, ranked=slots is not None)
+        self.transit = Transit(cfg=cfg, drone_id=drone_id, curve_top_m=self.curve_top_m,
+                               gains=self.ctl.gains,
+                               limits=self.join_ctl.limits, kind=self.kind,
+                               ranked=slots is not None)
         self.holding_for: str | None = None
         self.holds_own = False  # the formation holds for a reason of this drone's own
         self.clock = SwarmClock()
@@ -354,8 +356,9 @@ class DroneCore:
         state_cells(row, t_s=self.clock.swarm_unix_s(obs.unix_s), drone_id=self.id,
                     state=self.state, phase_rad=s.phase_rad, phase_rate_rad_s=rate,
                     n_live=n_live, ring=s.ring, pos_ned_m=s.pos, vel_ned_m_s=s.vel)
-        return TickOut(tuple(d.actions), tuple(d.notes), setpoint, msg, state_due, roster_due,
-                       (s.ring[0], s.ring[1]), row)
+        return TickOut(actions=tuple(d.actions), notes=tuple(d.notes), setpoint=setpoint,
+                       state_msg=msg, state_due=state_due, roster_due=roster_due,
+                       neighbours=(s.ring[0], s.ring[1]), row=row)
 
     def _crossing(self) -> bool:
         """Joining on paths nobody planned (the guard keeps more distance): by the formation

@@ -232,7 +232,7 @@ class DroneApp:
 
     def _stream(self, out: TickOut, obs: Observation) -> float:
         """Send the tick's setpoint; the sample→setpoint latency in ms (NaN: none sent, or a
-        stop after the stream ended: core.STOP_STREAM_S)."""
+        stop after the stream ended: companion.drone.mode_confirm.STOP_STREAM_S)."""
         sp, sample = out.setpoint, obs.sample
         if sp is None:
             return math.nan
