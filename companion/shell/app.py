@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import signal
 from collections.abc import Awaitable, Callable
@@ -103,15 +104,26 @@ class DroneApp:
             return 1
         return EXIT_LOG_INCOMPLETE if code == 0 and self.log.failed is not None else code
 
+    def warn(self, text: str) -> None:
+        """Say ``text`` at warning level (a fault, a refusal, a failsafe)."""
+        if isinstance(self.say, DroneLog):
+            self.say(text, logging.WARNING)
+        else:
+            self.say(text)
+
     # --- inputs and actions ----------------------------------------------------------------
     def feed(self, inp: Input) -> None:
         """An input from outside a tick (an action's outcome, a signal)."""
         try:
             actions = self.core.handle(inp, self.clock.monotonic())
         except TransitionRefused as exc:
-            self.say(f"ignored: {exc}")
+            self.warn(f"ignored: {exc}")
             return
-        self.say(f"{inp.value} → {self.core.state.label}")
+        moved = f"{inp.value} → {self.core.state.label}"
+        if self.core.state is State.FAILSAFE:
+            self.warn(moved)
+        else:
+            self.say(moved)
         for a in actions:
             self.actions.put_nowait(a)
 
@@ -135,7 +147,7 @@ class DroneApp:
             try:
                 await self.perform(action)
             except LinkError as exc:
-                self.say(f"{action.value} failed: {exc}")
+                self.warn(f"{action.value} failed: {exc}")
             finally:
                 self.actions.task_done()
 
@@ -174,7 +186,7 @@ class DroneApp:
         try:
             await self.autopilot.arm()
         except AutopilotRefused as exc:
-            self.say(str(exc))
+            self.warn(str(exc))
             self.feed(Input.ARM_FAILED)
             return
         self.core.on_armed(self.autopilot.latest())
@@ -187,7 +199,7 @@ class DroneApp:
         try:
             await self.autopilot.takeoff(self.cfg.mavlink.takeoff_altitude_m)
         except AutopilotRefused as exc:
-            self.say(str(exc))
+            self.warn(str(exc))
             self.feed(Input.TAKEOFF_FAILED)
 
     async def _start_offboard(self) -> None:
@@ -198,7 +210,7 @@ class DroneApp:
         try:
             await ap.start_offboard()
         except AutopilotRefused as exc:
-            self.say(str(exc))
+            self.warn(str(exc))
             self.feed(Input.OFFBOARD_FAILED)
             return
         self.core.on_offboard_started(self.clock.monotonic())
@@ -228,7 +240,7 @@ class DroneApp:
         """Say once that the flight log stopped (disk full, …); the flight goes on regardless."""
         if self.log.failed is not None and not self.log_warned:
             self.log_warned = True
-            self.say(f"warning: flight log stopped, flying on: {self.log.failed}")
+            self.warn(f"flight log stopped, flying on: {self.log.failed}")
 
     def _stream(self, out: TickOut, obs: Observation) -> float:
         """Send the tick's setpoint; the sample→setpoint latency in ms (NaN: none sent, or a
@@ -239,7 +251,7 @@ class DroneApp:
         try:
             self.autopilot.send_setpoint(sp.kind, sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2)
         except (ValueError, LinkError) as exc:  # the core fails safe on the next ticks
-            self.say(f"setpoint not sent: {exc}")
+            self.warn(f"setpoint not sent: {exc}")
             return math.nan
         if sample is None or self.core.state not in STREAMING:
             return math.nan
@@ -256,7 +268,7 @@ class DroneApp:
         except (ProtocolError, LinkError) as exc:
             self.publish_errors += 1
             if self.publish_errors == 1:
-                self.say(f"neighbour link: {exc} (further errors counted, not shown)")
+                self.warn(f"neighbour link: {exc} (further errors counted, not shown)")
 
     async def control_loop(self) -> None:
         """Tick until the flight is over: at each deadline of the phase-locked clock, or
@@ -311,12 +323,12 @@ class DroneApp:
         return None
 
     async def give_up(self, why: str) -> None:
-        self.say(f"{why}: commanding land and exiting")
+        self.warn(f"{why}: commanding land and exiting")
         if self.core.state in AIRBORNE:
             try:
                 await wait_for(self.clock, self.autopilot.land(), FINAL_LAND_TIMEOUT_S)
             except (LinkError, TimeoutError) as exc:
-                self.say(f"land failed: {exc}")
+                self.warn(f"land failed: {exc}")
         self.gave_up = True
 
     async def _connect(self) -> int | None:
@@ -344,7 +356,7 @@ class DroneApp:
         try:
             attempt.result()
         except (LinkError, TimeoutError) as exc:
-            self.say(f"cannot connect: {exc or 'timed out'}")
+            self.warn(f"cannot connect: {exc or 'timed out'}")
             self.feed(Input.CONNECT_FAILED)
             return 1
         self.feed(Input.CONNECTED)
@@ -369,7 +381,7 @@ class DroneApp:
             try:  # let the last actions (a hold on SIGTERM, say) reach the autopilot
                 await wait_for(self.clock, self.actions.join(), FINAL_LAND_TIMEOUT_S)
             except TimeoutError:
-                self.say("some final actions did not complete")
+                self.warn("some final actions did not complete")
             self.say(f"done in state {self.core.state.label}, exit {self.exit_code}")
             return self.exit_code
         finally:

@@ -27,7 +27,7 @@ def fly_and_land(s: FakeSwarm, break_log) -> None:
 
 
 def warnings(lines: list[str]) -> list[str]:
-    return [x for x in lines if x.startswith("warning: flight log stopped")]
+    return [x for x in lines if x.startswith("flight log stopped")]
 
 
 def test_a_sink_that_fails_mid_flight_lands_normally_and_exits_3():
@@ -36,7 +36,7 @@ def test_a_sink_that_fails_mid_flight_lands_normally_and_exits_3():
     fly_and_land(s, lambda: setattr(d.log, "failed", "cannot write agent-001.csv: disk full"))
     assert s.exit_codes() == [EXIT_LOG_INCOMPLETE]
     assert d.state is State.DONE and not d.autopilot.armed and d.log.closed
-    assert warnings(d.lines) == ["warning: flight log stopped, flying on: cannot write "
+    assert warnings(d.lines) == ["flight log stopped, flying on: cannot write "
                                  "agent-001.csv: disk full"]
     assert d.lines[-2].endswith("exit 3")  # "done in state done, exit 3", then the link line
 
