@@ -113,6 +113,7 @@ def check_only_the_neighbours_full_rate_streams_arrive(rig: LinkRig) -> None:
     for seq in range(20):
         for link in links:
             link.publish_state(state(link.agent_id, seq, n_live=5))
+        time.sleep(0.005)  # at a drone's pace, not one burst (a real link may drop a burst)
     for link in links:
         rig.wait_until(lambda link=link: sum(link.counters().state_from.values()) >= 40)
     rig.settle()

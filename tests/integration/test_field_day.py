@@ -42,9 +42,9 @@ import tomli_w
 from companion.config.load import load_config
 from companion.ground.status_table import swarm_rows
 from companion.link.swarm.session import zenoh_json5
+from swarm_sitl import process
 from swarm_sitl.process import stop_process
 from tests.swarm_fixtures import assert_ulog_and_csv_agree
-from tests.workers import free_tcp_base, free_udp_base
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -249,9 +249,9 @@ def own_config(steps: list[Step], cwd: Path) -> tuple[str, int]:
     assert len(configs) == 1, configs
     rel = configs.pop()
     data = tomllib.loads((ROOT / rel).read_text(encoding="utf-8"))
-    mavlink_base = free_udp_base(3, *PORTS)
+    mavlink_base = process.free_udp_base(3, lo=PORTS[0], hi=PORTS[1])
     data.setdefault("swarm", {})["name"] = f"fd{uuid.uuid4().hex[:10]}"
-    data.setdefault("zenoh", {})["port_base"] = free_tcp_base(17, *PORTS)
+    data.setdefault("zenoh", {})["port_base"] = process.free_tcp_base(17, lo=PORTS[0], hi=PORTS[1])
     data.setdefault("mavlink", {})["base_port"] = mavlink_base
     (cwd / rel).parent.mkdir(parents=True, exist_ok=True)
     (cwd / rel).write_text(tomli_w.dumps(data), encoding="utf-8")
