@@ -1,8 +1,8 @@
 """pytest-xdist workers side by side: each keeps to its own CPUs and its own ports.
 
-``make test`` runs the tests in two workers (``-n 2``). A test starting its processes (the
-SITL, the companions: a few CPU-seconds of imports and config checks each, on every core they
-can get) would otherwise starve the other worker's flight of its control ticks, and a companion
+``make test`` runs the tests in pytest-xdist workers (``-n 2``, and ``-n 4`` for the flights).
+A test starting its processes (the SITL, the companions: a few CPU-seconds of imports and
+config checks each, on every core they can get) would otherwise starve the other worker's flight of its control ticks, and a companion
 whose loop is late holds (``companion/drone/overload.py``); two tests picking ports at once in
 two workers could otherwise pick the same ones. ``tests/conftest.py`` applies
 :func:`worker_cpus`; tests pick their ports with :func:`free_udp_base` and

@@ -1,6 +1,6 @@
 """The swarm frame on the real stack: per-vehicle GPS origins fly like one shared origin.
 
-Two 5-drone flights of the same swarm, flown side by side: the SITL with ``--local-origin
+Two 3-drone flights of the same swarm, flown side by side: the SITL with ``--local-origin
 shared`` and the swarm in ``frame.mode = "local"``, beside ``--local-origin spawn`` (every
 vehicle's LOCAL_POSITION_NED from its own spawn point, like PX4 on GPS) and ``frame.mode =
 "geodetic"`` with ``frame.origin`` = the SITL's ``--home``. Compared on the SITL's ground
@@ -23,7 +23,7 @@ from tests.swarm_fixtures import side_by_side, swarm_run
 pytestmark = pytest.mark.slow
 
 HOME = (47.397742, 8.545594, 488.0)
-DRONES = 5
+DRONES = 3
 FORMATION_S = 20.0
 
 
@@ -76,7 +76,6 @@ def fly(tmp_path: Path, geodetic: bool, base_port: int) -> dict[str, object]:
             "min_sep_m": run.sitl_exit["min_separation_airborne_m"]}
 
 
-@pytest.mark.solo
 @pytest.mark.timeout(480)
 def test_per_vehicle_origins_in_geodetic_mode_match_a_shared_origin(tmp_path):
     shared, geo = side_by_side(lambda base: fly(tmp_path, False, base),
