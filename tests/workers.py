@@ -3,8 +3,9 @@
 ``make test`` runs the tests in pytest-xdist workers (``-n 2``, and ``-n 4`` for the flights).
 A test starting its processes (the SITL, the companions: a few CPU-seconds of imports and
 config checks each, on every core they can get) would otherwise starve the other worker's
-flight of its control ticks, and a companion whose loop is late holds (``companion/drone/overload.py``); two tests picking ports at once in
-two workers could otherwise pick the same ones. ``tests/conftest.py`` applies
+flight of its control ticks, and a companion whose loop is late holds
+(``companion/drone/overload.py``); two tests picking ports at once in two workers could
+otherwise pick the same ones. ``tests/conftest.py`` applies
 :func:`worker_cpus`; tests pick their ports with :func:`free_udp_base` and
 :func:`free_tcp_base` here (in :func:`port_range`), and start a SITL with :func:`sitl_process`.
 """
