@@ -34,14 +34,14 @@ sim: $(STAMP)
 	$(BIN)/companion sim --out runs/sim
 
 # The tests in three parts, all of which run (the exit status is the first failure's): the unit
-# tests two at a time; the integration tests but the `solo` ones four at a time, each
+# tests two at a time; the integration tests but the `solo` ones six at a time, each
 # pytest-xdist worker on a CPU and ports of its own (tests/conftest.py, tests/workers.py; work
 # stealing evens out the long flights; a 3-drone flight takes about a quarter of a core); then
 # the `solo` ones one at a time (ten drones at once, or six on a lossy network).
 test: $(STAMP)
 	@status=0; \
 	$(BIN)/python -m pytest -n 2 -m "not integration" || status=$$?; \
-	$(BIN)/python -m pytest -n 4 --dist worksteal -m "integration and not solo" || status=$$?; \
+	$(BIN)/python -m pytest -n 6 --dist worksteal -m "integration and not solo" || status=$$?; \
 	$(BIN)/python -m pytest -m solo || status=$$?; \
 	exit $$status
 

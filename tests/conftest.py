@@ -2,7 +2,7 @@
 ``-m "not integration"`` selects exactly the unit tests (``tests/unit``).
 
 ``make test`` runs the unit tests in two pytest-xdist workers and the integration tests but the
-``solo`` ones in four (``-n 4``: two to a CPU); each worker keeps to CPUs of its own, and
+``solo`` ones in six (``-n 6``: three to a CPU); each worker keeps to CPUs of its own, and
 everything it starts (the SITL, the companions) inherits them
 (:func:`tests.workers.worker_cpus`). Ports need nothing here: the tests pick them in their
 worker's own slice (:func:`tests.workers.free_udp_base`).

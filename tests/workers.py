@@ -1,6 +1,6 @@
 """pytest-xdist workers side by side: each keeps to its own CPUs and its own ports.
 
-``make test`` runs the tests in pytest-xdist workers (``-n 2``, and ``-n 4`` for the flights).
+``make test`` runs the tests in pytest-xdist workers (``-n 2``, and ``-n 6`` for the flights).
 A test starting its processes (the SITL, the companions: a few CPU-seconds of imports and
 config checks each, on every core they can get) would otherwise starve the other worker's
 flight of its control ticks, and a companion whose loop is late holds
