@@ -24,6 +24,7 @@ judges, the same way for both callers:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from collections.abc import Callable, Mapping
@@ -155,11 +156,12 @@ async def checklist(cfg: SwarmConfig, drone_id: int, ap: Autopilot, clock: Clock
             fence = await wait_for(clock, upload_fence(cfg, ap), READ_TIMEOUT_S)
         except TimeoutError:
             fence = FenceFacts(None, f"no answer within {READ_TIMEOUT_S:g} s")
-    try:
-        params, reasons = await wait_for(clock, _read_px4(ap, facts.status.armable),
-                                         READ_TIMEOUT_S)
-    except TimeoutError:
-        params, reasons = {}, ()
+    params: dict[str, float] = {}
+    reasons: tuple[str, ...] = ()
+    if facts.status.connected:  # (no autopilot: nothing to read; mavlink.link says why)
+        with contextlib.suppress(TimeoutError):
+            params, reasons = await wait_for(clock, _read_px4(ap, facts.status.armable),
+                                             READ_TIMEOUT_S)
     facts = PreflightFacts(now_s=clock.monotonic(), sample=ap.latest(), status=ap.status(),
                            link=ap.link_info(),
                            health_reasons=reasons, params=params, swarm=swarm(), log=log,

@@ -4,7 +4,6 @@ read-only Zenoh watcher; nothing is armed. Exit 1 if a line failed, else 0."""
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import sys
 import time
@@ -23,6 +22,7 @@ from companion.link.swarm.session import zenoh_json5
 from companion.link.swarm.wire import MAX_AGENT_ID
 from companion.link.swarm.zenoh_link import RosterWatcher
 from companion.shell.clock import SystemClock, wait_for
+from companion.shell.runner import run_bounded
 
 #: ``--wait``'s default: how long to wait for the autopilot, s.
 WAIT_DEFAULT_S = 10.0
@@ -101,7 +101,7 @@ def main_preflight(cfg: SwarmConfig, drone_id: int, url: str | None, wait_s: flo
                    as_json: bool) -> int:
     start = time.monotonic()
     try:
-        return asyncio.run(run_preflight(cfg, drone_id, url, wait_s, as_json))
+        return run_bounded(run_preflight(cfg, drone_id, url, wait_s, as_json))
     except KeyboardInterrupt:
         print(f"preflight: interrupted after {time.monotonic() - start:.0f} s", file=sys.stderr)
         return EXIT_INTERRUPTED

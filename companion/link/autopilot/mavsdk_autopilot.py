@@ -195,25 +195,38 @@ class MavsdkAutopilot:
         addr = f"{pin.pinned[0]}:{pin.pinned[1]}" if pin.pinned is not None else None
         return LinkInfo(self.url, pin.pinned_sysid or self._sysid, addr, pin.foreign)
 
+    def _need_system(self, what: str) -> None:
+        """A call that needs the autopilot, before :meth:`connect` found one: ``LinkError``."""
+        if self._system is None:
+            raise LinkError(f"{what}: not connected to an autopilot on {self.url}")
+
     async def params(self, names: Sequence[str]) -> dict[str, float]:
-        """Each name as a float, else as an integer (MAVSDK wants the type PX4 gives it)."""
+        """Each name as a float, else as an integer (MAVSDK wants the type PX4 gives it); a
+        name not answered within :data:`COMMAND_TIMEOUT_S` is left out."""
+        self._need_system("reading parameters")
         out: dict[str, float] = {}
         for name in names:
             try:
-                out[name] = float(await self._param.get_param_float(name))
+                out[name] = float(await asyncio.wait_for(self._param.get_param_float(name),
+                                                         COMMAND_TIMEOUT_S))
+            except asyncio.TimeoutError:  # (3.10: not yet the builtin TimeoutError)
+                continue
             except ParamError as exc:
                 if exc.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
                     continue  # not there (a timeout), or not readable
-                with contextlib.suppress(ParamError):
-                    out[name] = float(await self._param.get_param_int(name))
+                with contextlib.suppress(ParamError, asyncio.TimeoutError):
+                    out[name] = float(await asyncio.wait_for(
+                        self._param.get_param_int(name), COMMAND_TIMEOUT_S))
         return out
 
     async def health_reasons(self) -> list[str]:
         """PX4's arming-check report (MAVSDK ``events``: PX4 ≥ 1.14), else its recent
         warnings."""
+        self._need_system("reading PX4's arming checks")
         try:
-            report = await self._events.get_health_and_arming_checks_report()
-        except EventsError:  # NOT_AVAILABLE: an autopilot without the events protocol
+            report = await asyncio.wait_for(self._events.get_health_and_arming_checks_report(),
+                                            COMMAND_TIMEOUT_S)
+        except (EventsError, asyncio.TimeoutError):  # NOT_AVAILABLE: no events protocol
             return list(self._warnings)
         mode = report.current_mode_intention
         problems = mode.problems if not mode.can_arm_or_run else []
@@ -222,6 +235,7 @@ class MavsdkAutopilot:
     async def upload_geofence(self, fence: Geofence) -> None:
         """MAVSDK's geofence upload (the mission protocol, ``mission_type`` FENCE), then the
         ceiling as a parameter."""
+        self._need_system("the geofence upload")
         c = fence.centre
         if c is None:
             await self._call(self._geofence.clear_geofence(), "geofence clear")
@@ -237,6 +251,7 @@ class MavsdkAutopilot:
     async def global_origin(self) -> GlobalOrigin | None:
         """MAVSDK's ``get_gps_global_origin``: REQUEST_MESSAGE (512) for GPS_GLOBAL_ORIGIN (49)
         and its answer. Refused (PX4 has no origin yet) → ``None``; no answer → ``LinkError``."""
+        self._need_system("the GPS global origin")
         try:
             o = await self._telemetry.get_gps_global_origin()
         except TelemetryError as exc:
