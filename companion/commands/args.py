@@ -67,6 +67,19 @@ def check_ports(cfg: SwarmConfig, drone_id: int, connect: str | None) -> None:
         raise ConfigError(problems)
 
 
+def check_member(cfg: SwarmConfig, drone_id: int) -> None:
+    """Drone ``drone_id`` must be one of the swarm: in ``swarm.drones`` when it is set, else,
+    with ``security.profile = "mtls"``, in the range the access rules are written for
+    (``swarm.drone_ids()``); raise ``ConfigError`` naming ``--id`` otherwise."""
+    ids = cfg.swarm.drone_ids()
+    if drone_id in ids or not (cfg.swarm.drones or cfg.security.profile == "mtls"):
+        return
+    where = (f"swarm.drones = {list(cfg.swarm.drones)}" if cfg.swarm.drones else
+             f"the access rules of security.profile = \"mtls\" (drones 1..{ids[-1]} while "
+             "swarm.drones is unset)")
+    raise ConfigError("--id", f"drone {drone_id} is not in the swarm: not in {where}")
+
+
 def write_figures(log: FlightLog, out: Path, flag: str, to_stderr: bool) -> None:
     """Write the figures into ``out`` and list them; an unwritable ``out`` names ``flag``."""
     from companion.analysis.plots import write_plots  # matplotlib: only when figures are asked

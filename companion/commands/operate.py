@@ -7,7 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from companion.commands.args import EXIT_FAILED, EXIT_OK, int_in
+from companion.commands.args import EXIT_FAILED, EXIT_OK, check_member, int_in
 from companion.config.load import load_config
 from companion.ground.operator_link import send_command
 from companion.link.swarm.wire import COMMANDS, MAX_AGENT_ID
@@ -25,6 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
+    if args.drone_id is not None:
+        check_member(cfg, args.drone_id)
     who = f"drone {args.drone_id}" if args.drone_id else f"swarm '{cfg.swarm.name}'"
     sent = send_command(cfg, args.command, args.drone_id, wait_ack_s=ACK_WAIT_S)
     if not sent.heard:

@@ -12,7 +12,7 @@ from pathlib import Path
 from companion.checklist.facts import ROSTER_LISTEN_S, checklist, log_dir_facts, swarm_facts
 from companion.checklist.lines import Line, SwarmFacts
 from companion.checklist.verdicts import exit_code, summary
-from companion.commands.args import EXIT_INTERRUPTED, check_ports, int_in, seconds_in
+from companion.commands.args import EXIT_INTERRUPTED, check_member, check_ports, int_in, seconds_in
 from companion.config.load import load_config
 from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError, LinkError
@@ -40,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, drone_id=args.drone_id)
+    check_member(cfg, args.drone_id)
     check_ports(cfg, args.drone_id, args.connect)
     return main_preflight(cfg, args.drone_id, args.connect, args.wait, args.json)
 

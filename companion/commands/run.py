@@ -8,7 +8,7 @@ import asyncio
 import sys
 from pathlib import Path
 
-from companion.commands.args import EXIT_INTERRUPTED, check_ports, int_in
+from companion.commands.args import EXIT_INTERRUPTED, check_member, check_ports, int_in
 from companion.config.load import load_config
 from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError
@@ -36,6 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, drone_id=args.drone_id)
+    check_member(cfg, args.drone_id)
     check_ports(cfg, args.drone_id, args.connect)
     return main_run(cfg, args.drone_id, args.autostart, args.connect, args.log_dir)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from companion.commands.args import EXIT_OK, check_ports, int_in
+from companion.commands.args import EXIT_OK, check_member, check_ports, int_in
 from companion.config.load import load_config
 from companion.link.swarm.wire import MAX_AGENT_ID
 from companion.shell.systemd_unit import make_spec, render_unit, write_unit
@@ -28,6 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, drone_id=args.drone_id)
+    check_member(cfg, args.drone_id)
     check_ports(cfg, args.drone_id, None)
     text = render_unit(make_spec(cfg, args.drone_id, args.config, args.user, args.workdir))
     if args.print_only:

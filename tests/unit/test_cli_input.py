@@ -13,6 +13,8 @@ from companion.commands import run as run_cmd
 from companion.config.load import DEFAULT_CONFIG
 from companion.link.autopilot import mavsdk_autopilot
 
+REAL_OPERATE_RUN = operate.run
+
 
 def never(*args: object, **kwargs: object) -> None:
     raise AssertionError("bad input must be refused before anything runs or connects")
@@ -88,6 +90,31 @@ def test_run_refuses_an_unwritable_log_dir_before_connecting(tmp_path, capsys, m
 def test_swarm_refuses_bad_ids(capsys, drone_id):
     argv = ["swarm", "land", "--config", str(DEFAULT_CONFIG), "--id", drone_id]
     one_config_error(capsys, argv, "--id")
+
+
+@pytest.mark.parametrize("verb", [["run"], ["preflight"], ["swarm", "land"],
+                                  ["service", "install"]])
+def test_an_id_outside_swarm_drones_is_named_as_not_a_member(tmp_path, capsys, monkeypatch,
+                                                             verb):
+    monkeypatch.setattr(operate, "run", REAL_OPERATE_RUN)  # the check is in it, before sending
+    monkeypatch.setattr(operate, "send_command", never)
+    cfg = toml(tmp_path, "[swarm]\ndrones = [1, 2, 3]\n")
+    line = one_config_error(capsys, [*verb, "--config", cfg, "--id", "4"], "--id")
+    assert line == ("config error: --id: drone 4 is not in the swarm: not in "
+                    "swarm.drones = [1, 2, 3]")
+
+
+def test_under_mtls_an_id_outside_the_access_rules_is_not_a_member(tmp_path, capsys):
+    cfg = toml(tmp_path, '[security]\nprofile = "mtls"\n')
+    line = one_config_error(capsys, ["run", "--config", cfg, "--id", "17"], "--id")
+    assert "drone 17 is not in the swarm" in line and "drones 1..16" in line
+
+
+def test_a_member_or_an_open_swarm_passes_the_membership_check(tmp_path, monkeypatch):
+    monkeypatch.setattr(run_cmd, "main_run", lambda *a: 0)
+    listed = toml(tmp_path, "[swarm]\ndrones = [1, 2, 3]\n")
+    assert main(["run", "--config", listed, "--id", "3"]) == 0
+    assert main(["run", "--config", str(DEFAULT_CONFIG), "--id", "40"]) == 0  # profile none
 
 
 @pytest.mark.parametrize("wait", ["-1", "nan", "inf", "-inf", "601", "soon"])
