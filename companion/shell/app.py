@@ -315,6 +315,8 @@ class DroneApp:
             wake.set_result(None)
 
     def _why_give_up(self, now_s: float) -> str | None:
+        if self.signals >= 2:
+            return "second signal"
         if now_s >= self.shutdown_deadline_s:
             return "shutdown took too long"
         if (self.core.state is State.FAILSAFE

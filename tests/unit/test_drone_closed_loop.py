@@ -253,6 +253,8 @@ def test_second_signal_lands_at_once_and_exits_1():
 
     s.play(scenario)
     assert s.exit_codes() == [1] and d.autopilot.calls[-1] == "land"
+    assert "second signal: commanding land and exiting" in d.lines  # what it asked, not late
+    assert not any(x.startswith("shutdown took too long") for x in d.lines)
 
 
 def test_failsafe_that_never_lands_gives_up_after_the_shutdown_timeout():
