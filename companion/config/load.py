@@ -172,19 +172,33 @@ def parse_config(
     drone_id: int | None = None,
     overrides: dict[str, Any] | None = None,
 ) -> SwarmConfig:
-    """Validate a parsed TOML document (plus per-drone and command-line overrides)."""
-    merged = copy.deepcopy(data)
-    if drone_id is not None:
-        per_drone = merged.get("drone", {}).get(str(drone_id), {})
-        if not isinstance(per_drone, dict):
-            raise ConfigError(f"drone.{drone_id}", "must be a table")
-        merged = _merge(merged, per_drone)
-    if overrides:
-        merged = _merge(merged, overrides)
+    """Validate a parsed TOML document (plus per-drone and command-line overrides): the shared
+    tables, then every ``[drone.<id>]`` table over them (a problem there named by its whole
+    path, ``drone.2.mavlink.ulr``, whichever drone is loading), then the semantics for
+    ``drone_id``."""
+    shared = _merge(copy.deepcopy(data), overrides) if overrides else copy.deepcopy(data)
     try:
-        cfg = SwarmConfig.model_validate(merged)
+        cfg = SwarmConfig.model_validate(shared)
     except ValidationError as exc:
         raise ConfigError([_describe(e) for e in exc.errors()]) from None  # type: ignore[arg-type]
+    per_drone_problems: list[tuple[str, str]] = []
+    for key, table in (data.get("drone") or {}).items():
+        if not (isinstance(table, dict) and key.isdigit()):
+            continue  # not a drone table: _check_semantics says so
+        merged = _merge(_merge(copy.deepcopy(data), table), overrides or {})
+        try:
+            mine = SwarmConfig.model_validate(merged)
+        except ValidationError as exc:
+            per_drone_problems += [(f"drone.{key}.{k}", m)
+                                   for k, m in (_describe(e) for e in exc.errors())]
+            continue
+        if drone_id is not None and key == str(drone_id):
+            cfg = mine
+    if per_drone_problems:
+        raise ConfigError(per_drone_problems)
+    if drone_id is not None and not isinstance(data.get("drone", {}).get(str(drone_id), {}),
+                                                 dict):
+        raise ConfigError(f"drone.{drone_id}", "must be a table")
     problems = _check_semantics(cfg)
     if problems:
         raise ConfigError(problems)

@@ -62,6 +62,18 @@ def test_per_drone_override_and_command_line_override():
     assert parse_config(data, overrides={"sim": {"agents": 3}}).sim.agents == 3
 
 
+@pytest.mark.parametrize("drone_id", [None, 1, 2])
+def test_a_typo_in_any_drone_table_is_named_by_its_whole_path_whoever_loads(drone_id):
+    data = {"drone": {"2": {"mavlink": {"ulr": "serial:///dev/ttyAMA0:921600"}},
+                      "3": {"curve": {"radius_m": -1.0}}}}
+    with pytest.raises(ConfigError) as err:
+        parse_config(data, drone_id=drone_id)
+    lines = str(err.value).splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("drone.2.mavlink.ulr: unknown key"), lines
+    assert lines[1].startswith("drone.3.curve.radius_m: "), lines
+
+
 def test_config_objects_are_frozen():
     cfg = parse_config({})
     with pytest.raises(Exception, match="frozen"):
