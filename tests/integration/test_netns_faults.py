@@ -50,6 +50,18 @@ def lab(tmp_path: Path):
         yield made
 
 
+def blind_while_leaving(said: str) -> bool:
+    """Whether drone 2, between ``→ leaving`` and ``left: leaving → landing``, found every
+    other drone silent or lost (its obstacle watch says so per drone, apart from the leave):
+    only then was it cut off from the drones in the air while it was still leaving. Under 20 %
+    loss a short leave can end before the 2.5 s of silence it takes."""
+    part = said[said.rfind("→ leaving"):]
+    part = part[:part.find("left: leaving → landing")] if "left: leaving" in part else part
+    unheard = {i for i in range(1, DRONES + 1)
+               if f"obstacle: drone {i} silent" in part or f"obstacle: drone {i} lost" in part}
+    return unheard >= set(range(1, DRONES + 1)) - {2}
+
+
 def settle(run, seconds: float) -> bool:
     """Fly ``seconds``; whether everyone is in formation at the end (as the ground station
     sees them: under this loss its roster may miss one for a moment)."""
@@ -119,8 +131,10 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         assert "formation holds" in out[i], out[i]
     assert "obstacle: drone 2 silent" in out[1] or "obstacle: drone 2 lost" in out[1], out[1]
     assert any("'s formation holds" in o for o in out.values()), "nobody held for another"
-    if leave_cut:
+    if leave_cut and blind_while_leaving(out[2]):
         assert "leaving: hears none of the drones in the air; holding here" in out[2], out[2]
+    elif leave_cut:  # it still heard some of them when it was over its take-off spot
+        print("\ndrone 2 cut off while leaving: it had left before the cut silenced everyone")
     want = load_config(run.config_path).safety.min_separation_m
     worst = []
     for name, (t_from, t_to, wall_end) in phases.items():
