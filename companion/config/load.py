@@ -189,8 +189,8 @@ def parse_config(
         try:
             mine = SwarmConfig.model_validate(merged)
         except ValidationError as exc:
-            per_drone_problems += [(f"drone.{key}.{k}", m)
-                                   for k, m in (_describe(e) for e in exc.errors())]
+            described = [_describe(e) for e in exc.errors()]  # type: ignore[arg-type]
+            per_drone_problems += [(f"drone.{key}.{k}", m) for k, m in described]
             continue
         if drone_id is not None and key == str(drone_id):
             cfg = mine
