@@ -146,6 +146,7 @@ def check_set_neighbours_relinks_and_forgets_the_old(rig: LinkRig) -> None:
     rig.wait_until(lambda: (publish_all(1), me.latest(3) and me.latest(4))[1] is not None)
     for seq in range(2, 12):
         publish_all(seq)
+        time.sleep(0.005)  # at a drone's pace, not one burst (a real link may drop a burst)
     rig.settle()
     after = me.counters().state_from
     assert after.get(1) == before.get(1) and after.get(2) == before.get(2)
