@@ -62,10 +62,10 @@ def write_plots(log: FlightLog, out_dir: str | Path) -> list[Path]:
     return paths
 
 
-def _span(*values: np.ndarray) -> float:
-    """The widest range of finite values among ``values`` (at least 0.1 m)."""
-    finite = [v[np.isfinite(v)] for v in values]
-    return max([0.1] + [float(np.ptp(v)) for v in finite if len(v)])
+def _span(values: np.ndarray) -> float:
+    """The range of the finite ``values`` (at least 0.1 m)."""
+    finite = values[np.isfinite(values)]
+    return max(0.1, float(np.ptp(finite))) if len(finite) else 0.1
 
 
 def _save_views(log: FlightLog, path: Path) -> Path:
@@ -87,9 +87,8 @@ def _save_views(log: FlightLog, path: Path) -> Path:
     ax3.set(xlabel="east (m)", ylabel="north (m)", title="Trajectories")
     ax3.set_zlabel("up (m)")
     ax3.yaxis.set_major_locator(MaxNLocator(3))
-    widest_m = max(_span(e), _span(n), _span(up))
-    ax3.set_box_aspect(tuple(max(s, 0.4 * widest_m) for s in (_span(e), _span(n), _span(up))),
-                       zoom=0.9)
+    spans_m = (_span(e), _span(n), _span(up))
+    ax3.set_box_aspect(tuple(max(s, 0.4 * max(spans_m)) for s in spans_m), zoom=0.9)
     axy.set(ylabel="north (m)", title="Top view", aspect="equal", adjustable="datalim")
     axz.set(xlabel="east (m)", ylabel="up (m)", title="Side view (from the south)")
     for ax in (axy, axz):

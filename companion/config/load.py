@@ -196,9 +196,6 @@ def parse_config(
             cfg = mine
     if per_drone_problems:
         raise ConfigError(per_drone_problems)
-    if drone_id is not None and not isinstance(data.get("drone", {}).get(str(drone_id), {}),
-                                                 dict):
-        raise ConfigError(f"drone.{drone_id}", "must be a table")
     problems = _check_semantics(cfg)
     if problems:
         raise ConfigError(problems)
