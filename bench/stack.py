@@ -149,7 +149,7 @@ def scale_rows(flights: list[dict[str, Any]], fl: dict[str, Any] | None = None
             f"{fmt(f.get('theory_time_after_formation_s'), 1)} s from "
             f"{fmt(f.get('spacing_error_at_formation_pct'), 0, ' %')}), min sep "
             f"{fmt(f.get('min_separation_m'), 2, ' m')} (whole flight "
-            f"{fmt(f.get('min_separation_airborne_m'), 2, ' m')}), companion CPU "
+            f"{fmt(f.get('min_separation_flying_m'), 2, ' m')}), companion CPU "
             f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
             f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"))
     if fl is not None:

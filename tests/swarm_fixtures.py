@@ -52,19 +52,19 @@ def truth_rows(run: SwarmRun) -> list[dict[str, str]]:
         return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
-def closest_airborne_m(run: SwarmRun, since_s: float = 0.0) -> float:
-    """Closest approach of two airborne vehicles in the truth log from ``since_s`` on."""
+def closest_flying_m(run: SwarmRun, since_s: float = 0.0) -> float:
+    """Closest approach in the truth log from ``since_s`` on between a flying vehicle and any
+    other, landed or not (a drone landing onto a landed one is a collision)."""
     return _closest(r for r in truth_rows(run) if float(r["t_s"]) >= since_s)
 
 
 def _closest(rows: Iterable[dict[str, str]]) -> float:
-    by_t: dict[str, list[tuple[float, float, float]]] = {}
+    by_t: dict[str, list[tuple[tuple[float, float, float], bool]]] = {}
     for r in rows:
-        if r["landed"] == "0":
-            by_t.setdefault(r["t_s"], []).append(
-                (float(r["n_m"]), float(r["e_m"]), float(r["d_m"])))
-    return min((math.dist(a, b) for pts in by_t.values() for i, a in enumerate(pts)
-                for b in pts[i + 1:]), default=math.inf)
+        by_t.setdefault(r["t_s"], []).append(
+            ((float(r["n_m"]), float(r["e_m"]), float(r["d_m"])), r["landed"] == "0"))
+    return min((math.dist(a, b) for pts in by_t.values() for i, (a, fa) in enumerate(pts)
+                for b, fb in pts[i + 1:] if fa or fb), default=math.inf)
 
 def truth_time_s(run: SwarmRun) -> float:
     """Now on the SITL's truth-log clock (seconds since its ready line)."""
@@ -72,8 +72,9 @@ def truth_time_s(run: SwarmRun) -> float:
     return time.monotonic() - run.sitl.ready_monotonic
 
 
-def closest_airborne_between_m(run: SwarmRun, from_s: float, to_s: float) -> float:
-    """Closest approach of two airborne vehicles in the truth log within [from_s, to_s)."""
+def closest_flying_between_m(run: SwarmRun, from_s: float, to_s: float) -> float:
+    """Closest approach in the truth log within [from_s, to_s) between a flying vehicle and any
+    other, landed or not."""
     return _closest(r for r in truth_rows(run) if from_s <= float(r["t_s"]) < to_s)
 
 

@@ -110,9 +110,10 @@ def _report(run: SwarmRun, out: Path, say: Callable[[str], None]) -> Summary | N
         return None
     summary = summarize(log)
     print(format_summary(summary))
-    sep = run.sitl_exit.get("min_separation_airborne_m")
+    sep = run.sitl_exit.get("min_separation_flying_m")
     if sep is not None:
-        print(f"SITL ground truth: minimum airborne separation {sep} m")
+        print(f"SITL ground truth: closest approach {sep} m (a flying drone to any other, "
+              "landed or not)")
     write_figures(log, out, "--out", to_stderr=False)
     return summary
 

@@ -1,24 +1,9 @@
 """One drone's logic, tick by tick, without I/O: an observation in, a decision out.
 
-:class:`DroneCore` orchestrates; the policies live beside it, each with its constants:
-:mod:`~companion.drone.ring_view` (who is in the ring, phases now),
-:mod:`~companion.drone.watch` (failsafes, take-off and join progress),
-:mod:`~companion.drone.identity` (a duplicate id, the start gate),
-:mod:`~companion.drone.mode_confirm` (land, hold and return retried until confirmed),
-:mod:`~companion.drone.guard` (the separation guard), :mod:`~companion.drone.holding` (why the
-formation holds), :mod:`~companion.drone.joining` (the deconflicted join),
-:mod:`~companion.drone.transit` (leaving by transit layers), :mod:`~companion.drone.announce`
-(what goes to the others, and when) and :mod:`~companion.drone.setpoints` (setpoint shaping).
-What a move of the flight machine does to this bookkeeping is the machine's to say
-(:data:`~companion.flight.machine.ON_ENTRY`, :data:`~companion.flight.machine.ON_ACTION`);
-:meth:`DroneCore.handle` performs it. The asyncio shell (:mod:`companion.shell.app`) builds one
-:class:`~companion.drone.observation.Observation` per tick, performs the actions the core
-returns (arm, take off, …) and reports their outcomes back with :meth:`DroneCore.handle`,
-:meth:`DroneCore.on_armed` and :meth:`DroneCore.on_offboard_started`.
-
-Joining is the formation law itself with ``limits.join_speed_m_s`` as its speed limit: from
-wherever the drone is, it flies to the curve point at its own phase at bounded speed, so there
-is no setpoint jump when it reaches the curve and the full limits take over.
+:class:`DroneCore` orchestrates; the policies live beside it, each with its constants (the
+package's docstring lists them). What a move of the flight machine does to this bookkeeping is
+the machine's to say (:data:`~companion.flight.machine.ON_ENTRY`,
+:data:`~companion.flight.machine.ON_ACTION`); :meth:`DroneCore.handle` performs it.
 """
 
 from __future__ import annotations
@@ -28,6 +13,7 @@ from dataclasses import dataclass
 
 from companion.config.schema import SwarmConfig
 from companion.drone import ring_view
+from companion.drone.air_hold import AirHold, HoldWhy, known_positions, nothing_below
 from companion.drone.announce import Announcer, empty_row, reference_cells, state_cells
 from companion.drone.aside import StepAside
 from companion.drone.controllers import Laws
@@ -122,6 +108,8 @@ class DroneCore:
                                limits=self.join_ctl.limits, kind=self.kind,
                                ranked=slots is not None)
         self.holding_for: str | None = None
+        self.air_hold = AirHold()  # held in the air with a land to come (air_hold.py)
+        self.blind = False  # at the last tick it heard none of the drones in the air
         self.holds_own = False  # the formation holds for a reason of this drone's own
         self.clock = SwarmClock()
         self.settle = JoinSettle()
@@ -152,16 +140,6 @@ class DroneCore:
         """The current way down (transit layer and legs)."""
         return self.transit.plan
 
-    @property
-    def state_every(self) -> int:
-        """Ticks between two states sent to the neighbours (``control.state_rate_hz``)."""
-        return self.announcer.state_every
-
-    @property
-    def nearest_m(self) -> float:
-        """Distance to the nearest other airborne drone at the last tick (inf: none known)."""
-        return self.guard.nearest_m
-
     # --- inputs from outside a tick (action outcomes, signals) ---------------------------
     def handle(self, inp: Input, now_s: float) -> tuple[Action, ...]:
         """Apply one input at ``now_s``; raise :class:`TransitionRefused` if not accepted.
@@ -170,6 +148,8 @@ class DroneCore:
         step = self.machine.step(inp)
         for effect in step.effects:
             self._perform(effect, now_s)
+        if step.after is not step.before:
+            self.air_hold.entered(step.after, inp, self.blind)
         return step.actions
 
     def _perform(self, effect: Effect, now_s: float) -> None:
@@ -242,6 +222,8 @@ class DroneCore:
                 if inp is Input.START and not self._may_start(obs, d):
                     continue
                 self._try(inp, obs.now_s, d)
+                if inp is Input.HOLD and self.state is State.HOLDING:
+                    self.air_hold.hold(HoldWhy.OPERATOR)
         if self.autostart and self.state is State.READY and self._may_start(obs, d, quiet=True):
             self._try(Input.START, obs.now_s, d)
 
@@ -254,6 +236,7 @@ class DroneCore:
         if overloaded and self.state in FLYING and self.offboard_since_s is not None:
             d.notes.append(f"{overloaded}: holding (PX4 Hold); start resumes, land lands")
             self._try(Input.HOLD, now, d)
+            self.air_hold.hold(HoldWhy.OVERLOAD)
         inp, note = self.watch.check(self.state, self.entered_s, now, obs.sample, obs.status,
                                      self.home_ned_m, self.offboard_since_s)
         if note:
@@ -315,14 +298,30 @@ class DroneCore:
                     math.dist(s.pos, target))
         if self.state in FLYING:
             return self._follow_law(obs, s, row, d)
+        if self.state in (State.LEAVING, State.HOLDING):
+            return self._way_down(obs, s, d), 0.0, math.nan
+        return None, 0.0, math.nan
+
+    def _way_down(self, obs: Observation, s: _Scene, d: _Decision) -> Setpoint | None:
+        """Leaving by the transit layers (transit.py), or held in the air with a land to come
+        (air_hold.py): never straight down onto a drone below."""
+        below = nothing_below(s.pos, known_positions(obs.link, s.others, s.pic.positions, self.id),
+                              COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
+        setpoint, hold = None, self.air_hold
         if self.state is State.LEAVING:
             setpoint, inp = self.transit.fly(obs.now_s, s.pos, s.vel, s.push, s.airborne,
                                              s.others, s.pic, self.home_ned_m, self.entered_s,
                                              d.notes)
-            if inp is not None:
-                self._try(inp, obs.now_s, d)
-            return setpoint, 0.0, math.nan
-        return None, 0.0, math.nan
+            inp = hold.leaving(inp, self.leave.held_at is not None, s.pic.blind, below)
+        else:
+            inp = hold.decide(self.state, obs.now_s, s.pic.hears, below)
+        d.notes.extend(hold.notes)
+        hold.notes.clear()
+        if inp is not None:
+            self._try(inp, obs.now_s, d)
+            if inp is Input.HOLD and self.state is State.HOLDING:  # blind past the timeout
+                hold.hold(HoldWhy.BLIND)
+        return setpoint
 
     def _follow_law(self, obs: Observation, s: _Scene, row: LogRow[float], d: _Decision
                     ) -> tuple[Setpoint, float, float]:
@@ -370,6 +369,7 @@ class DroneCore:
         """Airborne drones out of the formation: hold the formation, or land (obstacles.py)."""
         pic, notes = self.obstacles.update(obs.link, others, obs.now_s)
         d.notes.extend(notes)
+        self.blind = pic.blind
         flying = self.state in FLYING
         if pic.land_reason and flying:
             d.notes.append(f"obstacle: {pic.land_reason}: leaving to land")

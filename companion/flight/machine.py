@@ -12,8 +12,14 @@ reports it (an operator ``hold`` on the ground, say) and the state does not chan
                            land/stop/signal (in the air): LEAVING ←───────────┘
                                                            │
                                LANDING ←──────── left ─────┘ → DONE (exit 0)
-    hold → HOLDING (PX4 Hold; start resumes), return → RETURNING (PX4 RTL),
-    position/link/offboard lost → FAILSAFE (land) → DONE (exit 1)
+    hold → HOLDING (PX4 Hold; start resumes the join; land, stop and signals resume offboard
+    and leave by the transit layers, never straight down onto a drone below),
+    return → RETURNING (PX4 RTL), position/link/offboard lost → FAILSAFE (land) → DONE (exit 1)
+
+A drone lands where it is (PX4 Land) only where nothing is below it: from the ground states,
+while taking off (over its own take-off spot), above its landing spot after leaving, and as the
+last resort — ``land_here``, once nothing is below — when it cannot fly its way down
+(``drone/air_hold.py``), or in a failsafe, when the companion cannot steer at all.
 """
 
 from __future__ import annotations
@@ -80,6 +86,7 @@ class Input(Enum):
     LINK_LOST = "link_lost"  # the autopilot stopped talking
     GEOFENCE = "geofence"
     DUPLICATE_ID = "duplicate_id"  # another process flies under this id: the newcomer stops
+    LAND_HERE = "land_here"  # holding, it cannot fly its way down: nothing is below it now
 
 
 class Action(Enum):
@@ -188,12 +195,14 @@ TRANSITIONS: Final[dict[tuple[State, Input], tuple[State, tuple[Action, ...]]]] 
     (S.FORMATION, I.OFFBOARD_LOST): (S.FAILSAFE, (A.LAND,)),
     (S.FORMATION, I.GEOFENCE): (S.FAILSAFE, (A.LAND,)),
     (S.FORMATION, I.LINK_LOST): (S.FAILSAFE, ()),
-    # holding (PX4 Hold): start resumes the join, land lands where it is
+    # holding (PX4 Hold): start resumes the join; a land resumes offboard and leaves by the
+    # transit layers (landing in place came down onto the drone below: 0.10 m, measured)
     (S.HOLDING, I.START): (S.JOINING, (A.START_OFFBOARD,)),
     (S.HOLDING, I.HOLD): (S.HOLDING, ()),
-    (S.HOLDING, I.LAND): (S.LANDING, (A.LAND,)),
-    (S.HOLDING, I.STOP): (S.LANDING, (A.LAND,)),
-    (S.HOLDING, I.SIGNAL_LAND): (S.LANDING, (A.LAND,)),
+    (S.HOLDING, I.LAND): (S.LEAVING, (A.START_OFFBOARD,)),
+    (S.HOLDING, I.STOP): (S.LEAVING, (A.START_OFFBOARD,)),
+    (S.HOLDING, I.SIGNAL_LAND): (S.LEAVING, (A.START_OFFBOARD,)),
+    (S.HOLDING, I.LAND_HERE): (S.LANDING, (A.LAND,)),
     (S.HOLDING, I.SIGNAL_HOLD): (S.DONE, (A.EXIT_OK,)),
     (S.HOLDING, I.RETURN): (S.RETURNING, (A.RETURN,)),
     (S.HOLDING, I.LINK_LOST): (S.FAILSAFE, ()),
@@ -206,6 +215,9 @@ TRANSITIONS: Final[dict[tuple[State, Input], tuple[State, tuple[Action, ...]]]] 
     (S.LEAVING, I.HOLD): (S.HOLDING, (A.HOLD,)),
     (S.LEAVING, I.RETURN): (S.RETURNING, (A.RETURN,)),
     (S.LEAVING, I.SIGNAL_HOLD): (S.DONE, (A.HOLD, A.EXIT_OK)),
+    # offboard refused on the way out of a hold: PX4 Hold again (air_hold.py tries again, or
+    # lands where it is once nothing is below)
+    (S.LEAVING, I.OFFBOARD_FAILED): (S.HOLDING, (A.HOLD,)),
     (S.LEAVING, I.POSITION_LOST): (S.FAILSAFE, (A.LAND,)),
     (S.LEAVING, I.OFFBOARD_LOST): (S.FAILSAFE, (A.LAND,)),
     (S.LEAVING, I.GEOFENCE): (S.FAILSAFE, (A.LAND,)),
@@ -224,7 +236,7 @@ TRANSITIONS: Final[dict[tuple[State, Input], tuple[State, tuple[Action, ...]]]] 
     (S.RETURNING, I.SIGNAL_HOLD): (S.DONE, (A.HOLD, A.EXIT_OK)),
     (S.RETURNING, I.STOP): (S.RETURNING, ()),
     (S.RETURNING, I.SIGNAL_LAND): (S.RETURNING, ()),
-    (S.RETURNING, I.LAND): (S.LANDING, (A.LAND,)),
+    (S.RETURNING, I.LAND): (S.LEAVING, (A.START_OFFBOARD,)),  # PX4 RTL's path: ours instead
     (S.RETURNING, I.RETURN): (S.RETURNING, ()),
     (S.RETURNING, I.POSITION_LOST): (S.RETURNING, ()),
     # failsafe (landing): nothing changes its course; landed is a failed flight

@@ -111,8 +111,9 @@ class FakeSwarm:
         self.drones: dict[int, FakeDrone] = {}
         self.extra: list[FakeDrone] = []
         self._vehicles: list[FakeAutopilot] = []
-        #: the closest two airborne vehicles came, from their true positions (every time step)
-        self.min_airborne_separation_m = math.inf
+        #: the closest a flying vehicle came to any other, landed or not, from their true
+        #: positions (every time step)
+        self.min_flying_separation_m = math.inf
         self.clock.on_advance.append(self._separation)
         self._counter = 0
         self._autostart, self._autopilot = autostart, autopilot
@@ -138,11 +139,12 @@ class FakeSwarm:
         return FakeDrone(app, ap, link, log, lines)
 
     def _separation(self, _dt_s: float) -> None:
-        up = [ap.pos for ap in self._vehicles if ap.in_air]
-        for i, a in enumerate(up):
-            for b in up[i + 1:]:
-                self.min_airborne_separation_m = min(self.min_airborne_separation_m,
-                                                     math.dist(a, b))
+        vs = self._vehicles
+        for i, a in enumerate(vs):
+            for b in vs[i + 1:]:
+                if a.in_air or b.in_air:
+                    self.min_flying_separation_m = min(self.min_flying_separation_m,
+                                                       math.dist(a.pos, b.pos))
 
     def kill(self, drone_id: int) -> None:
         """The companion dies (SIGKILL): its task ends, its vehicle is left to PX4's own

@@ -158,7 +158,7 @@ def test_secure_swarm_ignores_strangers_and_impostors(tmp_path):
     assert codes == {1: 0, 2: 0, 3: 0}
     rows = truth_rows(run)
     assert not any(r["armed"] == "1" and float(r["t_s"]) < legit_start_s - 0.5 for r in rows)
-    assert run.sitl_exit["min_separation_airborne_m"] > 0.5, run.sitl_exit
+    assert run.sitl_exit["min_separation_flying_m"] > 0.5, run.sitl_exit
 
 
 @pytest.mark.timeout(240)

@@ -94,10 +94,10 @@ def test_clocks_a_minute_apart_fly_as_synchronised_ones(tmp_path):
         lambda base: fly(tmp_path / "skewed", OFFSETS_S, base), drones=len(OFFSETS_S))
     print(f"\ntruth spacing error over the last 10 s of formation: synchronised "
           f"{synced_err:.2f} %, clocks offset {sorted(OFFSETS_S.values())} s: {skewed_err:.2f} %"
-          f"; min airborne separation {synced_exit['min_separation_airborne_m']:.2f} / "
-          f"{skewed_exit['min_separation_airborne_m']:.2f} m")
+          f"; min airborne separation {synced_exit['min_separation_flying_m']:.2f} / "
+          f"{skewed_exit['min_separation_flying_m']:.2f} m")
     assert skewed_err < 5.0 and skewed_err == pytest.approx(synced_err, abs=2.0)
-    assert skewed_exit["min_separation_airborne_m"] > 0.5
+    assert skewed_exit["min_separation_flying_m"] > 0.5
     # the logs of the skewed swarm analyse across drones (one swarm clock in every file)
     s = skewed.summary()
     assert s.agents == len(OFFSETS_S) and s.final_spacing_error_pct is not None

@@ -76,7 +76,7 @@ def assert_converged(run: SwarmRun, n: int) -> None:
         assert max(r.values()) < 0.1, (agent, r)
     assert s.latency_ms_median is not None and s.latency_ms_median < 25.0
     if n > 1:  # ground truth from the SITL: nobody came close to anybody in the air
-        assert run.sitl_exit["min_separation_airborne_m"] > 0.5, run.sitl_exit
+        assert run.sitl_exit["min_separation_flying_m"] > 0.5, run.sitl_exit
 
 
 @pytest.mark.timeout(240)

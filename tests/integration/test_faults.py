@@ -17,8 +17,8 @@ from companion.config.load import load_config
 from companion.flight.machine import State
 from companion.ground.status_table import swarm_rows
 from tests.swarm_fixtures import (
-    closest_airborne_between_m,
-    closest_airborne_m,
+    closest_flying_between_m,
+    closest_flying_m,
     spacing_error_pct,
     swarm_run,
     truth_time_s,
@@ -55,7 +55,7 @@ def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_
         assert "obstacle: drone 2 lost in the air" in out and "formation holds" in out
         assert "may still hover there" in out
     want = load_config(run.config_path).safety.min_separation_m
-    after = closest_airborne_m(run, t_fault)
+    after = closest_flying_m(run, t_fault)
     print(f"\n{how}: closest approach after the fault {after:.2f} m (truth)")
     assert after >= want, after
 
@@ -78,9 +78,9 @@ def test_a_mavlink_cut_ends_in_a_landing_that_is_retried_until_it_happens(tmp_pa
     assert codes == {1: 1, 2: 0, 3: 0}
     out = (run.out / "companion-1.out").read_text()
     assert "sending it again" in out and "autopilot in LAND, as commanded" in out
-    print(f"\nMAVLink cut: closest {run.sitl_exit['min_separation_airborne_m']} m (truth, "
+    print(f"\nMAVLink cut: closest {run.sitl_exit['min_separation_flying_m']} m (truth, "
           "whole flight)")
-    assert run.sitl_exit["min_separation_airborne_m"] >= 1.0, run.sitl_exit
+    assert run.sitl_exit["min_separation_flying_m"] >= 1.0, run.sitl_exit
 
 
 @pytest.mark.timeout(300)
@@ -113,8 +113,8 @@ def test_telemetry_stopped_then_a_position_jump(tmp_path):
     assert "formation holds: drone 1 is out of formation in the air" in out2, out2
     assert "position estimate jumped 1.0" in (run.out / "companion-3.out").read_text()
     want = load_config(run.config_path).safety.min_separation_m
-    telemetry = closest_airborne_between_m(run, 40.0, 62.0)
-    jump = closest_airborne_between_m(run, 62.0, 75.0)
+    telemetry = closest_flying_between_m(run, 40.0, 62.0)
+    jump = closest_flying_between_m(run, 62.0, 75.0)
     after_telemetry = spacing_error_pct(run, wall_62 - 5.0, wall_62)
     after_jump = spacing_error_pct(run, wall_75 - 5.0, wall_75)
     print(f"\ntelemetry stopped: closest {telemetry:.2f} m, spacing error after "
@@ -154,7 +154,7 @@ def test_a_killed_companion_restarted_in_the_air_rejoins_the_formation(tmp_path)
     out1 = (run.out / "companion-1.out").read_text()
     assert "obstacle: drone 2 lost in the air" in out1 and "obstacle: drone 2 is back" in out1
     want = load_config(run.config_path).safety.min_separation_m
-    closest = closest_airborne_m(run, t_fault)  # to the end: the landing included
+    closest = closest_flying_m(run, t_fault)  # to the end: the landing included
     after = spacing_error_pct(run, wall_end - 5.0, wall_end)
     print(f"\nrestart: back in formation {t_back - t_fault:.1f} s after the kill; closest "
           f"{closest:.2f} m (truth), spacing error after {after} %")
@@ -203,7 +203,7 @@ def test_a_full_disk_in_flight_stops_the_log_not_the_flight(tmp_path):
         out = (run.out / f"companion-{i}.out").read_text()
         assert out.count("warning: flight log stopped, flying on") == 1, out
     want = load_config(run.config_path).safety.min_separation_m
-    closest = closest_airborne_m(run, t_full)
+    closest = closest_flying_m(run, t_full)
     errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
     print(f"\ndisk full: closest {closest:.2f} m after it (truth), spacing error "
           f"{max(errs):.2f} % 10 s later (roster)")
@@ -241,7 +241,7 @@ def test_ten_drones_join_from_the_spawn_grid_without_the_guard_converge_and_land
         assert found is not None, out
         guard[i] = int(found.group(1))
     want = load_config(run.config_path).safety.min_separation_m
-    closest_join = closest_airborne_between_m(run, 0.0, t_formed)
+    closest_join = closest_flying_between_m(run, 0.0, t_formed)
     print(f"\n10-drone join: in formation {t_formed:.1f} s after the SITL started; closest "
           f"{closest_join:.2f} m (truth); guard activations {guard}")
     assert closest_join >= want, closest_join
@@ -253,4 +253,4 @@ def test_ten_drones_join_from_the_spawn_grid_without_the_guard_converge_and_land
     for agent, r in s.rmse_m.items():
         assert max(r.values()) < 0.1, (agent, r)
     assert s.latency_ms_median is not None and s.latency_ms_median < 25.0, s
-    assert run.sitl_exit["min_separation_airborne_m"] > 0.5, run.sitl_exit
+    assert run.sitl_exit["min_separation_flying_m"] > 0.5, run.sitl_exit

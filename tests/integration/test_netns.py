@@ -54,7 +54,7 @@ def fly(lab: Lab, profile: str, tmp_path: Path) -> tuple[NetnsSwarmRun, dict[int
 
 def check_and_report(run: NetnsSwarmRun, codes: dict[int, int | None], what: str) -> None:
     s = run.summary()
-    sep_m = run.sitl_exit.get("min_separation_airborne_m")
+    sep_m = run.sitl_exit.get("min_separation_flying_m")
     print(f"{what} under {LOSS_PCT:g} % loss + {DELAY_MS:g} ms delay ({run.lab.impairment}): "
           f"time to 5 % spacing {s.time_to_spacing_5pct_s} s, final spacing error "
           f"{s.final_spacing_error_pct} %, min separation (SITL truth, airborne) {sep_m} m, "

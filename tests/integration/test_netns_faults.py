@@ -31,7 +31,7 @@ from companion.config.load import load_config
 from companion.flight.machine import State
 from tests.netns import Lab, unavailable_reason
 from tests.netns_swarm import field_swarm, land_everyone
-from tests.swarm_fixtures import closest_airborne_between_m, spacing_error_pct, truth_time_s
+from tests.swarm_fixtures import closest_flying_between_m, spacing_error_pct, truth_time_s
 
 pytestmark = pytest.mark.slow
 
@@ -138,7 +138,7 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
     want = load_config(run.config_path).safety.min_separation_m
     worst = []
     for name, (t_from, t_to, wall_end) in phases.items():
-        closest = closest_airborne_between_m(run, t_from, t_to)
+        closest = closest_flying_between_m(run, t_from, t_to)
         after = (spacing_error_pct(run, wall_end - 5.0, wall_end)
                  if not name.startswith("landing") else None)
         print(f"\n{name}: closest approach {closest:.2f} m (SITL truth), spacing error after "

@@ -108,7 +108,7 @@ def test_three_vehicles_fly_every_setpoint_kind_and_land() -> None:
         assert sitl.stop() == 0
     s = exit_summary(sitl)
     assert s["counters"]["malformed"] == 0 and s["counters"]["bad_setpoint"] == 0
-    assert s["min_separation_airborne_m"] > 1.0
+    assert s["min_separation_flying_m"] > 1.0
 
 
 def test_offboard_refused_without_stream_and_loss_failsafe() -> None:

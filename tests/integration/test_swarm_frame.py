@@ -73,7 +73,7 @@ def fly(tmp_path: Path, geodetic: bool, base_port: int) -> dict[str, object]:
         assert "frame: GPS global origin" in out, out
     return {"centre": truth_centre(run.out / "truth.csv", t0, t1),
             "spacing_pct": run.summary().final_spacing_error_pct,
-            "min_sep_m": run.sitl_exit["min_separation_airborne_m"]}
+            "min_sep_m": run.sitl_exit["min_separation_flying_m"]}
 
 
 @pytest.mark.timeout(480)

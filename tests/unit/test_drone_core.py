@@ -86,7 +86,7 @@ def test_guard_pushes_away_from_an_intruder():
     out = guarded.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, 2}), {2: Received(intruder, 1.0)})))
     away = out.setpoint.vel_ned_m_s[0] - plain.vel_ned_m_s[0]
     assert away < -0.1  # m/s more away (north is towards the intruder)
-    assert guarded.nearest_m == pytest.approx(0.3)
+    assert guarded.guard.nearest_m == pytest.approx(0.3)
     assert any("separation guard" in n for n in out.notes)
 
 
@@ -315,7 +315,7 @@ def test_the_state_goes_to_the_neighbours_at_the_state_rate_and_a_change_at_once
     """At 50 Hz with ``control.state_rate_hz`` 10 every fifth tick's state goes out; a change
     of state or hold goes out at once (with the roster)."""
     core = core_in(TO_FORMATION)
-    assert core.state_every == 5
+    assert core.announcer.state_every == 5
     pos = (2.0, 0.0, -5.0)
     outs = [core.tick(obs(1.0 + 0.02 * k, pos)) for k in range(20)]
     assert all(o.state_msg is not None for o in outs)  # the roster's, when it is due
@@ -324,7 +324,7 @@ def test_the_state_goes_to_the_neighbours_at_the_state_rate_and_a_change_at_once
     assert all(o.state_due for o in outs if o.roster_due)
     cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
                         "control": {"state_rate_hz": 500.0}})
-    assert core_in(TO_FORMATION, cfg).state_every == 1  # never more often than the ticks
+    assert core_in(TO_FORMATION, cfg).announcer.state_every == 1  # never more often than the ticks
 
 
 def test_a_crossing_waits_beside_a_drone_still_climbing_to_its_layer():

@@ -31,7 +31,7 @@ def orphan_flight(action: str) -> FakeSwarm:
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
         await s.wait(10.0)
-        s.min_airborne_separation_m = math.inf  # from the kill on
+        s.min_flying_separation_m = math.inf  # from the kill on
         s.kill(2)
         await s.wait(1.0)
         for i in (1, 3, 4):
@@ -46,7 +46,7 @@ def test_an_orphan_that_hovers_holds_the_formation_then_lands_the_swarm():
     s = orphan_flight("hold")
     assert s.drones[2].autopilot.in_air  # PX4 holds it where it was
     assert [s.drones[i].exit_code for i in (1, 3, 4)] == [0, 0, 0]  # the others landed
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
     lines = s.drones[1].lines
     assert any("obstacle: drone 2 lost in the air" in x for x in lines)
     assert any("may still hover there" in x for x in lines)
@@ -59,7 +59,7 @@ def test_an_orphan_that_lands_holds_the_formation_then_the_rest_fly_on():
         d = s.drones[i]
         assert d.state is State.FORMATION and d.app.core.holding_for is None
         assert d.app.core.n_live == 3
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
     last = [r for r in s.rows() if r.state == "formation" and r.t_s > s.rows()[-1].t_s - 5]
     log = s.log()
     assert summarize(log.select(log.columns["t_s"] > last[0].t_s)).final_spacing_error_pct < 5
@@ -70,7 +70,7 @@ def test_a_held_drone_is_an_obstacle_the_formation_waits_for():
 
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
-        s.min_airborne_separation_m = math.inf
+        s.min_flying_separation_m = math.inf
         s.command("hold", target=2)
         await s.wait(20.0)
         assert s.drones[2].state is State.HOLDING
@@ -81,7 +81,7 @@ def test_a_held_drone_is_an_obstacle_the_formation_waits_for():
         assert not any(s.drones[i].app.core.holding_for for i in (1, 3))
 
     s.play(scenario)
-    assert s.min_airborne_separation_m > 1.0
+    assert s.min_flying_separation_m > 1.0
 
 
 def test_a_partition_that_does_not_heal_lands_both_sides():
@@ -130,7 +130,7 @@ def test_a_hold_anywhere_holds_everyone_who_hears_it_and_nobody_passes_it_on():
 
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
-        s.min_airborne_separation_m = math.inf
+        s.min_flying_separation_m = math.inf
         s.bus.partition({2}, {4}, SWARM_NAME)
         await s.wait(4.0)
         cores = {i: s.drones[i].app.core for i in (1, 2, 3, 4)}
@@ -150,7 +150,7 @@ def test_a_hold_anywhere_holds_everyone_who_hears_it_and_nobody_passes_it_on():
         assert not any(sent_held(i) for i in (1, 2, 3, 4))
 
     s.play(scenario)
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
     assert any("formation holds: drone 2's formation holds" in x for x in s.drones[1].lines)
 
 
@@ -214,7 +214,7 @@ def test_a_killed_companion_started_again_rejoins_its_flying_vehicle():
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
         await s.wait(5.0)
-        s.min_airborne_separation_m = math.inf  # from the kill on
+        s.min_flying_separation_m = math.inf  # from the kill on
         s.kill(2)
         await s.wait(3.0)
         assert s.drones[2].autopilot.in_air
@@ -231,7 +231,7 @@ def test_a_killed_companion_started_again_rejoins_its_flying_vehicle():
     assert (calls.count("arm"), calls.count("takeoff"), calls.count("start_offboard")) == (1, 1, 2)
     assert again.exit_code == 0
     assert any("obstacle: drone 2 is back" in x for x in s.drones[1].lines)
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
 
 
 def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
@@ -316,7 +316,7 @@ def cut_while_leaving(extra: dict, cut_s: float, heal: bool) -> tuple[FakeSwarm,
 
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
-        s.min_airborne_separation_m = math.inf
+        s.min_flying_separation_m = math.inf
         s.command("land", target=2)
         d = s.drones[2]
         assert await s.until(lambda: d.state is State.LEAVING
@@ -349,7 +349,7 @@ def test_a_leaving_drone_cut_off_holds_where_it_is_and_leaves_on_when_it_hears_a
     assert any("obstacle: drone 2 silent" in x or "obstacle: drone 2 lost" in x
                for x in s.drones[1].lines)
     assert all(s.drones[i].state is State.FORMATION for i in (1, 3, 4))
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
 
 
 @pytest.mark.parametrize("action", ["land", "hold"])
@@ -364,7 +364,7 @@ def test_a_leaving_drone_cut_off_past_the_orphan_timeout_does_what_the_others_ex
     else:  # PX4 Hold, where the others last heard of it; they land the swarm
         assert d.state is State.HOLDING and d.autopilot.mode == "HOLD" and d.autopilot.in_air
         assert [s.drones[i].exit_code for i in (1, 3, 4)] == [0, 0, 0]
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
 
 
 def test_a_hold_the_autopilot_takes_late_is_bridged_by_a_stop_not_the_last_setpoint():
@@ -482,7 +482,7 @@ def test_a_held_formation_keeps_each_drone_at_its_point_of_the_curve_while_it_st
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 90.0)
         await s.wait(5.0)
-        s.min_airborne_separation_m = math.inf
+        s.min_flying_separation_m = math.inf
         s.clock.on_advance.append(watch)
         s.command("land", target=3)
         assert await s.until(lambda: bool(stepped), 10.0)
@@ -494,7 +494,7 @@ def test_a_held_formation_keeps_each_drone_at_its_point_of_the_curve_while_it_st
     assert stepped - {3}, "nobody stepped aside: the test shows nothing"
     assert all(i in back and back[i] < 0.05 for i in stepped), (stepped, back)
     assert all(s.drones[i].state is State.FORMATION for i in (1, 2, 4, 5, 6))
-    assert s.min_airborne_separation_m > 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
     assert any("back at its point of the curve" in x for i in stepped for x in s.drones[i].lines)
 
 
@@ -559,3 +559,42 @@ def test_ten_drones_packed_closer_than_the_climb_keeps_never_walk_a_climb_down()
     assert s.exit_codes() == [0] * 10
     assert len(began) == 10
     assert all(lowest[i] - began[i] < 0.3 for i in began), {i: lowest[i] - began[i] for i in began}
+
+
+def test_a_blind_px4_hold_resumes_leaving_once_it_hears_the_swarm_again():
+    """Cut off while leaving past the orphan timeout (PX4 Hold: what its vehicle does), then
+    the network heals: it resumes offboard and lands at home (it held in the air for good)."""
+    s, seen = cut_while_leaving({"safety": {"orphan_action": "hold"}}, 12.0, heal=True)
+    d = s.drones[2]
+    assert seen["state_after_cut"] is State.HOLDING
+    assert any("resuming offboard to leave by the transit layers" in x for x in d.lines)
+    assert d.exit_code == 0 and not d.autopilot.in_air
+    assert math.dist(d.autopilot.pos[:2], d.autopilot.home_ned_m[:2]) < 0.5  # landed at home
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
+
+
+def test_an_operator_land_reaching_a_blind_drone_lands_it_where_it_is_once_nothing_is_below():
+    """Blind in PX4 Hold (nobody hears it), the operator's land gets through: it cannot fly
+    its layers unseen, so it comes straight down where it holds — nothing is below it."""
+    s = FakeSwarm(config({"safety": {"orphan_action": "hold"}}), 4)
+    seen: dict = {}
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        s.min_flying_separation_m = math.inf
+        s.command("land", target=2)
+        d = s.drones[2]
+        assert await s.until(lambda: d.state is State.LEAVING
+                             and d.autopilot.vel[2] < -0.3, 10.0)  # climbing
+        s.bus.partition({2}, {1, 3, 4}, SWARM_NAME)
+        assert await s.until(lambda: d.state is State.HOLDING, 15.0)
+        seen["held_at"] = tuple(d.autopilot.pos)
+        s.command("land", target=2)
+        assert await s.until(lambda: d.exit_code is not None, 30.0)
+
+    s.play(scenario)
+    d = s.drones[2]
+    assert d.exit_code == 0 and not d.autopilot.in_air
+    assert math.dist(d.autopilot.pos[:2], seen["held_at"][:2]) < 0.5  # down where it held
+    assert any("nothing below: landing where it is" in x for x in d.lines), d.lines[-8:]
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m

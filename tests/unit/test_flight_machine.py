@@ -100,9 +100,10 @@ formation   geofence           failsafe    land
 formation   link_lost          failsafe    -
 holding     start              joining     start_offboard
 holding     hold               holding     -
-holding     land               landing     land
-holding     stop               landing     land
-holding     signal_land        landing     land
+holding     land               leaving     start_offboard
+holding     stop               leaving     start_offboard
+holding     signal_land        leaving     start_offboard
+holding     land_here          landing     land
 holding     signal_hold        done        exit_ok
 holding     return             returning   return_to_launch
 holding     link_lost          failsafe    -
@@ -114,6 +115,7 @@ leaving     signal_land        leaving     -
 leaving     hold               holding     hold
 leaving     return             returning   return_to_launch
 leaving     signal_hold        done        hold exit_ok
+leaving     offboard_failed    holding     hold
 leaving     position_lost      failsafe    land
 leaving     offboard_lost      failsafe    land
 leaving     geofence           failsafe    land
@@ -131,7 +133,7 @@ returning   link_lost          failsafe    -
 returning   signal_hold        done        hold exit_ok
 returning   stop               returning   -
 returning   signal_land        returning   -
-returning   land               landing     land
+returning   land               leaving     start_offboard
 returning   return             returning   -
 returning   position_lost      returning   -
 failsafe    landed             done        exit_failed
@@ -312,5 +314,5 @@ def test_history_keeps_only_the_newest_transitions_under_a_command_flood():
         m.handle(Input.HOLD)
     assert len(m.history) == HISTORY_LEN
     m.handle(Input.LAND)
-    assert m.history[-1] == (State.HOLDING, Input.LAND, State.LANDING)
+    assert m.history[-1] == (State.HOLDING, Input.LAND, State.LEAVING)
     assert len(m.history) == HISTORY_LEN

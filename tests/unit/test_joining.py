@@ -100,7 +100,7 @@ def test_ten_drones_join_from_one_row_without_the_guard_and_never_closer_than_1_
         await s.wait(10.0)
 
     s.play(scenario, limit_s=400)
-    assert s.min_airborne_separation_m >= 1.0, s.min_airborne_separation_m
+    assert s.min_flying_separation_m >= 1.0, s.min_flying_separation_m
     assert [d.app.core.guard.activations for d in s.drones.values()] == [0] * 10
     for d in s.drones.values():
         assert any("join: climb to its layer" in x for x in d.lines)

@@ -112,7 +112,7 @@ def test_an_overloaded_drone_holds_in_px4_hold_the_others_hold_around_it_and_sta
     said = "\n".join(s.drones[2].lines)
     assert "control loop overloaded" in said and "holding (PX4 Hold)" in said
     assert all("overloaded" not in line for i in (1, 3) for line in s.drones[i].lines)
-    assert s.min_airborne_separation_m > cfg.safety.min_separation_m
+    assert s.min_flying_separation_m > cfg.safety.min_separation_m
 
 
 def test_an_overload_from_the_start_holds_only_once_offboard_runs():

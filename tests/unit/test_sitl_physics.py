@@ -104,3 +104,18 @@ def test_proximity_records_the_closest_pairs_and_pushes_only_the_one_below() -> 
     assert math.isclose(sep.min_m, math.hypot(0.1, 1.0))
     assert proximity.pairs(sep, pos, [True, True, False], 2.0, 0.0, 0.6) == [0.0, 0.0, 0.0]
     assert sep.t_s == 1.5  # not closer than before: the record stands
+
+
+def test_the_safety_figure_counts_a_landed_vehicle_under_a_flying_one() -> None:
+    """A drone coming down onto a landed one is a collision: the flying-vs-any figure sees it,
+    the both-airborne one cannot."""
+    sep = proximity.Separation()
+    pos = [(0.0, 0.0, 0.0), (0.07, 0.0, -0.1), (9.0, 0.0, -3.0), (9.0, 3.0, -3.0)]
+    proximity.pairs(sep, pos, [False, True, True, True], 4.0, 0.0, 0.6)
+    assert sep.pair_flying == (1, 2) and sep.t_flying_s == 4.0
+    assert math.isclose(sep.min_flying_m, math.hypot(0.07, 0.1))
+    assert sep.pair_airborne == (3, 4) and math.isclose(sep.min_airborne_m, 3.0)
+    proximity.pairs(sep, [(0.0, 0.0, 0.0), (0.3, 0.0, 0.0), (9, 0, -3), (9, 3, -3)],
+                    [False, False, True, True], 5.0, 0.0, 0.6)
+    assert sep.t_flying_s == 4.0  # two on the ground are not a flying pair
+    assert sep.as_dict()["min_separation_flying_m"] == round(math.hypot(0.07, 0.1), 4)

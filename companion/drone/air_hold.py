@@ -1,0 +1,163 @@
+"""Holding in the air with a landing to come: every land the drone took ends on the ground.
+
+A drone that took a land (the operator's, a signal's, a stop, the formation's own) and is held
+in PX4 Hold — offboard refused on the way out of a hold, or its leave cut off from the swarm
+for ``safety.orphan_timeout_s`` (leaving.py's blind leave) — keeps wanting to land:
+
+- hearing the swarm, it **resumes leaving** by the transit layers (offboard again), at most
+  :data:`MAX_RESUMES` times, :data:`RESUME_EVERY_S` apart;
+- when it cannot fly its way down (offboard refused that often), or an operator's land reaches
+  it while it hears none of the drones in the air (they cannot see it climb or cross), it
+  **lands where it is once nothing is below it** (:func:`nothing_below`): no other drone's
+  known or possible position — flying, landed or pictured — within the column clearance
+  underneath. Until then it holds and says why.
+
+An operator's ``hold`` ends the wish: the drone holds until told otherwise. Why a drone holds
+in the air (:class:`HoldWhy`) goes out in its state (``AgentState.hold_why``); ``status`` shows
+it with how long.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+from companion.flight.machine import Input, State
+from companion.link.autopilot.protocol import Vec3
+from companion.link.swarm.store import LinkSnapshot, Received
+
+#: A refused offboard resume is tried again after this long, ...
+RESUME_EVERY_S = 3.0
+#: ... this many times; then the drone cannot fly its way down (it lands where it is once
+#: nothing is below it).
+MAX_RESUMES = 3
+
+
+class HoldWhy(IntEnum):
+    """Why a drone holds in the air (PX4 Hold), as its state carries it (0: it does not)."""
+
+    NONE = 0
+    OPERATOR = 1  # the operator's hold (start resumes, land leaves)
+    OVERLOAD = 2  # its own loop overran (overload.py)
+    BLIND = 3  # leaving, it heard none of the drones in the air for orphan_timeout_s
+    CANNOT_FLY = 4  # offboard refused on its way down
+    BELOW = 5  # landing where it is, it waits for the column below to clear
+
+    @property
+    def text(self) -> str:
+        return _TEXT[self]
+
+
+_TEXT = {
+    HoldWhy.NONE: "", HoldWhy.OPERATOR: "operator's hold", HoldWhy.OVERLOAD: "loop overloaded",
+    HoldWhy.BLIND: "hears none of the drones in the air",
+    HoldWhy.CANNOT_FLY: "offboard refused: cannot fly its way down",
+    HoldWhy.BELOW: "a drone may be below: waiting to land",
+}
+
+
+def nothing_below(pos_ned_m: Vec3, others: Iterable[Vec3], clear_m: float) -> bool:
+    """No position in ``others`` (NED) lies under ``pos_ned_m`` within ``clear_m`` sideways
+    (unknown positions count as below: a drone that does not know where another is treats
+    that as danger)."""
+    for o in others:
+        if not all(math.isfinite(x) for x in o):
+            return False
+        if math.hypot(o[0] - pos_ned_m[0], o[1] - pos_ned_m[1]) < clear_m and o[2] > pos_ned_m[2]:
+            return False
+    return True
+
+
+@dataclass
+class AirHold:
+    """Whether the drone wants to land, why it holds, and its resumes so far."""
+
+    land_wanted: bool = False
+    #: land where it is (once nothing is below), not by the layers: it cannot fly its way down
+    land_here: bool = False
+    why: HoldWhy = HoldWhy.NONE
+    resumes: int = 0
+    last_try_s: float = -math.inf
+    notes: list[str] = field(default_factory=list)
+
+    def entered(self, state: State, inp: Input, blind: bool) -> None:
+        """The machine moved to ``state`` on ``inp`` (``blind``: the drone hears none of the
+        drones in the air). Why a hold came is its caller's to say (:meth:`hold`)."""
+        if state is State.LEAVING:
+            self.land_wanted = True
+            self.why = HoldWhy.NONE
+            if blind and inp in (Input.LAND, Input.STOP, Input.SIGNAL_LAND):
+                self.land_here = True  # they cannot see it climb or cross: straight down
+        elif state is State.HOLDING:
+            if inp is Input.OFFBOARD_FAILED:
+                self.why = HoldWhy.CANNOT_FLY
+        else:
+            self.why = HoldWhy.NONE
+            if state is State.JOINING:  # the operator's start: the formation again
+                self.land_wanted = self.land_here = False
+                self.resumes = 0
+
+    def hold(self, why: HoldWhy) -> None:
+        """Held for ``why``; the operator's hold ends any wish to land until the operator says
+        so."""
+        self.why = why
+        if why is HoldWhy.OPERATOR:
+            self.land_wanted = self.land_here = False
+            self.resumes = 0
+
+    def leaving(self, inp: Input | None, held: bool, blind: bool, clear_below: bool
+                ) -> Input | None:
+        """The leave's own input this tick (transit.py), or ``left`` to land where it is: an
+        operator's land while it hears none of the drones in the air (``blind``), once nothing
+        is below. A blind leave that ends where it is (``held``) waits for that too."""
+        if self.land_here and not blind:  # it hears the swarm again: the layers
+            self.land_here = False
+        landing_here = self.land_here or (inp is Input.LEFT and held)
+        if not landing_here:
+            return inp
+        if clear_below:
+            if self.why is HoldWhy.BELOW or self.land_here:
+                self.notes.append("leaving: nothing below: landing where it is")
+            return Input.LEFT
+        if self.why is not HoldWhy.BELOW:
+            self.notes.append("leaving: a drone may be below; landing where it is once the "
+                              "column below is clear")
+            self.why = HoldWhy.BELOW
+        return inp if inp is Input.HOLD else None
+
+    def decide(self, state: State, now_s: float, hears: bool, clear_below: bool
+               ) -> Input | None:
+        """Holding with a land wanted: :data:`Input.LAND` to resume leaving,
+        :data:`Input.LAND_HERE` to land where it is, or ``None`` (hold on)."""
+        if state is not State.HOLDING or not self.land_wanted:
+            return None
+        if self.resumes >= MAX_RESUMES or self.land_here:
+            if clear_below:
+                self.notes.append(f"holding: {self.why.text or 'cannot fly its way down'}; "
+                                  "nothing below: landing where it is")
+                return Input.LAND_HERE
+            if self.why is not HoldWhy.BELOW:
+                self.notes.append("holding: a drone may be below; landing where it is once "
+                                  "the column below is clear")
+                self.why = HoldWhy.BELOW
+            return None
+        if hears and now_s - self.last_try_s >= RESUME_EVERY_S:
+            self.resumes += 1
+            self.last_try_s = now_s
+            self.notes.append(f"holding ({self.why.text or 'PX4 Hold'}): resuming offboard to "
+                              f"leave by the transit layers (try {self.resumes} of "
+                              f"{MAX_RESUMES})")
+            return Input.LAND
+        return None
+
+
+def known_positions(link: LinkSnapshot, others: dict[int, Received], pictured: Iterable[Vec3],
+                    own_id: int) -> list[Vec3]:
+    """Every other drone's known or possible position: the newest news of each live one
+    (flying or landed), the last of each lost one, and the obstacles ``pictured``
+    (obstacles.py)."""
+    out = [rx.state.pos_ned_m for rx in others.values()]
+    out += [rx.state.pos_ned_m for i, rx in link.lost.items() if i != own_id and i not in others]
+    return out + list(pictured)
