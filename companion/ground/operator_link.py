@@ -1,14 +1,14 @@
 """What the operator's tools send: one command, counted, under the operator's name — and who
 acknowledged it.
 
-``companion swarm`` and the demo both go through :func:`send_command`; the command's counter
-is this process's :func:`~companion.link.swarm.zenoh_link.next_counter` (UNIX µs, never repeating)
-and
-its operator id that of ``security.operator`` (with ``mtls`` also the certificate the session
-presents), so the drones can refuse replays (:mod:`companion.link.swarm.command_gate`). A drone
-*acknowledges* a command by counting it as accepted in its roster entry (``cmd_accepted``),
-which :func:`send_command` watches for when asked to (``wait_ack_s``), sending the same
-command again (the same counter: each drone takes it once) until every expected drone has.
+``companion swarm`` and the demo both go through :func:`send_command`; the command's counter is
+this process's :func:`~companion.link.swarm.zenoh_link.next_counter` (a random session and a
+sequence in it: no clock) and its operator id that of ``security.operator`` (with ``mtls`` also
+the certificate the session presents), so the drones can refuse replays
+(:mod:`companion.link.swarm.command_gate`). A drone *acknowledges* a command by counting it as
+accepted in its roster entry (``cmd_accepted``), which :func:`send_command` watches for when
+asked to (``wait_ack_s``), sending the same command again (the same counter: each drone takes
+it once) until every expected drone has.
 """
 
 from __future__ import annotations

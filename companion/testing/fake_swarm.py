@@ -115,7 +115,7 @@ class FakeSwarm:
         #: positions (every time step)
         self.min_flying_separation_m = math.inf
         self.clock.on_advance.append(self._separation)
-        self._counter = 0
+        self._counter = 0x5EED << 32
         self._autostart, self._autopilot = autostart, autopilot
         homes = homes or grid_homes(n)
         skews = clock_skews_s or [0.0] * len(homes)
@@ -227,7 +227,7 @@ class FakeSwarm:
         return [d.exit_code for d in self.drones.values()]
 
     def command(self, name: str, target: int | None = None) -> None:
-        self._counter = max(self._counter + 1, int(self.clock.unix() * 1e6))
+        self._counter += 1  # (session 0x5EED: command_gate.py)
         self.bus.send_command(SWARM, OperatorCommand(name, target, self._counter,
                                                      self.clock.unix()))
 

@@ -89,3 +89,32 @@ def test_command_counts_reach_the_snapshot():
     snap = me.snapshot()
     assert (snap.cmd_accepted, snap.cmd_refused) == (1, 1)
     assert encode_command(c)  # encodable, for the record
+
+
+def test_commands_are_told_apart_by_session_not_by_any_clock():
+    """A laptop 10 min fast sends start; the same operator's land from a correct clock (a new
+    session: another `companion swarm` run, or a second laptop under the same name) is taken,
+    and so is a stop dated an hour before both; a replay within a session is still refused."""
+    bus = InMemoryBus()
+    me = bus.link(SWARM, 1)
+    fast, right = 0x1234 << 32, 0x0042 << 32  # two sessions; the fast one's id is the higher
+    start = OperatorCommand("start", None, fast | 1, 1.7e9 + 600.0, operator_id=7)
+    land = OperatorCommand("land", None, right | 1, 1.7e9, operator_id=7)
+    stop = OperatorCommand("stop", None, right | 2, 1.7e9 - 3600.0, operator_id=7)
+    for c in (start, land, stop):
+        bus.send_command(SWARM, c)
+    assert [c.command for c in me.poll_commands()] == ["start", "land", "stop"]
+    bus.send_command(SWARM, land)  # a capture of the land, after the stop of its session
+    bus.send_command(SWARM, stop)  # and a repeat
+    assert me.poll_commands() == []
+    c = me.counters()
+    assert (c.cmd_replayed, c.cmd_duplicate) == (1, 1)
+
+
+def test_next_counter_is_one_random_session_and_a_sequence_without_the_clock(monkeypatch):
+    from companion.link.swarm import zenoh_link
+    from companion.link.swarm.command_gate import seq_of, session_of
+
+    monkeypatch.setattr("time.time_ns", lambda: 0)  # a board with its clock at 1970
+    a, b = zenoh_link.next_counter(), zenoh_link.next_counter()
+    assert session_of(a) == session_of(b) != 0 and seq_of(b) == seq_of(a) + 1

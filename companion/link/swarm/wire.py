@@ -19,15 +19,16 @@ of misread.
     — the autopilot's own view, for ``companion status``
     B transit layer (1.. while leaving: the layer it climbs to and crosses at; 0 none)
 
-``OperatorCommand`` (23 bytes, magic ``b"C"``, version 2)::
+``OperatorCommand`` (23 bytes, magic ``b"C"``, version 3)::
 
     B magic  B version  B command code  H target (0xFFFF = whole swarm)  H operator_id
     Q counter  d time_s
 
-``counter`` increases with every command one operator sends (the tools use the UNIX time in
-µs, never less than the last one + 1): a receiver takes a command only if its counter is above
-the last one it took from that ``operator_id`` (:func:`operator_id` of the operator's name), so
-a captured command cannot be replayed.
+``counter`` is the sending tool's random session (high 32 bits) and the command's sequence in
+that session (low 32 bits): a receiver takes a command only if its sequence is above the last
+one it took from that session of that ``operator_id`` (:func:`operator_id` of the operator's
+name), so a captured command cannot be replayed after a later one, and no wall clock decides
+(:mod:`companion.link.swarm.command_gate`). ``time_s`` is informational.
 
 Agent ids are ``0 .. MAX_AGENT_ID`` (65534; 65535 is reserved for "whole swarm").
 ``decode_*`` raises :class:`WireError` for a wrong length, magic or version, a non-finite,
@@ -63,7 +64,7 @@ __all__ = [
     "operator_id",
 ]
 
-VERSION: Final = 2  # of the command message
+VERSION: Final = 3  # of the command message
 STATE_VERSION: Final = 3
 MAX_AGENT_ID: Final = 0xFFFE
 _ALL_TARGET: Final = 0xFFFF
@@ -157,9 +158,10 @@ class AgentState:
 class OperatorCommand:
     """An operator's command to one drone (``target_id``) or to the whole swarm (``None``).
 
-    ``counter`` grows with every command of operator ``operator_id``: receivers take only a
-    counter above the last one taken from that operator (repeats of one command share it);
-    ``time_s`` is the sender's UNIX time when it was issued.
+    ``counter``: the sender's session (high 32 bits) and the command's sequence in it (low 32
+    bits); receivers take only a sequence above the last one taken from that session of
+    operator ``operator_id`` (repeats of one command share it); ``time_s`` is the sender's UNIX
+    time when it was issued (informational: no decision depends on it).
     """
 
     command: str

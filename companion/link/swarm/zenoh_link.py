@@ -43,13 +43,14 @@ __all__ = ["RosterWatcher", "ZenohNeighbourLink", "next_counter", "send_command"
 _log = logging.getLogger(__name__)
 
 
-_last_counter = 0
+_last_counter = (secrets.randbits(31) + 1) << 32  # a random, non-zero session
 
 
 def next_counter() -> int:
-    """This operator's next command counter: UNIX time in µs, above every earlier one."""
+    """This process's next command counter: its random session (high 32 bits, drawn once)
+    and the command's sequence in it (low 32 bits: 1, 2, …); command_gate.py. No clock."""
     global _last_counter
-    _last_counter = max(time.time_ns() // 1000, _last_counter + 1)
+    _last_counter += 1
     return _last_counter
 
 
