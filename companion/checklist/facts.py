@@ -137,9 +137,11 @@ async def _read_px4(ap: Autopilot, armable: bool) -> tuple[dict[str, float], tup
 
 async def checklist(cfg: SwarmConfig, drone_id: int, ap: Autopilot, clock: Clock,
                     swarm: Callable[[], SwarmFacts], log: LogDirFacts, *, wait_s: float,
-                    upload: bool, min_wait_s: float = 0.0) -> list[Line]:
+                    upload: bool, min_wait_s: float = 0.0
+                    ) -> tuple[list[Line], dict[str, float]]:
     """Wait up to ``wait_s`` for the autopilot's lines to pass (at least ``min_wait_s``), then
-    the whole checklist; ``upload``: hand PX4 its geofence first."""
+    the whole checklist, and the PX4 parameters it read; ``upload``: hand PX4 its geofence
+    first."""
     start = clock.monotonic()
     while True:
         now = clock.monotonic()
@@ -166,4 +168,4 @@ async def checklist(cfg: SwarmConfig, drone_id: int, ap: Autopilot, clock: Clock
                            link=ap.link_info(),
                            health_reasons=reasons, params=params, swarm=swarm(), log=log,
                            fence=fence)
-    return evaluate(cfg, drone_id, facts)
+    return evaluate(cfg, drone_id, facts), params

@@ -34,13 +34,25 @@ def param_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> list[
                 f"is flown that long: {drift}"],
             f"{loss_s:g} s: a dead companion's last setpoint is flown that long ({drift})"),
         _missing("COM_OBL_RC_ACT") if act is None else judged(
-            "px4.COM_OBL_RC_ACT", [], [] if int(act) in OBL_SAFE else [
+            "px4.COM_OBL_RC_ACT", _obl_bound(cfg, int(act)), [] if int(act) in OBL_SAFE else [
                 f"{int(act)} ({OBL_ACTIONS.get(int(act), '?')}): after offboard loss PX4 "
                 "should Land (4) or Hold (5)"],
             f"{int(act)} ({OBL_ACTIONS.get(int(act), '?')}): "
-            "a dead companion ends in a safe action"),
+            "a dead companion ends in a safe action (announced: the others plan by it)"),
     ]
     return lines + _limit_lines(cfg, p) + [_gf_action_line(p.get("GF_ACTION"))]
+
+
+def _obl_bound(cfg: SwarmConfig, act: int) -> list[str]:
+    """A contradiction of ``safety.orphan_action`` (a bound, when set) by the vehicle."""
+    want = cfg.safety.orphan_action
+    wanted = {"land": 4, "hold": 5}.get(want or "")
+    if wanted is None or act == wanted:
+        return []
+    return [f"{act} ({OBL_ACTIONS.get(act, '?')}) contradicts safety.orphan_action = "
+            f"\"{want}\": set COM_OBL_RC_ACT = {wanted} ({OBL_ACTIONS[wanted]}) on this "
+            "vehicle, or remove safety.orphan_action (each drone's orphan is planned by its "
+            "own PX4)"]
 
 
 def _missing(name: str) -> Line:

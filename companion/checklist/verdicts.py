@@ -79,7 +79,7 @@ LOG_WARN_BYTES = 1_000_000_000
 LOG_FAIL_BYTES = 100_000_000
 GPS_3D_FIX = 3
 #: PX4's COM_OBL_RC_ACT values (PX4 ≥ 1.14); 4 and 5 are the safe ones for a swarm.
-PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_XY_VEL_MAX", "MPC_ACC_HOR_MAX",
+PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_LAND_SPEED", "MPC_XY_VEL_MAX", "MPC_ACC_HOR_MAX",
           "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "GF_ACTION")
 #: Lines the shell waits for (up to 20 s) before it evaluates the rest: the autopilot's own.
 WAIT_FOR = ("mavlink.link", "px4.health", "px4.gps", "px4.ekf")

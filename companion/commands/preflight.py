@@ -85,7 +85,7 @@ async def run_preflight(cfg: SwarmConfig, drone_id: int, url: str | None, wait_s
             await wait_for(clock, ap.connect(timeout_s), timeout_s + 2.0)
         except (LinkError, TimeoutError) as exc:
             say(f"cannot connect: {exc or 'timed out'}")
-        lines = await checklist(
+        lines, _ = await checklist(
             cfg, drone_id, ap, clock,
             (lambda: swarm_facts(view, clock)) if view is not None else (
                 lambda: SwarmFacts(error)), log_dir_facts(Path(cfg.log.dir)),

@@ -111,9 +111,10 @@ class SafetySection(_Model):
     min_separation_m: Annotated[float, Field(gt=0, le=100)] = 1.0
     #: An airborne drone lost from the swarm is an obstacle for this long (README "Faults").
     orphan_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 20.0
-    #: What PX4 does with a drone whose companion died (its COM_OBL_RC_ACT): "land" lets the
-    #: swarm fly on after ``orphan_timeout_s``; "hold" (PX4's default) lands the swarm then.
-    orphan_action: Literal["hold", "land"] = "hold"
+    #: Unset: each drone's orphan is planned by what its own PX4 does (its COM_OBL_RC_ACT,
+    #: announced: drone/orphan_plan.py). Set, a bound every vehicle must satisfy: preflight
+    #: fails on a COM_OBL_RC_ACT that does not "land" (4) or "hold" (5) accordingly.
+    orphan_action: Literal["hold", "land"] | None = None
 
 
 class SimSection(_Model):

@@ -107,6 +107,10 @@ class AirHold:
             self.land_wanted = self.land_here = False
             self.resumes = 0
 
+    def take_notes(self) -> list[str]:
+        notes, self.notes = self.notes, []
+        return notes
+
     def leaving(self, inp: Input | None, held: bool, blind: bool, clear_below: bool
                 ) -> Input | None:
         """The leave's own input this tick (transit.py), or ``left`` to land where it is: an

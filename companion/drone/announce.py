@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 from companion.drone.holding import CHANGE_REPEATS
+from companion.drone.orphan_plan import VehicleFacts
 from companion.drone.ring_view import Ring
 from companion.drone.setpoints import floats
 from companion.flight.machine import State
@@ -22,6 +23,7 @@ from companion.link.swarm.wire import (
     FORMATION_HELD,
     MAX_SEQ,
     MAX_U16,
+    MAX_UPTIME_S,
     UNKNOWN_U8,
     AgentState,
 )
@@ -44,7 +46,8 @@ class Announcer:
     def message(self, *, state: State, status: AutopilotStatus, link: LinkSnapshot,
                 unix_s: float, uptime_s: float, phase_rad: float, phase_rate_rad_s: float,
                 n_live: int, pos_error_m: float, pos_ned_m: Vec3, holds_own: bool,
-                layer: int) -> AgentState:
+                layer: int, hold_why: int, state_age_s: float, vehicle: VehicleFacts
+                ) -> AgentState:
         """The next message (its ``seq`` one more than the last one's)."""
         self.seq += 1
         flags, battery, gps, mode = autopilot_cells(status)
@@ -55,7 +58,10 @@ class Announcer:
             cmd_accepted=min(link.cmd_accepted, MAX_U16),
             cmd_rejected=min(link.cmd_refused, MAX_U16), instance=self.instance,
             uptime_s=uptime_s, autopilot_flags=flags | (FORMATION_HELD if holds_own else 0),
-            battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer)
+            battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer,
+            hold_why=hold_why, state_age_s=min(max(state_age_s, 0.0), MAX_UPTIME_S),
+            obl_action=vehicle.obl_action, obl_loss_s=vehicle.obl_loss_s,
+            land_speed_m_s=vehicle.land_speed_m_s)
 
     def roster_due(self, now_s: float, state: State, holds_own: bool) -> bool:
         """The roster goes out every ROSTER_PERIOD_S, and on CHANGE_REPEATS ticks at once when

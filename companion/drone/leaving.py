@@ -31,8 +31,9 @@ A leaving drone cut off from the drones in the air (its Wi-Fi cut: obstacles.py'
 went quiet together) **holds where it is** (:meth:`LeavePlan.blind`): the others cannot see it
 climb or cross either, and picture it where they heard it last, an obstacle with its column up
 to its layer (obstacles.py). It leaves on once it hears anyone again; blind past
-``safety.orphan_timeout_s`` it does what the others then take a lost drone to do
-(``safety.orphan_action``): land where it is, or hold (PX4 Hold).
+``safety.orphan_timeout_s`` it does what the others then take a lost drone to do — what its
+own PX4 does with an orphan (orphan_plan.py): land where it is (once nothing is below it:
+air_hold.py), or hold (PX4 Hold, until it hears the swarm again).
 """
 
 from __future__ import annotations

@@ -8,14 +8,16 @@ must never fly a lap through it. The rule, from every drone's own picture:
 - while any obstacle is known, the **formation holds**: the phase consensus stops (φ̇ = 0) and
   every drone stays at its point of the curve, so nobody moves into the obstacle's slot (the
   separation guard still pushes off anything that comes close, orphans included);
-- an orphan is forgotten when it is live again (it rejoins), when its last news was on the
-  ground, or after ``safety.orphan_timeout_s``; then, with ``safety.orphan_action = "land"``
-  (every vehicle's COM_OBL_RC_ACT lands it) the formation flies on around the empty slot; with
-  ``"hold"`` (PX4's default: the orphan hovers where it was) the swarm lands instead;
+- an orphan is planned by what **its own PX4** does with it (the ``COM_OBL_RC_ACT`` it
+  announced: orphan_plan.py): one that PX4 lands (or that falls) is its column down to the
+  ground until it must be down, then forgotten, and the formation flies on around the empty
+  slot; one that hovers (Hold, and every other action, and an unknown one) is an obstacle
+  where it hovers — after ``safety.orphan_timeout_s`` (time to come back) the swarm lands
+  around it; an orphan that is live again (it rejoins) is forgotten at once;
 - a **partition** — two or more drones lost within :data:`PARTITION_WINDOW_S` of each other,
   as when the network splits and each side loses the other — may still be flying a formation
-  of its own: if it does not heal within the timeout, the swarm lands whatever
-  ``orphan_action`` says.
+  of its own: if it does not heal within the timeout, the swarm lands whatever their PX4s
+  would do.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import math
 from dataclasses import dataclass, field
 
 from companion.drone.leaving import layer_column
+from companion.drone.orphan_plan import down_after_s
 from companion.flight.machine import AIRBORNE, State
 from companion.link.autopilot.protocol import Vec3
 from companion.link.swarm.store import LinkSnapshot, Received
@@ -47,8 +50,8 @@ ORPHAN_STATES = frozenset(int(s) for s in (State.JOINING, State.FORMATION, State
 OBSTACLE_STATES = frozenset(int(s) for s in (State.HOLDING, State.RETURNING, State.FAILSAFE,
                                              State.LEAVING, State.LANDING))
 #: Live drones in these states may come straight down where they are (PX4's land): the column
-#: below them is in the way too (guard.column_yield_m); so may every orphan when PX4's
-#: offboard-loss action lands it (``safety.orphan_action = "land"``; with "hold" it hovers).
+#: below them is in the way too (guard.column_yield_m); so may every orphan whose PX4 lands it
+#: (orphan_plan.py).
 DESCENDING_STATES = frozenset(int(s) for s in (State.FAILSAFE, State.LANDING))
 #: A leaving drone climbs straight up to its transit layer first: the column above it is in
 #: the way (guard.column_yield_m's climbs), what lies below it is not.
@@ -74,6 +77,8 @@ class Orphan:
     pos_ned_m: Vec3
     lost_s: float  # local monotonic time it was noticed lost
     partition: bool = False
+    #: how long after it went quiet its PX4 has it on the ground (None: it may hover on)
+    down_after_s: float | None = None
     #: lost while leaving, to this transit layer (0: none yet; None: not leaving): it may climb
     #: on to it, or come down where it is
     leaving_layer: int | None = None
@@ -113,7 +118,6 @@ class Picture:
 @dataclass
 class ObstacleWatch:
     timeout_s: float
-    orphan_action: str
     own_id: int = 0
     #: a live drone in the formation's way with no news for this long is **silent**: its
     #: liveliness has not gone (yet: a partition shows here first, before the lease expires)
@@ -128,7 +132,7 @@ class ObstacleWatch:
     orphans: dict[int, Orphan] = field(default_factory=dict)
     land_after_timeout: str | None = None
     forgotten: set[int] = field(default_factory=set)  # timed out; ignored until seen again
-    #: forgotten orphans that may still hover where they were (``orphan_action = "hold"``, a
+    #: forgotten orphans that may still hover where they were (their PX4 holds them, a
     #: partition): the swarm lands around them, they stay in its picture until seen again
     hovering: dict[int, Orphan] = field(default_factory=dict)
     #: the curve's top (transit layers start above it: leaving.layer_altitude_m)
@@ -143,7 +147,7 @@ class ObstacleWatch:
         self._silent(link, now_s, pic, notes)
         for i, o in sorted(self.orphans.items()):
             at = self._picture(o, now_s, pic)
-            if o.leaving_layer is None and self.orphan_action == "land":  # PX4 lands it there
+            if o.leaving_layer is None and o.down_after_s is not None:  # PX4 lands it there
                 pic.columns.append(at)
             pic.hold_reason = pic.hold_reason or f"drone {i} lost in the air (an obstacle)"
         for o in self.hovering.values():  # no hold: the swarm is landing around them
@@ -265,7 +269,8 @@ class ObstacleWatch:
             leaving = last.state.flight_state == LEAVING
             self.orphans[i] = Orphan(last.state.pos_ned_m, now_s,
                                      leaving_layer=last.state.layer if leaving else None,
-                                     vel_ned_m_s=self._velocity(i), last_news_s=last.rx_mono_s)
+                                     vel_ned_m_s=self._velocity(i), last_news_s=last.rx_mono_s,
+                                     down_after_s=down_after_s(last.state))
             notes.append(f"obstacle: drone {i} lost in the air at "
                          f"{_fmt(self.orphans[i].pos_ned_m)}; the formation holds")
         recent = [o for o in self.orphans.values() if now_s - o.lost_s <= PARTITION_WINDOW_S]
@@ -274,19 +279,26 @@ class ObstacleWatch:
                 o.partition = True
         for i in list(self.orphans):
             back = i not in link.lost or i in link.live
-            expired = now_s - self.orphans[i].lost_s > self.timeout_s
+            o = self.orphans[i]
+            landed = (o.down_after_s is not None and not o.partition
+                      and now_s - o.last_news_s > o.down_after_s)
             if back:
                 del self.orphans[i]
                 notes.append(f"obstacle: drone {i} is back")
-            elif expired:
-                o = self.orphans.pop(i)
+            elif landed:  # its PX4 has it on the ground by now: fly on as N - 1
+                del self.orphans[i]
                 self.forgotten.add(i)
+                notes.append(f"obstacle: drone {i} must be down by now (its PX4 lands an "
+                             "orphan); flying on without it")
+            elif (now_s - o.lost_s > self.timeout_s and o.down_after_s is None) or (
+                    o.partition and now_s - o.lost_s > self.timeout_s):
+                self.orphans.pop(i)
+                self.forgotten.add(i)
+                self.hovering[i] = o
                 notes.append(f"obstacle: drone {i} forgotten after {self.timeout_s:g} s")
-                if o.partition or self.orphan_action == "hold":
-                    self.hovering[i] = o
-                    self.land_after_timeout = (
-                        "the partition did not heal" if o.partition else
-                        f"drone {i} may still hover there (safety.orphan_action = hold)")
+                self.land_after_timeout = (
+                    "the partition did not heal" if o.partition else
+                    f"drone {i} may still hover there (its PX4 holds an orphan)")
         return notes
 
 

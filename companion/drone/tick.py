@@ -25,6 +25,7 @@ from companion.drone.leaving import LeavePlan
 from companion.drone.mode_confirm import ModeConfirm, stop_setpoint
 from companion.drone.observation import Observation, Setpoint, TickOut
 from companion.drone.obstacles import ObstacleWatch, Picture
+from companion.drone.orphan_plan import VehicleFacts
 from companion.drone.overload import LoopWatch
 from companion.drone.ring_view import states_of
 from companion.drone.setpoints import ZERO, floats, shape
@@ -92,9 +93,10 @@ class DroneCore:
         self.watch = FlightWatch(cfg)
         self.jumps = JumpWatch()
         self.loop_watch = LoopWatch(1.0 / cfg.control.rate_hz)
-        self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, cfg.safety.orphan_action,
-                                       drone_id, cfg.flight.neighbour_timeout_s,
+        self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, drone_id,
+                                       cfg.flight.neighbour_timeout_s,
                                        curve_top_m=self.curve_top_m)
+        self.vehicle = VehicleFacts()  # its PX4's offboard-loss behaviour (orphan_plan.py)
         self.identity = IdentityWatch(cfg, drone_id, instance)
         self.modes = ModeConfirm()
         self.announcer = Announcer(drone_id, instance, cfg.control.state_every_ticks)
@@ -275,7 +277,9 @@ class DroneCore:
         push = NO_PUSH
         if self.state in STREAMING:
             crowd = [p for _, p in airborne] + pic.positions
-            push, note = self.guard.push(pos, crowd, joining=self._crossing())
+            # joining on paths nobody planned (by the law, not the legs): the guard keeps more
+            crossing = self.state is State.JOINING and self.join.plan is None
+            push, note = self.guard.push(pos, crowd, joining=crossing)
             if note:
                 d.notes.append(note)
             if self.state in FLYING:
@@ -298,25 +302,23 @@ class DroneCore:
                     math.dist(s.pos, target))
         if self.state in FLYING:
             return self._follow_law(obs, s, row, d)
-        if self.state in (State.LEAVING, State.HOLDING):
-            return self._way_down(obs, s, d), 0.0, math.nan
-        return None, 0.0, math.nan
+        way_down = self.state in (State.LEAVING, State.HOLDING)
+        return self._way_down(obs, s, d) if way_down else None, 0.0, math.nan
 
     def _way_down(self, obs: Observation, s: _Scene, d: _Decision) -> Setpoint | None:
-        """Leaving by the transit layers (transit.py), or held in the air with a land to come
-        (air_hold.py): never straight down onto a drone below."""
+        """Leaving by the transit layers (transit.py), or held in the air (PX4 Hold, no
+        setpoint) with a land to come (air_hold.py): never straight down onto a drone below."""
         below = nothing_below(s.pos, known_positions(obs.link, s.others, s.pic.positions, self.id),
                               COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
         setpoint, hold = None, self.air_hold
         if self.state is State.LEAVING:
             setpoint, inp = self.transit.fly(obs.now_s, s.pos, s.vel, s.push, s.airborne,
-                                             s.others, s.pic, self.home_ned_m, self.entered_s,
-                                             d.notes)
+                                             s.others, s.pic, self.home_ned_m,
+                                             (self.entered_s, self.vehicle.plan), d.notes)
             inp = hold.leaving(inp, self.leave.held_at is not None, s.pic.blind, below)
         else:
             inp = hold.decide(self.state, obs.now_s, s.pic.hears, below)
-        d.notes.extend(hold.notes)
-        hold.notes.clear()
+        d.notes.extend(hold.take_notes())
         if inp is not None:
             self._try(inp, obs.now_s, d)
             if inp is Input.HOLD and self.state is State.HOLDING:  # blind past the timeout
@@ -349,7 +351,9 @@ class DroneCore:
             state=self.state, status=obs.status, link=obs.link, unix_s=obs.unix_s,
             uptime_s=self.uptime_s(obs), phase_rad=s.phase_rad, phase_rate_rad_s=rate,
             n_live=n_live, pos_error_m=pos_err, pos_ned_m=s.pos, holds_own=self.holds_own,
-            layer=self.transit.plan.layer if self.state is State.LEAVING else 0)
+            layer=self.transit.plan.layer if self.state is State.LEAVING else 0,
+            hold_why=int(self.air_hold.why) if self.state is State.HOLDING else 0,
+            state_age_s=obs.now_s - self.entered_s, vehicle=self.vehicle)
         roster_due = self.announcer.roster_due(obs.now_s, self.state, self.holds_own)
         state_due = self.announcer.state_due(roster_due)
         state_cells(row, t_s=self.clock.swarm_unix_s(obs.unix_s), drone_id=self.id,
@@ -358,11 +362,6 @@ class DroneCore:
         return TickOut(actions=tuple(d.actions), notes=tuple(d.notes), setpoint=setpoint,
                        state_msg=msg, state_due=state_due, roster_due=roster_due,
                        neighbours=(s.ring[0], s.ring[1]), row=row)
-
-    def _crossing(self) -> bool:
-        """Joining on paths nobody planned (the guard keeps more distance): by the formation
-        law, not on the deconflicted legs or at its slot after them."""
-        return self.state is State.JOINING and self.join.plan is None
 
     def _obstacles(self, obs: Observation, others: dict[int, Received], d: _Decision
                    ) -> Picture:

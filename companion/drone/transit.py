@@ -1,6 +1,7 @@
 """Leaving the formation, flown: a transit layer claimed against the other leavers, its legs
 stepped each tick (:mod:`~companion.drone.leaving` has the layers and the legs), and the input
-that ends it (above the landing spot; or blind too long: ``safety.orphan_action``)."""
+that ends it (above the landing spot; or blind too long: what its own PX4 does with an orphan,
+which the others now take it to do: orphan_plan.py)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from companion.drone.leaving import (
 )
 from companion.drone.observation import Setpoint
 from companion.drone.obstacles import LEAVING, Picture
+from companion.drone.orphan_plan import OrphanPlan
 from companion.drone.setpoints import ZERO, shape
 from companion.flight.machine import Input
 from companion.law.control import Gains, Limits
@@ -43,9 +45,11 @@ class Transit:
 
     def fly(self, now_s: float, pos: Vec3, vel: Vec3, push: Vec3,
             airborne: list[tuple[int, Vec3]], others: dict[int, Received], pic: Picture,
-            home_ned_m: Vec3 | None, entered_s: float, notes: list[str]
+            home_ned_m: Vec3 | None, since: tuple[float, OrphanPlan], notes: list[str]
             ) -> tuple[Setpoint, Input | None]:
-        """This tick's setpoint, and the input that ends the leaving (or None)."""
+        """This tick's setpoint, and the input that ends the leaving (or None); ``since``:
+        when leaving began, and what this drone's PX4 does with an orphan."""
+        entered_s, own_plan = since
         plan = self.plan
         layer = self._layer(pos, airborne, others, notes)
         if layer != plan.layer:
@@ -63,9 +67,10 @@ class Transit:
         inp: Input | None = None
         safety = self.safety
         if blind_s > safety.orphan_timeout_s:  # what the others now take it to do
-            notes.append(f"leaving: heard nobody for {safety.orphan_timeout_s:g} s; "
-                         f"{safety.orphan_action} here (safety.orphan_action)")
-            inp = Input.LEFT if safety.orphan_action == "land" else Input.HOLD
+            action = "land" if own_plan.descends else "hold"
+            notes.append(f"leaving: heard nobody for {safety.orphan_timeout_s:g} s; {action} "
+                         "here (what its PX4 does with an orphan: COM_OBL_RC_ACT)")
+            inp = Input.LEFT if own_plan.descends else Input.HOLD
         elif done or (blind_s == 0.0 and now_s - entered_s > LEAVE_TIMEOUT_S):
             inp = Input.LEFT
         return shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd), inp

@@ -28,6 +28,7 @@ from companion.checklist.lines import Verdict
 from companion.checklist.verdicts import failed, summary
 from companion.config.schema import SwarmConfig
 from companion.drone import DroneCore, Observation, TickOut
+from companion.drone.orphan_plan import VehicleFacts
 from companion.errors import LinkError, ProtocolError
 from companion.flight.machine import AIRBORNE, STREAMING, Action, Input, State, TransitionRefused
 from companion.link.autopilot.protocol import Autopilot, AutopilotRefused
@@ -162,10 +163,11 @@ class DroneApp:
         to
         ``RUN_CHECKLIST_WAIT_S`` for the autopilot, with PX4's geofence uploaded first; a fail
         refuses to arm. Says the fence, every warn and fail, and the count."""
-        lines = await checklist(self.cfg, self.id, self.autopilot, self.clock,
-                                lambda: swarm_facts(self.link, self.clock),
-                                log_dir_facts(self.log_dir), wait_s=RUN_CHECKLIST_WAIT_S,
-                                upload=True)
+        lines, params = await checklist(self.cfg, self.id, self.autopilot, self.clock,
+                                        lambda: swarm_facts(self.link, self.clock),
+                                        log_dir_facts(self.log_dir), wait_s=RUN_CHECKLIST_WAIT_S,
+                                        upload=True)
+        self.core.vehicle = VehicleFacts.of(params)  # announced: the others plan its orphan
         for line in lines:
             if line.verdict is not Verdict.PASS or line.name == "px4.geofence":
                 self.say(f"preflight: {line}")

@@ -69,6 +69,8 @@ class FakeAutopilot:
     samples_on_step: bool = True
 
     def __post_init__(self) -> None:
+        if self.offboard_loss_mode == "LAND":  # PX4's COM_OBL_RC_ACT as it flies it: 4 Land
+            self.param_values["COM_OBL_RC_ACT"] = 4.0
         self.pos = list(self.home_ned_m)
         self.vel = [0.0, 0.0, 0.0]
         self.mode = "READY"

@@ -85,7 +85,10 @@ def test_a_held_drone_is_an_obstacle_the_formation_waits_for():
 
 
 def test_a_partition_that_does_not_heal_lands_both_sides():
-    s = FakeSwarm(config({"safety": {"orphan_action": "land"}}), 6)
+    """Even where every PX4 would land an orphan (the others could fly on around it)."""
+    s = FakeSwarm(config({"safety": {"orphan_action": "land"}}), 6,
+                  autopilot=lambda i, home: FakeAutopilot(home_ned_m=home,
+                                                          offboard_loss_mode="LAND"))
 
     async def scenario(s: FakeSwarm) -> None:
         assert await s.until(lambda: s.all_in(State.FORMATION), 90.0)
@@ -239,7 +242,7 @@ def test_a_live_drone_in_the_air_outside_the_flying_states_is_an_obstacle():
     from companion.link.swarm.store import LinkSnapshot, Received
     from companion.link.swarm.wire import AP_IN_AIR, AgentState
 
-    watch = ObstacleWatch(20.0, "hold")
+    watch = ObstacleWatch(20.0)
     ready = AgentState(agent_id=2, seq=1, time_s=0.0, phase_rad=0.0, phase_rate_rad_s=0.0,
                        flight_state=int(State.READY), n_live=4, pos_error_m=0.0,
                        pos_ned_m=(1.0, 2.0, -5.0), autopilot_flags=AP_IN_AIR)
@@ -257,7 +260,7 @@ def test_a_live_drone_gone_silent_holds_the_formation_and_lands_it_past_the_time
     from companion.link.swarm.store import LinkSnapshot, Received
     from companion.link.swarm.wire import AgentState
 
-    watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
+    watch = ObstacleWatch(20.0, own_id=1, silent_after_s=1.0)
     flying = AgentState(agent_id=2, seq=1, time_s=0.0, phase_rad=0.0, phase_rate_rad_s=0.2,
                         flight_state=int(State.FORMATION), n_live=3, pos_error_m=0.0,
                         pos_ned_m=(1.0, 2.0, -5.0))
@@ -290,7 +293,7 @@ def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
     from companion.link.swarm.store import LinkSnapshot, Received
     from companion.link.swarm.wire import AgentState
 
-    watch = ObstacleWatch(20.0, "hold", own_id=1)
+    watch = ObstacleWatch(20.0, own_id=1)
 
     def state(t_s: float, north_m: float) -> AgentState:
         return AgentState(agent_id=2, seq=1, time_s=t_s, phase_rad=0.0, phase_rate_rad_s=0.2,
@@ -310,8 +313,12 @@ def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
 
 
 def cut_while_leaving(extra: dict, cut_s: float, heal: bool) -> tuple[FakeSwarm, dict]:
-    """Drone 2 is sent to land, and its link is cut once it climbs: it holds where it is."""
-    s = FakeSwarm(config(extra), 4)
+    """Drone 2 is sent to land, and its link is cut once it climbs: it holds where it is.
+    Its vehicles do with an orphan what ``safety.orphan_action`` (if given) says."""
+    mode = "LAND" if extra.get("safety", {}).get("orphan_action") == "land" else "HOLD"
+    s = FakeSwarm(config(extra), 4,
+                  autopilot=lambda i, home: FakeAutopilot(home_ned_m=home,
+                                                          offboard_loss_mode=mode))
     seen: dict = {}
 
     async def scenario(s: FakeSwarm) -> None:
@@ -400,7 +407,7 @@ def test_an_unheard_leaving_drone_blocks_its_column_up_to_its_layer_until_seen_a
     from companion.link.swarm.store import LinkSnapshot, Received
     from companion.link.swarm.wire import AgentState
 
-    watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0, curve_top_m=6.0)
+    watch = ObstacleWatch(20.0, own_id=1, silent_after_s=1.0, curve_top_m=6.0)
     leaving = AgentState(agent_id=2, seq=1, time_s=100.0, phase_rad=0.0, phase_rate_rad_s=0.0,
                          flight_state=int(State.LEAVING), n_live=3, pos_error_m=0.0,
                          pos_ned_m=(1.0, 0.0, -5.0), layer=2)
@@ -437,7 +444,7 @@ def test_blind_is_a_cut_not_a_drone_that_died_before_the_rest_landed_and_went():
                           flight_state=int(st), n_live=3, pos_error_m=0.0,
                           pos_ned_m=(float(i), 0.0, -5.0))
 
-    watch = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
+    watch = ObstacleWatch(20.0, own_id=1, silent_after_s=1.0)
     died = Received(state(3, 100.0, State.FORMATION), 10.0)
     watch.update(LinkSnapshot(live=frozenset({1}), lost={3: died}), {}, 11.0)  # an orphan
     landed = Received(state(2, 140.0, State.DONE), 40.0)
@@ -447,7 +454,7 @@ def test_blind_is_a_cut_not_a_drone_that_died_before_the_rest_landed_and_went():
     pic, _ = watch.update(alone, {}, 60.0)  # forgotten, hovering still: not a cut either
     assert watch.hovering and not pic.blind
 
-    cut = ObstacleWatch(20.0, "hold", own_id=1, silent_after_s=1.0)
+    cut = ObstacleWatch(20.0, own_id=1, silent_after_s=1.0)
     a = Received(state(2, 150.0, State.FORMATION), 50.0)
     b = Received(state(3, 150.3, State.FORMATION), 50.0 + QUIET_TOGETHER_S / 2)
     cut.update(LinkSnapshot(live=frozenset({1, 2, 3}), roster={2: a, 3: b}), {}, 51.6)
@@ -511,12 +518,12 @@ def test_unheard_are_the_silent_and_the_partitioned_not_a_lone_orphan():
                         pos_ned_m=(float(i), 0.0, -5.0))
         return Received(st, t_s)
 
-    watch = ObstacleWatch(20.0, "land", own_id=1, silent_after_s=1.0)
+    watch = ObstacleWatch(20.0, own_id=1, silent_after_s=1.0)
     heard = {i: rx(i, 10.0) for i in (2, 3, 4)}
     watch.update(LinkSnapshot(live=frozenset({1, 2, 3, 4}), roster=heard), heard, 10.0)
     pic, _ = watch.update(LinkSnapshot(live=frozenset({1, 2, 3, 4}), roster=heard), {}, 11.5)
     assert sorted(pic.unheard) == sorted(r.state.pos_ned_m for r in heard.values())  # silent
-    watch = ObstacleWatch(20.0, "land", own_id=1, silent_after_s=1.0)
+    watch = ObstacleWatch(20.0, own_id=1, silent_after_s=1.0)
     watch.update(LinkSnapshot(live=frozenset({1, 2, 3, 4}), roster=heard), heard, 10.0)
     alone = LinkSnapshot(live=frozenset({1, 3, 4}), roster={3: heard[3], 4: heard[4]},
                          lost={2: heard[2]})
@@ -597,4 +604,33 @@ def test_an_operator_land_reaching_a_blind_drone_lands_it_where_it_is_once_nothi
     assert d.exit_code == 0 and not d.autopilot.in_air
     assert math.dist(d.autopilot.pos[:2], seen["held_at"][:2]) < 0.5  # down where it held
     assert any("nothing below: landing where it is" in x for x in d.lines), d.lines[-8:]
+    assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m
+
+
+@pytest.mark.parametrize("lands", [True, False])
+def test_an_orphan_is_planned_by_what_its_own_px4_announced_not_by_the_config(lands):
+    """No ``safety.orphan_action``: drone 2's PX4 lands an orphan (COM_OBL_RC_ACT 4) or holds
+    it (5), the others' hold theirs; each drone announced its own. Killed, drone 2 is its
+    column down until it must be down, then the rest fly on — or an obstacle where it hovers,
+    and the swarm lands around it."""
+    s = FakeSwarm(config(), 4, autopilot=lambda i, home: FakeAutopilot(
+        home_ned_m=home, offboard_loss_mode="LAND" if lands and i == 2 else "HOLD"))
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(5.0)
+        s.min_flying_separation_m = math.inf
+        s.kill(2)
+        await s.wait(40.0)
+
+    s.play(scenario)
+    lines = s.drones[1].lines
+    if lands:
+        assert any("drone 2 must be down by now (its PX4 lands an orphan)" in x for x in lines)
+        assert all(s.drones[i].state is State.FORMATION for i in (1, 3, 4))
+        assert not s.drones[2].autopilot.in_air
+    else:
+        assert any("may still hover there (its PX4 holds an orphan)" in x for x in lines)
+        assert [s.drones[i].exit_code for i in (1, 3, 4)] == [0, 0, 0]
+        assert s.drones[2].autopilot.in_air  # PX4 Hold keeps it up there
     assert s.min_flying_separation_m > 1.0, s.min_flying_separation_m

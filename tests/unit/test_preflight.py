@@ -267,3 +267,15 @@ def test_the_join_line_says_whether_the_take_off_is_deconflicted():
     higher = cfg_of(swarm={"drones": list(range(1, 21))}, curve={"type": "circle", "radius_m": 8.0},
                     limits={"geofence_max_altitude_m": 40.0})
     assert line(evaluate(higher, 1, good()), "config.join").verdict is PASS
+
+
+@pytest.mark.parametrize(("bound", "act", "verdict"), [
+    ("land", 5.0, FAIL), ("hold", 4.0, FAIL), ("land", 4.0, PASS), ("hold", 5.0, PASS),
+    (None, 5.0, PASS), (None, 4.0, PASS)])
+def test_a_vehicle_that_contradicts_safety_orphan_action_fails_preflight_naming_it(
+        bound, act, verdict):
+    cfg = cfg_of(safety={} if bound is None else {"orphan_action": bound})
+    got = line(evaluate(cfg, 1, good(params=params(COM_OBL_RC_ACT=act))), "px4.COM_OBL_RC_ACT")
+    assert got.verdict is verdict, got
+    if verdict is FAIL:
+        assert f'contradicts safety.orphan_action = "{bound}"' in str(got)

@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from itertools import count
+from typing import Any
 
 from companion.link.swarm.wire import OperatorCommand
 
@@ -39,7 +40,7 @@ def seq_of(counter: int) -> int:
     return counter & SEQ_MASK
 
 
-def _touch(table: OrderedDict, key: int, limit: int) -> None:
+def _touch(table: OrderedDict[int, Any], key: int, limit: int) -> None:
     table.move_to_end(key)
     while len(table) > limit:
         table.popitem(last=False)
@@ -50,7 +51,7 @@ class CommandGate:
     #: operator id → session → the last sequence taken
     last_seq: OrderedDict[int, OrderedDict[int, int]] = field(default_factory=OrderedDict)
     pending: dict[str, tuple[int, OperatorCommand]] = field(default_factory=dict)
-    _order: count = field(default_factory=count)
+    _order: count[int] = field(default_factory=count)
 
     def offer(self, c: OperatorCommand) -> str:
         """``accepted``, ``duplicate`` or ``replayed``."""

@@ -5,7 +5,7 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (68 bytes, magic ``b"S"``, version 3)::
+``AgentState`` (82 bytes, magic ``b"S"``, version 4)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
@@ -18,6 +18,11 @@ of misread.
     B the autopilot's flight mode (index in :data:`FLIGHT_MODES`)
     — the autopilot's own view, for ``companion status``
     B transit layer (1.. while leaving: the layer it climbs to and crosses at; 0 none)
+    B hold_why (why it holds in the air: drone/air_hold.py's HoldWhy; 0 it does not)
+    f state_age_s (seconds in its flight state)
+    B obl_action  f obl_loss_s  f land_speed_m_s (its PX4's COM_OBL_RC_ACT, COM_OF_LOSS_T and
+      MPC_LAND_SPEED: what its vehicle does when its companion dies, drone/orphan_plan.py;
+      255 / NaN unknown)
 
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 3)::
 
@@ -65,7 +70,7 @@ __all__ = [
 ]
 
 VERSION: Final = 3  # of the command message
-STATE_VERSION: Final = 3
+STATE_VERSION: Final = 4
 MAX_AGENT_ID: Final = 0xFFFE
 _ALL_TARGET: Final = 0xFFFF
 MAX_SEQ: Final = 0xFFFF_FFFF
@@ -84,6 +89,8 @@ AP_ARMED, AP_IN_AIR, AP_LOCAL_OK, AP_ORIGIN_OK = 1, 2, 4, 8
 #: Not the autopilot's: the sender's formation holds for a reason of its own (drone/holding.py).
 FORMATION_HELD: Final = 16
 MAX_FLAGS: Final = 0x1F
+MAX_HOLD_WHY: Final = 15
+MAX_OBL_ACTION: Final = 7
 #: Autopilot flight modes by wire code (MAVSDK's FlightMode names, in its order).
 FLIGHT_MODES: Final[tuple[str, ...]] = (
     "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD",
@@ -91,7 +98,7 @@ FLIGHT_MODES: Final[tuple[str, ...]] = (
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBB")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBBBfBff")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
 #: An encoded state's length, bytes.
 STATE_BYTES: Final = _STATE.size
@@ -114,7 +121,7 @@ class WireError(ProtocolError, ValueError):
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AgentState:
     """One drone's ring state, as published at ``control.state_rate_hz`` and in the roster.
-    Built with keywords only (18 fields).
+    Built with keywords only (23 fields).
 
     ``time_s`` is the sender's UNIX time (s) at which ``phase_rad`` was sampled, so that the
     receiver can extrapolate by ``phase_rate_rad_s``. ``seq`` counts the sender's messages.
@@ -152,6 +159,17 @@ class AgentState:
     """The autopilot's flight mode: an index in :data:`FLIGHT_MODES` (0 unknown)."""
     layer: int = 0
     """While leaving: the transit layer it flies to (1 the lowest; drone/leaving.py); 0 none."""
+    hold_why: int = 0
+    """Why it holds in the air (drone/air_hold.py's ``HoldWhy``, 0..:data:`MAX_HOLD_WHY`)."""
+    state_age_s: float = 0.0
+    """Seconds since it entered its flight state (float32)."""
+    obl_action: int = UNKNOWN_U8
+    """Its PX4's ``COM_OBL_RC_ACT`` (0..7), 255 unknown: what its vehicle does when its
+    companion dies (drone/orphan_plan.py)."""
+    obl_loss_s: float = math.nan
+    """Its PX4's ``COM_OF_LOSS_T`` (s, float32), NaN unknown."""
+    land_speed_m_s: float = math.nan
+    """Its PX4's ``MPC_LAND_SPEED`` (m/s, float32), NaN unknown."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -218,6 +236,14 @@ def _check_state(s: AgentState) -> None:
     _check_int("flight_mode", s.flight_mode, 0, len(FLIGHT_MODES) - 1)
     _check_within("uptime_s", s.uptime_s, 0.0, MAX_UPTIME_S)
     _check_int("layer", s.layer, 0, 0xFF)
+    _check_int("hold_why", s.hold_why, 0, MAX_HOLD_WHY)
+    _check_within("state_age_s", s.state_age_s, 0.0, MAX_UPTIME_S)
+    if s.obl_action != UNKNOWN_U8:
+        _check_int("obl_action", s.obl_action, 0, MAX_OBL_ACTION)
+    for name, v, hi in (("obl_loss_s", s.obl_loss_s, 600.0),
+                        ("land_speed_m_s", s.land_speed_m_s, 20.0)):
+        if not math.isnan(v):
+            _check_within(name, v, 0.0, hi)
 
 
 def _check_command(c: OperatorCommand) -> None:
@@ -246,7 +272,7 @@ def _check_header(raw: bytes, magic: int, size: int, what: str, version: int) ->
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 68 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 82 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
@@ -269,6 +295,11 @@ def encode_state(s: AgentState) -> bytes:
         s.gps_fix,
         s.flight_mode,
         s.layer,
+        s.hold_why,
+        float(s.state_age_s),
+        s.obl_action,
+        float(s.obl_loss_s),
+        float(s.land_speed_m_s),
     )
 
 
@@ -277,12 +308,15 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     raw = _as_bytes(data)
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state", STATE_VERSION)
     (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
-     instance, uptime, flags, battery, gps, mode, layer) = _STATE.unpack(raw)
+     instance, uptime, flags, battery, gps, mode, layer, hold_why, age, obl, loss,
+     land_speed) = _STATE.unpack(raw)
     s = AgentState(agent_id=agent_id, seq=seq, time_s=time_s, phase_rad=phase,
                    phase_rate_rad_s=rate, flight_state=flight_state, n_live=n_live,
                    pos_error_m=err, pos_ned_m=(n, e, d), cmd_accepted=acc, cmd_rejected=rej,
                    instance=instance, uptime_s=uptime, autopilot_flags=flags,
-                   battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer)
+                   battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer,
+                   hold_why=hold_why, state_age_s=age, obl_action=obl, obl_loss_s=loss,
+                   land_speed_m_s=land_speed)
     _check_state(s)
     return s
 
