@@ -1,5 +1,6 @@
 """``companion swarm COMMAND``: one operator command to one drone or the whole swarm, signed
-with the operator's identity, and who acknowledged it (exit 1 if anyone expected did not)."""
+with the operator's identity, and who acknowledged it — or refused it, and why (exit 1 if
+anyone expected did not take it)."""
 
 from __future__ import annotations
 
@@ -34,8 +35,9 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     acked = ", ".join(map(str, sorted(sent.acked))) or "none"
     print(f"sent '{args.command}' to {who}; acknowledged by drones: {acked}")
+    for i, why in sorted(sent.refused.items()):
+        print(f"drone {i} refused '{args.command}': {why} (its log says more)", file=sys.stderr)
     if sent.missing:
         print(f"not acknowledged within {ACK_WAIT_S:g} s by drones: "
               f"{', '.join(map(str, sent.missing))}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
+    return EXIT_FAILED if sent.refused or sent.missing else EXIT_OK

@@ -24,8 +24,11 @@ from companion.link.swarm.wire import (
     MAX_SEQ,
     MAX_U16,
     MAX_UPTIME_S,
+    REFUSED_NOT_NOW,
+    REFUSED_START_GATE,
     UNKNOWN_U8,
     AgentState,
+    command_tag,
 )
 from companion.logs.flight_log import COLUMNS, NAN, LogRow
 
@@ -42,6 +45,19 @@ class Announcer:
         self.last_roster_s = -math.inf
         self.rostered: tuple[State, bool] | None = None  # what the roster showed last
         self.roster_repeats = 0
+        #: operator commands taken and refused by the flight (the link counts the malformed),
+        #: and the last refusal: (REFUSALS code, command_tag)
+        self.taken = self.refused = 0
+        self.refusal = (0, 0)
+
+    def tally(self, counter: int, gate_ok: bool, took: bool) -> None:
+        """An operator command (``counter``) taken, or refused by the start gate (not
+        ``gate_ok``) or the flight machine."""
+        if took:
+            self.taken += 1
+            return
+        self.refused += 1
+        self.refusal = (REFUSED_NOT_NOW if gate_ok else REFUSED_START_GATE, command_tag(counter))
 
     def message(self, *, state: State, status: AutopilotStatus, link: LinkSnapshot,
                 unix_s: float, uptime_s: float, phase_rad: float, phase_rate_rad_s: float,
@@ -55,13 +71,14 @@ class Announcer:
             agent_id=self.id, seq=self.seq & MAX_SEQ, time_s=unix_s, phase_rad=phase_rad,
             phase_rate_rad_s=phase_rate_rad_s, flight_state=int(state), n_live=n_live,
             pos_error_m=pos_error_m, pos_ned_m=pos_ned_m,
-            cmd_accepted=min(link.cmd_accepted, MAX_U16),
-            cmd_rejected=min(link.cmd_refused, MAX_U16), instance=self.instance,
+            cmd_accepted=min(self.taken, MAX_U16),
+            cmd_rejected=min(link.cmd_refused + self.refused, MAX_U16), instance=self.instance,
             uptime_s=uptime_s, autopilot_flags=flags | (FORMATION_HELD if holds_own else 0),
             battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer,
             hold_why=hold_why, state_age_s=min(max(state_age_s, 0.0), MAX_UPTIME_S),
             obl_action=vehicle.obl_action, obl_loss_s=vehicle.obl_loss_s,
-            land_speed_m_s=vehicle.land_speed_m_s)
+            land_speed_m_s=vehicle.land_speed_m_s, refused_code=self.refusal[0],
+            refused_tag=self.refusal[1])
 
     def roster_due(self, now_s: float, state: State, holds_own: bool) -> bool:
         """The roster goes out every ROSTER_PERIOD_S, and on CHANGE_REPEATS ticks at once when

@@ -188,14 +188,15 @@ class DroneCore:
     def on_offboard_started(self, now_s: float) -> None:
         self.offboard_since_s = now_s
 
-    def _try(self, inp: Input, now_s: float, d: _Decision) -> None:
+    def _try(self, inp: Input, now_s: float, d: _Decision) -> bool:
         before = self.state
         try:
             d.actions.extend(self.handle(inp, now_s))
         except TransitionRefused as exc:
             d.notes.append(f"ignored: {exc}")
-            return
+            return False
         d.notes.append(f"{inp.value}: {before.label} → {self.state.label}")
+        return True
 
     # --- one tick ------------------------------------------------------------------------
     def tick(self, obs: Observation) -> TickOut:
@@ -221,10 +222,10 @@ class DroneCore:
             inp = OPERATOR_COMMANDS.get(cmd.command)
             if inp is not None:
                 d.notes.append(f"operator: {cmd.command}")
-                if inp is Input.START and not self._may_start(obs, d):
-                    continue
-                self._try(inp, obs.now_s, d)
-                if inp is Input.HOLD and self.state is State.HOLDING:
+                gate_ok = inp is not Input.START or self._may_start(obs, d)
+                took = gate_ok and self._try(inp, obs.now_s, d)  # (refusals: the roster says)
+                self.announcer.tally(cmd.counter, gate_ok, took)
+                if took and inp is Input.HOLD and self.state is State.HOLDING:
                     self.air_hold.hold(HoldWhy.OPERATOR)
         if self.autostart and self.state is State.READY and self._may_start(obs, d, quiet=True):
             self._try(Input.START, obs.now_s, d)
@@ -393,7 +394,7 @@ class DroneCore:
         return push
 
     def uptime_s(self, obs: Observation) -> float:
-        return obs.now_s - (self.started_s if self.started_s is not None else obs.now_s)
+        return obs.now_s - (obs.now_s if self.started_s is None else self.started_s)
 
     def _may_start(self, obs: Observation, d: _Decision, quiet: bool = False) -> bool:
         return self.identity.may_start(obs, self.uptime_s(obs), d.notes, quiet)

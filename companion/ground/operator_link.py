@@ -14,11 +14,17 @@ it once) until every expected drone has.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from companion.config.schema import SwarmConfig
 from companion.link.swarm.session import zenoh_json5
-from companion.link.swarm.wire import OperatorCommand, operator_id
+from companion.link.swarm.wire import (
+    REFUSALS,
+    AgentState,
+    OperatorCommand,
+    command_tag,
+    operator_id,
+)
 
 #: How long the tool listens to the roster before sending (two roster periods).
 BASELINE_S = 1.0
@@ -31,10 +37,12 @@ class Sent:
     heard: bool  # some drone was subscribed to the command's key
     acked: frozenset[int]  # drones whose accepted-command count went up
     expected: frozenset[int]  # whom we waited for
+    #: drones that refused it, and why (their roster entry names this command's tag)
+    refused: dict[int, str] = field(default_factory=dict)
 
     @property
     def missing(self) -> list[int]:
-        return sorted(self.expected - self.acked)
+        return sorted(self.expected - self.acked - set(self.refused))
 
 
 def send_command(cfg: SwarmConfig, command: str, target_id: int | None = None,
@@ -57,14 +65,26 @@ def send_command(cfg: SwarmConfig, command: str, target_id: int | None = None,
         heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd)
         end = time.monotonic() + wait_ack_s
         acked: frozenset[int] = frozenset()
+        refused: dict[int, str] = {}
         resend_s = time.monotonic() + RESEND_S
         while time.monotonic() < end:
-            acked = frozenset(i for i, s in watcher.roster().items()
+            roster = watcher.roster()
+            acked = frozenset(i for i, s in roster.items()
                               if i in before and s.cmd_accepted > before[i])
-            if expected <= acked:
+            refused = {i: why for i, s in roster.items()
+                       if (why := refusal(s, cmd.counter)) is not None}
+            if expected <= acked | set(refused):
                 break
             if time.monotonic() >= resend_s:  # lost on a lossy link: the same counter again
                 heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd) or heard
                 resend_s = time.monotonic() + RESEND_S
             time.sleep(0.05)
-    return Sent(heard, acked, expected)
+    return Sent(heard, acked, expected, refused)
+
+
+def refusal(state: AgentState, counter: int) -> str | None:
+    """Why the drone that sent ``state`` refused the command with ``counter`` (None: it did
+    not, or not that one)."""
+    if state.refused_code == 0 or state.refused_tag != command_tag(counter):
+        return None
+    return REFUSALS.get(state.refused_code, f"refused (code {state.refused_code})")

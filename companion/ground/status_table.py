@@ -14,6 +14,7 @@ from rich.live import Live
 from rich.table import Table
 
 from companion.config.schema import SwarmConfig
+from companion.drone.air_hold import HoldWhy
 from companion.flight.machine import IN_RING, State
 from companion.law.ring import ring_neighbours, wrap_2pi
 from companion.link.swarm.neighbours import RosterView
@@ -39,11 +40,19 @@ class Row:
     autopilot: str = "–"  # the autopilot's own view: mode, armed, battery, GPS/EKF
 
 
-def _state_label(code: int) -> str:
+def _state_label(s: AgentState) -> str:
+    """The flight state; a drone holding in the air with how long and why (air_hold.py)."""
     try:
-        return State(code).label
+        label = State(s.flight_state).label
     except ValueError:
-        return f"?{code}"
+        return f"?{s.flight_state}"
+    if s.flight_state != State.HOLDING:
+        return label
+    try:
+        why = HoldWhy(s.hold_why).text
+    except ValueError:
+        why = f"reason {s.hold_why}"
+    return f"{label} {s.state_age_s:.0f} s" + (f": {why}" if why else "")
 
 
 def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
@@ -74,7 +83,7 @@ def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
             ahead = wrap_2pi(ring[lead] - ring[i])
             behind = wrap_2pi(ring[i] - ring[lag])
             err = 100.0 * max(abs(ahead - target), abs(behind - target)) / target
-        rows.append(Row(agent_id=i, state=_state_label(s.flight_state),
+        rows.append(Row(agent_id=i, state=_state_label(s),
                         phase_rad=wrap_2pi(s.phase_rad), gap_ahead_rad=ahead, gap_behind_rad=behind,
                         spacing_error_pct=err, pos_error_m=s.pos_error_m, n_live=s.n_live,
                         age_s=now_s - r.rx_mono_s, cmd_accepted=s.cmd_accepted,

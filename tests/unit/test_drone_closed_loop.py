@@ -425,3 +425,35 @@ def test_a_sample_starts_its_tick_at_once_and_a_late_one_makes_no_second_tick():
         assert 0 < late < 0.15 * len(lat), late  # the late samples' ticks ran on the old one
         gaps = [b.t_s - a.t_s for a, b in itertools.pairwise(d.log.rows)]
         assert min(gaps) >= 0.5 * period_s, min(gaps)
+
+
+def test_a_refused_command_is_counted_as_refused_and_named_in_the_state_for_the_tool():
+    """`start` to a swarm in formation is refused by the flight machine: not counted as taken;
+    the drone's state names that command (its tag) and why, for `companion swarm`."""
+    from companion.ground.operator_link import refusal
+
+    s = FakeSwarm(config(), 2)
+    got: dict = {}
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await formation(s)
+        ann = s.drones[1].app.core.announcer
+        taken = ann.taken
+        tool = s.bus.watcher("unit")  # what `companion swarm` watches: the roster
+        s.command("start")
+        counter = s._counter
+        await s.wait(1.5)
+        got["taken"], got["refused"] = ann.taken - taken, ann.refused
+        msg = tool.roster()[1]
+        got["why"] = refusal(msg, counter)
+        got["other"] = refusal(msg, counter + 1)
+        s.command("land")
+        await s.wait(1.0)
+        got["land_taken"] = ann.taken - taken
+
+    s.play(scenario)
+    assert got["taken"] == 0 and got["refused"] == 1
+    assert got["why"] == "not accepted in its flight state" and got["other"] is None
+    assert got["land_taken"] == 1
+    assert any("ignored: 'start' is not accepted in state 'formation'" in x
+               for x in s.drones[1].lines)

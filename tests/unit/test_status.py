@@ -65,3 +65,17 @@ def test_the_autopilots_own_view_is_shown():
     assert autopilot_view(AgentState(agent_id=2, seq=1, time_s=100.0, phase_rad=0.0,
                                      phase_rate_rad_s=0.0, flight_state=2,
                                      n_live=1)) == "UNKNOWN disarmed EKF not ok"
+
+
+def test_a_drone_holding_in_the_air_shows_why_and_for_how_long():
+    from companion.drone.air_hold import HoldWhy
+    from companion.flight.machine import State
+    from companion.ground.status_table import swarm_rows
+    from companion.link.swarm.store import Received
+    from companion.link.swarm.wire import AgentState
+
+    s = AgentState(agent_id=2, seq=1, time_s=1.7e9, phase_rad=0.0, phase_rate_rad_s=0.0,
+                   flight_state=int(State.HOLDING), n_live=1, pos_ned_m=(0.0, 0.0, -3.0),
+                   hold_why=int(HoldWhy.BLIND), state_age_s=34.4)
+    (row,) = swarm_rows({2: Received(s, 10.0)}, frozenset({2}), 10.5)
+    assert row.state == "holding 34 s: hears none of the drones in the air"

@@ -50,6 +50,8 @@ states = st.builds(
     obl_action=st.integers(0, 7) | st.just(255),
     obl_loss_s=st.floats(0.0, 600.0, width=32),
     land_speed_m_s=st.floats(0.0, 20.0, width=32),
+    refused_code=st.integers(0, 255),
+    refused_tag=st.integers(0, 2**32 - 1),
 )
 commands = st.builds(
     OperatorCommand,
@@ -67,7 +69,7 @@ GOOD = AgentState(agent_id=3, seq=7, time_s=1.7e9, phase_rad=1.25, phase_rate_ra
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == STATE_BYTES == 82
+    assert len(b) == STATE_BYTES == 87
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s

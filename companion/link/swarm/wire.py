@@ -5,7 +5,7 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (82 bytes, magic ``b"S"``, version 4)::
+``AgentState`` (87 bytes, magic ``b"S"``, version 4)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
@@ -23,6 +23,8 @@ of misread.
     B obl_action  f obl_loss_s  f land_speed_m_s (its PX4's COM_OBL_RC_ACT, COM_OF_LOSS_T and
       MPC_LAND_SPEED: what its vehicle does when its companion dies, drone/orphan_plan.py;
       255 / NaN unknown)
+    B refused_code  I refused_tag (the last operator command it refused and why: a code of
+      :data:`REFUSALS`, and :func:`command_tag` of that command's counter; 0 none)
 
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 3)::
 
@@ -90,6 +92,12 @@ AP_ARMED, AP_IN_AIR, AP_LOCAL_OK, AP_ORIGIN_OK = 1, 2, 4, 8
 FORMATION_HELD: Final = 16
 MAX_FLAGS: Final = 0x1F
 MAX_HOLD_WHY: Final = 15
+#: Why a drone refused an operator command it had received whole and for itself.
+REFUSALS: Final[dict[int, str]] = {
+    1: "not accepted in its flight state",
+    2: "the start gate: not enough of the swarm in sight, or its id unconfirmed",
+}
+REFUSED_NOT_NOW, REFUSED_START_GATE = 1, 2
 MAX_OBL_ACTION: Final = 7
 #: Autopilot flight modes by wire code (MAVSDK's FlightMode names, in its order).
 FLIGHT_MODES: Final[tuple[str, ...]] = (
@@ -98,7 +106,7 @@ FLIGHT_MODES: Final[tuple[str, ...]] = (
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBBBfBff")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBBBfBffBI")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
 #: An encoded state's length, bytes.
 STATE_BYTES: Final = _STATE.size
@@ -121,7 +129,7 @@ class WireError(ProtocolError, ValueError):
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AgentState:
     """One drone's ring state, as published at ``control.state_rate_hz`` and in the roster.
-    Built with keywords only (23 fields).
+    Built with keywords only (25 fields).
 
     ``time_s`` is the sender's UNIX time (s) at which ``phase_rad`` was sampled, so that the
     receiver can extrapolate by ``phase_rate_rad_s``. ``seq`` counts the sender's messages.
@@ -170,6 +178,10 @@ class AgentState:
     """Its PX4's ``COM_OF_LOSS_T`` (s, float32), NaN unknown."""
     land_speed_m_s: float = math.nan
     """Its PX4's ``MPC_LAND_SPEED`` (m/s, float32), NaN unknown."""
+    refused_code: int = 0
+    """Why it refused the last operator command it refused (:data:`REFUSALS`; 0 none)."""
+    refused_tag: int = 0
+    """:func:`command_tag` of that command's counter: the tool that sent it knows it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,6 +199,12 @@ class OperatorCommand:
     counter: int
     time_s: float
     operator_id: int = 0
+
+
+def command_tag(counter: int) -> int:
+    """A command's 32-bit tag, for a drone to name the command it refused: its counter's
+    session and sequence folded together."""
+    return (counter ^ (counter >> 32)) & MAX_SEQ
 
 
 def operator_id(name: str) -> int:
@@ -240,6 +258,8 @@ def _check_state(s: AgentState) -> None:
     _check_within("state_age_s", s.state_age_s, 0.0, MAX_UPTIME_S)
     if s.obl_action != UNKNOWN_U8:
         _check_int("obl_action", s.obl_action, 0, MAX_OBL_ACTION)
+    _check_int("refused_code", s.refused_code, 0, 0xFF)
+    _check_int("refused_tag", s.refused_tag, 0, MAX_SEQ)
     for name, v, hi in (("obl_loss_s", s.obl_loss_s, 600.0),
                         ("land_speed_m_s", s.land_speed_m_s, 20.0)):
         if not math.isnan(v):
@@ -272,7 +292,7 @@ def _check_header(raw: bytes, magic: int, size: int, what: str, version: int) ->
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 82 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 87 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
@@ -300,6 +320,8 @@ def encode_state(s: AgentState) -> bytes:
         s.obl_action,
         float(s.obl_loss_s),
         float(s.land_speed_m_s),
+        s.refused_code,
+        s.refused_tag,
     )
 
 
@@ -309,14 +331,14 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     _check_header(raw, _STATE_MAGIC, _STATE.size, "state", STATE_VERSION)
     (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
      instance, uptime, flags, battery, gps, mode, layer, hold_why, age, obl, loss,
-     land_speed) = _STATE.unpack(raw)
+     land_speed, refused, tag) = _STATE.unpack(raw)
     s = AgentState(agent_id=agent_id, seq=seq, time_s=time_s, phase_rad=phase,
                    phase_rate_rad_s=rate, flight_state=flight_state, n_live=n_live,
                    pos_error_m=err, pos_ned_m=(n, e, d), cmd_accepted=acc, cmd_rejected=rej,
                    instance=instance, uptime_s=uptime, autopilot_flags=flags,
                    battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer,
                    hold_why=hold_why, state_age_s=age, obl_action=obl, obl_loss_s=loss,
-                   land_speed_m_s=land_speed)
+                   land_speed_m_s=land_speed, refused_code=refused, refused_tag=tag)
     _check_state(s)
     return s
 
