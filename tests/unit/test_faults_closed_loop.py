@@ -312,7 +312,8 @@ def test_an_orphan_is_pictured_where_its_last_velocity_carries_it_decaying():
     assert pic.positions[0][0] == pytest.approx(0.1 + ORPHAN_BRAKE_S)
 
 
-def cut_while_leaving(extra: dict, cut_s: float, heal: bool) -> tuple[FakeSwarm, dict]:
+def cut_while_leaving(extra: dict, cut_s: float, heal: bool, land_again: bool = False
+                      ) -> tuple[FakeSwarm, dict]:
     """Drone 2 is sent to land, and its link is cut once it climbs: it holds where it is.
     Its vehicles do with an orphan what ``safety.orphan_action`` (if given) says."""
     mode = "LAND" if extra.get("safety", {}).get("orphan_action") == "land" else "HOLD"
@@ -337,6 +338,8 @@ def cut_while_leaving(extra: dict, cut_s: float, heal: bool) -> tuple[FakeSwarm,
         seen["others_holding"] = [s.drones[i].app.core.holding_for for i in (1, 3, 4)]
         if heal:
             s.bus.heal(SWARM_NAME)
+        if land_again:  # the operator's land reaches it, cut off as it is
+            s.command("land", target=2)
         await s.wait(40.0)
 
     s.play(scenario)
@@ -583,23 +586,9 @@ def test_a_blind_px4_hold_resumes_leaving_once_it_hears_the_swarm_again():
 def test_an_operator_land_reaching_a_blind_drone_lands_it_where_it_is_once_nothing_is_below():
     """Blind in PX4 Hold (nobody hears it), the operator's land gets through: it cannot fly
     its layers unseen, so it comes straight down where it holds — nothing is below it."""
-    s = FakeSwarm(config({"safety": {"orphan_action": "hold"}}), 4)
-    seen: dict = {}
-
-    async def scenario(s: FakeSwarm) -> None:
-        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
-        s.min_flying_separation_m = math.inf
-        s.command("land", target=2)
-        d = s.drones[2]
-        assert await s.until(lambda: d.state is State.LEAVING
-                             and d.autopilot.vel[2] < -0.3, 10.0)  # climbing
-        s.bus.partition({2}, {1, 3, 4}, SWARM_NAME)
-        assert await s.until(lambda: d.state is State.HOLDING, 15.0)
-        seen["held_at"] = tuple(d.autopilot.pos)
-        s.command("land", target=2)
-        assert await s.until(lambda: d.exit_code is not None, 30.0)
-
-    s.play(scenario)
+    s, seen = cut_while_leaving({"safety": {"orphan_action": "hold"}}, 12.0, heal=False,
+                                land_again=True)
+    assert seen["state_after_cut"] is State.HOLDING
     d = s.drones[2]
     assert d.exit_code == 0 and not d.autopilot.in_air
     assert math.dist(d.autopilot.pos[:2], seen["held_at"][:2]) < 0.5  # down where it held
