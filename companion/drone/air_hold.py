@@ -6,9 +6,10 @@ for ``safety.orphan_timeout_s`` (leaving.py's blind leave) — keeps wanting to 
 
 - hearing the swarm, it **resumes leaving** by the transit layers (offboard again), at most
   :data:`MAX_RESUMES` times, :data:`RESUME_EVERY_S` apart;
-- when it cannot fly its way down (offboard refused that often), or an operator's land reaches
-  it while it hears none of the drones in the air (they cannot see it climb or cross), it
-  **lands where it is once nothing is below it** (:func:`nothing_below`): no other drone's
+- when it cannot fly its way down (offboard refused that often), or it starts to leave — the
+  operator's land, the swarm's own — while it hears none of the drones in the air (they cannot
+  see it climb or cross, and it cannot see theirs; they picture it where they heard it last,
+  its column down included), it **lands where it is once nothing is below it** (:func:`nothing_below`): no other drone's
   known or possible position — flying, landed or pictured — within the column clearance
   underneath. Until then it holds and says why.
 
@@ -88,8 +89,8 @@ class AirHold:
         if state is State.LEAVING:
             self.land_wanted = True
             self.why = HoldWhy.NONE
-            if blind and inp in (Input.LAND, Input.STOP, Input.SIGNAL_LAND):
-                self.land_here = True  # they cannot see it climb or cross: straight down
+            if blind:  # they cannot see it climb or cross, nor it theirs: straight down
+                self.land_here = True
         elif state is State.HOLDING:
             if inp is Input.OFFBOARD_FAILED:
                 self.why = HoldWhy.CANNOT_FLY
@@ -113,8 +114,8 @@ class AirHold:
 
     def leaving(self, inp: Input | None, held: bool, blind: bool, clear_below: bool
                 ) -> Input | None:
-        """The leave's own input this tick (transit.py), or ``left`` to land where it is: an
-        operator's land while it hears none of the drones in the air (``blind``), once nothing
+        """The leave's own input this tick (transit.py), or ``left`` to land where it is: a leave
+        begun while it heard none of the drones in the air (and still ``blind``), once nothing
         is below. A blind leave that ends where it is (``held``) waits for that too."""
         if self.land_here and not blind:  # it hears the swarm again: the layers
             self.land_here = False

@@ -147,11 +147,11 @@ def test_a_config_that_contradicts_the_vehicle_fails_preflight_and_nobody_arms(t
 
 
 @pytest.mark.timeout(300)
-def test_two_sigints_to_one_companion_then_the_operators_land_ends_on_the_ground(tmp_path):
+def test_two_sigints_to_one_companion_and_the_other_drone_still_ends_on_the_ground(tmp_path):
     """Two drones; two SIGINTs to drone 1's companion (it commands PX4 Land and exits). Drone 2,
-    alone with an orphan whose PX4 holds it, lands the swarm, hears nobody while leaving and
-    holds; the operator's land reaches it: it comes down where it is once nothing is below
-    (it was left hovering in PX4 Hold for ten minutes)."""
+    alone with an orphan whose PX4 holds it, lands the swarm after the orphan timeout; it
+    starts to leave hearing nobody, so it comes down where it is, nothing being below it (it
+    was left hovering in PX4 Hold for ten minutes, an acknowledged land notwithstanding)."""
     run = swarm_run(write_config(tmp_path, "[safety]\norphan_timeout_s = 8.0\n"), 2,
                     tmp_path / "run")
     try:
@@ -161,14 +161,13 @@ def test_two_sigints_to_one_companion_then_the_operators_land_ends_on_the_ground
         time.sleep(0.5)
         run.procs[1].send_signal(signal.SIGINT)
         assert run.procs[1].wait(30) == 1
-        assert poll(lambda: run.states().get(2) in (State.LEAVING, State.HOLDING), 30.0), (
-            run.progress_line())
-        time.sleep(12.0)
-        assert run.command("land", 2)
         code = run.procs[2].wait(60)
     finally:
         run.stop()
     assert code == 0
-    print(f"\ntwo SIGINTs then land: closest approach {run.sitl_exit['min_separation_flying_m']}"
-          " m (SITL truth, ground included)")
+    out = out_of(run, 2)
+    assert "may still hover there (its PX4 holds an orphan)" in out
+    assert "nothing below: landing where it is" in out and "landed: landing → done" in out
+    print(f"\ntwo SIGINTs: closest approach {run.sitl_exit['min_separation_flying_m']} m (SITL "
+          "truth, ground included)")
     assert run.sitl_exit["min_separation_flying_m"] >= run.cfg.safety.min_separation_m
