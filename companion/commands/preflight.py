@@ -18,7 +18,7 @@ from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError, LinkError
 from companion.link.autopilot.connect import real_autopilot
 from companion.link.swarm.neighbours import RosterView
-from companion.link.swarm.session import zenoh_json5
+from companion.link.swarm.session import check_sessions, zenoh_json5
 from companion.link.swarm.wire import MAX_AGENT_ID
 from companion.link.swarm.zenoh_link import RosterWatcher
 from companion.shell.clock import SystemClock, wait_for
@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, drone_id=args.drone_id)
     check_member(cfg, args.drone_id)
     check_ports(cfg, args.drone_id, args.connect)
+    check_sessions(cfg, args.drone_id)  # the Zenoh files and the certificate, before connecting
     return main_preflight(cfg, args.drone_id, args.connect, args.wait, args.json)
 
 

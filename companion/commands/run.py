@@ -13,7 +13,7 @@ from companion.config.load import load_config
 from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError
 from companion.link.autopilot.connect import real_autopilot
-from companion.link.swarm.session import zenoh_json5
+from companion.link.swarm.session import check_sessions, zenoh_json5
 from companion.link.swarm.wire import MAX_AGENT_ID
 from companion.link.swarm.zenoh_link import ZenohNeighbourLink
 from companion.logs.flight_log import FlightLogWriter, log_meta
@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, drone_id=args.drone_id)
     check_member(cfg, args.drone_id)
     check_ports(cfg, args.drone_id, args.connect)
+    check_sessions(cfg, args.drone_id)  # the Zenoh files and the certificate, before connecting
     return main_run(cfg, args.drone_id, args.autostart, args.connect, args.log_dir)
 
 

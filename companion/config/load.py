@@ -160,6 +160,11 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
                          f"control.state_rate_hz = {c.state_rate_hz:g})"))
     if cfg.sim.log_rate_hz is not None and cfg.sim.log_rate_hz > c.rate_hz:
         problems.append(("sim.log_rate_hz", f"must not exceed control.rate_hz = {c.rate_hz:g}"))
+    sec = cfg.security
+    if sec.router is not None and sec.router in (sec.operator, *sec.operators):
+        problems.append(("security.router", f"{sec.router!r} is an operator's certificate "
+                         "(security.operator, security.operators); the router needs its own: "
+                         "companion keys --routers NAME"))
     for drone_id in cfg.drone:
         if not drone_id.isdigit() or not 1 <= int(drone_id) <= MAX_AGENT_ID:
             problems.append((f"drone.{drone_id}", "drone tables are named by id "

@@ -1,13 +1,17 @@
 """``companion keys``: a swarm's certificate authority and one certificate per drone and operator.
 
 Made with the ``cryptography`` package: ECDSA P-256 keys (PKCS#8 PEM), X.509 v3 certificates
-signed by the swarm's own CA, valid for :data:`VALID_DAYS`. Each leaf certificate's common name
-is its identity on the swarm link — ``drone-<id>`` or the operator's name — which Zenoh's
-access control matches (README "Security"). Leaves serve both ends of a TLS link (drones listen
-and dial), so they carry serverAuth and clientAuth, and ``localhost``/``127.0.0.1`` as names for
-loopback rehearsals (field links verify the chain and the name in the certificate, not the
-address). Private keys are written ``0600`` in a ``0700`` folder; the CA's key signs nothing
-after this command and should stay on the operator's laptop, never on a drone.
+signed by the swarm's own CA, valid from :data:`BACKDATE_DAYS` before they were made (a board
+without a real-time clock boots at an old time) to :data:`VALID_DAYS` after. Each leaf
+certificate's common name is its identity on the swarm link — ``drone-<id>``, the operator's
+or the router's name — which Zenoh's access control matches (README "Security"); its
+organisational unit says which of the three it is (:data:`ROLES`). :func:`identity_problem`
+checks a certificate against the identity a process takes, before anything connects. Leaves
+serve both ends of a TLS link (drones listen and dial), so they carry serverAuth and
+clientAuth, and ``localhost``/``127.0.0.1`` as names for loopback rehearsals (field links
+verify the chain and the name in the certificate, not the address). Private keys are written
+``0600`` in a ``0700`` folder; the CA's key signs nothing after this command and should stay
+on the operator's laptop, never on a drone.
 
 Layout of ``--out DIR``::
 
@@ -27,6 +31,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from cryptography import x509
+from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -34,7 +39,13 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from companion.errors import ConfigError
 
 VALID_DAYS = 825
+#: Certificates are valid from this many days before they were made: a companion computer
+#: without a real-time clock boots at the time it last saved (fake-hwclock) or at its system's
+#: build date, and TLS refuses a certificate that is not valid yet by the local clock.
+BACKDATE_DAYS = 730
 CA_NAME = "swarm-ca"
+#: The organisational unit of each kind of leaf certificate.
+ROLES = ("drone", "operator", "router")
 
 
 def drone_name(drone_id: int) -> str:
@@ -46,8 +57,9 @@ def _key() -> ec.EllipticCurvePrivateKey:
     return ec.generate_private_key(ec.SECP256R1())
 
 
-def _name(cn: str, swarm: str) -> x509.Name:
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, swarm),
+def _name(cn: str, swarm: str, role: str | None = None) -> x509.Name:
+    unit = [x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, role)] if role else []
+    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, swarm), *unit,
                       x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
 
@@ -56,7 +68,7 @@ def _builder(subject: x509.Name, issuer: x509.Name, key: ec.EllipticCurvePrivate
     now = dt.datetime.now(dt.timezone.utc)  # not datetime.UTC: that needs Python 3.11
     return (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer)
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
-            .not_valid_before(now - dt.timedelta(minutes=5))
+            .not_valid_before(now - dt.timedelta(days=BACKDATE_DAYS))
             .not_valid_after(now + dt.timedelta(days=VALID_DAYS)))
 
 
@@ -77,11 +89,12 @@ def make_ca(swarm: str) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
 
 
 def make_leaf(cn: str, swarm: str, ca_key: ec.EllipticCurvePrivateKey,
-              ca_cert: x509.Certificate) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+              ca_cert: x509.Certificate, role: str = "drone"
+              ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     key = _key()
     san = x509.SubjectAlternativeName([x509.DNSName("localhost"), x509.DNSName(cn),
                                        x509.IPAddress(ipaddress.ip_address("127.0.0.1"))])
-    cert = (_builder(_name(cn, swarm), ca_cert.subject, key)
+    cert = (_builder(_name(cn, swarm, role), ca_cert.subject, key)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
             .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False,
                                          key_cert_sign=False, crl_sign=False,
@@ -117,7 +130,9 @@ def _pem_cert(cert: x509.Certificate) -> bytes:
 def write_swarm_keys(out: Path, swarm: str, drone_ids: Iterable[int],
                      operators: Iterable[str], routers: Iterable[str] = ()) -> list[Path]:
     """Make the CA and every leaf in ``out`` (created ``0700``); the paths written."""
-    names = [drone_name(i) for i in drone_ids] + list(operators) + list(routers)
+    roles = ([(drone_name(i), "drone") for i in drone_ids] + [(n, "operator") for n in operators]
+             + [(n, "router") for n in routers])
+    names = [cn for cn, _ in roles]
     if len(set(names)) != len(names):
         raise ConfigError("--operators", "an operator or router name repeats or clashes with "
                           "another certificate's")
@@ -130,8 +145,8 @@ def write_swarm_keys(out: Path, swarm: str, drone_ids: Iterable[int],
     written = [out / "ca.pem", out / "ca.key"]
     _write(written[0], _pem_cert(ca_cert), 0o644)
     _write(written[1], _pem_key(ca_key), 0o600)
-    for cn in names:
-        key, cert = make_leaf(cn, swarm, ca_key, ca_cert)
+    for cn, role in roles:
+        key, cert = make_leaf(cn, swarm, ca_key, ca_cert, role)
         _write(out / f"{cn}.pem", _pem_cert(cert), 0o644)
         _write(out / f"{cn}.key", _pem_key(key), 0o600)
         written += [out / f"{cn}.pem", out / f"{cn}.key"]
@@ -140,6 +155,80 @@ def write_swarm_keys(out: Path, swarm: str, drone_ids: Iterable[int],
 
 def common_name(cert_pem: bytes) -> str:
     """The common name of a PEM certificate (what access control matches)."""
-    cert = x509.load_pem_x509_certificate(cert_pem)
-    attrs = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return _attr(x509.load_pem_x509_certificate(cert_pem), NameOID.COMMON_NAME)
+
+
+def _attr(cert: x509.Certificate, oid: x509.ObjectIdentifier) -> str:
+    attrs = cert.subject.get_attributes_for_oid(oid)
     return str(attrs[0].value) if attrs else ""
+
+
+def _stamp(t: dt.datetime) -> str:
+    return t.strftime("%Y-%m-%d %H:%M UTC")
+
+
+def _load(path: Path) -> x509.Certificate | str:
+    try:
+        return x509.load_pem_x509_certificate(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        return f"{path.name} is not a readable PEM certificate ({exc})"
+
+
+def _dates(cert: x509.Certificate, name: str, now: dt.datetime) -> str | None:
+    """Why ``cert`` is not valid at ``now`` by this computer's clock, or ``None``."""
+    start, end = cert.not_valid_before_utc, cert.not_valid_after_utc
+    if now < start:
+        return (f"{name} is not valid yet by this computer's clock: the clock says {_stamp(now)}, "
+                f"the certificate is valid from {_stamp(start)} (set the clock: "
+                "timedatectl, NTP or GPS time)")
+    if now > end:
+        return (f"{name} expired on {_stamp(end)} by this computer's clock ({_stamp(now)}): "
+                "re-issue the swarm's keys with 'companion keys'")
+    return None
+
+
+def identity_problem(keys: Path, cn: str, now: dt.datetime, role: str | None = None
+                     ) -> str | None:
+    """Why ``keys/<cn>.pem`` (with ``<cn>.key`` and ``ca.pem``) cannot be identity ``cn``, in
+    one line, or ``None``: it must name ``cn`` (and be a ``role`` certificate, if given), be
+    signed by ``ca.pem``, match its key, and it and the CA must be valid at ``now`` (this
+    computer's clock, UTC)."""
+    ca, cert = _load(keys / "ca.pem"), _load(keys / f"{cn}.pem")
+    for loaded in (ca, cert):
+        if isinstance(loaded, str):
+            return loaded
+    assert isinstance(ca, x509.Certificate) and isinstance(cert, x509.Certificate)
+    named = _attr(cert, NameOID.COMMON_NAME)
+    if named != cn:
+        return (f"{cn}.pem is the certificate of {named or 'nobody'}, not of {cn}: copy {cn}.pem "
+                f"and {cn}.key from the folder 'companion keys' wrote")
+    unit = _attr(cert, NameOID.ORGANIZATIONAL_UNIT_NAME)
+    if role is not None and unit != role:
+        return (f"{cn}.pem is {'an' if unit[:1] in 'aeiou' else 'a'} {unit or 'unmarked'} "
+                f"certificate, not a {role}'s (make one with 'companion keys --{role}s {cn}')")
+    try:
+        cert.verify_directly_issued_by(ca)
+    except (ValueError, TypeError, InvalidSignature):
+        return (f"{cn}.pem is not signed by ca.pem: the two come from different runs of "
+                "'companion keys' (copy both from one)")
+    try:
+        key = serialization.load_pem_private_key((keys / f"{cn}.key").read_bytes(), None)
+    except (OSError, ValueError, TypeError) as exc:
+        return f"{cn}.key is not a readable private key ({exc})"
+    if key.public_key() != cert.public_key():
+        return (f"{cn}.key is not the key of {cn}.pem (copy the pair from one run of "
+                "'companion keys')")
+    return _dates(ca, "ca.pem", now) or _dates(cert, f"{cn}.pem", now)
+
+
+def loose_keys(keys: Path, names: Iterable[str]) -> list[str]:
+    """The private keys among ``names`` in ``keys`` that others than their owner may read."""
+    loose = []
+    for name in names:
+        try:
+            mode = (keys / name).stat().st_mode
+        except OSError:
+            continue
+        if mode & 0o077:
+            loose.append(f"{name} (mode {mode & 0o777:04o})")
+    return loose

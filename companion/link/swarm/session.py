@@ -5,13 +5,17 @@ router's (:func:`router_json5`), each with the ``mtls`` profile's TLS and access
 
 from __future__ import annotations
 
+import datetime as dt
 import json
+import logging
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError
+from companion.link.swarm.certs import identity_problem, loose_keys
 from companion.link.swarm.zenoh_config import Secure, loopback_config, security_blocks
 
 
@@ -22,12 +26,44 @@ def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
     """
     z = cfg.zenoh
     if z.config_file:
-        return _secured(_read(z.config_file, "zenoh.config_file"), cfg, drone_id,
-                        "zenoh.config_file")
+        text = _read(z.config_file, "zenoh.config_file")
+        _parse(text, "zenoh.config_file")  # under any profile: a bad file is a config error
+        return _secured(text, cfg, drone_id, "zenoh.config_file")
     if z.config is not None:
+        _parse(json.dumps(z.config), "zenoh.config")
         return _secured(json.dumps(z.config), cfg, drone_id, "zenoh.config")
     return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms,
                            secure=secure_session(cfg, drone_id, verify_names=True))
+
+
+def check_sessions(cfg: SwarmConfig, drone_id: int | None) -> None:
+    """Everything a session of ``drone_id`` (``None``: a tool) will need, checked before
+    anything connects: the Zenoh files parsed (``zenoh.config_file`` and
+    ``zenoh.router_config_file``), the identity's certificate and keys under ``mtls``."""
+    zenoh_json5(cfg, drone_id)
+    if cfg.zenoh.router_config_file:
+        key = "zenoh.router_config_file"
+        _parse(_read(cfg.zenoh.router_config_file, key), key)
+
+
+def _parse(json5: str, key: str) -> Any:
+    """``zenoh.Config`` of ``json5``; a file Zenoh refuses is one ``ConfigError`` line."""
+    import zenoh
+
+    try:
+        return zenoh.Config.from_json5(json5)
+    except zenoh.ZError as exc:
+        raise ConfigError(key, f"not a valid Zenoh config: {one_line(str(exc))}") from None
+
+
+def one_line(message: str) -> str:
+    """A parser's message in one line: ``line 1, column 15: expected identifier or string``
+    from JSON5's drawing of the spot, else its lines joined."""
+    at = re.search(r"-->\s*(\d+):(\d+)", message)
+    what = re.search(r"^\s*=\s*(.+)$", message, re.MULTILINE)
+    if at and what:
+        return f"line {at[1]}, column {at[2]}: {what[1].strip()}"
+    return "; ".join(ln.strip() for ln in message.splitlines() if ln.strip())
 
 
 def _read(path: str, key: str) -> str:
@@ -48,11 +84,11 @@ def router_json5(cfg: SwarmConfig, listen: Sequence[str] = ()) -> str:
                           "(e.g. configs/zenoh/field-router.json5)")
     import zenoh
 
+    zc = _parse(_read(cfg.zenoh.router_config_file, key), key)
     try:
-        zc = zenoh.Config.from_json5(_read(cfg.zenoh.router_config_file, key))
         mode = json.loads(zc.get_json("mode") or "null")
     except (zenoh.ZError, ValueError) as exc:
-        raise ConfigError(key, f"not a valid Zenoh config: {exc}") from None
+        raise ConfigError(key, f"not a valid Zenoh config: {one_line(str(exc))}") from None
     if mode != "router":
         raise ConfigError(key, f"mode must be \"router\", got {json.dumps(mode)}")
     if listen:
@@ -68,7 +104,9 @@ def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,
     """The ``mtls`` profile's part of a session's config (``None`` with ``profile = "none"``).
 
     Drones present ``drone-<id>``, tools ``security.operator``, the router (``router``)
-    ``security.router``; every file must be there.
+    ``security.router``; every file must be there, and the certificate must be that identity's
+    (:func:`~companion.link.swarm.certs.identity_problem`: its name, the CA, the key, the dates
+    by this computer's clock). A private key others may read is used, with a warning.
     """
     sec = cfg.security
     if sec.profile == "none":
@@ -83,10 +121,30 @@ def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,
     if missing:
         raise ConfigError("security.keys_dir", f"{keys} lacks {', '.join(missing)} (make them "
                           "with 'companion keys', see README 'Security')")
+    role = "router" if router else ("operator" if drone_id is None else "drone")
+    problem = identity_problem(keys, cn, dt.datetime.now(dt.timezone.utc), role)
+    if problem:
+        raise ConfigError("security.keys_dir", f"{keys}: {problem}")
+    _warn_loose(keys, cn)
     return Secure(keys_dir=str(keys.resolve()), cn=cn, swarm=cfg.swarm.name,
                   drone_ids=cfg.swarm.drone_ids(),
                   operators=sec.operators, verify_names=verify_names,
                   router_cn=None if router else sec.router)
+
+
+_WARNED: set[Path] = set()
+
+
+def _warn_loose(keys: Path, cn: str) -> None:
+    """Warn once per key file that group or others may read it (``companion keys`` writes them
+    0600; a copy by hand may not keep that)."""
+    path = keys / f"{cn}.key"
+    loose = loose_keys(keys, [path.name])
+    if loose and path not in _WARNED:
+        _WARNED.add(path)
+        logging.getLogger("companion").warning(
+            "security.keys_dir: %s/%s is readable by others than its owner: chmod 600 %s",
+            keys, loose[0], path)
 
 
 def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str,
@@ -107,7 +165,7 @@ def _secured(json5: str, cfg: SwarmConfig, drone_id: int | None, key: str,
         endpoints = [e for path in ("listen/endpoints", "connect/endpoints")
                      for e in _per_mode(json.loads(zc.get_json(path) or "[]"), mode)]
     except (zenoh.ZError, ValueError) as exc:
-        raise ConfigError(key, f"not a valid Zenoh config: {exc}") from None
+        raise ConfigError(key, f"not a valid Zenoh config: {one_line(str(exc))}") from None
     plain = [e for e in endpoints if not str(e).startswith("tls/")]
     if plain:
         raise ConfigError(key, f"security.profile = \"mtls\" needs tls/ endpoints only, got "
