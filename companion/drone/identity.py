@@ -1,6 +1,8 @@
 """Who may fly as this drone, and when: two companions announcing one id (the newcomer refuses
-to fly, the other flies on), and the start gate (listened to the swarm long enough, and enough
-of it live: ``swarm.min_members``)."""
+to fly, the other flies on), whether the others hear it (their roster entries list whom they
+hear: a drone they do not hear is invisible to their holds and guard), and the start gate
+(listened to the swarm long enough, heard by every live drone, and enough of it live:
+``swarm.min_members``)."""
 
 from __future__ import annotations
 
@@ -18,6 +20,9 @@ DUPLICATE_LINGER_S = 4 * ROSTER_PERIOD_S
 #: A drone takes off only after listening this long: three roster periods, time enough to
 #: hear another process that already announces its id.
 LISTEN_BEFORE_START_S = 3 * ROSTER_PERIOD_S
+#: Live drones whose roster entries have not listed this one for this long are said not to
+#: hear it (their first entries may predate its liveliness reaching them).
+UNHEARD_NOTE_S = 4 * ROSTER_PERIOD_S
 
 
 class IdentityWatch:
@@ -29,11 +34,15 @@ class IdentityWatch:
         self.dup_since_s: float | None = None  # when this drone found it is the newcomer
         self._dup_warned = False
         self._waiting_note = False
+        self._deaf_since_s: float | None = None
+        self._deaf_said: frozenset[int] = frozenset()
 
     def check(self, obs: Observation, state: State, done: bool, uptime_s: float,
               notes: list[str]) -> Input | None:
         """Another process announcing my id: :data:`Input.DUPLICATE_ID` when this newcomer must
-        go now (announced long enough, or arming), else None."""
+        go now (announced long enough, or arming), else None. Also says when live drones do
+        not hear this one (:meth:`hearing`)."""
+        self.hearing(obs, notes)
         if (self.dup_since_s is not None and not done
                 and obs.now_s - self.dup_since_s >= DUPLICATE_LINGER_S):
             return Input.DUPLICATE_ID  # announced long enough: go
@@ -57,10 +66,28 @@ class IdentityWatch:
                          f"announces drone {self.id}; it is the newcomer and must stop")
         return None
 
+    def hearing(self, obs: Observation, notes: list[str]) -> None:
+        """Say once when live drones have not heard this one for :data:`UNHEARD_NOTE_S` (it
+        hears them, they do not hear it), and once when they all do again."""
+        deaf = obs.link.deaf_to(self.id)
+        if not deaf:
+            self._deaf_since_s = None
+            if self._deaf_said:
+                notes.append(f"swarm link: drone {self.id} is heard by every live drone again")
+                self._deaf_said = frozenset()
+            return
+        if self._deaf_since_s is None:
+            self._deaf_since_s = obs.now_s
+        if obs.now_s - self._deaf_since_s >= UNHEARD_NOTE_S and deaf != self._deaf_said:
+            self._deaf_said = deaf
+            notes.append(f"swarm link: drone {self.id} hears drones {sorted(obs.link.live)} but "
+                         f"is not heard by {sorted(deaf)}: {unheard_why(self.id)}")
+
     def may_start(self, obs: Observation, uptime_s: float, notes: list[str],
                   quiet: bool = False) -> bool:
         """May take off: listened to the swarm long enough to hear a duplicate of its id
-        (:data:`LISTEN_BEFORE_START_S`), and enough of it is live (``swarm.min_members``)."""
+        (:data:`LISTEN_BEFORE_START_S`), heard by every live drone (each one's roster entry
+        lists it), and enough of it is live (``swarm.min_members``)."""
         if self.dup_since_s is not None:
             if not quiet:
                 notes.append("start refused: another companion flies as this drone")
@@ -69,6 +96,13 @@ class IdentityWatch:
             if not quiet:
                 notes.append(f"start refused: started {uptime_s:.1f} s ago, "
                              f"listening to the swarm for {LISTEN_BEFORE_START_S:g} s first")
+            return False
+        deaf = obs.link.deaf_to(self.id)
+        if deaf:
+            if not (quiet and self._waiting_note):
+                notes.append(f"{'waiting' if quiet else 'start refused'}: not heard by drones "
+                             f"{sorted(deaf)}: {unheard_why(self.id)}")
+                self._waiting_note = quiet
             return False
         sw = self.swarm
         expected = set(sw.drones) if sw.drones else None
@@ -83,6 +117,13 @@ class IdentityWatch:
                          f"(swarm.min_members)" + (f", missing {missing}" if missing else ""))
             self._waiting_note = quiet
         return False
+
+
+def unheard_why(drone_id: int) -> str:
+    """What keeps drone ``drone_id``'s messages from drones it hears, in a clause."""
+    return (f"their roster entries do not list drone {drone_id} (its liveliness and state do not "
+            f"reach them: a certificate that is not drone-{drone_id}'s, or a swarm.drones "
+            "without it on their side)")
 
 
 def _label(code: int) -> str:

@@ -25,7 +25,13 @@ from companion.link.swarm.store import (
     Received,
     check_own_state,
 )
-from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.link.swarm.wire import (
+    AgentState,
+    OperatorCommand,
+    encode_command,
+    encode_roster,
+    encode_state,
+)
 
 __all__ = ["FakeNeighbourLink", "FakeRosterWatcher", "InMemoryBus"]
 
@@ -315,7 +321,8 @@ class FakeNeighbourLink:
 
     def publish_roster(self, state: AgentState) -> None:
         check_own_state(self._id, self._m.closed, state)
-        self._m.bus.put(self.keys.roster(self._id), encode_state(state), sender=self._id)
+        self._m.bus.put(self.keys.roster(self._id),
+                        encode_roster(state, self._m.store.live_ids()), sender=self._id)
 
     def set_neighbours(self, lead_id: int | None, lag_id: int | None) -> None:
         m = self._m

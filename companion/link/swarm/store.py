@@ -32,6 +32,7 @@ from companion.link.swarm.wire import (
     OperatorCommand,
     WireError,
     decode_command,
+    decode_roster,
     decode_state,
 )
 
@@ -107,6 +108,14 @@ class LinkSnapshot:
     duplicate: Received | None = None
     #: the last news of drones whose liveliness went away (kept until they come back)
     lost: Mapping[int, Received] = field(default_factory=dict)
+    #: whom each live drone hears (the ids in its newest roster entry), for those that say
+    hears: Mapping[int, frozenset[int]] = field(default_factory=dict)
+
+    def deaf_to(self, own_id: int) -> frozenset[int]:
+        """The live drones whose newest roster entry does not list ``own_id``: they do not
+        hear it (its liveliness is not reaching them, or their access rules drop it)."""
+        return frozenset(j for j, ids in self.hears.items()
+                         if j != own_id and j in self.live and own_id not in ids)
 
 
 def check_own_state(own_id: int, closed: bool, state: AgentState) -> None:
@@ -153,6 +162,7 @@ class LinkStore:
         self._latest: dict[int, Received] = {}
         self._live: set[int] = set()
         self._roster: dict[int, Received] = {}
+        self._hears: dict[int, frozenset[int]] = {}
         self._gate = CommandGate()
         self._c: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
         self._state_from: dict[int, int] = {}
@@ -173,7 +183,13 @@ class LinkStore:
             self._keep(self._latest, "state", key_id, s, now)
 
     def on_roster(self, key: str, payload: bytes) -> None:
-        key_id, s = self._decode_state(key, payload, "roster")
+        key_id = self._keys.id_in(key, "roster")
+        try:
+            s, hears = decode_roster(payload)
+        except WireError:
+            s, hears = None, None
+        if s is not None and s.agent_id != key_id:
+            s = None
         now = self._clock()
         with self._lock:
             if s is None or key_id is None:
@@ -188,7 +204,8 @@ class LinkStore:
                 self._c["roster_not_live"] += 1
                 return
             self._c["roster_received"] += 1
-            self._keep(self._roster, "roster", key_id, s, now)
+            if self._keep(self._roster, "roster", key_id, s, now) and hears is not None:
+                self._hears[key_id] = hears
 
     def _decode_state(self, key: str, payload: bytes, kind: str
                       ) -> tuple[int | None, AgentState | None]:
@@ -201,14 +218,15 @@ class LinkStore:
         return key_id, s if s.agent_id == key_id else None
 
     def _keep(self, table: dict[int, Received], kind: str, key_id: int, s: AgentState,
-              now: float) -> None:
+              now: float) -> bool:
         """Hold ``s`` unless it is not believable after the one held (counted by reason)."""
         old = table.get(key_id)
         why = verdict(old.state, old.rx_mono_s, s, now) if old else None
         if why is None:
             table[key_id] = Received(s, now)
-        else:
-            self._c[f"{kind}_{why}"] += 1
+            return True
+        self._c[f"{kind}_{why}"] += 1
+        return False
 
     def on_command(self, key: str, payload: bytes) -> None:
         p = self._keys.prefix + "/cmd/"
@@ -240,6 +258,7 @@ class LinkStore:
                 self._lost.pop(key_id, None)
             else:
                 self._live.discard(key_id)
+                self._hears.pop(key_id, None)
                 last = self._roster.pop(key_id, None)
                 latest = self._latest.get(key_id)
                 if latest is not None and (last is None or latest.state.time_s > last.state.time_s):
@@ -300,6 +319,7 @@ class LinkStore:
                 cmd_refused=self._c["cmd_rejected"] + self._c["cmd_replayed"],
                 duplicate=self._duplicate,
                 lost=MappingProxyType(dict(self._lost)),
+                hears=MappingProxyType({i: h for i, h in self._hears.items() if i in live}),
             )
             return snap
 

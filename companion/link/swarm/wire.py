@@ -19,6 +19,11 @@ of misread.
     — the autopilot's own view, for ``companion status``
     B transit layer (1.. while leaving: the layer it climbs to and crosses at; 0 none)
 
+A roster entry is an ``AgentState`` followed by the ids whose liveliness the sender sees
+(itself included), ``H`` each, strictly increasing, at most :data:`MAX_HEARD`
+(:func:`encode_roster`): a drone knows by the others' entries whether they hear it. A bare state
+(no ids) is an entry that says nothing about whom its sender hears.
+
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 2)::
 
     B magic  B version  B command code  H target (0xFFFF = whole swarm)  H operator_id
@@ -57,8 +62,10 @@ __all__ = [
     "OperatorCommand",
     "WireError",
     "decode_command",
+    "decode_roster",
     "decode_state",
     "encode_command",
+    "encode_roster",
     "encode_state",
     "operator_id",
 ]
@@ -87,6 +94,9 @@ MAX_FLAGS: Final = 0x1F
 FLIGHT_MODES: Final[tuple[str, ...]] = (
     "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD",
     "FOLLOW_ME", "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE")
+
+#: A roster entry lists at most this many ids its sender hears (``swarm.drones``' own bound).
+MAX_HEARD: Final = 1000
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
@@ -283,6 +293,29 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
                    battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer)
     _check_state(s)
     return s
+
+
+def encode_roster(s: AgentState, hears: frozenset[int] | set[int]) -> bytes:
+    """A roster entry: ``s`` and the ids its sender hears (the lowest :data:`MAX_HEARD`)."""
+    ids = sorted(i for i in hears if 0 <= i <= MAX_AGENT_ID)[:MAX_HEARD]
+    return encode_state(s) + struct.pack(f"<{len(ids)}H", *ids)
+
+
+def decode_roster(data: bytes | bytearray | memoryview
+                  ) -> tuple[AgentState, frozenset[int] | None]:
+    """A roster entry: the state and the ids its sender hears (``None``: a bare state, which
+    says nothing of them); raise :class:`WireError` for anything malformed."""
+    raw = _as_bytes(data)
+    head, tail = raw[:STATE_BYTES], raw[STATE_BYTES:]
+    s = decode_state(head)
+    if not tail:
+        return s, None
+    if len(tail) % 2 or len(tail) > 2 * MAX_HEARD:
+        raise WireError(f"roster: {len(tail)} bytes of heard ids")
+    ids = struct.unpack(f"<{len(tail) // 2}H", tail)
+    if any(ids[k] <= ids[k - 1] for k in range(1, len(ids))) or ids[-1] > MAX_AGENT_ID:
+        raise WireError("roster: heard ids not strictly increasing agent ids")
+    return s, frozenset(ids)
 
 
 def encode_command(c: OperatorCommand) -> bytes:

@@ -35,7 +35,13 @@ from companion.link.swarm.store import (
     Received,
     check_own_state,
 )
-from companion.link.swarm.wire import AgentState, OperatorCommand, encode_command, encode_state
+from companion.link.swarm.wire import (
+    AgentState,
+    OperatorCommand,
+    encode_command,
+    encode_roster,
+    encode_state,
+)
 
 __all__ = ["RosterWatcher", "ZenohNeighbourLink", "next_counter", "send_command"]
 
@@ -189,14 +195,15 @@ class ZenohNeighbourLink:
         return self._id
 
     def publish_state(self, state: AgentState) -> None:
-        self._put(self._state_pub, state)
+        check_own_state(self._id, self._s.closed, state)
+        self._put(self._state_pub, encode_state(state))
 
     def publish_roster(self, state: AgentState) -> None:
-        self._put(self._roster_pub, state)
-
-    def _put(self, pub: zenoh.Publisher, state: AgentState) -> None:
+        """My roster entry, with the ids whose liveliness I see (wire.encode_roster)."""
         check_own_state(self._id, self._s.closed, state)
-        payload = encode_state(state)
+        self._put(self._roster_pub, encode_roster(state, self._s.store.live_ids()))
+
+    def _put(self, pub: zenoh.Publisher, payload: bytes) -> None:
         try:
             pub.put(payload)
         except zenoh.ZError as e:  # closed by another thread between the check and the put
