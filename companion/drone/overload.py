@@ -16,7 +16,15 @@ position without the companion; the others see a drone out of formation and hold
 hold queued behind the offboard start would leave PX4 flying the last join setpoint until its
 offboard-loss timeout, so the core waits for offboard). It stays held until the operator resumes
 (``start``) or lands it: an overload that comes and goes would otherwise fly the swarm in fits.
-Pure: tick times in, a verdict out.
+
+A single gap longer than the position timeout (``flight.position_timeout_s``) is a **stall**
+of the companion itself (SIGSTOP, a swap storm, a frozen VM): every thread of the process
+stopped, the autopilot's included, so the newest position sample is as old as the gap though
+PX4 streamed all along. The tick after it does not judge the position stale by that sample:
+its age counts from the resumption (:func:`stall`), which gives the receive side one position
+timeout to catch up — a position that is really lost still fails safe then. A stalled drone
+that was joining or flying the formation holds in PX4 Hold, as an overloaded one does: it flew
+the gap on its last setpoint. Pure: tick times in, a verdict out.
 """
 
 from __future__ import annotations
@@ -41,9 +49,12 @@ class LoopWatch:
     late: collections.deque[float] = field(default_factory=collections.deque)
     first_s: float | None = None
     last_s: float | None = None
+    #: the gap before the newest tick, s
+    gap_s: float = 0.0
 
     def tick(self, now_s: float) -> str | None:
         """Record a tick at ``now_s``; why the loop is overloaded, or ``None``."""
+        self.gap_s = 0.0 if self.last_s is None else now_s - self.last_s
         if self.first_s is None:
             self.first_s = now_s
         if self.last_s is not None and now_s - self.last_s > LATE_FACTOR * self.period_s:
@@ -56,3 +67,12 @@ class LoopWatch:
             return None
         return (f"control loop overloaded: {len(self.late)} of the last {due:.0f} ticks late "
                 f"(more than {LATE_FACTOR:g} periods apart)")
+
+
+def stall(gap_s: float, position_timeout_s: float) -> str | None:
+    """Why the gap of ``gap_s`` before this tick is a stall (longer than the position
+    timeout), or ``None``; see the module docstring."""
+    if gap_s <= position_timeout_s:
+        return None
+    return (f"control loop stalled {gap_s:.2f} s (longer than flight.position_timeout_s = "
+            f"{position_timeout_s:g} s)")

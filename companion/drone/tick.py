@@ -39,7 +39,7 @@ from companion.drone.leaving import LeavePlan
 from companion.drone.mode_confirm import ModeConfirm, stop_setpoint
 from companion.drone.observation import Observation, Setpoint, TickOut
 from companion.drone.obstacles import ObstacleWatch, Picture
-from companion.drone.overload import LoopWatch
+from companion.drone.overload import LoopWatch, stall
 from companion.drone.ring_view import states_of
 from companion.drone.setpoints import ZERO, floats, shape
 from companion.drone.swarm_clock import SwarmClock
@@ -118,9 +118,8 @@ class DroneCore:
                  if drone_id in drones else None)
         self.join = JoinLegs(drone_id, slots)
         self.transit = Transit(cfg=cfg, drone_id=drone_id, curve_top_m=self.curve_top_m,
-                               gains=self.ctl.gains,
-                               limits=self.join_ctl.limits, kind=self.kind,
-                               ranked=slots is not None)
+                               gains=self.ctl.gains, limits=self.join_ctl.limits,
+                               kind=self.kind, ranked=slots is not None)
         self.holding_for: str | None = None
         self.holds_own = False  # the formation holds for a reason of this drone's own
         self.clock = SwarmClock()
@@ -187,10 +186,8 @@ class DroneCore:
             self.modes.commanded(now_s)
         elif effect is Effect.OFFBOARD_PENDING:
             self.offboard_since_s = None  # until the shell reports the switch
-        elif effect is Effect.EXIT_OK:
-            self.exit_code = 0
-        elif effect is Effect.EXIT_FAILED:
-            self.exit_code = 1
+        elif effect in (Effect.EXIT_OK, Effect.EXIT_FAILED):
+            self.exit_code = 0 if effect is Effect.EXIT_OK else 1
 
     def on_armed(self, sample: PositionSample | None) -> None:
         """Armed: where it stands now is where it will come back to land."""
@@ -249,6 +246,9 @@ class DroneCore:
         """An overloaded loop, the flight watch, the autopilot's mode, a position jump."""
         now = obs.now_s
         overloaded = self.loop_watch.tick(now)
+        stalled = stall(self.loop_watch.gap_s, self.cfg.flight.position_timeout_s)
+        if stalled:  # the receive side stopped too: the newest sample's age counts from now
+            self.watch.resumed_s, overloaded = now, overloaded or stalled
         # (overload.py) once offboard runs: a hold queued behind the offboard start would leave
         # PX4 flying the last join setpoint until its offboard-loss timeout
         if overloaded and self.state in FLYING and self.offboard_since_s is not None:

@@ -32,6 +32,8 @@ class FlightWatch:
 
     cfg: SwarmConfig
     link_down_since_s: float | None = None
+    #: when the control loop resumed after a stall: a sample's age counts from here at most
+    resumed_s: float = -math.inf
 
     def check(self, st: State, entered_s: float, now_s: float, sample: PositionSample | None,
               status: AutopilotStatus, home: Vec3 | None, offboard_since_s: float | None
@@ -45,7 +47,7 @@ class FlightWatch:
         else:
             self.link_down_since_s = None
         if st in STREAMING:
-            if position_stale(sample, now_s, self.cfg.flight.position_timeout_s):
+            if position_stale(sample, now_s, self.cfg.flight.position_timeout_s, self.resumed_s):
                 return Input.POSITION_LOST, None
             if (offboard_since_s is not None and now_s - offboard_since_s > OFFBOARD_GRACE_S
                     and status.flight_mode != "OFFBOARD"):

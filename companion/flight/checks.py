@@ -23,7 +23,10 @@ def position_valid(sample: PositionSample | None) -> bool:
         math.isfinite(v) for v in (*sample.pos_ned_m, *sample.vel_ned_m_s))
 
 
-def position_stale(sample: PositionSample | None, now_s: float, timeout_s: float) -> bool:
-    """No usable position for ``timeout_s``: none yet, too old, or not finite."""
+def position_stale(sample: PositionSample | None, now_s: float, timeout_s: float,
+                   since_s: float = -math.inf) -> bool:
+    """No usable position for ``timeout_s``: none yet, too old, or not finite. Age counts
+    from ``since_s`` at the earliest: after a stall of the companion itself its receive side
+    had no chance to take the samples that came meanwhile (see drone/overload.py)."""
     return (not position_valid(sample) or sample is None
-            or now_s - sample.arrival_s > timeout_s)
+            or now_s - max(sample.arrival_s, since_s) > timeout_s)

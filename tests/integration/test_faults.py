@@ -60,6 +60,30 @@ def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_
     assert after >= want, after
 
 
+@pytest.mark.timeout(200)
+def test_a_companion_stalled_for_0_7_s_holds_in_px4_hold_instead_of_landing(tmp_path):
+    """SIGSTOP for 0.7 s in formation: every thread of the companion stopped, its autopilot
+    link's too, while PX4 streamed on; it holds (PX4 Hold), it does not fail safe."""
+    run = swarm_run(write_config(tmp_path), 2, tmp_path / "run")
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
+        run.procs[2].send_signal(signal.SIGSTOP)
+        time.sleep(0.7)
+        run.procs[2].send_signal(signal.SIGCONT)
+        assert run.wait_until(lambda: run.states().get(2) is State.HOLDING, 10.0), run.states()
+        assert run.command("land")
+        codes = run.wait_exit(60.0)
+    finally:
+        if run.procs[2].poll() is None:
+            run.procs[2].send_signal(signal.SIGCONT)
+        run.stop()
+    assert codes == {1: 0, 2: 0}, codes
+    out = (run.out / "companion-2.out").read_text()
+    assert "control loop stalled" in out and "holding (PX4 Hold)" in out, out[-2000:]
+    assert "position_lost" not in out
+
+
 @pytest.mark.timeout(300)
 def test_a_mavlink_cut_ends_in_a_landing_that_is_retried_until_it_happens(tmp_path):
     run = swarm_run(write_config(tmp_path), 3, tmp_path / "run",
