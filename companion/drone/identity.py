@@ -66,6 +66,13 @@ class IdentityWatch:
                          f"announces drone {self.id}; it is the newcomer and must stop")
         return None
 
+    def listening(self, now_s: float, started_s: float | None) -> bool:
+        """Still listening for another companion of this id (nothing may touch the vehicle
+        yet): ticking (since ``started_s``) for less than :data:`LISTEN_BEFORE_START_S`, or not
+        yet, and none heard so far."""
+        return self.dup_since_s is None and (
+            started_s is None or now_s - started_s < LISTEN_BEFORE_START_S)
+
     def hearing(self, obs: Observation, notes: list[str]) -> None:
         """Say once when live drones have not heard this one for :data:`UNHEARD_NOTE_S` (it
         hears them, they do not hear it), and once when they all do again."""

@@ -106,10 +106,8 @@ class DroneApp:
 
     def warn(self, text: str) -> None:
         """Say ``text`` at warning level (a fault, a refusal, a failsafe)."""
-        if isinstance(self.say, DroneLog):
-            self.say(text, logging.WARNING)
-        else:
-            self.say(text)
+        say = self.say
+        say(text, logging.WARNING) if isinstance(say, DroneLog) else say(text)
 
     # --- inputs and actions ----------------------------------------------------------------
     def feed(self, inp: Input) -> None:
@@ -120,10 +118,7 @@ class DroneApp:
             self.warn(f"ignored: {exc}")
             return
         moved = f"{inp.value} → {self.core.state.label}"
-        if self.core.state is State.FAILSAFE:
-            self.warn(moved)
-        else:
-            self.say(moved)
+        (self.warn if self.core.state is State.FAILSAFE else self.say)(moved)
         for a in actions:
             self.actions.put_nowait(a)
 
@@ -158,10 +153,17 @@ class DroneApp:
             await run()
 
     async def _preflight(self) -> None:
-        """The checklist of ``companion preflight`` (:mod:`companion.checklist.facts`), waiting up
-        to
-        ``RUN_CHECKLIST_WAIT_S`` for the autopilot, with PX4's geofence uploaded first; a fail
-        refuses to arm. Says the fence, every warn and fail, and the count."""
+        """The checklist of ``companion preflight`` (:mod:`companion.checklist.facts`), waiting
+        up to ``RUN_CHECKLIST_WAIT_S`` for the autopilot, with PX4's geofence uploaded first; a
+        fail refuses to arm. Says the fence, every warn and fail, and the count. It listens
+        to the swarm first: another companion of this id is heard (and this one refuses)
+        before anything touches the vehicle (drone/identity.py)."""
+        core = self.core
+        while core.state is State.PREFLIGHT and core.identity.listening(
+                self.clock.monotonic(), core.started_s):
+            await self.clock.sleep(0.05)  # (it listens 1.5 s: LISTEN_BEFORE_START_S)
+        if core.identity.dup_since_s is not None or core.state is not State.PREFLIGHT:
+            return  # refused to fly with this id (the core exits), or stopped meanwhile
         lines = await checklist(self.cfg, self.id, self.autopilot, self.clock,
                                 lambda: swarm_facts(self.link, self.clock),
                                 log_dir_facts(self.log_dir), wait_s=RUN_CHECKLIST_WAIT_S,

@@ -97,5 +97,25 @@ scouting = {{ multicast = {{ enabled = false }} }}
         other.stop()
         run.stop()
     assert codes == {1: 0, 2: 0}
-    assert "refusing to fly with this id" in (tmp_path / "dup.out").read_text()
+    dup_out = (tmp_path / "dup.out").read_text()
+    assert "refusing to fly with this id" in dup_out
+    assert "preflight" not in dup_out  # heard before the checklist and its geofence upload
     assert "it is the newcomer and must stop" in (run.out / "companion-2.out").read_text()
+
+
+def test_a_second_companion_with_one_id_on_one_computer_is_refused_in_one_line(tmp_path):
+    """Its loopback Zenoh port is taken by the first: one line and exit 2 before anything
+    connects (not Zenoh's 'Address already in use'). No SITL: the refusal comes first."""
+    cfg_path = write_config(tmp_path)
+    base = int(cfg_path.read_text().split("port_base = ")[1].split()[0])
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as first:
+        first.bind(("127.0.0.1", base + 2))
+        first.listen()
+        out = subprocess.run([sys.executable, "-m", "companion", "run", "--config",
+                              str(cfg_path), "--id", "2", "--connect", "udpin://127.0.0.1:9"],
+                             capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out
+    assert out.stderr.strip().splitlines() == [
+        f"config error: --id: drone 2's Zenoh endpoint tcp/127.0.0.1:{base + 2} is taken: "
+        "another companion already runs as drone 2 on this computer (or another program "
+        f"holds port {base + 2})"], out.stderr

@@ -118,3 +118,22 @@ def test_autostart_waits_for_the_members_then_flies():
     s.play(scenario)
     assert sum("waiting: sees 1 of 2" in x for x in s.drones[1].lines) == 1
     assert math.isfinite(s.drones[1].log.rows[-1].phase_rad)
+
+
+def test_a_newcomer_with_a_flying_id_touches_nothing_on_its_vehicle():
+    """The newcomer listens to the swarm before its preflight: it hears the other companion of
+    its id and exits without a checklist or a geofence upload (it would go to a vehicle that
+    another companion may be flying by)."""
+    s = FakeSwarm(config(), 2)
+    late: list = []
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        late.append(s.spawn(2, (-8.0, 0.0, 0.0)))
+        assert await s.until(lambda: late[0].exit_code is not None, 10.0)
+
+    s.play(scenario)
+    newcomer = late[0]
+    assert newcomer.exit_code == 1 and newcomer.autopilot.fences == []
+    assert not any(x.startswith("preflight") for x in newcomer.lines), newcomer.lines
+    assert s.drones[2].autopilot.fences  # the first one's preflight did upload its fence

@@ -6,9 +6,11 @@ router's (:func:`router_json5`), each with the ``mtls`` profile's TLS and access
 from __future__ import annotations
 
 import datetime as dt
+import errno
 import json
 import logging
 import re
+import socket
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,7 +18,12 @@ from typing import Any
 from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError
 from companion.link.swarm.certs import identity_problem, loose_keys
-from companion.link.swarm.zenoh_config import Secure, loopback_config, security_blocks
+from companion.link.swarm.zenoh_config import (
+    Secure,
+    loopback_config,
+    one_line,
+    security_blocks,
+)
 
 
 def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
@@ -40,7 +47,9 @@ def check_sessions(cfg: SwarmConfig, drone_id: int | None) -> None:
     """Everything a session of ``drone_id`` (``None``: a tool) will need, checked before
     anything connects: the Zenoh files parsed (``zenoh.config_file`` and
     ``zenoh.router_config_file``), the identity's certificate and keys under ``mtls``."""
-    zenoh_json5(cfg, drone_id)
+    json5 = zenoh_json5(cfg, drone_id)
+    if drone_id is not None:
+        _check_listen_free(_parse(json5, "zenoh.config_file"), drone_id)
     if cfg.zenoh.router_config_file:
         key = "zenoh.router_config_file"
         _parse(_read(cfg.zenoh.router_config_file, key), key)
@@ -56,14 +65,28 @@ def _parse(json5: str, key: str) -> Any:
         raise ConfigError(key, f"not a valid Zenoh config: {one_line(str(exc))}") from None
 
 
-def one_line(message: str) -> str:
-    """A parser's message in one line: ``line 1, column 15: expected identifier or string``
-    from JSON5's drawing of the spot, else its lines joined."""
-    at = re.search(r"-->\s*(\d+):(\d+)", message)
-    what = re.search(r"^\s*=\s*(.+)$", message, re.MULTILINE)
-    if at and what:
-        return f"line {at[1]}, column {at[2]}: {what[1].strip()}"
-    return "; ".join(ln.strip() for ln in message.splitlines() if ln.strip())
+def _check_listen_free(zc: Any, drone_id: int) -> None:
+    """Each TCP/TLS endpoint drone ``drone_id`` will listen on must be free: one taken is
+    another companion with this id on this computer, named as such (not Zenoh's
+    ``Address already in use``)."""
+    value = json.loads(zc.get_json("listen/endpoints") or "[]")
+    mode = json.loads(zc.get_json("mode") or '"peer"')
+    for endpoint in _per_mode(value, mode):
+        m = re.fullmatch(r"(?:tcp|tls)/\[?([^\]]*?)\]?:(\d+)(#.*)?", str(endpoint))
+        if m is None or int(m[2]) == 0:
+            continue
+        host, port = m[1], int(m[2])
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is free
+            try:
+                probe.bind((host, port))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise ConfigError("--id", f"drone {drone_id}'s Zenoh endpoint {endpoint} is "
+                                      f"taken: another companion already runs as drone "
+                                      f"{drone_id} on this computer (or another program holds "
+                                      f"port {port})") from None
 
 
 def _read(path: str, key: str) -> str:

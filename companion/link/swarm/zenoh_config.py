@@ -27,6 +27,7 @@ session never waits more than ``scouting/delay`` (200 ms) for absent endpoints.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -192,6 +193,16 @@ def _per_drone_ingress(sec: Secure, agent_id: int | None, subjects: list[dict[st
 
 #: What a router forwards: every publication and liveliness token of the swarm.
 _FORWARDED = ["put", "delete", "liveliness_token"]
+
+
+def one_line(message: str) -> str:
+    """A parser's message in one line: ``line 1, column 15: expected identifier or string``
+    from JSON5's drawing of the spot, else its lines joined."""
+    at = re.search(r"-->\s*(\d+):(\d+)", message)
+    what = re.search(r"^\s*=\s*(.+)$", message, re.MULTILINE)
+    if at and what:
+        return f"line {at[1]}, column {at[2]}: {what[1].strip()}"
+    return "; ".join(ln.strip() for ln in message.splitlines() if ln.strip())
 
 
 def _rule(rule_id: str, flows: list[str], messages: list[str], key_exprs: list[str]

@@ -42,6 +42,7 @@ from companion.link.swarm.wire import (
     encode_roster,
     encode_state,
 )
+from companion.link.swarm.zenoh_config import one_line
 
 __all__ = ["RosterWatcher", "ZenohNeighbourLink", "next_counter", "send_command"]
 
@@ -63,7 +64,7 @@ def _open(zenoh_config_json5: str) -> zenoh.Session:
     try:
         return zenoh.open(zenoh.Config.from_json5(zenoh_config_json5))
     except zenoh.ZError as e:
-        raise LinkError(f"cannot open the Zenoh session: {e}") from e
+        raise LinkError(f"cannot open the Zenoh session: {one_line(str(e))}") from e
 
 
 def _close(session: Any) -> None:
