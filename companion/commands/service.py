@@ -7,6 +7,7 @@ from pathlib import Path
 
 from companion.commands.args import EXIT_OK, check_member, check_ports, int_in
 from companion.config.load import load_config
+from companion.link.swarm.session import check_sessions
 from companion.link.swarm.wire import MAX_AGENT_ID
 from companion.shell.systemd_unit import make_spec, render_unit, write_unit
 
@@ -30,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, drone_id=args.drone_id)
     check_member(cfg, args.drone_id)
     check_ports(cfg, args.drone_id, None)
+    check_sessions(cfg, args.drone_id, listen_free=False)  # its keys; it may be running now
     text = render_unit(make_spec(cfg, args.drone_id, args.config, args.user, args.workdir))
     if args.print_only:
         print(text, end="")

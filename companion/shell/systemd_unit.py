@@ -12,9 +12,11 @@ time; the landing a SIGTERM starts), so systemd never kills a companion that is 
 from __future__ import annotations
 
 import contextlib
+import errno
 import getpass
 import math
 import os
+import pwd
 import re
 import sys
 import tempfile
@@ -87,6 +89,11 @@ def make_spec(cfg: SwarmConfig, drone_id: int, config: Path, user: str | None,
     user = user or default_user()
     if not _USER.fullmatch(user):
         raise ConfigError("--user", f"not a user name: {user!r}")
+    try:
+        pwd.getpwnam(user)
+    except KeyError:
+        raise ConfigError("--user", f"no user {user!r} on this computer (make it: sudo adduser "
+                          f"{user}; or name who runs the companion with --user)") from None
     folder = (workdir or Path.cwd()).absolute()
     if not folder.is_dir():
         raise ConfigError("--workdir", f"{folder} is not a folder")
@@ -125,6 +132,9 @@ def write_unit(text: str, unit_dir: Path, drone_id: int) -> Path:
     """Write ``unit_dir/companion@<id>.service`` (0644) in one step (a temporary file renamed
     over it), so systemd never reads half a unit."""
     path = unit_dir / unit_name(drone_id)
+    if not unit_dir.is_dir():
+        raise ConfigError("--unit-dir", f"{unit_dir} is not a folder (is systemd installed "
+                          "here? name its unit folder with --unit-dir, or --print the unit)")
     tmp: str | None = None
     try:
         fd, tmp = tempfile.mkstemp(dir=unit_dir, prefix=f".{path.name}.")
@@ -136,6 +146,8 @@ def write_unit(text: str, unit_dir: Path, drone_id: int) -> Path:
         if tmp is not None:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
-        raise ConfigError("--unit-dir", f"cannot write {path}: {exc.strerror or exc} "
-                          "(run it with sudo, or --print the unit)") from None
+        hint = (" (run it with sudo, or --print the unit)"
+                if exc.errno in (errno.EACCES, errno.EPERM) else "")
+        raise ConfigError("--unit-dir", f"cannot write {path}: {exc.strerror or exc}{hint}"
+                          ) from None
     return path

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import getpass
 import shutil
 import stat
 import subprocess
@@ -17,11 +18,14 @@ from companion.config.load import DEFAULT_CONFIG, parse_config
 from companion.shell.systemd_unit import companion_command, make_spec, render_unit, systemd_quote
 from tests.unit_file import environment, exec_argv, parse_unit
 
+#: A user of this computer (the unit's User= must exist where it is installed).
+ME = getpass.getuser()
+
 
 def rendered(tmp_path: Path, config: Path = DEFAULT_CONFIG, drone_id: int = 3,
              flight: dict | None = None) -> dict[str, dict[str, list[str]]]:
     cfg = parse_config({"flight": flight or {}}, drone_id)
-    return parse_unit(render_unit(make_spec(cfg, drone_id, config, "pi", tmp_path)))
+    return parse_unit(render_unit(make_spec(cfg, drone_id, config, ME, tmp_path)))
 
 
 def one(unit: dict[str, dict[str, list[str]]], section: str, key: str) -> str:
@@ -36,7 +40,7 @@ def test_the_unit_runs_this_companion_for_one_drone_and_never_autostarts(tmp_pat
     assert argv == [*companion_command(), "run", "--config", str(DEFAULT_CONFIG.absolute()),
                     "--id", "3"]
     assert "--autostart" not in argv and Path(argv[0]).is_absolute()
-    assert one(unit, "Service", "User") == "pi"
+    assert one(unit, "Service", "User") == ME
     assert one(unit, "Service", "WorkingDirectory") == str(tmp_path)
     assert environment(unit["Service"]["Environment"]) == {"PYTHONUNBUFFERED": "1"}
     assert one(unit, "Install", "WantedBy") == "multi-user.target"
@@ -74,7 +78,7 @@ def run_cli(*args: str) -> int:
 
 
 def test_install_writes_the_printed_unit_readable_by_all(tmp_path, capsys):
-    base = ("--id", "2", "--config", str(DEFAULT_CONFIG), "--user", "pi", "--workdir",
+    base = ("--id", "2", "--config", str(DEFAULT_CONFIG), "--user", ME, "--workdir",
             str(tmp_path))
     assert run_cli(*base, "--print") == 0
     printed = capsys.readouterr().out
@@ -92,9 +96,10 @@ def test_install_writes_the_printed_unit_readable_by_all(tmp_path, capsys):
     ("--workdir", "/no/such/folder", "--workdir"),
     ("--unit-dir", "/no/such/folder", "--unit-dir"),
     ("--id", "0", "--id"),
+    ("--user", "nobody-here-x", "--user"),
 ])
 def test_bad_input_is_a_config_error_naming_the_flag(tmp_path, capsys, flag, value, key):
-    args = {"--id": "2", "--config": str(DEFAULT_CONFIG), "--user": "pi",
+    args = {"--id": "2", "--config": str(DEFAULT_CONFIG), "--user": ME,
             "--workdir": str(tmp_path), "--unit-dir": str(tmp_path), flag: value}
     assert run_cli(*[w for kv in args.items() for w in kv]) == 2
     assert f"config error: {key}: " in capsys.readouterr().err
@@ -110,9 +115,9 @@ def test_a_bad_config_is_refused_before_any_unit_is_written(tmp_path, capsys):
 
 
 def test_the_default_user_is_the_one_who_ran_sudo(tmp_path, monkeypatch):
-    monkeypatch.setenv("SUDO_USER", "pilot")
+    monkeypatch.setenv("SUDO_USER", "root")
     cfg = parse_config({}, 1)
-    assert make_spec(cfg, 1, DEFAULT_CONFIG, None, tmp_path).user == "pilot"
+    assert make_spec(cfg, 1, DEFAULT_CONFIG, None, tmp_path).user == "root"
 
 
 def test_version_prints_the_package_version(capsys):
@@ -135,3 +140,23 @@ def test_systemd_itself_finds_nothing_to_say_about_the_unit(tmp_path):
     done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
                           text=True, timeout=60)
     assert done.returncode == 0 and unit.name not in done.stdout + done.stderr, done.stderr
+
+
+def test_the_lines_say_what_is_missing_and_how_to_fix_it(tmp_path, capsys):
+    base = ["--id", "2", "--workdir", str(tmp_path)]
+    assert run_cli(*base, "--config", str(DEFAULT_CONFIG), "--user", "nobody-here-x",
+                   "--print") == 2
+    assert capsys.readouterr().err == ("config error: --user: no user 'nobody-here-x' on this "
+                                       "computer (make it: sudo adduser nobody-here-x; or name "
+                                       "who runs the companion with --user)\n")
+    assert run_cli(*base, "--config", str(DEFAULT_CONFIG), "--unit-dir",
+                   str(tmp_path / "none")) == 2
+    err = capsys.readouterr().err
+    assert "is not a folder (is systemd installed here?" in err and "sudo" not in err
+    secure = tmp_path / "secure.toml"
+    secure.write_text('[security]\nprofile = "mtls"\nkeys_dir = "no-keys"\n')
+    assert run_cli(*base, "--config", str(secure), "--unit-dir", str(tmp_path)) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("config error: security.keys_dir: ")
+    assert "lacks ca.pem, drone-2.pem, drone-2.key" in err[0]
+    assert not (tmp_path / "companion@2.service").exists()

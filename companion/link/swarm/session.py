@@ -43,12 +43,13 @@ def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
                            secure=secure_session(cfg, drone_id, verify_names=True))
 
 
-def check_sessions(cfg: SwarmConfig, drone_id: int | None) -> None:
+def check_sessions(cfg: SwarmConfig, drone_id: int | None, listen_free: bool = True) -> None:
     """Everything a session of ``drone_id`` (``None``: a tool) will need, checked before
     anything connects: the Zenoh files parsed (``zenoh.config_file`` and
-    ``zenoh.router_config_file``), the identity's certificate and keys under ``mtls``."""
+    ``zenoh.router_config_file``), the identity's certificate and keys under ``mtls``, and
+    (``listen_free``) the drone's listen endpoints free."""
     json5 = zenoh_json5(cfg, drone_id)
-    if drone_id is not None:
+    if drone_id is not None and listen_free:
         _check_listen_free(_parse(json5, "zenoh.config_file"), drone_id)
     if cfg.zenoh.router_config_file:
         key = "zenoh.router_config_file"
