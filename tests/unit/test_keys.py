@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import shutil
 import stat
+import subprocess
 
+import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 
@@ -38,3 +41,19 @@ def test_bad_operator_names_and_counts_are_config_errors(tmp_path, capsys):
     assert main(["keys", "--out", str(tmp_path), "--drones", "2", "--operators", "a b"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 3 and all(e.startswith("config error: --") for e in err)
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="no git here")
+def test_keys_are_not_written_into_a_git_work_tree_unless_it_ignores_them(tmp_path, capsys):
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True, timeout=30)
+    out = tmp_path / "configs" / "keys-field"
+    assert main(["keys", "--out", str(out), "--drones", "2"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"config error: --out: {out} is in the git work tree {tmp_path} and git "
+                   "does not ignore it: the keys would be one 'git add' from a commit; add "
+                   f"'configs/keys-field/' to {tmp_path / '.gitignore'}, or write them "
+                   "outside it"], err
+    assert not out.exists()
+    (tmp_path / ".gitignore").write_text("configs/keys-*/\n")
+    assert main(["keys", "--out", str(out), "--drones", "2"]) == 0
+    assert (out / "ca.key").is_file()
