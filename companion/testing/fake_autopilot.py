@@ -6,13 +6,18 @@ It copies the PX4 behaviour the companion relies on — takeoff climbs and holds
 setpoint first and falls back to Hold when setpoints stop for ``offboard_loss_s``, land descends
 and disarms on touchdown — and can be told to fail: refuse a command, stop sending position,
 drop the link, or answer slowly (``delay_s`` per command name, waited with ``sleep``, e.g. the
-manual clock's). For preflight it answers PX4 parameters (:data:`PX4_DEFAULTS`, change
-``param_values``), reports ``battery_pct``, ``gps_fix``, ``armable`` and ``reasons`` as told, and
-keeps every geofence uploaded (``fences``; refuse ``"geofence"`` to play a refusal).
+manual clock's). The failure modes of a real MAVLink port: no heartbeat (``link_up`` off), a
+heartbeat only (``answers`` off: no read is ever answered; with ``position_frozen``, no
+position either), slow answers (``answer_delay_s`` on every read) and a port another program
+holds (``port_taken``: connecting fails at once). For preflight it answers PX4 parameters
+(:data:`PX4_DEFAULTS`, change ``param_values``), reports ``battery_pct``, ``gps_fix``,
+``armable`` and ``reasons`` as told, and keeps every geofence uploaded (``fences``; refuse
+``"geofence"`` to play a refusal).
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
@@ -52,6 +57,10 @@ class FakeAutopilot:
     sleep: Callable[[float], Awaitable[None]] | None = None
     position_frozen: bool = False
     link_up: bool = True
+    #: ``False``: parameters, health, the origin and the fence upload are never answered
+    answers: bool = True
+    answer_delay_s: float = 0.0  # every read's answer time (with ``sleep``, else asyncio's)
+    port_taken: bool = False
     connected_: bool = False
     setpoints_sent: int = 0
     #: What :meth:`global_origin` answers (``None``: no GPS fix yet); ``origin_answers``
@@ -133,7 +142,17 @@ class FakeAutopilot:
                 self.on_sample()
 
     # --- the Protocol -------------------------------------------------------------------
+    async def _answer(self) -> None:
+        """A read's wait: ``answer_delay_s``, or forever when the autopilot ``answers`` not."""
+        if not self.answers:
+            await asyncio.Event().wait()  # the caller's timeout ends it
+        if self.answer_delay_s > 0.0:
+            await (self.sleep or asyncio.sleep)(self.answer_delay_s)
+
     async def connect(self, timeout_s: float) -> None:
+        if self.port_taken:
+            raise LinkError("cannot open MAVLink connection fake://: [Errno 98] Address "
+                            "already in use (fake)")
         if not self.link_up:
             raise LinkError(f"no autopilot heartbeat within {timeout_s:g} s (fake)")
         self.connected_ = True
@@ -156,15 +175,18 @@ class FakeAutopilot:
         return LinkInfo("fake://", 1, "fake" if self.connected_ else None)
 
     async def params(self, names: Sequence[str]) -> dict[str, float]:
+        await self._answer()
         if not self.link_up:
             raise LinkError("parameters: autopilot link down (fake)")
         return {n: self.param_values[n] for n in names if n in self.param_values}
 
     async def health_reasons(self) -> list[str]:
+        await self._answer()
         return list(self.reasons) if self.link_up else []
 
     async def upload_geofence(self, fence: Geofence) -> None:
         """Not in ``calls`` (they list the flight's commands); refuse ``"geofence"``."""
+        await self._answer()
         if not self.link_up:
             raise LinkError("geofence upload: autopilot link down (fake)")
         if "geofence" in self.refuse:
@@ -174,6 +196,7 @@ class FakeAutopilot:
             self.param_values["GF_MAX_VER_DIST"] = fence.max_above_home_m
 
     async def global_origin(self) -> GlobalOrigin | None:
+        await self._answer()
         if not (self.link_up and self.origin_answers):
             raise LinkError("GPS global origin not answered (fake)")
         return self.origin

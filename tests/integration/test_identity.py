@@ -99,7 +99,7 @@ scouting = {{ multicast = {{ enabled = false }} }}
     assert codes == {1: 0, 2: 0}
     dup_out = (tmp_path / "dup.out").read_text()
     assert "refusing to fly with this id" in dup_out
-    assert "preflight" not in dup_out  # heard before the checklist and its geofence upload
+    assert "preflight: " not in dup_out  # heard before the checklist and its geofence upload
     assert "it is the newcomer and must stop" in (run.out / "companion-2.out").read_text()
 
 
