@@ -23,6 +23,7 @@ nav:
   - Security: security.md
   - Faults and failsafes: faults.md
   - Field day: field-day.md
+  - Troubleshooting: troubleshooting.md
   - Deploy: deploy.md
   - Log formats: log-format.md
   - The bundled SITL fleet: sitl.md
