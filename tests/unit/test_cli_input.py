@@ -63,6 +63,7 @@ def test_run_refuses_an_id_whose_mavlink_port_passes_65535(tmp_path, capsys):
 def test_an_explicit_connect_url_needs_no_mavlink_port(tmp_path, monkeypatch):
     cfg = toml(tmp_path, "[mavlink]\nbase_port = 65000\n")
     monkeypatch.setattr(run_cmd, "main_run", lambda *a: 0)
+    monkeypatch.setattr(run_cmd, "check_sessions", lambda *a, **k: None)  # (its port probe)
     assert main(["run", "--config", cfg, "--id", "600",
                  "--connect", "serial:///dev/ttyAMA0:921600"]) == 0
 
@@ -79,6 +80,7 @@ def test_run_refuses_an_unwritable_log_dir_before_connecting(tmp_path, capsys, m
     monkeypatch.undo()  # the real main_run, with links that must never be opened
     monkeypatch.setattr(run_cmd, "ZenohNeighbourLink", never)
     monkeypatch.setattr(mavsdk_autopilot, "MavsdkAutopilot", never)
+    monkeypatch.setattr(run_cmd, "check_sessions", lambda *a, **k: None)  # (its port probe)
     blocker = tmp_path / "FILE"
     blocker.write_text("a file, not a folder")
     log_dir = log_dir.replace("FILE", str(blocker))
@@ -112,6 +114,7 @@ def test_under_mtls_an_id_outside_the_access_rules_is_not_a_member(tmp_path, cap
 
 def test_a_member_or_an_open_swarm_passes_the_membership_check(tmp_path, monkeypatch):
     monkeypatch.setattr(run_cmd, "main_run", lambda *a: 0)
+    monkeypatch.setattr(run_cmd, "check_sessions", lambda *a, **k: None)  # (its port probe)
     listed = toml(tmp_path, "[swarm]\ndrones = [1, 2, 3]\n")
     assert main(["run", "--config", listed, "--id", "3"]) == 0
     assert main(["run", "--config", str(DEFAULT_CONFIG), "--id", "40"]) == 0  # profile none

@@ -49,6 +49,7 @@ def ap(monkeypatch) -> FakeAutopilot:
                         lambda cfg, drone_id, url, say, forward=True: fake)
     monkeypatch.setattr(preflight, "_watcher", lambda cfg, drone_id: (Roster({2}), None))
     monkeypatch.setattr(preflight, "ROSTER_LISTEN_S", 0.0)
+    monkeypatch.setattr(preflight, "check_sessions", lambda *a, **k: None)  # (its port probe)
     return fake
 
 

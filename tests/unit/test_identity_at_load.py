@@ -134,4 +134,20 @@ def test_an_invalid_zenoh_file_is_one_line_at_load_under_any_profile(tmp_path, c
         assert f"not a valid Zenoh config: {why}" in line
     path.write_text('[zenoh]\nrouter_config_file = "z.json5"\n', encoding="utf-8")
     with pytest.raises(ConfigError, match=r"zenoh\.router_config_file: not a valid Zenoh"):
-        check_sessions(load_config(path), 1)
+        check_sessions(load_config(path), 1, listen_free=False)  # (no port probe in a unit test)
+
+
+def test_an_unmarked_certificate_serves_a_drone_or_an_operator_but_not_a_router(tmp_path):
+    """Keys made before certificates carried their role: their names still say a drone's or
+    an operator's; a router's must carry the mark (an operator's could forward anything)."""
+    ca_key, ca = certs.make_ca("t")
+    for cn in ("drone-1", "operator", "ground"):
+        key, cert = certs.make_leaf(cn, "t", ca_key, ca, role="")
+        certs._write(tmp_path / f"{cn}.pem", certs._pem_cert(cert), 0o644)
+        certs._write(tmp_path / f"{cn}.key", certs._pem_key(key), 0o600)
+    certs._write(tmp_path / "ca.pem", certs._pem_cert(ca), 0o644)
+    assert identity_problem(tmp_path, "drone-1", NOW, "drone") is None
+    assert identity_problem(tmp_path, "operator", NOW, "operator") is None
+    assert identity_problem(tmp_path, "ground", NOW, "router") == (
+        "ground.pem is an unmarked certificate, not a router's (make one with 'companion keys "
+        "--routers ground')")

@@ -163,6 +163,10 @@ def _attr(cert: x509.Certificate, oid: x509.ObjectIdentifier) -> str:
     return str(attrs[0].value) if attrs else ""
 
 
+def _a(word: str) -> str:
+    return "an" if word[:1] in ("a", "e", "i", "o", "u") else "a"
+
+
 def _stamp(t: dt.datetime) -> str:
     return t.strftime("%Y-%m-%d %H:%M UTC")
 
@@ -190,9 +194,9 @@ def _dates(cert: x509.Certificate, name: str, now: dt.datetime) -> str | None:
 def identity_problem(keys: Path, cn: str, now: dt.datetime, role: str | None = None
                      ) -> str | None:
     """Why ``keys/<cn>.pem`` (with ``<cn>.key`` and ``ca.pem``) cannot be identity ``cn``, in
-    one line, or ``None``: it must name ``cn`` (and be a ``role`` certificate, if given), be
-    signed by ``ca.pem``, match its key, and it and the CA must be valid at ``now`` (this
-    computer's clock, UTC)."""
+    one line, or ``None``: it must name ``cn``, be a ``role`` certificate if it is marked (a
+    router's must be), be signed by ``ca.pem``, match its key, and it and the CA must be valid
+    at ``now`` (this computer's clock, UTC)."""
     ca, cert = _load(keys / "ca.pem"), _load(keys / f"{cn}.pem")
     for loaded in (ca, cert):
         if isinstance(loaded, str):
@@ -203,9 +207,11 @@ def identity_problem(keys: Path, cn: str, now: dt.datetime, role: str | None = N
         return (f"{cn}.pem is the certificate of {named or 'nobody'}, not of {cn}: copy {cn}.pem "
                 f"and {cn}.key from the folder 'companion keys' wrote")
     unit = _attr(cert, NameOID.ORGANIZATIONAL_UNIT_NAME)
-    if role is not None and unit != role:
-        return (f"{cn}.pem is {'an' if unit[:1] in 'aeiou' else 'a'} {unit or 'unmarked'} "
-                f"certificate, not a {role}'s (make one with 'companion keys --{role}s {cn}')")
+    # unmarked: keys older than the mark, whose names alone say a drone's or an operator's
+    if role is not None and unit != role and (unit or role == "router"):
+        kind = unit or "unmarked"
+        return (f"{cn}.pem is {_a(kind)} {kind} certificate, not {_a(role)} {role}'s (make "
+                f"one with 'companion keys --{role}s {cn}')")
     try:
         cert.verify_directly_issued_by(ca)
     except (ValueError, TypeError, InvalidSignature):

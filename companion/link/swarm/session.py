@@ -72,6 +72,9 @@ def _check_listen_free(zc: Any, drone_id: int) -> None:
     ``Address already in use``)."""
     value = json.loads(zc.get_json("listen/endpoints") or "[]")
     mode = json.loads(zc.get_json("mode") or '"peer"')
+    strict = json.loads(zc.get_json("listen/exit_on_failure") or "true")
+    if (strict.get(mode, True) if isinstance(strict, dict) else strict) is False:
+        return  # the file lets Zenoh run on without the listener
     for endpoint in _per_mode(value, mode):
         m = re.fullmatch(r"(?:tcp|tls)/\[?([^\]]*?)\]?:(\d+)(#.*)?", str(endpoint))
         if m is None or int(m[2]) == 0:
