@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import glob
 import math
+import os
 import re
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from companion.config.load import load_config
 from companion.flight.machine import State
 from companion.ground.rehearsal import SwarmRun
 from companion.law.ops import ARRAY
+from companion.link.swarm.certs import write_swarm_keys
 from tests.swarm_fixtures import side_by_side, swarm_run, truth_rows, write_config
 
 LIBFAKETIME = next(iter(sorted(glob.glob("/usr/lib/*/faketime/libfaketime.so.1")
@@ -111,3 +115,18 @@ def test_clocks_a_minute_apart_fly_as_synchronised_ones(tmp_path):
     assert re.search(r"wall clock is \+(5[89]|6[0-2])\.\d s off", last_clock_note(5))
     assert re.search(r"wall clock is -(5[89]|6[0-2])\.\d s off", last_clock_note(2))
     assert "wall clock is" not in last_clock_note(1)
+
+
+def test_a_clock_far_behind_the_certificates_is_named_before_anything_connects(tmp_path):
+    """A computer 800 days behind (no real-time clock, no time sync): the certificates are
+    dated back 730 days, so this one is refused at load, and the line names the clock."""
+    write_swarm_keys(tmp_path / "keys", "t", [1], ["operator"])
+    cfg = write_config(tmp_path, '[security]\nprofile = "mtls"\nkeys_dir = "keys"\n')
+    done = subprocess.run([sys.executable, "-m", "companion", "run", "--config", str(cfg),
+                           "--id", "1", "--connect", "udpin://127.0.0.1:9"],
+                          env={**os.environ, **shifted_clock(-800 * 86400.0)},
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith("config error: security.keys_dir: ") and (
+        "ca.pem is not valid yet by this computer's clock: the clock says") in line, line
