@@ -9,9 +9,9 @@ for ``safety.orphan_timeout_s`` (leaving.py's blind leave) — keeps wanting to 
 - when it cannot fly its way down (offboard refused that often), or it starts to leave — the
   operator's land, the swarm's own — while it hears none of the drones in the air (they cannot
   see it climb or cross, and it cannot see theirs; they picture it where they heard it last,
-  its column down included), it **lands where it is once nothing is below it** (:func:`nothing_below`): no other drone's
-  known or possible position — flying, landed or pictured — within the column clearance
-  underneath. Until then it holds and says why.
+  its column down included), it **lands where it is once nothing is below it**
+  (:func:`nothing_below`): no other drone's known or possible position — flying, landed or
+  pictured — within the column clearance underneath. Until then it holds and says why.
 
 An operator's ``hold`` ends the wish: the drone holds until told otherwise. Why a drone holds
 in the air (:class:`HoldWhy`) goes out in its state (``AgentState.hold_why``); ``status`` shows

@@ -3,7 +3,7 @@ its state, and how the others plan its orphan by it.
 
 Each companion reads its PX4's ``COM_OBL_RC_ACT`` (the offboard-loss action), ``COM_OF_LOSS_T``
 (how long PX4 flies the last setpoint first) and ``MPC_LAND_SPEED`` at preflight and sends them
-in every state (``AgentState.obl_action``, ``obl_loss_s``, ``land_speed_m_s``). A drone lost in
+in every state (``AgentState.obl_action``, ``obl_loss_s``, ``land_speed_m_s``; 255 / −1 unknown). A drone lost in
 the air is then planned by what *its* vehicle will do, never by a config that may disagree:
 
 - **Land** (4): its column down to the ground is in the way until it must be down —
@@ -31,7 +31,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
 
-from companion.link.swarm.wire import UNKNOWN_U8, AgentState
+from companion.link.swarm.wire import UNKNOWN_F, UNKNOWN_U8, AgentState
 
 #: Added to the time a landing orphan must take to be down (PX4's land detector, a slow
 #: descent near the ground).
@@ -67,11 +67,11 @@ def plan_of(obl_action: int) -> OrphanPlan:
 
 @dataclass(frozen=True)
 class VehicleFacts:
-    """This drone's own PX4 parameters that the others need (unknown: 255 / NaN)."""
+    """This drone's own PX4 parameters that the others need (unknown: 255 / −1)."""
 
     obl_action: int = UNKNOWN_U8
-    obl_loss_s: float = math.nan
-    land_speed_m_s: float = math.nan
+    obl_loss_s: float = UNKNOWN_F
+    land_speed_m_s: float = UNKNOWN_F
 
     @classmethod
     def of(cls, params: Mapping[str, float]) -> VehicleFacts:
@@ -87,7 +87,7 @@ class VehicleFacts:
 
 
 def _bounded(x: float | None, lo: float, hi: float) -> float:
-    return float(x) if x is not None and math.isfinite(x) and lo <= x <= hi else math.nan
+    return float(x) if x is not None and math.isfinite(x) and lo <= x <= hi else UNKNOWN_F
 
 
 def down_after_s(state: AgentState) -> float | None:
@@ -96,10 +96,9 @@ def down_after_s(state: AgentState) -> float | None:
     plan = plan_of(state.obl_action)
     if not plan.descends:
         return None
-    loss = state.obl_loss_s if math.isfinite(state.obl_loss_s) else DEFAULT_LOSS_S
+    loss = state.obl_loss_s if state.obl_loss_s >= 0.0 else DEFAULT_LOSS_S
     height = max(0.0, -state.pos_ned_m[2]) if math.isfinite(state.pos_ned_m[2]) else 100.0
     if plan is OrphanPlan.FALL:
         return loss + math.sqrt(2.0 * height / GRAVITY_M_S2) + DOWN_MARGIN_S
-    speed = (state.land_speed_m_s if math.isfinite(state.land_speed_m_s)
-             else DEFAULT_LAND_SPEED_M_S)
+    speed = state.land_speed_m_s if state.land_speed_m_s > 0.0 else DEFAULT_LAND_SPEED_M_S
     return loss + height / speed + DOWN_MARGIN_S

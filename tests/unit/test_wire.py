@@ -48,8 +48,8 @@ states = st.builds(
     hold_why=st.integers(0, 15),
     state_age_s=st.floats(0.0, 1e6, width=32),
     obl_action=st.integers(0, 7) | st.just(255),
-    obl_loss_s=st.floats(0.0, 600.0, width=32),
-    land_speed_m_s=st.floats(0.0, 20.0, width=32),
+    obl_loss_s=st.floats(0.0, 600.0, width=32) | st.just(-1.0),
+    land_speed_m_s=st.floats(0.0, 20.0, width=32) | st.just(-1.0),
     refused_code=st.integers(0, 255),
     refused_tag=st.integers(0, 2**32 - 1),
 )

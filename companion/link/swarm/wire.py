@@ -22,9 +22,14 @@ of misread.
     f state_age_s (seconds in its flight state)
     B obl_action  f obl_loss_s  f land_speed_m_s (its PX4's COM_OBL_RC_ACT, COM_OF_LOSS_T and
       MPC_LAND_SPEED: what its vehicle does when its companion dies, drone/orphan_plan.py;
-      255 / NaN unknown)
+      255 / −1 unknown)
     B refused_code  I refused_tag (the last operator command it refused and why: a code of
       :data:`REFUSALS`, and :func:`command_tag` of that command's counter; 0 none)
+
+A roster entry is an ``AgentState`` followed by the ids whose liveliness the sender sees
+(itself included), ``H`` each, strictly increasing, at most :data:`MAX_HEARD`
+(:func:`encode_roster`): a drone knows by the others' entries whether they hear it. A bare state
+(no ids) is an entry that says nothing about whom its sender hears.
 
 ``OperatorCommand`` (23 bytes, magic ``b"C"``, version 3)::
 
@@ -65,8 +70,10 @@ __all__ = [
     "OperatorCommand",
     "WireError",
     "decode_command",
+    "decode_roster",
     "decode_state",
     "encode_command",
+    "encode_roster",
     "encode_state",
     "operator_id",
 ]
@@ -87,6 +94,8 @@ MAX_PHASE_RATE_RAD_S: Final = 50.0
 MAX_POS_M: Final = 1e5
 MAX_UPTIME_S: Final = 1e8  # three years of one process
 UNKNOWN_U8: Final = 0xFF
+#: An unknown non-negative float field (not NaN: states compare equal field by field).
+UNKNOWN_F: Final = -1.0
 AP_ARMED, AP_IN_AIR, AP_LOCAL_OK, AP_ORIGIN_OK = 1, 2, 4, 8
 #: Not the autopilot's: the sender's formation holds for a reason of its own (drone/holding.py).
 FORMATION_HELD: Final = 16
@@ -103,6 +112,9 @@ MAX_OBL_ACTION: Final = 7
 FLIGHT_MODES: Final[tuple[str, ...]] = (
     "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN_TO_LAUNCH", "LAND", "OFFBOARD",
     "FOLLOW_ME", "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE")
+
+#: A roster entry lists at most this many ids its sender hears (``swarm.drones``' own bound).
+MAX_HEARD: Final = 1000
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
@@ -174,10 +186,10 @@ class AgentState:
     obl_action: int = UNKNOWN_U8
     """Its PX4's ``COM_OBL_RC_ACT`` (0..7), 255 unknown: what its vehicle does when its
     companion dies (drone/orphan_plan.py)."""
-    obl_loss_s: float = math.nan
-    """Its PX4's ``COM_OF_LOSS_T`` (s, float32), NaN unknown."""
-    land_speed_m_s: float = math.nan
-    """Its PX4's ``MPC_LAND_SPEED`` (m/s, float32), NaN unknown."""
+    obl_loss_s: float = UNKNOWN_F
+    """Its PX4's ``COM_OF_LOSS_T`` (s, float32), :data:`UNKNOWN_F` (−1) unknown."""
+    land_speed_m_s: float = UNKNOWN_F
+    """Its PX4's ``MPC_LAND_SPEED`` (m/s, float32), :data:`UNKNOWN_F` (−1) unknown."""
     refused_code: int = 0
     """Why it refused the last operator command it refused (:data:`REFUSALS`; 0 none)."""
     refused_tag: int = 0
@@ -262,7 +274,7 @@ def _check_state(s: AgentState) -> None:
     _check_int("refused_tag", s.refused_tag, 0, MAX_SEQ)
     for name, v, hi in (("obl_loss_s", s.obl_loss_s, 600.0),
                         ("land_speed_m_s", s.land_speed_m_s, 20.0)):
-        if not math.isnan(v):
+        if v != UNKNOWN_F:
             _check_within(name, v, 0.0, hi)
 
 
@@ -341,6 +353,29 @@ def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
                    land_speed_m_s=land_speed, refused_code=refused, refused_tag=tag)
     _check_state(s)
     return s
+
+
+def encode_roster(s: AgentState, hears: frozenset[int] | set[int]) -> bytes:
+    """A roster entry: ``s`` and the ids its sender hears (the lowest :data:`MAX_HEARD`)."""
+    ids = sorted(i for i in hears if 0 <= i <= MAX_AGENT_ID)[:MAX_HEARD]
+    return encode_state(s) + struct.pack(f"<{len(ids)}H", *ids)
+
+
+def decode_roster(data: bytes | bytearray | memoryview
+                  ) -> tuple[AgentState, frozenset[int] | None]:
+    """A roster entry: the state and the ids its sender hears (``None``: a bare state, which
+    says nothing of them); raise :class:`WireError` for anything malformed."""
+    raw = _as_bytes(data)
+    head, tail = raw[:STATE_BYTES], raw[STATE_BYTES:]
+    s = decode_state(head)
+    if not tail:
+        return s, None
+    if len(tail) % 2 or len(tail) > 2 * MAX_HEARD:
+        raise WireError(f"roster: {len(tail)} bytes of heard ids")
+    ids = struct.unpack(f"<{len(tail) // 2}H", tail)
+    if any(ids[k] <= ids[k - 1] for k in range(1, len(ids))) or ids[-1] > MAX_AGENT_ID:
+        raise WireError("roster: heard ids not strictly increasing agent ids")
+    return s, frozenset(ids)
 
 
 def encode_command(c: OperatorCommand) -> bytes:
