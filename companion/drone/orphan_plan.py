@@ -3,8 +3,9 @@ its state, and how the others plan its orphan by it.
 
 Each companion reads its PX4's ``COM_OBL_RC_ACT`` (the offboard-loss action), ``COM_OF_LOSS_T``
 (how long PX4 flies the last setpoint first) and ``MPC_LAND_SPEED`` at preflight and sends them
-in every state (``AgentState.obl_action``, ``obl_loss_s``, ``land_speed_m_s``; 255 / −1 unknown). A drone lost in
-the air is then planned by what *its* vehicle will do, never by a config that may disagree:
+in every state (``AgentState.obl_action``, ``obl_loss_s``, ``land_speed_m_s``; 255 / −1
+unknown). A drone lost in the air is then planned by what *its* vehicle will do, never by a
+config that may disagree:
 
 - **Land** (4): its column down to the ground is in the way until it must be down —
   ``COM_OF_LOSS_T`` + its height / ``MPC_LAND_SPEED`` + :data:`DOWN_MARGIN_S` — then the
