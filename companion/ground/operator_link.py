@@ -14,9 +14,11 @@ command again (the same counter: each drone takes it once) until every expected 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion.config.schema import SwarmConfig
+from companion.link.swarm.neighbours import RosterView
 from companion.link.swarm.session import zenoh_json5
 from companion.link.swarm.wire import OperatorCommand, operator_id
 
@@ -38,9 +40,15 @@ class Sent:
 
 
 def send_command(cfg: SwarmConfig, command: str, target_id: int | None = None,
-                 wait_ack_s: float = 0.0) -> Sent:
+                 wait_ack_s: float = 0.0, *, watcher: RosterView | None = None,
+                 on_ack: Callable[[frozenset[int]], None] | None = None) -> Sent:
     """Send ``command`` to drone ``target_id`` (or all); with ``wait_ack_s``, wait that long
-    for the expected drones (the target, else ``swarm.drones``, else all live) to acknowledge."""
+    for the expected drones (the target, else ``swarm.drones``, else all live) to acknowledge.
+
+    ``watcher``: a roster view that has been listening already (the console's): no new one is
+    opened and no baseline wait is needed. ``on_ack`` is called with the drones that have
+    acknowledged so far each time that set grows (from this thread).
+    """
     from companion.link.swarm import zenoh_link
 
     cmd = OperatorCommand(command, target_id, zenoh_link.next_counter(), time.time(),
@@ -49,22 +57,36 @@ def send_command(cfg: SwarmConfig, command: str, target_id: int | None = None,
     if wait_ack_s <= 0.0:
         return Sent(zenoh_link.send_command(json5, cfg.swarm.name, cmd), frozenset(),
                     frozenset())
-    with zenoh_link.RosterWatcher(json5, cfg.swarm.name) as watcher:
+    if watcher is not None:
+        return _send_watched(cfg, cmd, watcher, wait_ack_s, on_ack)
+    with zenoh_link.RosterWatcher(json5, cfg.swarm.name) as own:
         time.sleep(BASELINE_S)
-        before = {i: s.cmd_accepted for i, s in watcher.roster().items()}
-        expected = frozenset({target_id} if target_id is not None else
-                             cfg.swarm.drones or watcher.live_ids())
-        heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd)
-        end = time.monotonic() + wait_ack_s
-        acked: frozenset[int] = frozenset()
-        resend_s = time.monotonic() + RESEND_S
-        while time.monotonic() < end:
-            acked = frozenset(i for i, s in watcher.roster().items()
+        return _send_watched(cfg, cmd, own, wait_ack_s, on_ack)
+
+
+def _send_watched(cfg: SwarmConfig, cmd: OperatorCommand, watcher: RosterView,
+                  wait_ack_s: float, on_ack: Callable[[frozenset[int]], None] | None) -> Sent:
+    """Send ``cmd`` (again every RESEND_S) until every expected drone acknowledged it."""
+    from companion.link.swarm import zenoh_link
+
+    json5 = zenoh_json5(cfg, None)
+    before = {i: s.cmd_accepted for i, s in watcher.roster().items()}
+    expected = frozenset({cmd.target_id} if cmd.target_id is not None else
+                         cfg.swarm.drones or watcher.live_ids())
+    heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd)
+    end = time.monotonic() + wait_ack_s
+    acked: frozenset[int] = frozenset()
+    resend_s = time.monotonic() + RESEND_S
+    while time.monotonic() < end:
+        now_acked = frozenset(i for i, s in watcher.roster().items()
                               if i in before and s.cmd_accepted > before[i])
-            if expected <= acked:
-                break
-            if time.monotonic() >= resend_s:  # lost on a lossy link: the same counter again
-                heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd) or heard
-                resend_s = time.monotonic() + RESEND_S
-            time.sleep(0.05)
+        if now_acked != acked and on_ack is not None:
+            on_ack(now_acked)
+        acked = now_acked
+        if expected <= acked:
+            break
+        if time.monotonic() >= resend_s:  # lost on a lossy link: the same counter again
+            heard = zenoh_link.send_command(json5, cfg.swarm.name, cmd) or heard
+            resend_s = time.monotonic() + RESEND_S
+        time.sleep(0.05)
     return Sent(heard, acked, expected)

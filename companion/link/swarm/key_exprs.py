@@ -2,6 +2,7 @@
 
     swarm/<swarm>/agent/<id>/state   full-rate AgentState (control rate); a drone subscribes
                                      only to its two ring neighbours' keys
+                                     (the console: swarm/<swarm>/agent/*/state)
     swarm/<swarm>/roster/<id>        low-rate AgentState (~1-2 Hz); everybody subscribes to
                                      swarm/<swarm>/roster/*
     swarm/<swarm>/alive/<id>         liveliness token of a running companion
@@ -41,6 +42,10 @@ class SwarmKeys:
 
     def state(self, agent_id: int) -> str:
         return f"{self.prefix}/agent/{check_id(agent_id)}/state"
+
+    @property
+    def state_all(self) -> str:
+        return f"{self.prefix}/agent/*/state"
 
     def roster(self, agent_id: int) -> str:
         return f"{self.prefix}/roster/{check_id(agent_id)}"

@@ -141,8 +141,11 @@ class LinkStore:
         own_id: int | None,
         clock: Callable[[], float] = time.monotonic,
         own_instance: int | None = None,
+        *,
+        all_states: bool = False,
     ) -> None:
         self._keys = keys
+        self._all_states = all_states  # an observer taking every drone's full-rate state
         self._own = own_id
         self._own_instance = own_instance
         self._duplicate: Received | None = None
@@ -166,7 +169,7 @@ class LinkStore:
             if s is None or key_id is None:
                 self._c["state_rejected"] += 1
                 return
-            if key_id not in self._wanted:
+            if key_id not in self._wanted and not self._all_states:
                 return  # in flight while we undeclared: not ours any more
             self._c["state_received"] += 1
             self._state_from[key_id] = self._state_from.get(key_id, 0) + 1
@@ -265,6 +268,11 @@ class LinkStore:
     def latest(self, agent_id: int) -> Received | None:
         with self._lock:
             return self._latest.get(agent_id)
+
+    def latest_received(self) -> dict[int, Received]:
+        """The newest full-rate state of each live id held, with its arrival time."""
+        with self._lock:
+            return {i: r for i, r in self._latest.items() if i in self._live}
 
     def live_ids(self) -> frozenset[int]:
         with self._lock:

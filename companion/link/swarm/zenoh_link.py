@@ -87,9 +87,11 @@ class _SwarmSession:
     """What watchers and links share: one session, a store, liveliness + roster subscribers."""
 
     def __init__(self, zenoh_config_json5: str, swarm: str, own_id: int | None,
-                 clock: Callable[[], float], instance: int | None = None) -> None:
+                 clock: Callable[[], float], instance: int | None = None,
+                 all_states: bool = False) -> None:
         self.keys = SwarmKeys(swarm)
-        self.store = LinkStore(self.keys, own_id, clock=clock, own_instance=instance)
+        self.store = LinkStore(self.keys, own_id, clock=clock, own_instance=instance,
+                               all_states=all_states)
         self.closed = False
         self.session = _open(zenoh_config_json5)
         try:
@@ -101,6 +103,9 @@ class _SwarmSession:
                     self.keys.roster_all, _sample_cb(self.store.on_roster)
                 ),
             ]
+            if all_states:
+                self.subs.append(self.session.declare_subscriber(
+                    self.keys.state_all, _sample_cb(self.store.on_state)))
         except BaseException:
             _close(self.session)
             raise
@@ -115,12 +120,14 @@ class _SwarmSession:
 class RosterWatcher:
     """Read-only swarm observer: liveliness + roster, no token of its own (for ``status``).
 
-    Implements :class:`~companion.link.swarm.neighbours.RosterView`. Close it (or use ``with``).
+    ``full_rate``: also every drone's full-rate state (``agent/*/state``, for the console;
+    :meth:`latest_received`). Implements :class:`~companion.link.swarm.neighbours.RosterView`.
+    Close it (or use ``with``).
     """
 
     def __init__(self, zenoh_config_json5: str, swarm: str, *,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self._s = _SwarmSession(zenoh_config_json5, swarm, None, clock)
+                 clock: Callable[[], float] = time.monotonic, full_rate: bool = False) -> None:
+        self._s = _SwarmSession(zenoh_config_json5, swarm, None, clock, all_states=full_rate)
         self.keys = self._s.keys
 
     def __enter__(self) -> RosterWatcher:
@@ -137,6 +144,10 @@ class RosterWatcher:
 
     def roster_received(self) -> dict[int, Received]:
         return self._s.store.roster_received()
+
+    def latest_received(self) -> dict[int, Received]:
+        """Each live drone's newest full-rate state (empty unless ``full_rate``)."""
+        return self._s.store.latest_received()
 
     def counters(self) -> LinkCounters:
         return self._s.store.counters()
