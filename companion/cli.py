@@ -26,6 +26,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "preflight": ("preflight", "one drone's checklist (pass/warn/fail), nothing armed"),
     "swarm": ("operate", "send an operator command to one drone or the whole swarm"),
     "status": ("status", "live table of the swarm from the Zenoh roster"),
+    "console": ("serve_console", "the operator console in the browser: live, or a replay"),
     "demo": ("demo", "SITL fleet + N companions on loopback, flown and analysed"),
     "keys": ("keys", "make the swarm's CA and a certificate per drone and operator"),
     "router": ("router", "the swarm's Zenoh router (ground station), until a signal"),
