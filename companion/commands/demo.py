@@ -5,6 +5,9 @@ the formation converged (5 % spacing) and every drone landed."""
 from __future__ import annotations
 
 import argparse
+import os
+import signal
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -12,7 +15,7 @@ from pathlib import Path
 
 from companion.analysis.summary import Summary, format_summary, summarize
 from companion.commands.args import EXIT_FAILED, EXIT_OK, int_in, seconds_in, write_figures
-from companion.config.load import DEFAULT_CONFIG
+from companion.config.load import DEFAULT_CONFIG, load_config
 from companion.errors import LinkError
 from companion.flight.machine import State
 from companion.ground.rehearsal import SwarmRun
@@ -21,6 +24,7 @@ from companion.logs.reading import read_flight_logs
 JOIN_TIMEOUT_S = 120.0
 LAND_TIMEOUT_S = 90.0
 DEMO_DRONES_MAX = 100  # one SITL process and a companion process each, on one machine
+CONSOLE_LISTEN = "127.0.0.1:8080"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,10 +37,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="logs and figures folder")
     p.add_argument("--secure", action="store_true",
                    help="fly on the mtls profile with fresh keys in OUT/keys (docs: Security)")
+    p.add_argument("--console", metavar="HOST:PORT", default=CONSOLE_LISTEN,
+                   help=f"serve the operator console here while it flies (default "
+                   f"{CONSOLE_LISTEN}; 'off': none)")
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_demo(args.config, args.drones, args.formation_s, args.out, args.secure)
+    return run_demo(args.config, args.drones, args.formation_s, args.out, args.secure,
+                    console=None if args.console == "off" else args.console)
+
+
+def start_console(config: Path, listen: str, say: Callable[[str], None]
+                  ) -> subprocess.Popen[bytes] | None:
+    """``companion console`` on ``config`` as its operator, its address said; ``None`` (and
+    why) if it could not start (the port taken, say): the demo flies without it."""
+    p = subprocess.Popen([sys.executable, "-m", "companion", "console", "--config",
+                          str(config), "--listen", listen, "--operator",
+                          load_config(config).security.operator],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    assert p.stdout is not None
+    line = p.stdout.readline().decode(errors="replace").strip()
+    if not line.startswith("console: "):
+        say(f"no console: {line or 'it exited'}")
+        stop_console(p)
+        return None
+    say(f"operator console: {line.split()[1]} (open it in a browser while the demo flies)")
+    return p
+
+
+def stop_console(p: subprocess.Popen[bytes] | None) -> None:
+    if p is None:
+        return
+    if p.poll() is None:
+        os.kill(p.pid, signal.SIGINT)
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait()
+    if p.stdout is not None:
+        p.stdout.close()
 
 
 def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
@@ -118,7 +158,7 @@ def _report(run: SwarmRun, out: Path, say: Callable[[str], None]) -> Summary | N
 
 
 def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
-             secure: bool = False) -> int:
+             secure: bool = False, console: str | None = None) -> int:
     """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
     t0 = time.monotonic()
 
@@ -133,8 +173,14 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
         config = secure_demo_config(config, drones, out)
         say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
     run = SwarmRun(config, drones, out)
-    ok = _fly(run, drones, formation_s, say)
+    page = start_console(config, console, say) if console else None
+    try:
+        ok = _fly(run, drones, formation_s, say)
+    finally:
+        stop_console(page)
     summary = _report(run, out, say)
+    if summary is not None:
+        say(f"replay it: companion console --replay {run.log_dir}")
     if summary is None:
         return EXIT_FAILED
     if summary.time_to_spacing_5pct_s is None:

@@ -126,10 +126,11 @@ class FrameBuilder:
 
     def frame(self, now_s: float, live: frozenset[int], roster: Mapping[int, Received],
               latest: Mapping[int, Received], received: Mapping[int, int] | None = None,
-              ) -> dict[str, Any]:
+              wall_s: float | None = None) -> dict[str, Any]:
         """The frame at ``now_s`` (the arrival clock of ``roster``/``latest``); ``received``:
-        full-rate states taken per drone so far (for the loss estimate). A drone no longer
-        live keeps its last state, ``live`` false, and its age growing."""
+        full-rate states taken per drone so far (for the loss estimate); ``wall_s``: the time
+        events are stamped with (default ``now_s``). A drone no longer live keeps its last
+        state, ``live`` false, and its age growing."""
         best = {i: r for i in set(roster) | set(latest)
                 if i in live and (r := newest(roster.get(i), latest.get(i))) is not None}
         self.last.update(best)
@@ -138,7 +139,7 @@ class FrameBuilder:
                               (received or {}).get(i))
                   for i in sorted(set(rows) | set(self.last))]
         self._neighbours(drones, best)
-        new_events = self._events(drones, now_s)
+        new_events = self._events(drones, now_s if wall_s is None else wall_s)
         figures = self._figures(drones, best, now_s)
         states = {d["id"]: State(d["code"]) for d in drones if d["live"] and d["code"] is not None}
         return {"type": "frame", "t": now_s, "drones": drones, "figures": figures,

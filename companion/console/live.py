@@ -64,7 +64,8 @@ class LiveSource:
     def frame(self) -> dict[str, Any]:
         w = self.watcher
         return self.builder.frame(time.monotonic(), w.live_ids(), w.roster_received(),
-                                  w.latest_received(), w.counters().state_from)
+                                  w.latest_received(), w.counters().state_from,
+                                  wall_s=time.time())
 
     def history(self) -> list[dict[str, Any]]:
         return list(self.builder.events)

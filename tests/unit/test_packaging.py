@@ -59,3 +59,11 @@ def test_the_runtime_install_has_no_development_tools_and_reads_toml_before_311(
     assert "mavsdk" in runtime and "pytest" in dev and runtime.isdisjoint(dev)
     assert project["requires-python"] == ">=3.10"
     assert 'tomli>=1.1; python_version < "3.11"' in project["dependencies"]
+
+
+def test_the_console_page_is_package_data():
+    patterns = _setuptools()["package-data"]["companion.console"]
+    static = ROOT / "companion" / "console" / "static"
+    files = sorted(p.relative_to(static.parent).as_posix() for p in static.iterdir())
+    assert files == ["static/console.css", "static/console.js", "static/index.html"]
+    assert all(any(fnmatch(f, pat) for pat in patterns) for f in files), files

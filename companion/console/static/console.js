@@ -170,7 +170,8 @@ function addEvents(events) {
   const ol = $("events");
   for (const e of events) {
     const li = document.createElement("li"); li.className = e.kind;
-    li.textContent = `${e.t.toFixed(1)} s  ${e.text}`; ol.prepend(li);
+    const when = S.mode === "live" ? new Date(e.t * 1000).toLocaleTimeString() : `${e.t.toFixed(1)} s`;
+    li.textContent = `${when}  ${e.text}`; ol.prepend(li);
   }
   while (ol.children.length > 300) ol.lastChild.remove();
 }
