@@ -21,6 +21,7 @@ nav:
   - Frames, clocks and networks: frames-clocks-networks.md
   - The neighbour link: swarm-link.md
   - Security: security.md
+  - Console: console.md
   - Faults and failsafes: faults.md
   - Field day: field-day.md
   - Deploy: deploy.md
