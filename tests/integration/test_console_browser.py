@@ -137,6 +137,7 @@ def post(url: str, body: dict[str, Any], headers: dict[str, str]) -> int:
         with urllib.request.urlopen(req, timeout=5) as r:
             return int(r.status)
     except urllib.error.HTTPError as e:
+        e.close()
         return int(e.code)
 
 
@@ -182,7 +183,8 @@ def check_forgeries(url: str, token: str) -> None:
     assert post(url, body, {"Origin": origin}) == 403
     assert post(url, body, {"X-Console-Token": token}) == 403  # no Origin at all
     with pytest.raises(urllib.error.HTTPError) as e:
-        urllib.request.urlopen(url + "api/command?action=start", timeout=5)
+        urllib.request.urlopen(url + "api/command?action=start", timeout=5).close()
+    e.value.close()
     assert e.value.code == 405  # no command by GET
 
 
