@@ -5,7 +5,8 @@ One flight serves every check, in order: every drone drawn and its row matching 
 truth on the ground; a read-only console offers no command and refuses a forged POST, and the
 operator's console refuses one from another origin or without its token; Start (confirmed in
 the page) makes the three take off (SITL truth); Land on drone 2's row lands it (truth) and
-the other two re-space; then the replay of the flight plays. Every process is stopped by its
+the other two re-space, and drone 2's row greys once its companion has exited; then the
+replay of the flight plays. Every process is stopped by its
 PID in a ``finally``. The update latency and the costs are printed (docs/console.md).
 """
 
@@ -246,6 +247,8 @@ def test_console_in_chromium_during_a_3_drone_flight(tmp_path: Path) -> None:
             wait("1 and 3 re-spaced", lambda: (f := frame(driver)["figures"])["n_ring"] == 2
                  and f["spacing_err"] is not None and f["spacing_err"] < 10.0, 40)
             assert airborne(run, (1, 3))
+            wait("drone 2 greyed once its companion exited", lambda: "silent" in (
+                driver.find_element("id", "drone-2").get_attribute("class") or ""), 30)
             report(driver, op.pid, cpu0, t0)
             assert run.command("land")
             codes = run.wait_exit(90.0)

@@ -88,10 +88,14 @@ def test_the_websocket_needs_token_and_origin_and_pushes_frames_and_acks():
         for q, o in ((f"/ws?token={console.token}", "http://evil.example"), ("/ws?token=x", None)):
             r = await client.get(q, headers={"Origin": o or origin(client)})
             assert r.status == 403
-        ws = await client.ws_connect(f"/ws?token={console.token}",
-                                     headers={"Origin": origin(client)})
+        ws, other = [await client.ws_connect(f"/ws?token={console.token}",
+                                             headers={"Origin": origin(client)})
+                     for _ in range(2)]  # two pages at once: both fed
         hello = json.loads((await ws.receive()).data)
         frame = json.loads((await ws.receive()).data)
+        assert json.loads((await other.receive()).data)["type"] == "hello"
+        assert json.loads((await other.receive()).data)["type"] == "frame"
+        await other.close()
         assert await post(client, {"action": "start", "target": 1}, Origin=origin(client),
                           **{TOKEN_HEADER: console.token}) == 202
         acks = []
