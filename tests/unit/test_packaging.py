@@ -62,8 +62,9 @@ def test_the_runtime_install_has_no_development_tools_and_reads_toml_before_311(
 
 
 def test_the_console_page_is_package_data():
-    patterns = _setuptools()["package-data"]["companion.console"]
+    assert "companion.console.static" in _setuptools()["packages"]
+    patterns = _setuptools()["package-data"]["companion.console.static"]
     static = ROOT / "companion" / "console" / "static"
-    files = sorted(p.relative_to(static.parent).as_posix() for p in static.iterdir())
-    assert files == ["static/console.css", "static/console.js", "static/index.html"]
+    files = sorted(p.name for p in static.iterdir())
+    assert files == ["console.css", "console.js", "index.html"]
     assert all(any(fnmatch(f, pat) for pat in patterns) for f in files), files
