@@ -184,3 +184,14 @@ def test_a_log_cut_short_by_a_crash_is_read_up_to_the_cut(tmp_path: Path,
     path.write_bytes(data[: len(data) // 2 + 5])  # a torn last message
     log = read_ulogs(path)
     assert 0 < len(log) < np.count_nonzero(sim_log.columns["id"] == 1)
+
+
+def test_the_console_replays_ulogs_like_csvs(tmp_path: Path, sim_log: FlightLog) -> None:
+    from companion.console.replay import load_replay
+
+    for agent in (1, 2, 3):
+        write_ulog(tmp_path / f"vehicle-{agent}.ulg", sim_log, agent)
+    r = load_replay(tmp_path)  # what companion console --replay DIR reads
+    last = r["frames"][-1]
+    assert [d["id"] for d in last["drones"]] == [1, 2, 3] and last["figures"]["n_ring"] == 3
+    assert r["duration"] == pytest.approx(30.0, abs=0.5)
