@@ -59,3 +59,12 @@ def test_the_runtime_install_has_no_development_tools_and_reads_toml_before_311(
     assert "mavsdk" in runtime and "pytest" in dev and runtime.isdisjoint(dev)
     assert project["requires-python"] == ">=3.10"
     assert 'tomli>=1.1; python_version < "3.11"' in project["dependencies"]
+
+
+def test_the_console_page_is_package_data():
+    assert "companion.console.static" in _setuptools()["packages"]
+    patterns = _setuptools()["package-data"]["companion.console.static"]
+    static = ROOT / "companion" / "console" / "static"
+    files = sorted(p.name for p in static.iterdir())
+    assert files == ["console.css", "console.js", "index.html"]
+    assert all(any(fnmatch(f, pat) for pat in patterns) for f in files), files
