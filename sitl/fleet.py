@@ -27,6 +27,7 @@ from . import proximity
 from .faults import ActiveFaults, Fault
 from .fleet_config import FleetConfig, validate
 from .intervals import IntervalHistogram
+from .multirotor import Multirotors
 from .proximity import SEPARATION_HZ, Separation
 from .px4_ulog import FleetULog
 from .truth_log import TRUTH_COLUMNS, TruthLog
@@ -105,8 +106,10 @@ class Fleet:
                 seed=cfg.seed, offboard_loss=cfg.offboard_loss, params=dict(cfg.params),
                 attitude_hz=cfg.attitude_hz, lag_s=cfg.lag_s, pos_noise_m=cfg.pos_noise_m,
                 vel_noise_m_s=cfg.vel_noise_m_s, wind_m_s2=cfg.wind_m_s2, links=links,
-                battery_pct=cfg.battery_pct,
+                battery_pct=cfg.battery_pct, sensing=cfg.sensing,
+                rigid_body=cfg.model == "multirotor",
             ))
+        self.multirotors = Multirotors(self.vehicles, cfg) if cfg.model == "multirotor" else None
         self.faults: list[Fault] = list(cfg.faults)
         self._fault_times: list[float] = faults_mod.transitions(self.faults)
         self.rng = random.Random(cfg.seed)
@@ -137,13 +140,7 @@ class Fleet:
 
     def local_ports(self) -> list[list[int]]:
         """Per vehicle, the local UDP port of each of its links (offboard first)."""
-        out = []
-        for links in self._io:
-            row = []
-            for lk in links:
-                row.append(0 if lk.ep.closed else lk.ep.port)
-            out.append(row)
-        return out
+        return [[0 if lk.ep.closed else lk.ep.port for lk in links] for links in self._io]
 
     def schedule_fault(self, fault: Fault) -> None:
         """Add a fault; ``fault.at_s`` is in seconds since ready (past times apply at once)."""
@@ -280,9 +277,7 @@ class Fleet:
                 self.stats["ticks"] += 1
                 if self._fault_times and t_sim >= self._fault_times[0]:
                     self._update_faults(t_sim)
-                dw = self._downwash
-                for i, v in enumerate(self.vehicles):
-                    v.tick(t_sim, dt, (0.0, 0.0, dw[i]) if dw[i] else (0.0, 0.0, 0.0))
+                self._tick_vehicles(t_sim, dt)
                 if self._ulog is not None:
                     self._ulog.tick(t_sim)
                 if self._truth is not None and t_sim >= next_truth:
@@ -297,6 +292,14 @@ class Fleet:
             self._flush_all()
             await asyncio.sleep(max(0.0, t_sim + dt - (loop.time() - self._t0)))
 
+    def _tick_vehicles(self, t: float, dt: float) -> None:
+        if self.multirotors is not None:
+            self.multirotors.tick(t, dt)
+            return
+        dw = self._downwash
+        for i, v in enumerate(self.vehicles):
+            v.tick(t, dt, (0.0, 0.0, dw[i]) if dw[i] else (0.0, 0.0, 0.0))
+
     def _pairs(self, t: float) -> None:
         """Pairwise distances: minimum separation bookkeeping and downwash."""
         if len(self.vehicles) < 2:
@@ -304,7 +307,8 @@ class Fleet:
         cfg = self.cfg
         self._downwash = proximity.pairs(
             self.separation, [v.body.pos for v in self.vehicles],
-            [not v.body.on_ground for v in self.vehicles], t, cfg.downwash_m_s2,
+            [not v.body.on_ground for v in self.vehicles], t,
+            cfg.downwash_m_s2 if self.multirotors is None else 0.0,
             cfg.downwash_radius_m)
 
     def _update_faults(self, t: float | None = None) -> None:

@@ -17,7 +17,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from . import airframe_config
 from . import faults as faults_mod
+from .airframe_config import AirframeConfig
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -81,6 +83,10 @@ class FleetConfig:
     attitude_hz: float = 50.0  # PX4 onboard default is 100 Hz; SET_MESSAGE_INTERVAL overrides
     duration_s: float | None = None  # stop by itself after this long (benchmarks, rehearsals)
     battery_pct: float = 100.0  # every vehicle's charge at start (preflight rehearsals)
+    model: str = "point"  # or "multirotor" (sitl.airframe; docs/airframe.md)
+    sensing: str | None = None  # None: the truth; mocap, rtk, gps (sitl.airframe.sensing)
+    wind_m_s: float = 0.0  # steady wind, multirotor only
+    airframe: AirframeConfig = field(default_factory=AirframeConfig)
     quiet: bool = False
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
@@ -161,7 +167,7 @@ def problems_of(cfg: FleetConfig) -> Problems:
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v >= 0):
             p.append((name, f"must be finite and >= 0, got {v}"))
-    return p
+    return p + airframe_config.problems_of(cfg.model, cfg.sensing, cfg.wind_m_s, cfg.airframe)
 
 
 def _spawn_problems(cfg: FleetConfig) -> Problems:
@@ -184,7 +190,7 @@ _TOML_KEYS = {
     "count", "base_port", "gcs_port", "spawn", "local_origin", "home", "seed", "offboard_loss",
     "physics_hz", "truth_log", "truth_hz", "fault", "params", "lag_s", "pos_noise_m",
     "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "attitude_hz",
-    "duration_s", "ulog_dir", "battery_pct",
+    "duration_s", "ulog_dir", "battery_pct", "model", "sensing", "wind_m_s", "airframe",
 }
 
 
@@ -194,7 +200,8 @@ _TOML_TYPES: dict[str, type] = {
     "offboard_loss": str, "physics_hz": float, "truth_log": str, "truth_hz": float,
     "lag_s": float, "pos_noise_m": float, "vel_noise_m_s": float, "wind_m_s2": float,
     "downwash_radius_m": float, "downwash_m_s2": float, "attitude_hz": float,
-    "duration_s": float, "ulog_dir": str, "battery_pct": float,
+    "duration_s": float, "ulog_dir": str, "battery_pct": float, "model": str, "sensing": str,
+    "wind_m_s": float,
 }
 
 
@@ -229,6 +236,10 @@ def from_toml(path: str | Path, base: FleetConfig | None = None) -> FleetConfig:
     problems: Problems = [(k, f"unknown key in {path}") for k in sorted(set(data) - _TOML_KEYS)]
     kw: dict[str, Any] = {}
     for k, v in data.items():
+        if k == "airframe":
+            kw[k], more = airframe_config.from_table(v, str(path))
+            problems += more
+            continue
         if k not in _TOML_KEYS:
             continue
         try:
@@ -239,6 +250,8 @@ def from_toml(path: str | Path, base: FleetConfig | None = None) -> FleetConfig:
             problems.append((k, f"malformed in {path}: {e}"))
     if problems:
         raise ConfigError(problems)
+    if kw.get("model") == "multirotor" and "physics_hz" not in kw:
+        kw["physics_hz"] = airframe_config.MULTIROTOR_PHYSICS_HZ
     return replace(base or FleetConfig(), **kw)
 
 
@@ -267,12 +280,20 @@ def build_parser() -> argparse.ArgumentParser:
     a("--truth-hz", type=float, help="ground-truth log rate (default 20 Hz)")
     a("--ulog-dir", metavar="DIR",
       help="write a PX4-style ULog per vehicle, DIR/vehicle-<sysid>.ulg")
-    a("--physics-hz", type=float, help="physics rate (default 200 Hz)")
+    a("--physics-hz", type=float, help="physics rate (default 200 Hz; 250 Hz multirotor)")
     a("--attitude-hz", type=float, help="default ATTITUDE rate (default 50 Hz)")
     a("--lag", type=float, dest="lag_s", help="first-order acceleration lag, s (default 0)")
     a("--pos-noise", type=float, dest="pos_noise_m", help="position noise sigma, m")
     a("--vel-noise", type=float, dest="vel_noise_m_s", help="velocity noise sigma, m/s")
-    a("--wind", type=float, dest="wind_m_s2", help="gust sigma, m/s^2 (default 0 = calm)")
+    a("--model", choices=list(airframe_config.MODELS),
+      help="vehicle model: point (double integrator, default) or multirotor (rigid body + PX4 "
+           "cascade)")
+    a("--airframe", help="multirotor preset: sih_quadx (default) or qdrone")
+    a("--wind", type=float, dest="wind_m_s", help="steady wind, m/s (multirotor; default 0)")
+    a("--sensing", choices=list(airframe_config.SENSING),
+      help="position-estimate error profile (default: none, the truth)")
+    a("--gust", type=float, dest="wind_m_s2",
+      help="point model: gust sigma, m/s^2 (default 0 = calm)")
     a("--downwash-radius", type=float, dest="downwash_radius_m", help="m (default 0.6)")
     a("--downwash", type=float, dest="downwash_m_s2", help="m/s^2 (default 3; 0 off)")
     a("--duration", type=float, dest="duration_s", help="exit by itself after this many s")
@@ -320,7 +341,7 @@ _SIMPLE_FLAGS = (
     "count", "base_port", "gcs_port", "host", "local_origin", "seed", "offboard_loss",
     "truth_log", "truth_hz", "physics_hz", "attitude_hz", "lag_s", "pos_noise_m",
     "vel_noise_m_s", "wind_m_s2", "downwash_radius_m", "downwash_m_s2", "duration_s",
-    "ulog_dir", "battery_pct",
+    "ulog_dir", "battery_pct", "model", "wind_m_s", "sensing",
 )
 
 
@@ -347,6 +368,11 @@ def from_args(argv: Sequence[str] | None = None) -> FleetConfig:
         kw["faults"] = cfg.faults + _parse_faults(ns.fault, problems)
     if ns.param:
         kw["params"] = _parse_params(ns.param, cfg.params, problems)
+    if ns.airframe:
+        kw["airframe"] = replace(cfg.airframe, preset=ns.airframe)
+    if ns.model == "multirotor" and ns.physics_hz is None and \
+            cfg.physics_hz == FleetConfig.physics_hz:
+        kw["physics_hz"] = airframe_config.MULTIROTOR_PHYSICS_HZ
     cfg = replace(cfg, **kw)
     problems += problems_of(cfg)
     if problems:

@@ -63,6 +63,20 @@ class Setpoint:
     yaw_rate: float | None = None
 
 
+@dataclass(frozen=True)
+class Demand:
+    """The position controller's input: setpoints (None = not used), yaw, limits; ``idle``:
+    no thrust demanded (disarmed, or armed and waiting on the ground)."""
+
+    limits: physics.Limits
+    pos: physics.Vec3 | None = None
+    vel: physics.Vec3 | None = None
+    acc: physics.Vec3 | None = None
+    yaw: float | None = None
+    yaw_rate: float | None = None
+    idle: bool = False
+
+
 class Autopilot:
     """Targets and controller of one vehicle; its mode, RTL phase and estimate are in ``vs``
     (read by telemetry, the fence and the logs)."""
@@ -79,6 +93,7 @@ class Autopilot:
         self.landed_since: float | None = 0.0
         self.has_flown = False
         self.armed_at = 0.0
+        self._last_estimate_t = 0.0
         vs.est_pos = vs.local(vs.body.pos)
         vs.est_vel = ZERO
         self.apply_params()
@@ -201,11 +216,17 @@ class Autopilot:
         self._estimate()
         return self._control()
 
+    def update_demand(self) -> Demand:
+        """Mode events, new estimate, then the position controller's demand (multirotor)."""
+        self._mode_events()
+        self._estimate()
+        return self.demand()
+
     def after_step(self, dt: float) -> None:
         """After the physics step: offboard yaw, the has-flown flag and the land detector."""
         v, b = self.vs, self.vs.body
         sp = self.setpoint
-        if self.vs.mode is State.OFFBOARD:
+        if self.vs.mode is State.OFFBOARD and not v.rigid_body:
             b.yaw_rad = physics.step_yaw(b.yaw_rad, sp.yaw, sp.yaw_rate, dt)
         if self.vs.mode is not State.DISARMED and not b.on_ground:
             self.has_flown = True
@@ -229,35 +250,49 @@ class Autopilot:
             g = v.rng.gauss
             s = v.vel_noise_m_s
             vn, ve, vd = vn + g(0, s), ve + g(0, s), vd + g(0, s)
+        if v.sensing is not None:  # the GNSS/EKF error model (sitl.airframe.sensing)
+            (en, ee, ed), (wn, we, wd) = v.sensing.step(v.now - self._last_estimate_t)
+            pn, pe, pd, vn, ve, vd = pn + en, pe + ee, pd + ed, vn + wn, ve + we, vd + wd
+        self._last_estimate_t = v.now
         self.vs.est_pos = (pn + jn, pe + je, pd + jd)
         self.vs.est_vel = (vn, ve, vd)
 
     def _control(self) -> tuple[physics.Vec3, physics.Limits]:
         """Acceleration command (NED, no gravity) for the current mode, and its limits."""
-        st = self.vs.mode
+        d = self.demand()
+        if d.idle:
+            return ZERO, d.limits
         pe, ve = self.vs.est_pos, self.vs.est_vel
+        return physics.control(pe, ve, d.pos, d.vel, d.acc, d.limits), d.limits
+
+    def demand(self) -> Demand:
+        """What the position controller is asked for in the current mode (reported local frame).
+
+        The point model turns it into an acceleration (``physics.control``); the multirotor
+        flies it through PX4's cascade (``sitl.airframe``).
+        """
+        st = self.vs.mode
+        pe = self.vs.est_pos
         if st is State.DISARMED:
-            return ZERO, self.limits
+            return Demand(self.limits, idle=True)
         if st is State.OFFBOARD:
             sp = self.setpoint
-            return physics.control(pe, ve, sp.pos, sp.vel, sp.acc, self.limits), self.limits
+            return Demand(self.limits, pos=sp.pos, vel=sp.vel, acc=sp.acc, yaw=sp.yaw,
+                          yaw_rate=sp.yaw_rate)
         if st is State.HOLD and self.vs.body.on_ground and self.target[2] >= ON_GROUND_TARGET_D_M:
-            return ZERO, self.limits  # idle on the ground
+            return Demand(self.limits, idle=True)  # idle on the ground
         if st is State.LAND:
-            tgt = self.vs.local(self.target)
-            return self._descend(pe, ve, tgt), self.auto_limits
+            return self._descend(pe, self.vs.local(self.target))
         if st is State.RTL:
-            return self._rtl(pe, ve), self.auto_limits
-        tgt = self.vs.local(self.target)
-        return physics.control(pe, ve, tgt, None, None, self.auto_limits), self.auto_limits
+            return self._rtl(pe)
+        return Demand(self.auto_limits, self.vs.local(self.target))
 
-    def _descend(self, pe: physics.Vec3, ve: physics.Vec3, above: physics.Vec3) -> physics.Vec3:
+    def _descend(self, pe: physics.Vec3, above: physics.Vec3) -> Demand:
         """Hold North/East over ``above`` and sink at MPC_LAND_SPEED."""
-        return physics.control(pe, ve, (above[0], above[1], pe[2]),
-                               (0.0, 0.0, self.vs.param("MPC_LAND_SPEED")), None,
-                               self.auto_limits)
+        return Demand(self.auto_limits, (above[0], above[1], pe[2]),
+                      (0.0, 0.0, self.vs.param("MPC_LAND_SPEED")))
 
-    def _rtl(self, pe: physics.Vec3, ve: physics.Vec3) -> physics.Vec3:
+    def _rtl(self, pe: physics.Vec3) -> Demand:
         v = self.vs
         home = v.local(v.spawn)
         alt_d = min(-v.param("RTL_RETURN_ALT"), v.local(v.body.pos)[2])
@@ -275,8 +310,8 @@ class Autopilot:
             self.vs.rtl_phase = RtlPhase.DESCEND
             statustext(v, mavlink.MAV_SEVERITY_INFO, "RTL: landing")
         if self.vs.rtl_phase is RtlPhase.DESCEND:
-            return self._descend(pe, ve, home)
-        return physics.control(pe, ve, v.local(self.target), None, None, self.auto_limits)
+            return self._descend(pe, home)
+        return Demand(self.auto_limits, v.local(self.target))
 
 
 # mode entry actions beyond arming/disarming (state -> action(autopilot, previous state))

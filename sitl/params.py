@@ -93,7 +93,41 @@ def default_params(sysid: int, offboard_loss: str) -> list[Param]:
               minimum=0, maximum=5),
         Param("GF_MAX_HOR_DIST", 0.0, minimum=0.0, maximum=10_000.0),
         Param("GF_MAX_VER_DIST", 0.0, minimum=0.0, maximum=10_000.0),
+        *cascade_params(),
     ]
+
+
+# PX4 v1.15 defaults of the multicopter cascade (mc_pos_control, mc_att_control,
+# mc_rate_control parameter files): flown by ``--model multirotor`` (``sitl.airframe``), served
+# by both models. name -> (default, minimum, maximum)
+CASCADE_DEFAULTS: dict[str, tuple[float, float, float]] = {
+    "MPC_XY_P": (0.95, 0.0, 2.0), "MPC_Z_P": (1.0, 0.0, 1.5),
+    "MPC_XY_VEL_P_ACC": (1.8, 1.2, 5.0), "MPC_XY_VEL_I_ACC": (0.4, 0.0, 60.0),
+    "MPC_XY_VEL_D_ACC": (0.2, 0.1, 2.0), "MPC_Z_VEL_P_ACC": (4.0, 2.0, 15.0),
+    "MPC_Z_VEL_I_ACC": (2.0, 0.2, 3.0), "MPC_Z_VEL_D_ACC": (0.0, 0.0, 2.0),
+    "MPC_THR_HOVER": (0.5, 0.1, 0.8), "MPC_THR_MIN": (0.12, 0.05, 1.0),
+    "MPC_THR_MAX": (1.0, 0.0, 1.0), "MPC_THR_XY_MARG": (0.3, 0.0, 0.5),
+    "MPC_TILTMAX_AIR": (45.0, 20.0, 89.0),
+    "MC_ROLL_P": (6.5, 0.0, 12.0), "MC_PITCH_P": (6.5, 0.0, 12.0), "MC_YAW_P": (2.8, 0.0, 5.0),
+    "MC_YAW_WEIGHT": (0.4, 0.0, 1.0),
+    "MC_ROLLRATE_P": (0.15, 0.01, 0.5), "MC_ROLLRATE_I": (0.2, 0.0, 10.0),
+    "MC_ROLLRATE_D": (0.003, 0.0, 0.01), "MC_ROLLRATE_K": (1.0, 0.01, 5.0),
+    "MC_PITCHRATE_P": (0.15, 0.01, 0.6), "MC_PITCHRATE_I": (0.2, 0.0, 10.0),
+    "MC_PITCHRATE_D": (0.003, 0.0, 0.01), "MC_PITCHRATE_K": (1.0, 0.01, 5.0),
+    "MC_YAWRATE_P": (0.2, 0.0, 0.6), "MC_YAWRATE_I": (0.1, 0.0, 10.0),
+    "MC_YAWRATE_D": (0.0, 0.0, 0.01), "MC_YAWRATE_K": (1.0, 0.0, 5.0),
+    "MC_RR_INT_LIM": (0.3, 0.0, 1.0), "MC_PR_INT_LIM": (0.3, 0.0, 1.0),
+    "MC_YR_INT_LIM": (0.3, 0.0, 1.0),
+    "MC_ROLLRATE_MAX": (220.0, 0.0, 1800.0), "MC_PITCHRATE_MAX": (220.0, 0.0, 1800.0),
+    "MC_YAWRATE_MAX": (200.0, 0.0, 1800.0),
+}
+
+
+def cascade_params() -> list[Param]:
+    """The cascade's parameters (MPC_USE_HTE an INT32: 1 = the hover-thrust estimator runs)."""
+    out = [Param(n, d, minimum=lo, maximum=hi) for n, (d, lo, hi) in CASCADE_DEFAULTS.items()]
+    out.append(Param("MPC_USE_HTE", 1.0, is_int=True, minimum=0, maximum=1))
+    return out
 
 
 def int_as_float(v: int) -> float:

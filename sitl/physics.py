@@ -54,6 +54,10 @@ class Body:
     acc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     yaw_rad: float = 0.0
     on_ground: bool = True
+    #: the rigid body's attitude (w, x, y, z) and body rates (rad/s), written by the multirotor
+    #: model (``sitl.airframe``); None for the point model (attitude from ``acc``)
+    att: tuple[float, float, float, float] | None = None
+    rates: Vec3 = (0.0, 0.0, 0.0)
 
     @property
     def landed(self) -> bool:
@@ -201,6 +205,14 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, 
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     )
+
+
+def quat_to_euler(q: tuple[float, float, float, float]) -> Vec3:
+    """Unit quaternion (w, x, y, z), body → NED → ZYX Euler angles (roll, pitch, yaw), rad."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return roll, pitch, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 @dataclass

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from . import physics
+from .airframe.sensing import Sensing
 from .faults import ActiveFaults
 from .geodesy import GeoRef, ned_to_lla
 from .intervals import IntervalHistogram
@@ -81,6 +82,9 @@ class VehicleState:
     pos_noise_m: float = 0.0
     vel_noise_m_s: float = 0.0
     battery_pct: float = 100.0
+    #: the position estimate's error model (None: the truth, plus pos/vel noise if set)
+    sensing: Sensing | None = None
+    rigid_body: bool = False  # the multirotor model moves the body (and its yaw)
     healthy: bool = True
     faults: ActiveFaults = field(default_factory=ActiveFaults)
     counters: Counters = field(default_factory=Counters)

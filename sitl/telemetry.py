@@ -8,10 +8,14 @@ stream that is due. A stream that falls behind skips ahead instead of bursting. 
 ``telemetry=stop`` fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
 (:func:`send_stream`), AUTOPILOT_VERSION only on request.
 
-Positions and velocities are the autopilot's *estimate* (with noise and faults), except
-GPS_RAW_INT, which reports the true position. Latitude/longitude/altitude come from the
-vehicle's own local origin (``VehicleState.origin_lla``, see ``sitl.geodesy``), as PX4 derives its
-global position from the EKF origin; HOME_POSITION is the spawn point. GPS_GLOBAL_ORIGIN (the
+Positions and velocities are the autopilot's *estimate* (with noise, faults and, with
+``--sensing``, the GNSS/EKF error of ``sitl.airframe.sensing``), except GPS_RAW_INT, which
+reports the receiver's fix: the true position, plus the profile's error with ``--sensing``.
+ESTIMATOR_STATUS carries the profile's accuracy, ODOMETRY its position variance. ATTITUDE is
+the multirotor's true attitude and rates, or the point model's tilt for its acceleration.
+Latitude/longitude/altitude come from the vehicle's own local origin
+(``VehicleState.origin_lla``, see ``sitl.geodesy``), as PX4 derives its global position from the
+EKF origin; HOME_POSITION is the spawn point. GPS_GLOBAL_ORIGIN (the
 origin itself) goes out on every link when the origin is set (:func:`send_due`, as PX4 does)
 and on REQUEST_MESSAGE, which is how MAVSDK's ``get_gps_global_origin`` asks for it.
 
@@ -46,6 +50,14 @@ HOME_POSITION = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
 GPS_GLOBAL_ORIGIN = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+ESTIMATOR_STATUS = mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+ESTIMATOR_FLAGS = (  # what PX4's EKF2 reports as valid in flight with GNSS
+    mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_VELOCITY_HORIZ
+    | mavlink.ESTIMATOR_VELOCITY_VERT | mavlink.ESTIMATOR_POS_HORIZ_REL
+    | mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_POS_VERT_ABS
+    | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+TRUTH_ACCURACY_M = 0.001  # reported without --sensing, where the estimate is the truth
 
 SENSORS = (  # present, enabled and (unless unhealthy) healthy
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -83,7 +95,7 @@ def onboard_rates(attitude_hz: float) -> dict[int, float]:
     return {
         HEARTBEAT: 1.0, LOCAL_POSITION_NED: 30.0, ODOMETRY: 30.0, ATTITUDE: attitude_hz,
         GLOBAL_POSITION_INT: 50.0, SYS_STATUS: 5.0, EXTENDED_SYS_STATE: 5.0,
-        HOME_POSITION: 0.5, BATTERY_STATUS: 0.5, GPS_RAW_INT: 1.0,
+        HOME_POSITION: 0.5, BATTERY_STATUS: 0.5, GPS_RAW_INT: 1.0, ESTIMATOR_STATUS: 1.0,
     }
 
 
@@ -167,6 +179,8 @@ def _lla(v: VehicleState, p: physics.Vec3) -> tuple[int, int, int]:
 def _attitude_now(v: VehicleState) -> physics.Vec3:
     """(roll, pitch, yaw) rad: the tilt that produces the applied acceleration (0 disarmed)."""
     b = v.body
+    if b.att is not None:  # the multirotor's true attitude (ATTITUDE is the EKF's: near it)
+        return physics.quat_to_euler(b.att)
     if v.mode is State.DISARMED:
         return 0.0, 0.0, b.yaw_rad
     return physics.attitude_from_acc((b.acc[0], b.acc[1], b.acc[2]), b.yaw_rad)
@@ -190,7 +204,8 @@ def local_position(v: VehicleState, m: Any) -> None:
 
 def attitude(v: VehicleState, m: Any) -> None:
     r, p, y = _attitude_now(v)
-    m.attitude_send(_boot_ms(v), r, p, y, 0.0, 0.0, 0.0)
+    wx, wy, wz = v.body.rates
+    m.attitude_send(_boot_ms(v), r, p, y, wx, wy, wz)
 
 
 def odometry(v: VehicleState, m: Any) -> None:
@@ -201,8 +216,13 @@ def odometry(v: VehicleState, m: Any) -> None:
     # velocity in the body frame (FRD), yaw only: small-tilt approximation
     vf, vr = vel[0] * c + vel[1] * s, -vel[0] * s + vel[1] * c
     no_covariance = [math.nan] + [0.0] * 20
+    pose_cov = no_covariance
+    if v.sensing is not None:  # upper-right triangle, row-major: x, y, z variances at 0, 6, 11
+        pose_cov = [0.0] * 21
+        eh, ev = v.sensing.p.eph_m / math.sqrt(2.0), v.sensing.p.epv_m
+        pose_cov[0], pose_cov[6], pose_cov[11] = eh * eh, eh * eh, ev * ev
     m.odometry_send(int(v.now * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                    p[0], p[1], p[2], q, vf, vr, vel[2], 0.0, 0.0, 0.0, no_covariance,
+                    p[0], p[1], p[2], q, vf, vr, vel[2], 0.0, 0.0, 0.0, pose_cov,
                     no_covariance, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, ODOMETRY_QUALITY_PCT)
 
 
@@ -216,11 +236,34 @@ def global_position(v: VehicleState, m: Any) -> None:
 
 
 def gps_raw(v: VehicleState, m: Any) -> None:
-    b = v.body.pos
-    lat, lon, alt = _lla(v, v.local(b))
+    """The receiver's fix: the truth, or with ``--sensing`` the truth plus the profile's error,
+    its fix type, eph/epv (DOP × 100, as PX4 sends them) and h_acc/v_acc/vel_acc (mm, mm/s)."""
+    b = v.local(v.body.pos)
     vel = v.body.vel
-    m.gps_raw_int_send(int(v.now * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, GPS_EPH_CM,
-                       GPS_EPV_CM, int(math.hypot(vel[0], vel[1]) * 100), 0, GPS_SATELLITES)
+    speed_cm_s = int(math.hypot(vel[0], vel[1]) * 100)
+    sn = v.sensing
+    if sn is None:
+        lat, lon, alt = _lla(v, b)
+        m.gps_raw_int_send(int(v.now * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt,
+                           GPS_EPH_CM, GPS_EPV_CM, speed_cm_s, 0, GPS_SATELLITES)
+        return
+    e, p = sn.last, sn.p
+    lat, lon, alt = _lla(v, (b[0] + e[0], b[1] + e[1], b[2] + e[2]))
+    m.gps_raw_int_send(int(v.now * 1e6), p.fix_type, lat, lon, alt, int(p.hdop * 100),
+                       int(p.hdop * 150), speed_cm_s, 0, GPS_SATELLITES, 0,
+                       int(p.eph_m * 1000), int(p.epv_m * 1000), int(p.vel_sigma_m_s * 1000))
+
+
+def estimator_status(v: VehicleState, m: Any) -> None:
+    """EKF2's status: flags, test ratios and the position accuracy (m, 1 σ)."""
+    sn = v.sensing
+    if sn is None:
+        h = vr = 0.0
+        eph = epv = TRUTH_ACCURACY_M
+    else:
+        (h, vr), eph, epv = sn.test_ratios(), sn.p.eph_m, sn.p.epv_m
+    m.estimator_status_send(int(v.now * 1e6), ESTIMATOR_FLAGS, 0.1, h, vr, 0.1, 0.0, 0.0, eph,
+                            epv)
 
 
 def sys_status(v: VehicleState, m: Any) -> None:
@@ -270,5 +313,5 @@ ENCODERS: dict[int, Encoder] = {
     ATTITUDE: attitude, GLOBAL_POSITION_INT: global_position, SYS_STATUS: sys_status,
     EXTENDED_SYS_STATE: extended_sys_state, HOME_POSITION: home_position,
     BATTERY_STATUS: battery, GPS_RAW_INT: gps_raw, AUTOPILOT_VERSION: autopilot_version,
-    GPS_GLOBAL_ORIGIN: gps_global_origin,
+    GPS_GLOBAL_ORIGIN: gps_global_origin, ESTIMATOR_STATUS: estimator_status,
 }

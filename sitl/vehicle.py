@@ -33,13 +33,14 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import mav_commands, modes, physics
+from .airframe.sensing import PROFILES, Sensing
 from .faults import ActiveFaults
 from .fence import MISSION_HANDLERS, Breach, Geofence
 from .fleet_config import DEFAULT_HOME
 from .intervals import IntervalHistogram
 from .mavlink_io import Command, Intent, MavlinkIO, Mission, NewSetpoint, ParamsChanged
 from .modes import Input, State
-from .navigator import Autopilot
+from .navigator import Autopilot, Demand
 from .params import ParamTable, default_params
 from .peer_link import Link
 from .state import LLA, Counters, VehicleState
@@ -68,6 +69,8 @@ class Vehicle:
         wind_m_s2: float = 0.0,
         links: tuple[str, ...] = ("offboard", "gcs"),
         battery_pct: float = 100.0,
+        sensing: str | None = None,
+        rigid_body: bool = False,
     ) -> None:
         self.vs = VehicleState(
             sysid=sysid, spawn=(spawn_ne[0], spawn_ne[1], 0.0), home_lla=home_lla,
@@ -78,8 +81,10 @@ class Vehicle:
             params=ParamTable(default_params(sysid, offboard_loss), params),
             links=[Link(n, onboard_rates(attitude_hz) if n == "offboard" else gcs_rates(), sysid)
                    for n in links],
-            battery_pct=battery_pct,
+            battery_pct=battery_pct, rigid_body=rigid_body,
+            sensing=None if sensing is None else Sensing(PROFILES[sensing], seed * 7919 + sysid),
         )
+        self.params_version = 0  # counts parameter changes (the multirotor engine re-reads)
         self.autopilot = Autopilot(self.vs)
         self.io = MavlinkIO(self.vs)
         self.fence = Geofence(self.vs)
@@ -237,6 +242,7 @@ class Vehicle:
             self._command(intent, link)
         elif isinstance(intent, ParamsChanged):
             self.autopilot.apply_params()
+            self.params_version += 1
         elif isinstance(intent, Mission):
             MISSION_HANDLERS[intent.msg.get_type()](self.fence, intent.msg, link)
 
@@ -268,20 +274,32 @@ class Vehicle:
     def tick(self, now: float, dt: float, external_acc: physics.Vec3 = (0.0, 0.0, 0.0)) -> None:
         """Advance the vehicle by ``dt``: failsafes, mode logic, controller, physics."""
         vs = self.vs
-        vs.now = now
-        breach = self.fence.check()
-        if breach is not None:
-            self._breach(breach)
-        ap = self.autopilot
-        acc, lim = ap.update()
+        self._pre(now)
+        acc, lim = self.autopilot.update()
         gust = vs.gust.step(vs.rng, dt)
         dist = (gust[0] + external_acc[0], gust[1] + external_acc[1],
                 gust[2] + external_acc[2])
-        armed = vs.mode is not State.DISARMED
-        physics.step(vs.body, acc, dt, lim, armed, vs.lag_s, dist)
-        ap.after_step(dt)
-        if armed:
+        physics.step(vs.body, acc, dt, lim, vs.mode is not State.DISARMED, vs.lag_s, dist)
+        self.post_tick(dt)
+
+    def demand_tick(self, now: float) -> Demand:
+        """The multirotor's half of :meth:`tick` before its physics: failsafes, mode logic and
+        the estimate, then what the position controller is asked for."""
+        self._pre(now)
+        return self.autopilot.update_demand()
+
+    def post_tick(self, dt: float) -> None:
+        """After the physics step: the land detector and friends, the battery."""
+        vs = self.vs
+        self.autopilot.after_step(dt)
+        if vs.mode is not State.DISARMED:
             vs.battery_pct = max(0.0, vs.battery_pct - BATTERY_DRAIN_PCT_S * dt)
+
+    def _pre(self, now: float) -> None:
+        self.vs.now = now
+        breach = self.fence.check()
+        if breach is not None:
+            self._breach(breach)
 
     def _breach(self, b: Breach) -> None:
         """Act on a geofence breach: the event, a critical STATUSTEXT, GF_ACTION's input."""

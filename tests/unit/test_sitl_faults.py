@@ -81,7 +81,7 @@ def test_bad_config_is_refused(argv: list[str]) -> None:
 
 def test_every_config_problem_is_reported_one_line_each_naming_the_key() -> None:
     argv = ["--count", "2", "--spawn", "0,0;0.1,0", "--gcs-port", "70000", "--physics-hz", "5",
-            "--wind", "-1", "--home", "1,2", "--param", "MIS_TAKEOFF_ALT", "--fault",
+            "--gust", "-1", "--home", "1,2", "--param", "MIS_TAKEOFF_ALT", "--fault",
             "vehicle=3 link=cut", "--fault", "vehicle=1 link=melt"]
     with pytest.raises(config.ConfigError) as info:
         config.from_args(argv)
