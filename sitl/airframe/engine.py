@@ -156,21 +156,28 @@ class Engine:
     def physics(self, dt: float, substeps: int, battery_frac: Array) -> None:
         """Advance every vehicle by ``dt`` in ``substeps`` equal steps (in the air of the last
         :meth:`control`)."""
-        b, af = self.bodies, self.af
+        b = self.bodies
         if self.dist.battery_sag:
             self.thrust_scale = (0.8333 + 0.1667 * np.clip(battery_frac, 0.0, 1.0)) ** 2
         wind = self.wind_now
         h = dt / substeps
         zero_f = np.zeros((self.n, 3))
-        fly = (self.mode == FLYING)[:, None].astype(float)
-        omega_max = af.omega_max_rad_s * (self.mode != DISARMED)[:, None]
         for _ in range(substeps):
-            rate_sp = attitude_control(b.q, self.q_sp, self.yawspeed_sp, self.att_gains)
-            torque = self.rate.update(b.rates, rate_sp, b.ang_acc, self.rate_gains, h,
-                                      fly * ~b.on_ground[:, None])
-            torque = np.minimum(np.maximum(torque * fly, -1.0), 1.0)
-            u = mixer.mix(torque, self.thrust_sp, self.coeffs)
-            self.model.step(b, omega_max * np.sqrt(u), wind, self.thrust_scale, zero_f, h)
+            self.model.step(b, self.motor_commands(h), wind, self.thrust_scale, zero_f, h)
+
+    def motor_commands(self, dt: float) -> Array:
+        """Attitude control, rate control and allocation on the bodies' current state → rotor
+        speed commands (N, 4), rad/s; the rate integral advances by ``dt``."""
+        b = self.bodies
+        fly = (self.mode == FLYING)[:, None].astype(float)
+        rate_sp = attitude_control(b.q, self.q_sp, self.yawspeed_sp, self.att_gains)
+        torque = self.rate.update(b.rates, rate_sp, b.ang_acc, self.rate_gains, dt,
+                                  fly * ~b.on_ground[:, None])
+        torque = np.minimum(np.maximum(torque * fly, -1.0), 1.0)
+        u = mixer.mix(torque, self.thrust_sp, self.coeffs)
+        omega_max = self.af.omega_max_rad_s * (self.mode != DISARMED)[:, None]
+        out: Array = omega_max * np.sqrt(u)
+        return out
 
 PARAM_NAMES = (
     "MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC",

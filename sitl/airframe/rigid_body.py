@@ -17,8 +17,10 @@ the four rotor speeds ω (rad/s). Forces and moments (body frame unless said):
   with its yaw kept) and stays until its thrust lifts it (as ``sitl.physics`` does for the point
   model).
 
-Integration is semi-implicit Euler (velocity, then position with the new velocity; rates, then
-attitude with the new rates, quaternion renormalised) at a fixed step, 250 Hz or faster.
+Integration is at a fixed step, 250 Hz or faster, with the forces and moments held over the
+step: rotor speeds exactly (first-order response, forces from their mean over the step),
+velocity and rates by Euler, position and attitude with the step's mean velocity and rate
+(trapezoidal; the quaternion renormalised).
 """
 
 from __future__ import annotations
@@ -142,6 +144,7 @@ class Model:
         self.drag_q = np.array(af.drag_quadratic)
         self.quadratic = bool(self.drag_q.any())
         self.motor_k = 0.0  # 1 - exp(-dt / tau), set per dt
+        self.motor_mean = 0.0  # mean of exp(-t / tau) over a step
         self._dt = -1.0
 
     def thrusts(self, b: Bodies, thrust_scale: Array) -> Array:
@@ -156,8 +159,13 @@ class Model:
         af = self.af
         if dt != self._dt:
             self._dt, self.motor_k = dt, 1.0 - math.exp(-dt / af.motor_tau_s)
-        b.omega += (omega_cmd - b.omega) * self.motor_k  # commands within [0, ω_max]
-        w2 = b.omega**2 * thrust_scale[:, None]
+            self.motor_mean = self.motor_k * af.motor_tau_s / dt
+        # rotor speeds: exact first-order response to the held command (within [0, ω_max]);
+        # the forces use its mean over the step
+        gap = b.omega - omega_cmd
+        b.omega = omega_cmd + gap * (1.0 - self.motor_k)
+        w_mean = omega_cmd + gap * self.motor_mean
+        w2 = w_mean**2 * thrust_scale[:, None]
         thrust = af.k_thrust * w2
         v_air = b.vel - wind
         f = ext_force_n - af.drag_linear_n_s_m * v_air
@@ -178,12 +186,13 @@ class Model:
             r[:, 0] * ir[:, 1] - r[:, 1] * ir[:, 0])
         torque -= af.angular_damping_nm_s * r
         b.ang_acc = torque / self.inertia
+        half = 0.5 * dt
+        b.pos += (b.vel + acc * half) * dt  # trapezoidal: exact for a constant acceleration
         b.vel += acc * dt
-        b.pos += b.vel * dt
+        h = (r + b.ang_acc * half) * half  # the step's mean rate, halved
         r += b.ang_acc * dt
         q = b.q
-        h = 0.5 * dt
-        p, qq, rr = r[:, 0] * h, r[:, 1] * h, r[:, 2] * h
+        p, qq, rr = h[:, 0], h[:, 1], h[:, 2]
         w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
         q = np.stack((w - x * p - y * qq - z * rr, x + w * p + y * rr - z * qq,
                       y + w * qq - x * rr + z * p, z + w * rr + x * qq - y * p), axis=1)

@@ -35,7 +35,7 @@ def engine(n: int = 1, dist: Disturbances | None = None, **over: float) -> Engin
     return e
 
 
-def fly(e: Engine, seconds: float, pos=None, vel=None, acc=None, hz: float = 200.0) -> list:
+def fly(e: Engine, seconds: float, pos=None, vel=None, acc=None, hz: float = 250.0) -> list:
     """Fly a setpoint (NaN = unused) with the position controller at 50 Hz, as the fleet does."""
     n, dt = e.n, 1.0 / hz
     sp = PosSetpoint(np.array(pos if pos is not None else NAN3, dtype=float).reshape(n, 3),
@@ -44,9 +44,9 @@ def fly(e: Engine, seconds: float, pos=None, vel=None, acc=None, hz: float = 200
                      np.full(n, 12.0), np.full(n, 3.0), np.full(n, 1.5))
     b, out = e.bodies, []
     for k in range(int(seconds * hz)):
-        if k % 4 == 0:
+        if k % 5 == 0:
             e.control(sp, np.full(n, np.nan), np.zeros(n), b.pos.copy(), b.vel.copy(),
-                      np.full(n, FLYING), 4 * dt)
+                      np.full(n, FLYING), 5 * dt)
         e.physics(dt, substeps_for(hz), np.ones(n))
         out.append((b.pos.copy(), rb.euler_of(b.q)))
     return out
