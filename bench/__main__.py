@@ -1,5 +1,5 @@
-"""``python -m bench all|loop|cost|link|scale|convergence|analysis|batch [--quick] [--json PATH]``:
-the performance benchmark (README.md, "Performance"); not part of the tests' pass/fail.
+"""``python -m bench all|loop|cost|link|scale|convergence|analysis|batch|airframe [--quick]
+[--json PATH]``: the performance benchmark (README.md, "Performance"); not part of the tests' pass/fail.
 
 ``all`` runs every part in that order and prints one table; each part by name prints its rows.
 Both write JSON (default ``runs/bench/bench.json``). ``--quick`` runs each part's pure code on
@@ -19,7 +19,7 @@ from typing import Any
 
 from bench.measure import Row, load_average, machine, now_utc, wait_quiet
 
-PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch")
+PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch", "airframe")
 OLD = ("core", "sitl", "zenoh", "profiles")
 
 Part = Callable[[bool], tuple[dict[str, Any], list[Row]]]
@@ -36,6 +36,8 @@ def part(name: str) -> Part:
         from bench.convergence import run
     elif name == "analysis":
         from bench.analyze_bench import run
+    elif name == "airframe":
+        from bench.airframe_bench import run
     else:
         from bench.law_bench import run
     return run

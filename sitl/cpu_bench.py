@@ -119,18 +119,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=float, default=3.0)
     ap.add_argument("--rate", type=float, default=50.0, help="LOCAL_POSITION_NED Hz")
     ap.add_argument("--no-gcs", action="store_true", help="disable the ground-station link")
+    ap.add_argument("--model", choices=["point", "multirotor"], default="point",
+                    help="the SITL's vehicle model (vehicles stay on the ground)")
     a = ap.parse_args(argv)
 
     base = free_udp_base(a.count)
     peers = _Peers(a.count, base)
     try:
         with SitlProcess(count=a.count, base_port=base,
-                         gcs_port=0 if a.no_gcs else None) as sitl:
+                         gcs_port=0 if a.no_gcs else None, args=["--model", a.model]) as sitl:
             samples, total_cpu, elapsed = _measure(a, sitl.pid, peers)
     finally:
         peers.close()
     med = statistics.median(samples) if samples else float("nan")
-    print(f"sitl bench: count={a.count} duration={elapsed:.1f}s rate={a.rate:g}Hz "
+    print(f"sitl bench: model={a.model} count={a.count} duration={elapsed:.1f}s rate={a.rate:g}Hz "
           f"gcs_link={'off' if a.no_gcs else 'on'} cores={os.cpu_count()}")
     print(f"  CPU (% of one core): median {med:.2f}  mean {100 * total_cpu / elapsed:.2f}  "
           f"per vehicle median {med / a.count:.3f}")

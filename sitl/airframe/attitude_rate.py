@@ -79,7 +79,8 @@ def attitude_control(q: Array, qd: Array, yawspeed_sp: Array, g: AttGains) -> Ar
     e0 = r0 * c
     rate_sp = np.stack((r1 * c + r2 * s, r2 * c - r1 * s, r0 * s), axis=1)
     rate_sp *= np.where(e0 < 0.0, -2.0, 2.0)[:, None] * g.p
-    rate_sp += world_z_in_body(q) * yawspeed_sp[:, None]
+    if yawspeed_sp.any():
+        rate_sp += world_z_in_body(q) * yawspeed_sp[:, None]
     out: Array = np.minimum(np.maximum(rate_sp, -g.rate_max), g.rate_max)
     return out
 

@@ -69,6 +69,8 @@ class Engine:
         self.vel_int = np.zeros((n, 3))
         self.rate = RateControl(n)
         self.mode = np.zeros(n, dtype=int)
+        self._fly = np.zeros((n, 1))  # 1.0 where FLYING (set by control)
+        self._omega_max = np.zeros((n, 1))  # ω_max where armed, else 0
         self.q_sp = self.bodies.q.copy()
         self.thrust_sp = np.zeros(n)
         self.yawspeed_sp = np.zeros(n)
@@ -124,6 +126,8 @@ class Engine:
         """The position controller of every FLYING vehicle → attitude and thrust setpoints."""
         self.mode = mode
         flying = mode == FLYING
+        self._fly = flying[:, None].astype(float)
+        self._omega_max = self.af.omega_max_rad_s * (mode != DISARMED)[:, None]
         self._air(dt)
         self.vel_int[~flying] = 0.0
         self._hover_estimate(flying, dt)
@@ -161,22 +165,20 @@ class Engine:
             self.thrust_scale = (0.8333 + 0.1667 * np.clip(battery_frac, 0.0, 1.0)) ** 2
         wind = self.wind_now
         h = dt / substeps
-        zero_f = np.zeros((self.n, 3))
         for _ in range(substeps):
-            self.model.step(b, self.motor_commands(h), wind, self.thrust_scale, zero_f, h)
+            self.model.step(b, self.motor_commands(h), wind, self.thrust_scale, None, h)
 
     def motor_commands(self, dt: float) -> Array:
         """Attitude control, rate control and allocation on the bodies' current state → rotor
         speed commands (N, 4), rad/s; the rate integral advances by ``dt``."""
         b = self.bodies
-        fly = (self.mode == FLYING)[:, None].astype(float)
+        fly = self._fly
         rate_sp = attitude_control(b.q, self.q_sp, self.yawspeed_sp, self.att_gains)
         torque = self.rate.update(b.rates, rate_sp, b.ang_acc, self.rate_gains, dt,
                                   fly * ~b.on_ground[:, None])
         torque = np.minimum(np.maximum(torque * fly, -1.0), 1.0)
         u = mixer.mix(torque, self.thrust_sp, self.coeffs)
-        omega_max = self.af.omega_max_rad_s * (self.mode != DISARMED)[:, None]
-        out: Array = omega_max * np.sqrt(u)
+        out: Array = self._omega_max * np.sqrt(u)
         return out
 
 PARAM_NAMES = (

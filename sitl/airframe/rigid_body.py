@@ -153,7 +153,7 @@ class Model:
         return out
 
     def step(self, b: Bodies, omega_cmd: Array, wind: Array, thrust_scale: Array,
-             ext_force_n: Array, dt: float) -> None:
+             ext_force_n: Array | None, dt: float) -> None:
         """Advance every body by ``dt`` (in place). Written per component: numpy's cost here is
         per operation, not per vehicle."""
         af = self.af
@@ -168,7 +168,9 @@ class Model:
         w2 = w_mean**2 * thrust_scale[:, None]
         thrust = af.k_thrust * w2
         v_air = b.vel - wind
-        f = ext_force_n - af.drag_linear_n_s_m * v_air
+        f = v_air * -af.drag_linear_n_s_m
+        if ext_force_n is not None:
+            f += ext_force_n
         if self.quadratic:
             rot = dcm(b.q)
             v_air_b = np.matmul(v_air[:, None, :], rot)[:, 0, :]
