@@ -1,5 +1,6 @@
 """``python -m bench all|loop|cost|link|scale|convergence|analysis|batch|airframe [--quick]
-[--json PATH]``: the performance benchmark (README.md, "Performance"); not part of the tests' pass/fail.
+[--json PATH]``: the performance benchmark (README.md, "Performance"); not part of the tests'
+pass/fail.
 
 ``all`` runs every part in that order and prints one table; each part by name prints its rows.
 Both write JSON (default ``runs/bench/bench.json``). ``--quick`` runs each part's pure code on
