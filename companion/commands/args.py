@@ -36,6 +36,21 @@ def int_in(flag: str, lo: int, hi: int) -> Callable[[str], int]:
     return parse
 
 
+def float_in(flag: str, lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse ``type=``: a finite number in ``lo..hi``, else ``config error: FLAG: …``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(flag, f"expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise ConfigError(flag, f"must be {lo:g}..{hi:g}, got {text}")
+        return value
+
+    return parse
+
+
 def seconds_in(flag: str, hi_s: float) -> Callable[[str], float]:
     """An argparse ``type=``: finite seconds in ``0..hi_s``, else ``config error: FLAG: …``."""
 

@@ -7,13 +7,20 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from companion.analysis.summary import Summary, format_summary, summarize
-from companion.commands.args import EXIT_FAILED, EXIT_OK, int_in, seconds_in, write_figures
+from companion.commands.args import (
+    EXIT_FAILED,
+    EXIT_OK,
+    float_in,
+    int_in,
+    seconds_in,
+    write_figures,
+)
 from companion.config.load import DEFAULT_CONFIG
-from companion.errors import LinkError
+from companion.errors import ConfigError, LinkError
 from companion.flight.machine import State
 from companion.ground.rehearsal import SwarmRun
 from companion.logs.reading import read_flight_logs
@@ -33,10 +40,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="logs and figures folder")
     p.add_argument("--secure", action="store_true",
                    help="fly on the mtls profile with fresh keys in OUT/keys (docs: Security)")
+    p.add_argument("--model", choices=["point", "multirotor"], default=None,
+                   help="the SITL's vehicle model: point (default) or multirotor, a rigid body "
+                        "flown by PX4's cascade (docs: Real airframe)")
+    p.add_argument("--wind", type=float_in("--wind", 0.0, 20.0), default=None, metavar="M_S",
+                   help="steady wind in m/s, with turbulence (implies --model multirotor)")
+    p.add_argument("--sensing", choices=["mocap", "rtk", "gps"], default=None,
+                   help="position-estimate error profile (default: the truth)")
+
+
+def sitl_args(args: argparse.Namespace) -> list[str]:
+    """The SITL flags of the demo's ``--model``, ``--wind`` and ``--sensing``; ``--wind`` on
+    ``--model point`` is a ConfigError (the point model has no drag)."""
+    model = args.model or ("multirotor" if args.wind is not None else "point")
+    if model == "point" and args.wind:
+        raise ConfigError("--wind", "needs --model multirotor (the point model has no drag)")
+    out = ["--model", model]
+    if args.wind is not None:
+        out += ["--wind", f"{args.wind:g}"]
+    if args.sensing is not None:
+        out += ["--sensing", args.sensing]
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_demo(args.config, args.drones, args.formation_s, args.out, args.secure)
+    return run_demo(args.config, args.drones, args.formation_s, args.out, args.secure,
+                    sitl=sitl_args(args))
 
 
 def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
@@ -118,7 +147,7 @@ def _report(run: SwarmRun, out: Path, say: Callable[[str], None]) -> Summary | N
 
 
 def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
-             secure: bool = False) -> int:
+             secure: bool = False, *, sitl: Sequence[str] = ()) -> int:
     """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
     t0 = time.monotonic()
 
@@ -132,7 +161,7 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
     if secure:
         config = secure_demo_config(config, drones, out)
         say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
-    run = SwarmRun(config, drones, out)
+    run = SwarmRun(config, drones, out, sitl_args=sitl)
     ok = _fly(run, drones, formation_s, say)
     summary = _report(run, out, say)
     if summary is None:

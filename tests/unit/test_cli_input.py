@@ -133,6 +133,28 @@ def test_demo_formation_seconds_must_be_finite_and_bounded(capsys, seconds):
     one_config_error(capsys, ["demo", "--formation-s", seconds], "--formation-s")
 
 
+@pytest.mark.parametrize("argv", [["--wind", "-1"], ["--wind", "nan"],
+                                  ["--model", "multirotor", "--wind", "21"]])
+def test_demo_wind_must_be_0_to_20_m_s(capsys, argv):
+    one_config_error(capsys, ["demo", *argv], "--wind")
+
+
+def test_demo_model_wind_and_sensing_go_to_the_sitl():
+    from argparse import Namespace
+
+    from companion.errors import ConfigError
+
+    def args(**kw):
+        return Namespace(**{"model": None, "wind": None, "sensing": None, **kw})
+
+    assert demo.sitl_args(args(model="multirotor", wind=2.5, sensing="gps")) == [
+        "--model", "multirotor", "--wind", "2.5", "--sensing", "gps"]
+    assert demo.sitl_args(args()) == ["--model", "point"]
+    assert demo.sitl_args(args(wind=3.0)) == ["--model", "multirotor", "--wind", "3"]
+    with pytest.raises(ConfigError, match="--wind"):
+        demo.sitl_args(args(model="point", wind=3.0))
+
+
 @pytest.mark.parametrize(("flag", "value", "key"), [
     ("--seed", "-1", "sim.seed"),
     ("--speed-max", "1e30", "limits.speed_max_m_s"),

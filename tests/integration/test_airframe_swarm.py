@@ -1,0 +1,39 @@
+"""Three real companions fly the formation on the multirotor model (``sitl --model multirotor``).
+
+Real mavsdk, real Zenoh, the bundled SITL over loopback UDP; the airframe is PX4 SIH's quad
+flown through PX4's cascade, in a 2 m/s wind with turbulence and downwash, positions from the
+RTK profile. Asserted from the SITL's ground truth: every drone took off, they formed, landed
+and disarmed, and no two came closer than 1 m in the air. How well the companion's control law
+tracks on a real airframe is measured (``companion analyze``) but not asserted here.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.flight.machine import State
+from tests.swarm_fixtures import closest_airborne_m, swarm_run, truth_rows, write_config
+
+SITL_ARGS = ["--model", "multirotor", "--wind", "2", "--sensing", "rtk", "--seed", "3"]
+
+
+@pytest.mark.timeout(240)
+def test_three_companions_take_off_form_and_land_on_the_airframe(tmp_path):
+    run = swarm_run(write_config(tmp_path, "[flight]\nshutdown_timeout_s = 40.0\n"), 3,
+                    tmp_path / "run", sitl_args=SITL_ARGS)
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
+        run.wait_until(lambda: False, 10.0)
+        assert run.command("land")
+        codes = run.wait_exit(90.0)
+    finally:
+        run.stop()
+    assert codes == {1: 0, 2: 0, 3: 0}, run.progress_line()
+    rows = truth_rows(run)
+    for sysid in ("1", "2", "3"):
+        mine = [r for r in rows if r["sysid"] == sysid]
+        assert min(float(r["d_m"]) for r in mine) < -1.0  # took off
+        assert mine[-1]["armed"] == "0" and mine[-1]["landed"] == "1"  # down and disarmed
+    assert closest_airborne_m(run) >= 1.0
+    assert run.sitl_exit["min_separation_airborne_m"] >= 1.0, run.sitl_exit
