@@ -26,6 +26,7 @@ nav:
   - Deploy: deploy.md
   - Log formats: log-format.md
   - The bundled SITL fleet: sitl.md
+  - Real airframe: airframe.md
   - The math: math.md
   - Performance: performance.md
   - Architecture: architecture.md
