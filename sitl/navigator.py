@@ -33,6 +33,7 @@ import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
@@ -63,10 +64,10 @@ class Setpoint:
     yaw_rate: float | None = None
 
 
-@dataclass(frozen=True)
-class Demand:
+class Demand(NamedTuple):
     """The position controller's input: setpoints (None = not used), yaw, limits; ``idle``:
-    no thrust demanded (disarmed, or armed and waiting on the ground)."""
+    no thrust demanded (disarmed, or armed and waiting on the ground). A NamedTuple: one is
+    made per vehicle per tick."""
 
     limits: physics.Limits
     pos: physics.Vec3 | None = None
@@ -259,10 +260,13 @@ class Autopilot:
 
     def _control(self) -> tuple[physics.Vec3, physics.Limits]:
         """Acceleration command (NED, no gravity) for the current mode, and its limits."""
+        pe, ve = self.vs.est_pos, self.vs.est_vel
+        if self.vs.mode is State.OFFBOARD:  # the hot path: what demand() says, without it
+            sp = self.setpoint
+            return physics.control(pe, ve, sp.pos, sp.vel, sp.acc, self.limits), self.limits
         d = self.demand()
         if d.idle:
             return ZERO, d.limits
-        pe, ve = self.vs.est_pos, self.vs.est_vel
         return physics.control(pe, ve, d.pos, d.vel, d.acc, d.limits), d.limits
 
     def demand(self) -> Demand:

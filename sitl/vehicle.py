@@ -274,13 +274,20 @@ class Vehicle:
     def tick(self, now: float, dt: float, external_acc: physics.Vec3 = (0.0, 0.0, 0.0)) -> None:
         """Advance the vehicle by ``dt``: failsafes, mode logic, controller, physics."""
         vs = self.vs
-        self._pre(now)
-        acc, lim = self.autopilot.update()
+        vs.now = now
+        breach = self.fence.check()
+        if breach is not None:
+            self._breach(breach)
+        ap = self.autopilot
+        acc, lim = ap.update()
         gust = vs.gust.step(vs.rng, dt)
         dist = (gust[0] + external_acc[0], gust[1] + external_acc[1],
                 gust[2] + external_acc[2])
-        physics.step(vs.body, acc, dt, lim, vs.mode is not State.DISARMED, vs.lag_s, dist)
-        self.post_tick(dt)
+        armed = vs.mode is not State.DISARMED
+        physics.step(vs.body, acc, dt, lim, armed, vs.lag_s, dist)
+        ap.after_step(dt)
+        if armed:
+            vs.battery_pct = max(0.0, vs.battery_pct - BATTERY_DRAIN_PCT_S * dt)
 
     def demand_tick(self, now: float) -> Demand:
         """The multirotor's half of :meth:`tick` before its physics: failsafes, mode logic and

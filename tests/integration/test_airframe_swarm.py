@@ -24,7 +24,7 @@ def test_three_companions_take_off_form_and_land_on_the_airframe(tmp_path):
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
-        run.wait_until(lambda: False, 10.0)
+        run.wait_until(lambda: False, 5.0)
         assert run.command("land")
         codes = run.wait_exit(90.0)
     finally:
