@@ -49,21 +49,26 @@ class Multirotors:
         self.control_every = max(1, round(cfg.physics_hz / CONTROL_HZ))
         self._versions = [-1] * len(vehicles)
         self._tick = 0
+        self._battery = np.ones(len(vehicles))
         self._write_back()
 
     def tick(self, t: float, dt: float) -> None:
         """One fleet tick of every vehicle: logic, control, physics, truth back."""
         vs = self.vehicles
-        demands = [v.demand_tick(t) for v in vs]
-        for i, v in enumerate(vs):
-            if v.params_version != self._versions[i]:
-                self._versions[i] = v.params_version
-                self.engine.set_params(i, v.param)
-        if self._tick % self.control_every == 0:
-            self._control(demands, dt * self.control_every)
+        control = self._tick % self.control_every == 0
         self._tick += 1
-        battery = np.array([v.battery_pct for v in vs]) / 100.0
-        self.engine.physics(dt, self.substeps, battery)
+        if not control:  # mode logic and estimates every tick, the demands at CONTROL_HZ
+            for v in vs:
+                v.pre_tick(t)
+        else:
+            demands = [v.demand_tick(t) for v in vs]
+            for i, v in enumerate(vs):
+                if v.params_version != self._versions[i]:
+                    self._versions[i] = v.params_version
+                    self.engine.set_params(i, v.param)
+            self._control(demands, dt * self.control_every)
+            self._battery = np.array([v.battery_pct for v in vs]) / 100.0
+        self.engine.physics(dt, self.substeps, self._battery)
         self._write_back()
         for v in vs:
             v.post_tick(dt)

@@ -219,9 +219,13 @@ class Autopilot:
 
     def update_demand(self) -> Demand:
         """Mode events, new estimate, then the position controller's demand (multirotor)."""
+        self.update_logic()
+        return self.demand()
+
+    def update_logic(self) -> None:
+        """Mode events and a new estimate (the multirotor, between its control steps)."""
         self._mode_events()
         self._estimate()
-        return self.demand()
 
     def after_step(self, dt: float) -> None:
         """After the physics step: offboard yaw, the has-flown flag and the land detector."""

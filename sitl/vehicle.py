@@ -295,6 +295,11 @@ class Vehicle:
         self._pre(now)
         return self.autopilot.update_demand()
 
+    def pre_tick(self, now: float) -> None:
+        """:meth:`demand_tick` without the demand (between position-control steps)."""
+        self._pre(now)
+        self.autopilot.update_logic()
+
     def post_tick(self, dt: float) -> None:
         """After the physics step: the land detector and friends, the battery."""
         vs = self.vs
