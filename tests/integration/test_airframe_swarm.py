@@ -19,8 +19,8 @@ SITL_ARGS = ["--model", "multirotor", "--wind", "2", "--sensing", "rtk", "--seed
 
 @pytest.mark.timeout(240)
 def test_three_companions_take_off_form_and_land_on_the_airframe(tmp_path):
-    run = swarm_run(write_config(tmp_path, "[flight]\nshutdown_timeout_s = 40.0\n"), 3,
-                    tmp_path / "run", sitl_args=SITL_ARGS)
+    extra = '[flight]\nshutdown_timeout_s = 40.0\n[control]\nsetpoint = "pva"\n'
+    run = swarm_run(write_config(tmp_path, extra), 3, tmp_path / "run", sitl_args=SITL_ARGS)
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
