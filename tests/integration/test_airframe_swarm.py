@@ -2,9 +2,12 @@
 
 Real mavsdk, real Zenoh, the bundled SITL over loopback UDP; the airframe is PX4 SIH's quad
 flown through PX4's cascade, in a 2 m/s wind with turbulence and downwash, positions from the
-RTK profile. Asserted from the SITL's ground truth: every drone took off, they formed, landed
-and disarmed, and no two came closer than 1 m in the air. How well the companion's control law
-tracks on a real airframe is measured (``companion analyze``) but not asserted here.
+RTK profile, the companions sending pva setpoints (PX4's cascade closes the loop; on
+acceleration setpoints the leaving legs wait out their 60 s timeout on this airframe, see
+docs/airframe.md). Asserted from the SITL's ground truth: every drone took off, they formed,
+landed and disarmed, and no two came closer than 1 m in the air. How well the companion's
+control law tracks on a real airframe is measured (``companion analyze``), not asserted here.
+About 45 s.
 """
 
 from __future__ import annotations
