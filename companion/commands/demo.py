@@ -10,13 +10,20 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from companion.analysis.summary import Summary, format_summary, summarize
-from companion.commands.args import EXIT_FAILED, EXIT_OK, int_in, seconds_in, write_figures
+from companion.commands.args import (
+    EXIT_FAILED,
+    EXIT_OK,
+    float_in,
+    int_in,
+    seconds_in,
+    write_figures,
+)
 from companion.config.load import DEFAULT_CONFIG, load_config
-from companion.errors import LinkError
+from companion.errors import ConfigError, LinkError
 from companion.flight.machine import State
 from companion.ground.rehearsal import SwarmRun
 from companion.logs.reading import read_flight_logs
@@ -40,11 +47,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--console", metavar="HOST:PORT", default=CONSOLE_LISTEN,
                    help=f"serve the operator console here while it flies (default "
                    f"{CONSOLE_LISTEN}; 'off': none)")
+    p.add_argument("--model", choices=["point", "multirotor"], default=None,
+                   help="the SITL's vehicle model: point (default) or multirotor, a rigid body "
+                        "flown by PX4's cascade (docs: Real airframe)")
+    p.add_argument("--wind", type=float_in("--wind", 0.0, 20.0), default=None, metavar="M_S",
+                   help="steady wind in m/s, with turbulence (implies --model multirotor)")
+    p.add_argument("--sensing", choices=["mocap", "rtk", "gps"], default=None,
+                   help="position-estimate error profile (default: the truth)")
+
+
+def sitl_args(args: argparse.Namespace) -> list[str]:
+    """The SITL flags of the demo's ``--model``, ``--wind`` and ``--sensing``; ``--wind`` on
+    ``--model point`` is a ConfigError (the point model has no drag)."""
+    model = args.model or ("multirotor" if args.wind is not None else "point")
+    if model == "point" and args.wind:
+        raise ConfigError("--wind", "needs --model multirotor (the point model has no drag)")
+    out = ["--model", model]
+    if args.wind is not None:
+        out += ["--wind", f"{args.wind:g}"]
+    if args.sensing is not None:
+        out += ["--sensing", args.sensing]
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
     return run_demo(args.config, args.drones, args.formation_s, args.out, args.secure,
-                    console=None if args.console == "off" else args.console)
+                    console=None if args.console == "off" else args.console,
+                    sitl=sitl_args(args))
 
 
 def start_console(config: Path, listen: str, say: Callable[[str], None]
@@ -159,7 +188,8 @@ def _report(run: SwarmRun, out: Path, say: Callable[[str], None]) -> Summary | N
 
 
 def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
-             secure: bool = False, console: str | None = None) -> int:
+             secure: bool = False, console: str | None = None, *,
+             sitl: Sequence[str] = ()) -> int:
     """Fly the demo; 0 when the formation converged (5 %) and every drone landed."""
     t0 = time.monotonic()
 
@@ -173,7 +203,7 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
     if secure:
         config = secure_demo_config(config, drones, out)
         say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
-    run = SwarmRun(config, drones, out)
+    run = SwarmRun(config, drones, out, sitl_args=sitl)
     page = start_console(config, console, say) if console else None
     try:
         ok = _fly(run, drones, formation_s, say)
