@@ -138,6 +138,8 @@ class AirHold:
         :data:`Input.LAND_HERE` to land where it is, or ``None`` (hold on)."""
         if state is not State.HOLDING or not self.land_wanted:
             return None
+        if self.land_here and hears:  # it hears the swarm again: the layers, seen
+            self.land_here = False
         if self.resumes >= MAX_RESUMES or self.land_here:
             if clear_below:
                 self.notes.append(f"holding: {self.why.text or 'cannot fly its way down'}; "

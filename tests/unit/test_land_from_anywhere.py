@@ -75,3 +75,23 @@ def test_offboard_refused_on_the_way_down_holds_retries_then_lands_where_it_is()
                "where it is" in ln for ln in d.lines), d.lines[-10:]
     assert not d.autopilot.in_air
     assert s.min_flying_separation_m >= cfg.safety.min_separation_m
+
+
+def test_a_drone_waiting_to_land_where_it_is_leaves_by_the_layers_once_it_hears_again():
+    """Cut off, it wanted to come straight down but a drone may be below it (it waits in PX4
+    Hold); the network heals: it resumes offboard and leaves by the layers instead of waiting
+    for the column below to clear for good."""
+    from companion.drone.air_hold import AirHold, HoldWhy
+    from companion.flight.machine import Input
+
+    hold = AirHold()
+    hold.entered(State.LEAVING, Input.LAND, blind=True)
+    assert hold.land_here
+    assert hold.leaving(None, held=True, blind=True, clear_below=False) is None
+    assert hold.why is HoldWhy.BELOW
+    hold.hold(HoldWhy.BLIND)  # past the orphan timeout: PX4 Hold
+    assert hold.decide(State.HOLDING, 100.0, hears=False, clear_below=False) is None
+    assert hold.decide(State.HOLDING, 101.0, hears=True, clear_below=False) is Input.LAND
+    assert not hold.land_here
+    assert hold.decide(State.HOLDING, 102.0, hears=True, clear_below=True) is None  # 3 s apart
+    assert hold.decide(State.HOLDING, 104.5, hears=True, clear_below=True) is Input.LAND
