@@ -14,6 +14,8 @@ than 0.5 m apart in the air. Skipped where namespaces cannot be made (not root, 
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -78,3 +80,42 @@ def test_mesh_profile_flies_three_namespaced_drones_over_a_lossy_wifi(lab, tmp_p
 def test_router_profile_flies_three_namespaced_drones_through_the_router(lab, tmp_path):
     run, codes = fly(lab, "field-router", tmp_path)
     check_and_report(run, codes, "field-router (clients of companion router)")
+
+
+@pytest.mark.timeout(420)
+def test_a_router_outage_then_the_operators_land_ends_with_everyone_on_the_ground(lab, tmp_path):
+    """Router profile, mTLS: the router dies in formation for 25 s (past the 8 s orphan
+    timeout) and comes back. Every drone loses every other at once (a partition): they hold,
+    then leave to land cut off — each comes down where it is once nothing is below it, or
+    waits in the air and, hearing the swarm again, leaves by the layers; the operator's land
+    ends it. Everyone on the ground, nobody closer than 1 m to anyone, landed or not (the
+    drones were left in PX4 Hold, and the operator's land put one 0.077 m from another)."""
+    from tests.netns import NsProcess
+    from tests.netns_swarm import NetnsSwarmRun
+
+    run = field_swarm(lab, "field-router", tmp_path, {"safety": {"orphan_timeout_s": 8.0}})
+    assert isinstance(run, NetnsSwarmRun)
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 150.0), run.progress_line()
+        assert run.router is not None
+        t_cut = time.monotonic()
+        run.router.stop()
+        time.sleep(25.0)
+        run.router = NsProcess(lab.gs, [sys.executable, "-m", "companion", "router",
+                                        "--config", str(run.config_path)])
+        run.router.line("router: ready", 30.0)
+        time.sleep(10.0)
+        up = [i for i, p in run.procs.items() if p.poll() is None]
+        if up:  # (those that could come straight down during the outage have)
+            land_everyone(run)
+        codes = run.wait_exit(90.0)
+        took_s = time.monotonic() - t_cut
+    finally:
+        run.stop()
+    closest = run.sitl_exit.get("min_separation_flying_m")
+    print(f"router outage 25 s, then land: still flying when it was back: {up}; everyone down "
+          f"{took_s:.0f} s after the cut; closest approach {closest} m (SITL truth, ground "
+          "included)")
+    assert codes == dict.fromkeys(range(1, DRONES + 1), 0), codes
+    assert closest is not None and float(str(closest)) >= 1.0, run.sitl_exit
