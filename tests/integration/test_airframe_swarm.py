@@ -15,7 +15,7 @@ from __future__ import annotations
 import pytest
 
 from companion.flight.machine import State
-from tests.swarm_fixtures import closest_airborne_m, swarm_run, truth_rows, write_config
+from tests.swarm_fixtures import closest_flying_m, swarm_run, truth_rows, write_config
 
 SITL_ARGS = ["--model", "multirotor", "--wind", "2", "--sensing", "rtk", "--seed", "3"]
 
@@ -38,5 +38,5 @@ def test_three_companions_take_off_form_and_land_on_the_airframe(tmp_path):
         mine = [r for r in rows if r["sysid"] == sysid]
         assert min(float(r["d_m"]) for r in mine) < -1.0  # took off
         assert mine[-1]["armed"] == "0" and mine[-1]["landed"] == "1"  # down and disarmed
-    assert closest_airborne_m(run) >= 1.0
-    assert run.sitl_exit["min_separation_airborne_m"] >= 1.0, run.sitl_exit
+    assert closest_flying_m(run) >= 1.0
+    assert run.sitl_exit["min_separation_flying_m"] >= 1.0, run.sitl_exit
