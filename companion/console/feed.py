@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from companion.flight.machine import AIRBORNE, IN_RING, OPERATOR_COMMANDS, TRANSITIONS, State
-from companion.ground.status_table import GPS_FIX, Row, swarm_rows
+from companion.ground.status_table import GPS_FIX, Row, hold_text, swarm_rows
 from companion.law.ring import ring_neighbours
 from companion.link.swarm.store import Received
 from companion.link.swarm.wire import (
@@ -81,6 +81,7 @@ def drone_cells(s: AgentState) -> dict[str, Any]:
         "armed": bool(s.autopilot_flags & AP_ARMED), "in_air": bool(s.autopilot_flags & AP_IN_AIR),
         "ekf_ok": bool(s.autopilot_flags & AP_LOCAL_OK),
         "held": bool(s.autopilot_flags & FORMATION_HELD), "layer": s.layer or None,
+        "hold_why": hold_text(s),
         "battery": None if s.battery_pct == UNKNOWN_U8 else s.battery_pct,
         "gps": None if s.gps_fix == UNKNOWN_U8 else GPS_FIX.get(s.gps_fix, f"fix {s.gps_fix}"),
         "phase": round(s.phase_rad, 4), "pos": _pos(s), "pos_err": _finite(s.pos_error_m),
@@ -236,7 +237,8 @@ def _state_events(d: dict[str, Any], seen: _Seen, say: Any) -> None:
     if state != seen.state:
         layer = f" on transit layer {d['layer']}" if d.get("layer") else ""
         text = {"joining": "is joining the curve", "formation": "is in formation",
-                "leaving": f"is leaving{layer}", "holding": "holds (PX4 Hold, operator)",
+                "leaving": f"is leaving{layer}",
+                "holding": f"holds in PX4 Hold, {d.get('hold_why') or '?'}",
                 "failsafe": "FAILSAFE: landing", "landing": "is landing",
                 "returning": "is returning to launch", "done": "is done"}.get(
                     state, f"is {state.replace('_', ' ')}")

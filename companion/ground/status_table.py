@@ -40,19 +40,26 @@ class Row:
     autopilot: str = "–"  # the autopilot's own view: mode, armed, battery, GPS/EKF
 
 
+def hold_text(s: AgentState) -> str | None:
+    """Why the drone that sent ``s`` holds in the air (air_hold.py), and for how long (None:
+    it does not)."""
+    if s.flight_state != State.HOLDING:
+        return None
+    try:
+        why = HoldWhy(s.hold_why).text or "PX4 Hold"
+    except ValueError:
+        why = f"reason {s.hold_why}"
+    return f"{s.state_age_s:.0f} s: {why}"
+
+
 def _state_label(s: AgentState) -> str:
-    """The flight state; a drone holding in the air with how long and why (air_hold.py)."""
+    """The flight state; a drone holding in the air with how long and why."""
     try:
         label = State(s.flight_state).label
     except ValueError:
         return f"?{s.flight_state}"
-    if s.flight_state != State.HOLDING:
-        return label
-    try:
-        why = HoldWhy(s.hold_why).text
-    except ValueError:
-        why = f"reason {s.hold_why}"
-    return f"{label} {s.state_age_s:.0f} s" + (f": {why}" if why else "")
+    held = hold_text(s)
+    return label if held is None else f"{label} {held}"
 
 
 def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,

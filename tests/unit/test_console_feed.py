@@ -133,3 +133,15 @@ def test_an_operator_without_a_key_is_refused_under_mtls(tmp_path, capsys):
     assert "not one of security.operators" in capsys.readouterr().err
     assert main(["console", "--config", str(cfg), "--operator", "ann"]) == 2
     assert "no operator key" in capsys.readouterr().err
+
+
+def test_a_drone_holding_in_the_air_shows_why_and_how_long_in_its_row():
+    from companion.console.feed import drone_cells
+    from companion.drone.air_hold import HoldWhy
+    from companion.flight.machine import State
+    from companion.link.swarm.wire import AgentState
+
+    s = AgentState(agent_id=3, seq=1, time_s=1.7e9, phase_rad=0.0, phase_rate_rad_s=0.0,
+                   flight_state=int(State.HOLDING), n_live=1, hold_why=int(HoldWhy.CANNOT_FLY),
+                   state_age_s=12.0)
+    assert drone_cells(s)["hold_why"] == "12 s: offboard refused: cannot fly its way down"

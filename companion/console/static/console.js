@@ -126,7 +126,7 @@ function cells(d) {
   return [d.id, d.state, d.mode === "UNKNOWN" ? "–" : d.mode,
     (d.armed ? "armed" : "disarmed") + (d.in_air ? " / air" : " / ground"),
     d.battery == null ? "–" : `${d.battery} %`, d.gps || "–", d.ekf_ok ? "ok" : "–",
-    fmt(d.age_s, 1), fmt(d.loss_pct, 0), d.held ? "holds" : "", d.layer || "",
+    fmt(d.age_s, 1), fmt(d.loss_pct, 0), d.hold_why || (d.held ? "holds" : ""), d.layer || "",
     fmt(d.gap_ahead, 3), fmt(d.spacing_err, 1), `${d.cmd_ok ?? 0} / ${d.cmd_refused ?? 0}`];
 }
 
