@@ -11,7 +11,8 @@ for ``safety.orphan_timeout_s`` (leaving.py's blind leave) — keeps wanting to 
   see it climb or cross, and it cannot see theirs; they picture it where they heard it last,
   its column down included), it **lands where it is once nothing is below it**
   (:func:`nothing_below`): no other drone's known or possible position — flying, landed or
-  pictured — within the column clearance underneath. Until then it holds and says why.
+  pictured — within the column clearance underneath; with one below, it steps aside first
+  (:func:`aside_spot`, offboard), and holds only where no spot is clear. It says why.
 
 An operator's ``hold`` ends the wish: the drone holds until told otherwise. Why a drone holds
 in the air (:class:`HoldWhy`) goes out in its state (``AgentState.hold_why``); ``status`` shows
@@ -57,6 +58,38 @@ _TEXT = {
     HoldWhy.CANNOT_FLY: "offboard refused: cannot fly its way down",
     HoldWhy.BELOW: "a drone may be below: waiting to land",
 }
+
+
+#: A drone that must land where it is but has one below it steps this share of the clearance
+#: beyond it first (the landed one below it was still there when the swarm came back: it
+#: would have held in the air for good).
+ASIDE_SHARE = 1.2
+ASIDE_DIRECTIONS = 16
+
+
+def aside_spot(pos_ned_m: Vec3, others: list[Vec3], clear_m: float) -> Vec3 | None:
+    """Where to step to land with nothing below: at this height, :data:`ASIDE_SHARE` ×
+    ``clear_m`` from the nearest position under it, of :data:`ASIDE_DIRECTIONS` the spot with
+    nothing below it and the most room from ``others`` (``None``: none, or an unknown
+    position)."""
+    if not all(math.isfinite(x) for o in others for x in o):
+        return None
+    under = [o for o in others if o[2] > pos_ned_m[2]
+             and math.hypot(o[0] - pos_ned_m[0], o[1] - pos_ned_m[1]) < clear_m]
+    if not under:
+        return None
+    b = min(under, key=lambda o: math.hypot(o[0] - pos_ned_m[0], o[1] - pos_ned_m[1]))
+    best, best_room = None, -math.inf
+    for k in range(ASIDE_DIRECTIONS):
+        a = 2.0 * math.pi * k / ASIDE_DIRECTIONS
+        spot = (b[0] + ASIDE_SHARE * clear_m * math.cos(a),
+                b[1] + ASIDE_SHARE * clear_m * math.sin(a), pos_ned_m[2])
+        if not nothing_below(spot, others, clear_m):
+            continue
+        room = min(math.dist(spot, o) for o in others)
+        if room > best_room + 1e-6:
+            best, best_room = spot, room
+    return best
 
 
 def nothing_below(pos_ned_m: Vec3, others: Iterable[Vec3], clear_m: float) -> bool:
@@ -149,6 +182,11 @@ class AirHold:
                 self.notes.append("holding: a drone may be below; landing where it is once "
                                   "the column below is clear")
                 self.why = HoldWhy.BELOW
+            if (self.land_here and self.resumes < MAX_RESUMES
+                    and now_s - self.last_try_s >= RESUME_EVERY_S):  # offboard, to step aside
+                self.resumes += 1
+                self.last_try_s = now_s
+                return Input.LAND
             return None
         if hears and now_s - self.last_try_s >= RESUME_EVERY_S:
             self.resumes += 1

@@ -67,6 +67,10 @@ class StepAside:
             self.notes.append("back at its point of the curve")
         return spot
 
+    def take_notes(self) -> list[str]:
+        notes, self.notes = self.notes, []
+        return notes
+
     def push(self, push: Vec3, pos_ned_m: Vec3, ref_ned_m: Vec3, columns: list[Vec3],
              climbs: list[Vec3], others: list[Vec3], clear_m: float, tie_north: bool,
              kp_1_s: float) -> Vec3:

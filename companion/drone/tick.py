@@ -12,8 +12,8 @@ import math
 from dataclasses import dataclass
 
 from companion.config.schema import SwarmConfig
-from companion.drone import ring_view
-from companion.drone.air_hold import AirHold, HoldWhy, known_positions, nothing_below
+from companion.drone import air_hold, ring_view
+from companion.drone.air_hold import AirHold, HoldWhy
 from companion.drone.announce import Announcer, empty_row, reference_cells, state_cells
 from companion.drone.aside import StepAside
 from companion.drone.controllers import Laws
@@ -88,6 +88,8 @@ class DroneCore:
         self.laws = Laws.of(cfg)
         self.kind = cfg.control.setpoint
         self.curve_top_m = highest_altitude_m(self.ctl.curve, self.ctl.frame)
+        #: a column's clearance sideways (guard.py): stepping aside, landing where it is
+        self.clear_m = COLUMN_CLEAR_FACTOR * cfg.safety.min_separation_m
         self.guard = SeparationGuard(drone_id, cfg.safety.separation_guard_m,
                                      cfg.safety.avoid_speed_m_s)
         self.watch = FlightWatch(cfg)
@@ -283,8 +285,12 @@ class DroneCore:
             push, note = self.guard.push(pos, crowd, joining=crossing)
             if note:
                 d.notes.append(note)
-            if self.state in FLYING:
-                push = self._step_aside(push, pos, pic, crowd, d)
+            if self.state in FLYING:  # and the step aside from its point of the curve
+                g = self.ctl.gains
+                push = self.aside.push(push, pos, self.ref_ned_m, pic.columns, pic.climbs, crowd,
+                                       self.clear_m, tie_north=self.id % 2 == 1,
+                                       kp_1_s=g.k_x / g.k_v)
+                d.notes.extend(self.aside.take_notes())
         return _Scene(pos=pos, vel=sample.vel_ned_m_s, phase_rad=phase, others=others,
                       airborne=airborne, pic=pic, ring=ring, push=push)
 
@@ -309,10 +315,13 @@ class DroneCore:
     def _way_down(self, obs: Observation, s: _Scene, d: _Decision) -> Setpoint | None:
         """Leaving by the transit layers (transit.py), or held in the air (PX4 Hold, no
         setpoint) with a land to come (air_hold.py): never straight down onto a drone below."""
-        below = nothing_below(s.pos, known_positions(obs.link, s.others, s.pic.positions, self.id),
-                              COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m)
+        known = air_hold.known_positions(obs.link, s.others, s.pic.positions, self.id)
+        below = air_hold.nothing_below(s.pos, known, self.clear_m)
         setpoint, hold = None, self.air_hold
         if self.state is State.LEAVING:
+            plan = self.leave
+            if hold.land_here and not below and plan.held_at is not None:  # step aside first
+                plan.held_at = air_hold.aside_spot(s.pos, known, self.clear_m) or plan.held_at
             setpoint, inp = self.transit.fly(obs.now_s, s.pos, s.vel, s.push, s.airborne,
                                              s.others, s.pic, self.home_ned_m,
                                              (self.entered_s, self.vehicle.plan), d.notes)
@@ -381,17 +390,6 @@ class DroneCore:
             d.notes.append(f"formation holds: {reason}" if reason else "formation flies on")
             self.holding_for = reason
         return pic
-
-    def _step_aside(self, push: Vec3, pos: Vec3, pic: Picture, others: list[Vec3],
-                    d: _Decision) -> Vec3:
-        """``push`` plus the step aside from this drone's point of the curve (aside.py)."""
-        gains = self.ctl.gains
-        push = self.aside.push(push, pos, self.ref_ned_m, pic.columns, pic.climbs, others,
-                               COLUMN_CLEAR_FACTOR * self.cfg.safety.min_separation_m,
-                               tie_north=self.id % 2 == 1, kp_1_s=gains.k_x / gains.k_v)
-        d.notes.extend(self.aside.notes)
-        self.aside.notes.clear()
-        return push
 
     def uptime_s(self, obs: Observation) -> float:
         return obs.now_s - (obs.now_s if self.started_s is None else self.started_s)

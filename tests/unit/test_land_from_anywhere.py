@@ -90,8 +90,24 @@ def test_a_drone_waiting_to_land_where_it_is_leaves_by_the_layers_once_it_hears_
     assert hold.leaving(None, held=True, blind=True, clear_below=False) is None
     assert hold.why is HoldWhy.BELOW
     hold.hold(HoldWhy.BLIND)  # past the orphan timeout: PX4 Hold
-    assert hold.decide(State.HOLDING, 100.0, hears=False, clear_below=False) is None
-    assert hold.decide(State.HOLDING, 101.0, hears=True, clear_below=False) is Input.LAND
-    assert not hold.land_here
-    assert hold.decide(State.HOLDING, 102.0, hears=True, clear_below=True) is None  # 3 s apart
-    assert hold.decide(State.HOLDING, 104.5, hears=True, clear_below=True) is Input.LAND
+    # still cut off: offboard again, to step aside from what is below (aside_spot)
+    assert hold.decide(State.HOLDING, 100.0, hears=False, clear_below=False) is Input.LAND
+    assert hold.decide(State.HOLDING, 101.0, hears=False, clear_below=False) is None  # 3 s apart
+    assert hold.decide(State.HOLDING, 103.5, hears=True, clear_below=False) is Input.LAND
+    assert not hold.land_here  # it hears the swarm: the layers
+    assert hold.decide(State.HOLDING, 104.0, hears=True, clear_below=True) is None
+    assert hold.decide(State.HOLDING, 106.5, hears=True, clear_below=True) is Input.LAND
+
+
+def test_a_drone_with_one_landed_below_it_steps_aside_to_land_where_nothing_is_below():
+    from companion.drone.air_hold import ASIDE_SHARE, aside_spot, nothing_below
+
+    me, landed, other = (0.0, 0.0, -4.0), (0.2, 0.0, 0.0), (3.0, 0.0, -4.0)
+    assert not nothing_below(me, [landed, other], 1.5)
+    spot = aside_spot(me, [landed, other], 1.5)
+    assert spot is not None and spot[2] == me[2]
+    assert nothing_below(spot, [landed, other], 1.5)
+    assert math.hypot(spot[0] - landed[0], spot[1] - landed[1]) >= ASIDE_SHARE * 1.5 - 1e-9
+    assert spot[0] < landed[0]  # the side with the most room from the other drone
+    assert aside_spot(me, [other], 1.5) is None  # nothing below: no step
+    assert aside_spot(me, [landed, (math.nan, 0.0, 0.0)], 1.5) is None  # unknown: stay
