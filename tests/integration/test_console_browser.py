@@ -30,6 +30,7 @@ from typing import Any
 
 import pytest
 
+from companion.commands.demo import stop_console
 from companion.flight.machine import State
 from tests.swarm_fixtures import swarm_run, write_config
 
@@ -55,15 +56,7 @@ def start_console(*args: str) -> tuple[subprocess.Popen[str], str]:
 
 
 def stop(p: subprocess.Popen[Any]) -> None:
-    if p.poll() is None:
-        os.kill(p.pid, signal.SIGINT)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            os.kill(p.pid, signal.SIGKILL)
-            p.wait()
-    if p.stdout is not None:
-        p.stdout.close()
+    stop_console(p)  # the demo's: SIGINT, then SIGKILL after 10 s
 
 
 def cpu_s(pid: int) -> float:
