@@ -43,8 +43,9 @@ def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_
         run.procs[2].send_signal(signal.SIGKILL if how == "SIGKILL" else signal.SIGSTOP)
         time.sleep(3.0)
         assert sorted(i for i in run.roster() if i != 2) == [1, 3, 4]
-        # the others hold the formation, then (the orphan hovers: orphan_action = hold) land
+        # the others hold the formation, then (its PX4 holds the orphan: it hovers) land
         codes = {i: run.procs[i].wait(60) for i in (1, 3, 4)}
+        took_s = time.monotonic() - ready - t_fault
     finally:
         if how == "SIGSTOP" and run.procs[2].poll() is None:
             run.procs[2].send_signal(signal.SIGCONT)
@@ -56,7 +57,8 @@ def test_a_dead_or_frozen_companion_leaves_an_obstacle_nobody_flies_through(tmp_
         assert "may still hover there" in out
     want = load_config(run.config_path).safety.min_separation_m
     after = closest_flying_m(run, t_fault)
-    print(f"\n{how}: closest approach after the fault {after:.2f} m (truth)")
+    print(f"\n{how}: closest approach after the fault {after:.2f} m (truth, ground included); "
+          f"the other three down {took_s:.0f} s after it")
     assert after >= want, after
 
 

@@ -83,11 +83,12 @@ def test_hold_at_the_crossing_then_land_from_a_laptop_whose_clock_stepped(tmp_pa
         assert "acknowledged by drones: 1, 2, 3, 4" in held.stdout, held.stdout
         assert run.wait_until(lambda: run.all_in(State.HOLDING), 5.0), run.progress_line()
         time.sleep(6.0)
-        t_land = truth_time_s(run)
+        t_land, w_land = truth_time_s(run), time.monotonic()
         landed = companion_cli("swarm", "land", "--config", cfg)
         assert landed.returncode == 0, landed.stderr
         assert "acknowledged by drones: 1, 2, 3, 4" in landed.stdout, landed.stdout
         codes = run.wait_exit(120.0)
+        took_s = time.monotonic() - w_land
     finally:
         run.stop()
     assert codes == {1: 0, 2: 0, 3: 0, 4: 0}, codes
@@ -96,7 +97,8 @@ def test_hold_at_the_crossing_then_land_from_a_laptop_whose_clock_stepped(tmp_pa
     closest = closest_flying_m(run, t_land)
     print(f"\nhold at the crossing {pair}, then land: closest approach {closest:.2f} m "
           f"(SITL truth, ground included); whole flight "
-          f"{run.sitl_exit['min_separation_flying_m']} m")
+          f"{run.sitl_exit['min_separation_flying_m']} m; everyone down {took_s:.0f} s after "
+          "the land")
     assert closest >= run.cfg.safety.min_separation_m, closest
 
 
@@ -118,12 +120,15 @@ def test_an_orphan_whose_px4_lands_it_is_a_column_until_down_then_the_rest_fly_o
         states = run.states()
         assert all(states.get(i) is State.FORMATION for i in (1, 3, 4)), states
         assert run.command("land")
+        w_land = time.monotonic()
         codes = {i: run.procs[i].wait(90) for i in (1, 3, 4)}
+        took_s = time.monotonic() - w_land
     finally:
         run.stop()
     assert codes == {1: 0, 3: 0, 4: 0}
     closest = closest_flying_m(run, t_kill)
-    print(f"\norphan under Land: closest approach after the kill {closest:.2f} m (SITL truth)")
+    print(f"\norphan under Land: closest approach after the kill {closest:.2f} m (SITL truth, "
+          f"ground included); the other three down {took_s:.0f} s after the land")
     assert closest >= run.cfg.safety.min_separation_m, closest
 
 
@@ -157,11 +162,13 @@ def test_two_sigints_to_one_companion_and_the_other_drone_still_ends_on_the_grou
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 120.0), run.progress_line()
+        w_sig = time.monotonic()
         run.procs[1].send_signal(signal.SIGINT)
         time.sleep(0.5)
         run.procs[1].send_signal(signal.SIGINT)
         assert run.procs[1].wait(30) == 1
         code = run.procs[2].wait(60)
+        took_s = time.monotonic() - w_sig
     finally:
         run.stop()
     assert code == 0
@@ -169,5 +176,5 @@ def test_two_sigints_to_one_companion_and_the_other_drone_still_ends_on_the_grou
     assert "may still hover there (its PX4 holds an orphan)" in out
     assert "nothing below: landing where it is" in out and "landed: landing → done" in out
     print(f"\ntwo SIGINTs: closest approach {run.sitl_exit['min_separation_flying_m']} m (SITL "
-          "truth, ground included)")
+          f"truth, ground included); both down {took_s:.0f} s after the first SIGINT")
     assert run.sitl_exit["min_separation_flying_m"] >= run.cfg.safety.min_separation_m
