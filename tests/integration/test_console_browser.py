@@ -199,6 +199,7 @@ def check_replay(driver: Any, log_dir: Path, cfg: Path) -> None:
         t = wait("replay playing", lambda: driver.execute_script(
             "return window.replayT > 4 ? window.replayT : 0"), 10)
         assert len(frame(driver)["drones"]) == 3
+        driver.find_element(By.ID, "play").click()  # pause: playing at 8x moves it on meanwhile
         driver.execute_script("const tl = document.getElementById('timeline'); "
                               "tl.value = tl.max / 2; tl.dispatchEvent(new Event('input'));")
         half = driver.execute_script("return window.replayT")

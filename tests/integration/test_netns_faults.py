@@ -102,7 +102,9 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         mark("drone 2's Wi-Fi cut for 6 s", t)
 
         t = truth_time_s(run)  # drone 2 sent to land, cut off as it begins to leave
-        leave_cut = run.procs[2].poll() is None  # (not if it has left by itself already)
+        # (not if it has left by itself already: a partition that did not heal for someone
+        # under this loss lands the swarm, a safe end the phases below are judged on as well)
+        leave_cut = run.states().get(2) is State.FORMATION
         if leave_cut:
             mark_line = len(run.said(2))
             for _ in range(5):  # its own output says when it leaves (the roster lags)
@@ -120,7 +122,8 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
             print("\ndrone 2 cut off while leaving: not flown (drone 2 had left by itself)")
 
         t = truth_time_s(run)
-        land_everyone(run)
+        if any(p.poll() is None for p in run.procs.values()):
+            land_everyone(run)
         codes = run.wait_exit(90.0)
         mark("landing (land from the ground station)", t)
     finally:
