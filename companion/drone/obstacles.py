@@ -290,8 +290,7 @@ class ObstacleWatch:
                 self.forgotten.add(i)
                 notes.append(f"obstacle: drone {i} must be down by now (its PX4 lands an "
                              "orphan); flying on without it")
-            elif (now_s - o.lost_s > self.timeout_s and o.down_after_s is None) or (
-                    o.partition and now_s - o.lost_s > self.timeout_s):
+            elif now_s - o.lost_s > self.timeout_s and (o.down_after_s is None or o.partition):
                 self.orphans.pop(i)
                 self.forgotten.add(i)
                 self.hovering[i] = o
