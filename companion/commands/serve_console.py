@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "the SITL's, for the curve and the geofence)")
     p.add_argument("--listen", type=listen_address, default=listen_address(DEFAULT_LISTEN),
                    help=f"HOST:PORT to serve on (default {DEFAULT_LISTEN}; off loopback "
-                   "needs --token)")
+                   "needs --token, or TLS with --tls-client-ca)")
     p.add_argument("--operator", metavar="NAME",
                    help="command as this operator (its key, with mtls); without: read-only")
     p.add_argument("--replay", type=Path, metavar="DIR",
@@ -52,12 +52,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(?token=…); needed with a non-loopback --listen")
     p.add_argument("--tls-cert", type=Path, help="serve HTTPS with this certificate (PEM)")
     p.add_argument("--tls-key", type=Path, help="… and this private key (PEM)")
+    p.add_argument("--tls-client-ca", type=Path, metavar="CA_PEM",
+                   help="with --tls-cert: serve only browsers that present a certificate "
+                   "signed by this CA (e.g. the swarm's keys_dir/ca.pem and an operator's key)")
 
 
 def _tls(args: argparse.Namespace) -> ssl.SSLContext | None:
     if (args.tls_cert is None) != (args.tls_key is None):
         raise ConfigError("--tls-cert", "--tls-cert and --tls-key go together")
     if args.tls_cert is None:
+        if args.tls_client_ca is not None:
+            raise ConfigError("--tls-client-ca", "needs --tls-cert and --tls-key")
         return None
     ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
     try:
@@ -65,14 +70,23 @@ def _tls(args: argparse.Namespace) -> ssl.SSLContext | None:
     except (OSError, ssl.SSLError) as exc:
         raise ConfigError("--tls-cert", f"cannot load {args.tls_cert} / {args.tls_key}: "
                           f"{exc}") from None
+    if args.tls_client_ca is not None:
+        try:
+            ctx.load_verify_locations(cafile=args.tls_client_ca)
+        except (OSError, ssl.SSLError) as exc:
+            raise ConfigError("--tls-client-ca", f"cannot load {args.tls_client_ca}: "
+                              f"{exc}") from None
+        ctx.verify_mode = ssl.CERT_REQUIRED
     return ctx
 
 
 def _check(args: argparse.Namespace) -> None:
     host, _port = args.listen
-    if not is_loopback(host) and not args.token:
-        raise ConfigError("--listen", f"{host} is not loopback: give --token (and preferably "
-                          "--tls-cert/--tls-key) so that only the operator can open the page")
+    client_certs = args.tls_cert is not None and args.tls_client_ca is not None
+    if not is_loopback(host) and not args.token and not client_certs:
+        raise ConfigError("--listen", f"{host} is not loopback: give --token (preferably with "
+                          "--tls-cert/--tls-key) or --tls-cert/--tls-key/--tls-client-ca, so "
+                          "that only the operator can open the page")
     if args.replay is None and args.config is None:
         raise ConfigError("--config", "required (or --replay DIR)")
     if args.replay is not None and args.operator is not None:

@@ -118,6 +118,7 @@ def test_a_replay_has_frames_on_a_10_hz_grid_and_the_events_between_them():
     ([], "--config"),
     (["--replay", "runs/x", "--operator", "me"], "--operator"),
     (["--tls-cert", "a.pem", "--config", "configs/sitl.toml"], "--tls-cert"),
+    (["--tls-client-ca", "ca.pem", "--config", "configs/sitl.toml"], "--tls-client-ca"),
 ])
 def test_console_flag_errors_are_one_line_exit_2(capsys, argv, flag):
     assert main(["console", *argv]) == 2

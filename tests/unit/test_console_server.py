@@ -121,3 +121,53 @@ def test_with_an_access_token_the_page_needs_it():
                     (await client.get("/?token=s3cret")).status)
 
     assert asyncio.run(main()) == (403, 200)
+
+
+def test_with_a_client_ca_only_a_browser_with_the_swarm_s_certificate_gets_the_page(tmp_path):
+    """``--tls-cert/--tls-key/--tls-client-ca``: mutual TLS for the page, the other way than
+    ``--token`` to serve it off loopback. A client without a certificate, or with one of another
+    CA, never gets a byte; the operator's certificate from ``companion keys`` opens it."""
+    import argparse
+    import ssl
+
+    import aiohttp
+
+    from companion.commands.serve_console import _check, _tls
+    from companion.link.swarm.certs import write_swarm_keys
+
+    write_swarm_keys(tmp_path / "k", "t", [1], ["ann"])
+    write_swarm_keys(tmp_path / "other", "t", [1], ["ann"])
+    k = tmp_path / "k"
+    args = argparse.Namespace(tls_cert=k / "drone-1.pem", tls_key=k / "drone-1.key",
+                              tls_client_ca=k / "ca.pem", token=None, replay=None,
+                              config=tmp_path, operator=None, listen=("0.0.0.0", 8080))
+    _check(args)  # off loopback, no token: allowed with client certificates
+    server_ctx = _tls(args)
+    assert server_ctx is not None and server_ctx.verify_mode == ssl.CERT_REQUIRED
+
+    def client(keys: str | None) -> ssl.SSLContext:
+        ctx = ssl.create_default_context(cafile=str(k / "ca.pem"))
+        if keys is not None:
+            ctx.load_cert_chain(tmp_path / keys / "ann.pem", tmp_path / keys / "ann.key")
+        return ctx
+
+    async def main() -> list[int | str]:
+        console = Console(source=None, page={"curve": []}, replay={"frames": []})
+        out: list[int | str] = []
+        server = TestServer(make_app(console), host="127.0.0.1")
+        await server.start_server(ssl=server_ctx)
+        try:
+            for keys in (None, "other", "k"):
+                try:
+                    async with aiohttp.ClientSession() as s, s.get(
+                            f"https://127.0.0.1:{server.port}/", ssl=client(keys)) as r:
+                        out.append(r.status)
+                except aiohttp.ClientError as exc:
+                    out.append(f"{type(exc).__name__}: {exc}")
+        finally:
+            await server.close()
+        return out
+
+    none, other, ours = asyncio.run(main())
+    assert isinstance(none, str) and isinstance(other, str), (none, other)
+    assert ours == 200
