@@ -11,6 +11,7 @@ final spacing error (flight logs) and the minimum airborne separation.
 from __future__ import annotations
 
 import csv
+import math
 import time
 from pathlib import Path
 
@@ -24,7 +25,10 @@ pytestmark = pytest.mark.slow
 
 HOME = (47.397742, 8.545594, 488.0)
 DRONES = 3
-FORMATION_S = 20.0
+PHASE_RATE_RAD_S = 0.2  # control.phase_rate_rad_s of the default config
+#: Evenly spaced drones' centroid repeats every period / DRONES: averaging over a whole number
+#: of those makes the centre the curve's, not a snapshot of where on it the drones happen to be.
+FORMATION_S = 2 * (2 * math.pi / PHASE_RATE_RAD_S) / DRONES
 
 
 def frame_table(geodetic: bool) -> str:
@@ -61,8 +65,8 @@ def fly(tmp_path: Path, geodetic: bool, base_port: int) -> dict[str, object]:
         assert run.sitl is not None
         ready = run.sitl.ready_monotonic
         t0 = time.monotonic() - ready
-        run.wait_until(lambda: False, FORMATION_S)
-        t1 = time.monotonic() - ready
+        run.wait_until(lambda: False, FORMATION_S + 0.5)
+        t1 = t0 + FORMATION_S
         assert run.command("land")
         codes = run.wait_exit(90.0)
     finally:
