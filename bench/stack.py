@@ -16,6 +16,8 @@ LOOP_DRONES = 10
 TARGET_LATENCY_MEDIAN_MS, TARGET_LATENCY_P99_MS = 0.5, 2.0
 TARGET_MISSED_PCT = 1.0
 TARGET_CPU_RATIO, TARGET_RSS_MB = 1.5, 60.0
+#: issue 28: the companion within 15 % of its floor's CPU, within 15 MB of its memory
+TARGET_FLOOR_CPU_RATIO, TARGET_OVER_FLOOR_MB = 1.15, 15.0
 SCALE_NS = (10, 20, 30)
 TARGET_SCALE_N = 30
 TARGET_CONSENSUS_RATIO = 1.5
@@ -74,13 +76,17 @@ def cost_rows(f: dict[str, Any], b: dict[str, Any], fl: dict[str, Any]
     ratio = comp / base if base and base == base else None
     floor_ratio = floor / base if base and base == base and floor == floor else None
     rss = median(f.get("companion_rss_mb"))
+    to_floor = comp / floor if floor and floor == floor else None
+    floor_rss = median(fl.get("rss_mb"))
+    over_floor = rss - floor_rss if rss == rss and floor_rss == floor_rss else None
     data = {"drones": f["drones"], "rate_hz": f["rate_hz"],
             "companion_cpu_pct_median": comp, "companion_cpu_pct_max": max(
                 f.get("companion_cpu_pct") or [float("nan")]),
             "companion_rss_mb_median": rss, "baseline_cpu_pct_median": base,
             "baseline_rss_mb_median": median(b.get("rss_mb")), "cpu_ratio": ratio,
-            "floor_cpu_pct_median": floor, "floor_rss_mb_median": median(fl.get("rss_mb")),
-            "floor_cpu_ratio": floor_ratio, "sitl_cpu_pct": f.get("sitl_cpu_pct")}
+            "floor_cpu_pct_median": floor, "floor_rss_mb_median": floor_rss,
+            "floor_cpu_ratio": floor_ratio, "cpu_ratio_to_floor": to_floor,
+            "rss_over_floor_mb": over_floor, "sitl_cpu_pct": f.get("sitl_cpu_pct")}
     tag = f"{f['drones']} drones at {f['rate_hz']:g} Hz"
     return data, [
         Row("cost", f"companion CPU, % of one core ({tag})", fmt(comp, 1, " %")),
@@ -89,10 +95,14 @@ def cost_rows(f: dict[str, Any], b: dict[str, Any], fl: dict[str, Any]
             _le(ratio, TARGET_CPU_RATIO)),
         Row("cost", "floor (baseline + the companion's Zenoh traffic) CPU",
             f"{fmt(floor, 1, ' %')} ({fmt(floor_ratio, 2, '×')} the baseline)"),
+        Row("cost", "companion / floor CPU", fmt(to_floor, 2, "×"),
+            f"≤ {TARGET_FLOOR_CPU_RATIO}×", _le(to_floor, TARGET_FLOOR_CPU_RATIO)),
         Row("cost", "companion resident memory", fmt(rss, 1, " MB"), f"≤ {TARGET_RSS_MB:g} MB",
             _le(rss, TARGET_RSS_MB)),
         Row("cost", "baseline resident memory", fmt(data["baseline_rss_mb_median"], 1, " MB")),
         Row("cost", "floor resident memory", fmt(data["floor_rss_mb_median"], 1, " MB")),
+        Row("cost", "companion memory above the floor's", fmt(over_floor, 1, " MB"),
+            f"≤ {TARGET_OVER_FLOOR_MB:g} MB", _le(over_floor, TARGET_OVER_FLOOR_MB)),
     ]
 
 

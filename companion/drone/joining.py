@@ -78,11 +78,7 @@ def join_slots(drones: tuple[int, ...], curve: Curve, frame: CurveFrame, curve_t
     n = len(ids)
     if not layers_fit(n, curve_top_m, ceiling_m):
         return None
-    import numpy as np  # (the companion's only numpy use on this path: once, at start)
-
-    phi = np.array([2.0 * math.pi * k / n for k in range(n)])
-    pts = frame.points_to_ned(curve.points(phi))
-    entries = {i: (float(pts[k, 0]), float(pts[k, 1]), float(pts[k, 2]))
+    entries = {i: frame.to_ned(*curve.point(2.0 * math.pi * k / n))
                for k, i in enumerate(ids)}
     by_height = sorted(ids, key=lambda i: (-entries[i][2], i))  # lowest entry first
     return {i: Slot(entries[i], -(curve_top_m + JOIN_LAYER_GAP_M * (1 + rank)))

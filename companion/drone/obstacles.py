@@ -303,8 +303,10 @@ class ObstacleWatch:
 
 def _newest(link: LinkSnapshot, i: int) -> Received | None:
     """Drone ``i``'s newest news by arrival: its full-rate state or its roster entry."""
-    got = [rx for rx in (link.roster.get(i), link.latest.get(i)) if rx is not None]
-    return max(got, key=lambda rx: rx.rx_mono_s, default=None)
+    roster, latest = link.roster.get(i), link.latest.get(i)
+    if roster is None or latest is None:
+        return latest if roster is None else roster
+    return latest if latest.rx_mono_s > roster.rx_mono_s else roster  # (a tie: the roster's)
 
 
 def _fmt(p: Vec3) -> str:

@@ -19,8 +19,8 @@ def outside_geofence(cfg: SwarmConfig, pos_ned_m: tuple[float, float, float]) ->
 
 def position_valid(sample: PositionSample | None) -> bool:
     """A sample whose position and velocity are all finite (an EKF reset can send NaN)."""
-    return sample is not None and all(
-        math.isfinite(v) for v in (*sample.pos_ned_m, *sample.vel_ned_m_s))
+    return (sample is not None and all(map(math.isfinite, sample.pos_ned_m))
+            and all(map(math.isfinite, sample.vel_ned_m_s)))
 
 
 def position_stale(sample: PositionSample | None, now_s: float, timeout_s: float,

@@ -23,15 +23,14 @@ numpy arrays of N agents (:data:`ARRAY`) — the same code for the companion and
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-import numpy as np
-
-from companion.law.curves import Curve
+from companion.law.curves import Curve, lap
 from companion.law.frame import CurveFrame
-from companion.law.ops import Num, Ops, ops_for
+from companion.law.ops import SCALAR, Num, Ops, ops_for
 
 Feedforward = Literal["exact", "paper"]
 SAT_KNEE = 0.8
@@ -71,6 +70,13 @@ class Limits:
             value = getattr(self, name)
             if not (value > 0.0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a positive number, got {value}")
+
+
+@functools.lru_cache(maxsize=64)
+def max_speed_per_rad(curve: Curve, samples: int = 3600) -> float:
+    """``max |C′(φ)|`` over a lap (m/rad), memoised: every controller of a drone asks."""
+    jets = (curve.jets(phi, SCALAR) for phi in lap(samples))
+    return max(math.hypot(jx[1], jy[1], jz[1]) for jx, jy, jz, _ in jets)
 
 
 def validate_gains(k_x: float, k_v: float, k_phi: float) -> None:
@@ -144,9 +150,7 @@ class Controller:
     max_phase_rate_rad_s: float = field(init=False, default=0.0)
 
     def __post_init__(self) -> None:
-        _, d1, _ = self.curve.derivatives(np.linspace(0.0, 2.0 * math.pi, 3600, endpoint=False))
-        max_speed_per_rad = float(np.max(np.linalg.norm(d1, axis=-1)))
-        bound = max(self.limits.speed_max_m_s / max_speed_per_rad,
+        bound = max(self.limits.speed_max_m_s / max_speed_per_rad(self.curve),
                     1.5 * abs(self.gains.phase_rate_rad_s))
         object.__setattr__(self, "max_phase_rate_rad_s", bound)
 

@@ -13,6 +13,10 @@ derivatives in φ, used by the controller). Derivatives are carried as *jets*
 
 All curves here have sin θ ≥ 0, so on the curve ``sign(sin φ)`` is the side of the yz plane
 the point lies on; :meth:`Curve.phase` uses that to invert the embedding.
+
+numpy is imported only where arrays are made (the tables, ``points``, ``derivatives``): one
+drone's tick and its load-time checks work on floats (companion.law.safety), and the run path
+never imports it.
 """
 
 from __future__ import annotations
@@ -20,13 +24,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple, TypeAlias
+from typing import TYPE_CHECKING, NamedTuple, TypeAlias
 
-import numpy as np
-from numpy.typing import NDArray
+from companion.law.ops import SCALAR, Num, Ops, array_ops, ops_for
 
-from companion.law import quat
-from companion.law.ops import ARRAY, Num, Ops, ops_for
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 Jet: TypeAlias = tuple[Num, Num, Num]
 """A value with its first and second derivative in φ."""
@@ -69,6 +73,13 @@ def jplus(u: Jet, k: float) -> Jet:
     return (u[0] + k, u[1], u[2])
 
 
+def lap(samples: int, span_rad: float = 2.0 * math.pi) -> list[float]:
+    """``samples`` phases evenly over ``span_rad`` from 0, the end excluded (as numpy's
+    ``linspace(0, span_rad, samples, endpoint=False)``)."""
+    step = span_rad / samples
+    return [k * step for k in range(samples)]
+
+
 class Trig(NamedTuple):
     """cos φ, sin φ and s·|s| as jets, computed once per evaluation."""
 
@@ -94,8 +105,9 @@ class Trig(NamedTuple):
 # sin φ alone (the phase uses those without any trigonometry).
 ShapeFn: TypeAlias = Callable[[Trig, Ops], tuple[Jet, Jet, Jet]]
 TwistFn: TypeAlias = Callable[[Num, Num, Ops], tuple[Num, Num, Num]]
-FArray: TypeAlias = NDArray[np.float64]
-TableFn: TypeAlias = Callable[[FArray], tuple[FArray, FArray]]
+if TYPE_CHECKING:
+    FArray: TypeAlias = NDArray[np.float64]
+    TableFn: TypeAlias = Callable[[FArray], tuple[FArray, FArray]]
 
 
 def _circle(t: Trig, xp: Ops) -> tuple[Jet, Jet, Jet]:
@@ -147,30 +159,42 @@ def _full_twist_twist(c: Num, s: Num, xp: Ops) -> tuple[Num, Num, Num]:
 
 
 def _sq(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    import numpy as np
+
     return np.sqrt(np.maximum(x, 0.0))
 
 
 def _table_circle(phi: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    import numpy as np
+
     return np.ones_like(phi), np.zeros_like(phi)
 
 
 def _table_dumbbell(phi: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    import numpy as np
+
     c2 = np.cos(phi) ** 2
     return -_sq((1.0 + c2) / 2.0), -_sq((1.0 - c2) / 2.0)
 
 
 def _table_bernoulli(phi: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    import numpy as np
+
     c, s = np.cos(phi), np.sin(phi)
     d = 2.0 * np.sqrt(1.0 + s * s)
     return -math.sqrt(2.0) * _sq(1.0 + c) / d, -math.sqrt(2.0) * _sq(1.0 - c) / d
 
 
 def _table_gerono(phi: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    import numpy as np
+
     c = np.cos(phi)
     return _sq((1.0 + c) / 2.0), _sq((1.0 - c) / 2.0)
 
 
 def _table_full_twist(phi: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    import numpy as np
+
     return np.cos(phi / 2.0), np.sin(phi / 2.0)
 
 
@@ -205,6 +229,8 @@ class Curve:
     # --- the quaternion definition (the paper's route) ------------------------------------
     def twist_quat(self, phi_rad: NDArray[np.float64]) -> NDArray[np.float64]:
         """``q(φ) = [a(φ), b(φ), 0, 0]``, shape ``(..., 4)``."""
+        import numpy as np
+
         phi = np.asarray(phi_rad, dtype=np.float64)
         a, b = self.table(phi)
         z = np.zeros_like(phi)
@@ -212,6 +238,10 @@ class Curve:
 
     def point_by_twist(self, phi_rad: NDArray[np.float64]) -> NDArray[np.float64]:
         """``C(φ)`` by twisting the circle point with ``q(φ)``; shape ``(..., 3)``."""
+        import numpy as np
+
+        from companion.law import quat
+
         phi = np.asarray(phi_rad, dtype=np.float64)
         circle = np.stack([self.radius_m * np.cos(phi), self.radius_m * np.sin(phi), 0 * phi], -1)
         return quat.twist(self.twist_quat(phi), circle)
@@ -231,16 +261,25 @@ class Curve:
         r = self.radius_m
         return jscale(jx, r), jscale(jy, r), jscale(jz, r), trig
 
+    def point(self, phi_rad: float) -> tuple[float, float, float]:
+        """``C(φ)`` from the closed form for one phase (floats)."""
+        jx, jy, jz, _ = self._jets(Trig.of(phi_rad, SCALAR), SCALAR)
+        return jx[0], jy[0], jz[0]
+
     def points(self, phi_rad: NDArray[np.float64]) -> NDArray[np.float64]:
         """``C(φ)`` from the closed form for an array of phases; shape ``(..., 3)``."""
-        jx, jy, jz, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), ARRAY)
+        import numpy as np
+
+        jx, jy, jz, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), array_ops())
         return np.stack(np.broadcast_arrays(jx[0], jy[0], jz[0]), axis=-1)
 
     def derivatives(
         self, phi_rad: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(C, C′, C″)`` for an array of phases, each of shape ``(..., 3)``."""
-        jx, jy, jz, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), ARRAY)
+        import numpy as np
+
+        jx, jy, jz, _ = self.jets(np.asarray(phi_rad, dtype=np.float64), array_ops())
         return tuple(  # type: ignore[return-value]
             np.stack(np.broadcast_arrays(jx[k], jy[k], jz[k]), axis=-1) for k in range(3)
         )

@@ -16,22 +16,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING
 
 from companion.law.ops import Num
 
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
 # Columns are the curve axes expressed in NED: x_c = East, y_c = North, z_c = Up (= −Down).
-_ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_ENU_TO_NED = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+_Matrix = tuple[tuple[float, ...], ...]  # 3 × 3, row by row (floats: no numpy on the run path)
 
 
-def _rot(axis: int, angle_rad: float) -> NDArray[np.float64]:
+def _rot(axis: int, angle_rad: float) -> _Matrix:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    m = np.eye(3)
-    m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
-    return m
+    m = [[1.0 if r == k else 0.0 for k in range(3)] for r in range(3)]
+    m[i][i], m[i][j], m[j][i], m[j][j] = c, -s, s, c
+    return tuple(tuple(row) for row in m)
+
+
+def _matmul(a: _Matrix, b: _Matrix) -> _Matrix:
+    return tuple(tuple(sum(a[r][k] * b[k][c] for k in range(3)) for c in range(3))
+                 for r in range(3))
 
 
 # A rotation matrix kept as its non-zero terms, row by row: the default orientation is a pure
@@ -40,7 +48,7 @@ _Sparse = tuple[tuple[tuple[int, float], ...], ...]
 _EPS = 1e-12
 
 
-def _sparse(m: NDArray[np.float64]) -> _Sparse:
+def _sparse(m: _Matrix) -> _Sparse:
     rows = []
     for row in m:
         terms = []
@@ -78,18 +86,25 @@ class CurveFrame:
     yaw_deg: float = 0.0
     pitch_deg: float = 0.0
     roll_deg: float = 0.0
-    matrix: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _m: _Matrix = field(init=False, repr=False, compare=False)
     _to_ned: _Sparse = field(init=False, repr=False, compare=False)
     _to_curve: _Sparse = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Heading about NED down; then pitch/roll about the curve's own x and y axes.
         yaw = _rot(2, math.radians(self.yaw_deg))
-        tilt = _rot(0, math.radians(self.pitch_deg)) @ _rot(1, math.radians(self.roll_deg))
-        m = yaw @ _ENU_TO_NED @ tilt
-        object.__setattr__(self, "matrix", m)
+        tilt = _matmul(_rot(0, math.radians(self.pitch_deg)), _rot(1, math.radians(self.roll_deg)))
+        m = _matmul(_matmul(yaw, _ENU_TO_NED), tilt)
+        object.__setattr__(self, "_m", m)
         object.__setattr__(self, "_to_ned", _sparse(m))
-        object.__setattr__(self, "_to_curve", _sparse(m.T))
+        object.__setattr__(self, "_to_curve", _sparse(tuple(zip(*m, strict=True))))
+
+    @property
+    def matrix(self) -> NDArray[np.float64]:
+        """``R`` as a ``(3, 3)`` numpy array."""
+        import numpy as np
+
+        return np.array(self._m)
 
     def to_curve(self, n: Num, e: Num, d: Num) -> tuple[Num, Num, Num]:
         """Local NED position (m) → curve-frame position (m)."""
@@ -112,4 +127,6 @@ class CurveFrame:
 
     def points_to_ned(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(..., 3)`` curve-frame points → ``(..., 3)`` NED points."""
+        import numpy as np
+
         return np.asarray(pts @ self.matrix.T + np.asarray(self.centre_ned_m), dtype=np.float64)

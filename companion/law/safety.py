@@ -1,17 +1,21 @@
-"""Load-time safety checks of a curve: injectivity and altitude (see math.md)."""
+"""Load-time safety checks of a curve: injectivity and altitude (see math.md).
+
+On floats (the curve's scalar jets), as one drone's tick: a companion's start needs no numpy.
+"""
 
 from __future__ import annotations
 
+import functools
 import math
 
-import numpy as np
-from numpy.typing import NDArray
-
-from companion.law.curves import Curve
+from companion.law.curves import Curve, lap
 from companion.law.frame import CurveFrame
+from companion.law.ops import SCALAR
 
 MIN_PHASE_GAP_RAD = math.pi / 2
 """Points at least this far apart in phase must keep the safety distance apart in space."""
+
+Vec3 = tuple[float, float, float]
 
 
 def min_self_separation_m(curve: Curve, samples: int = 720) -> float:
@@ -20,34 +24,33 @@ def min_self_separation_m(curve: Curve, samples: int = 720) -> float:
     A curve that passes through itself (like the Gerono twist with θ = φ) gives ~0: two
     drones a quarter turn apart would meet there.
     """
-    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    pts = curve.points(phi)
-    dphi = np.abs(phi[:, None] - phi[None, :])
-    dphi = np.minimum(dphi, 2.0 * math.pi - dphi)
-    dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
-    return float(dist[dphi >= MIN_PHASE_GAP_RAD - 1e-12].min())
+    pts = [curve.point(phi) for phi in lap(samples)]
+    # samples i < j are ≥ π/2 apart in phase both ways round when gap ≤ j − i ≤ samples − gap
+    gap = math.ceil(samples * (MIN_PHASE_GAP_RAD - 1e-12) / (2.0 * math.pi))
+    return min(math.dist(pts[i], pts[j]) for i in range(samples)
+               for j in range(i + gap, min(samples, i + samples - gap + 1)))
 
 
-def _placed_ned_m(curve: Curve, frame: CurveFrame, samples: int) -> NDArray[np.float64]:
-    """``samples`` points of the curve, evenly in phase, in local NED once placed by ``frame``."""
-    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    return frame.points_to_ned(curve.points(phi))
+@functools.lru_cache(maxsize=32)
+def _placed_ned_m(curve: Curve, frame: CurveFrame, samples: int) -> tuple[Vec3, ...]:
+    """``samples`` points of the curve, evenly in phase, in local NED once placed by ``frame``
+    (memoised: the config's checks, the preflight and the core ask for the same)."""
+    return tuple(frame.to_ned(*curve.point(phi)) for phi in lap(samples))
 
 
 def lowest_altitude_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Lowest height (m, = −down) of the curve above the local origin once placed by ``frame``."""
-    return float(-_placed_ned_m(curve, frame, samples)[:, 2].max())
+    return -max(p[2] for p in _placed_ned_m(curve, frame, samples))
 
 
 def highest_altitude_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Highest height (m) of the curve above the local origin once placed by ``frame``."""
-    return float(-_placed_ned_m(curve, frame, samples)[:, 2].min())
+    return -min(p[2] for p in _placed_ned_m(curve, frame, samples))
 
 
 def horizontal_extent_m(curve: Curve, frame: CurveFrame, samples: int = 3600) -> float:
     """Largest horizontal distance (m) of the curve from the local origin (for a geofence)."""
-    ned = _placed_ned_m(curve, frame, samples)
-    return float(np.hypot(ned[:, 0], ned[:, 1]).max())
+    return max(math.hypot(p[0], p[1]) for p in _placed_ned_m(curve, frame, samples))
 
 
 def formation_min_separation_m(curve: Curve, n: int, offsets: int = 64) -> float:
@@ -58,12 +61,12 @@ def formation_min_separation_m(curve: Curve, n: int, offsets: int = 64) -> float
     """
     if n < 2:
         return math.inf
-    theta = np.linspace(0.0, 2.0 * math.pi / n, offsets, endpoint=False)
-    phi = theta[:, None] + 2.0 * math.pi * np.arange(n)[None, :] / n
-    pts = curve.points(phi)  # (offsets, n, 3)
-    dist = np.linalg.norm(pts[:, :, None, :] - pts[:, None, :, :], axis=-1)
-    iu = np.triu_indices(n, k=1)
-    return float(dist[:, iu[0], iu[1]].min())
+    closest = math.inf
+    for theta in lap(offsets, 2.0 * math.pi / n):
+        pts = [curve.point(theta + 2.0 * math.pi * k / n) for k in range(n)]
+        closest = min(closest, min(math.dist(pts[k], pts[m]) for k in range(n)
+                                   for m in range(k + 1, n)))
+    return closest
 
 
 def formation_speeds_m_s(curve: Curve, frame: CurveFrame, phase_rate_rad_s: float,
@@ -71,11 +74,12 @@ def formation_speeds_m_s(curve: Curve, frame: CurveFrame, phase_rate_rad_s: floa
     """What flying the curve at the nominal phase rate asks of the vehicle, in local NED:
     the largest horizontal speed, climb rate and sink rate (m/s) and horizontal acceleration
     (m/s²) of the reference ``v_d = C′(φ)·φ̇``, ``a_d = C″(φ)·φ̇²`` (for PX4's MPC_* limits)."""
-    phi = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
-    _, d1, d2 = curve.derivatives(phi)
     w = phase_rate_rad_s
-    vn, ve, vd = frame.rotate_to_ned(d1[:, 0] * w, d1[:, 1] * w, d1[:, 2] * w)
-    an, ae, _ = frame.rotate_to_ned(d2[:, 0] * w * w, d2[:, 1] * w * w, d2[:, 2] * w * w)
-    vd_arr = np.asarray(vd, dtype=np.float64)
-    return (float(np.hypot(vn, ve).max()), float(max(0.0, -vd_arr.min())),
-            float(max(0.0, vd_arr.max())), float(np.hypot(an, ae).max()))
+    speed = climb = sink = accel = 0.0
+    for phi in lap(samples):
+        jx, jy, jz, _ = curve.jets(phi, SCALAR)
+        vn, ve, vd = frame.rotate_to_ned(jx[1] * w, jy[1] * w, jz[1] * w)
+        an, ae, _ = frame.rotate_to_ned(jx[2] * w * w, jy[2] * w * w, jz[2] * w * w)
+        speed, accel = max(speed, math.hypot(vn, ve)), max(accel, math.hypot(an, ae))
+        climb, sink = max(climb, -vd), max(sink, vd)
+    return speed, climb, sink, accel

@@ -33,10 +33,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
-import numpy as np
-from numpy.typing import NDArray
-
 if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
     from companion.config.schema import SwarmConfig
 
 FORMAT = "flight-log/1"
@@ -202,6 +202,8 @@ class FlightLog:
         return len(self.columns["t_s"])
 
     def agent_ids(self) -> list[int]:
+        import numpy as np  # (the writer, on the run path, needs none)
+
         return sorted(int(i) for i in np.unique(self.columns["id"]))
 
     def select(self, mask: NDArray[np.bool_]) -> FlightLog:

@@ -49,6 +49,10 @@ def test_the_floor_is_set_beside_the_baseline_and_summed_against_the_machine(mon
     assert data["cpu_ratio"] == 4.5 and data["floor_cpu_ratio"] == 1.5
     assert data["floor_cpu_pct_median"] == 3.0 and data["floor_rss_mb_median"] == 51.0
     assert any(r.value == "3.0 % (1.50× the baseline)" for r in rows)
+    assert data["cpu_ratio_to_floor"] == 3.0 and data["rss_over_floor_mb"] == 40.0
+    held = {r.what: (r.value, r.target, r.met) for r in rows}
+    assert held["companion / floor CPU"] == ("3.00×", "≤ 1.15×", False)
+    assert held["companion memory above the floor's"] == ("40.0 MB", "≤ 15 MB", False)
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     row = floor_row({"processes": 30, "rate_hz": 50.0, "cpu_pct": [5.5] * 30,
                      "sitl_cpu_pct": 21.0})

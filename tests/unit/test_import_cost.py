@@ -42,3 +42,34 @@ def test_the_companion_run_path_has_no_mavlink_dialect_of_its_own() -> None:
                           "companion.link.autopilot.pin, companion.link.swarm.zenoh_link")
     assert "companion.link.autopilot.pin" in mods and "mavsdk" in mods
     assert not {m for m in mods if m.startswith("pymavlink")}
+
+
+#: What ``companion run`` (loopback Zenoh, ``security.profile = "none"``, a local frame) may
+#: import beyond the standard library: MAVSDK and Zenoh, and pydantic (the config model).
+RUN_PATH_PACKAGES = {"companion", "mavsdk", "zenoh", "pydantic", "pydantic_core",
+                     "annotated_types", "typing_extensions", "typing_inspection"}
+
+
+def test_the_run_path_imports_only_what_it_uses_at_run_time() -> None:
+    """Up to connecting, as ``companion.commands.run.run_drone`` does: the config loaded and
+    checked, the Zenoh config made, the autopilot and the shell built. No numpy (13 MB: the
+    law and its load-time checks run on floats), no cryptography (only under ``mtls``: 12 MB),
+    no pymap3d (only in a geodetic frame), no analysis, plots, console, ULog or CSV reader,
+    and nothing else from outside the standard library."""
+    mods = imported_after(
+        "from companion.commands.run import *\n"
+        "from companion.config.load import load_config\n"
+        "from companion.link.autopilot.connect import real_autopilot\n"
+        "from companion.link.swarm.session import zenoh_json5\n"
+        "from companion.testing.fake_bus import FakeNeighbourLink, InMemoryBus\n"
+        "cfg = load_config(None, drone_id=1)\n"
+        "zenoh_json5(cfg, 1)\n"
+        "ap = real_autopilot(cfg, 1, None, print)\n"
+        # (the fake link stands in for Zenoh's, which would connect; zenoh_link imports zenoh)
+        "app = DroneApp(cfg, 1, ap, FakeNeighbourLink(InMemoryBus(), 'x', 1), None)")
+    outside = {m.split(".")[0] for m in mods} - set(sys.stdlib_module_names)
+    outside -= {m for m in outside if m.startswith("_")}  # (the editable install's finder)
+    assert outside == RUN_PATH_PACKAGES, sorted(outside ^ RUN_PATH_PACKAGES)
+    assert not {m for m in mods if m.startswith(("companion.analysis", "companion.console",
+                                                 "companion.logs.reading",
+                                                 "companion.logs.ulog_reader"))}

@@ -17,7 +17,6 @@ def real_autopilot(cfg: SwarmConfig, drone_id: int, url: str | None,
                    say: Callable[[str], None], *, forward: bool = True) -> Autopilot:
     """MAVSDK to drone ``drone_id``'s autopilot (``url`` overrides ``mavlink.url``), in the
     swarm frame (README "Frames"); ``forward``: to ``mavlink.forward_url`` too, if set."""
-    from companion.link.autopilot.framed import FramedAutopilot
     from companion.link.autopilot.mavsdk_autopilot import MavsdkAutopilot
 
     autopilot: Autopilot = MavsdkAutopilot(
@@ -25,5 +24,7 @@ def real_autopilot(cfg: SwarmConfig, drone_id: int, url: str | None,
         forward_url=cfg.mavlink.forward_url if forward else None)
     origin = cfg.frame.origin if cfg.frame.mode == "geodetic" else None
     if origin is not None:  # positions into the swarm frame
+        from companion.link.autopilot.framed import FramedAutopilot  # (pymap3d: geodetic only)
+
         autopilot = FramedAutopilot(autopilot, GlobalOrigin(*origin), say=say)
     return autopilot

@@ -17,7 +17,6 @@ from typing import Any
 
 from companion.config.schema import SwarmConfig
 from companion.errors import ConfigError
-from companion.link.swarm.certs import identity_problem, loose_keys
 from companion.link.swarm.zenoh_config import (
     Secure,
     loopback_config,
@@ -149,6 +148,8 @@ def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,
         raise ConfigError("security.keys_dir", f"{keys} lacks {', '.join(missing)} (make them "
                           "with 'companion keys', see README 'Security')")
     role = "router" if router else ("operator" if drone_id is None else "drone")
+    from companion.link.swarm.certs import identity_problem  # (cryptography: under mtls only)
+
     problem = identity_problem(keys, cn, dt.datetime.now(dt.timezone.utc), role)
     if problem:
         raise ConfigError("security.keys_dir", f"{keys}: {problem}")
@@ -165,6 +166,8 @@ _WARNED: set[Path] = set()
 def _warn_loose(keys: Path, cn: str) -> None:
     """Warn once per key file that group or others may read it (``companion keys`` writes them
     0600; a copy by hand may not keep that)."""
+    from companion.link.swarm.certs import loose_keys
+
     path = keys / f"{cn}.key"
     loose = loose_keys(keys, [path.name])
     if loose and path not in _WARNED:
