@@ -74,9 +74,10 @@ class Limits:
 
 @functools.lru_cache(maxsize=64)
 def max_speed_per_rad(curve: Curve, samples: int = 3600) -> float:
-    """``max |C′(φ)|`` over a lap (m/rad), memoised: every controller of a drone asks."""
+    """``max |C′(φ)|`` over a lap (m/rad), memoised: every controller of a drone asks. (The
+    norm as numpy's, to the bit: the printed sign's unstable ring amplifies an ulp.)"""
     jets = (curve.jets(phi, SCALAR) for phi in lap(samples))
-    return max(math.hypot(jx[1], jy[1], jz[1]) for jx, jy, jz, _ in jets)
+    return max(math.sqrt(jx[1] * jx[1] + jy[1] * jy[1] + jz[1] * jz[1]) for jx, jy, jz, _ in jets)
 
 
 def validate_gains(k_x: float, k_v: float, k_phi: float) -> None:
