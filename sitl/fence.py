@@ -317,7 +317,7 @@ class Geofence:
             return "too far from home"
         if max_ver_m > 0.0 and home[2] - p[2] > max_ver_m:
             return "too high above home"
-        return outside(self.shapes, (p[0], p[1]))
+        return outside(self.shapes, (p[0], p[1])) if self.shapes else None
 
     def check(self) -> Breach | None:
         """Each tick: the breach GF_ACTION acts on, on the step from inside to outside

@@ -37,6 +37,7 @@ __all__ = ["DRAIN_MAX", "TRUTH_COLUMNS", "Fleet", "Separation"]
 
 #: Datagrams read from one socket in one go before the loop's other work gets a turn.
 DRAIN_MAX = 1000
+NO_FAULTS = ActiveFaults()  # a vehicle's faults while none is active (``is`` beats ``.any``)
 
 
 class _Endpoint:
@@ -109,6 +110,8 @@ class Fleet:
                 battery_pct=cfg.battery_pct, sensing=cfg.sensing,
                 rigid_body=cfg.model == "multirotor",
             ))
+        for v in self.vehicles:
+            v.faults = NO_FAULTS
         self.multirotors = Multirotors(self.vehicles, cfg) if cfg.model == "multirotor" else None
         self.faults: list[Fault] = list(cfg.faults)
         self._fault_times: list[float] = faults_mod.transitions(self.faults)
@@ -320,7 +323,7 @@ class Fleet:
             if new != old:
                 if old.any or new.any:
                     v.events.append((t, f"faults {new}"))
-                v.faults = new
+                v.faults = new if new.any else NO_FAULTS
                 if old.freeze and not new.freeze and i < len(self._io):
                     self._release_frozen(i)
 
@@ -339,7 +342,7 @@ class Fleet:
     def _rx(self, vi: int, li: int, data: bytes, addr: tuple[str, int]) -> None:
         v = self.vehicles[vi]
         f = v.faults
-        if f.any:
+        if f is not NO_FAULTS and f.any:
             if f.cut or (f.drop and self.rng.random() < f.drop):
                 self.stats["fault_dropped"] += 1
                 return
@@ -359,8 +362,9 @@ class Fleet:
         self._flush(vi)
 
     def _flush_all(self) -> None:
-        for vi in range(len(self._io)):
-            self._flush(vi)
+        for vi, v in enumerate(self.vehicles[:len(self._io)]):
+            if any(link.outbox.packets for link in v.links):
+                self._flush(vi)
 
     def _flush(self, vi: int) -> None:
         v = self.vehicles[vi]
@@ -371,7 +375,7 @@ class Fleet:
                 continue
             link.outbox.packets = []
             ep = lio.ep
-            if f.any:
+            if f is not NO_FAULTS and f.any:
                 if f.cut:
                     self.stats["fault_dropped"] += len(pk)
                     continue

@@ -39,7 +39,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import mav_commands, physics
+from . import mav_commands, mavlink_wire, physics
 from .fence import MISSION_HANDLERS
 from .geodesy import lla_to_ned
 from .navigator import Setpoint
@@ -169,6 +169,10 @@ class MavlinkIO:
     def parse(self, data: bytes, link: Link) -> list[Any]:
         """The good messages of one datagram from a peer (garbage counted). Never raises."""
         counters = self.vs.counters
+        fast = mavlink_wire.parse_setpoint(data, link.mav)  # the hot message, without pymavlink
+        if fast is not None:
+            counters.rx_packets += 1
+            return [fast]
         try:
             msgs = link.mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some garbage even in robust mode

@@ -45,6 +45,8 @@ class Link:
     outbox: Outbox = field(default_factory=Outbox)
     intervals: dict[int, float] = field(default_factory=dict)  # msgid -> s (0 = off)
     next_due: dict[int, float] = field(default_factory=dict)  # msgid -> s on the fleet clock
+    #: the earliest ``next_due`` of a stream that is on (0: not known, look at every stream)
+    wake_s: float = 0.0
 
     def __post_init__(self) -> None:
         self.mav = mavlink.MAVLink(self.outbox, srcSystem=self.sysid, srcComponent=COMPONENT_ID)
@@ -57,6 +59,7 @@ class Link:
             return  # a repeated request (MAVSDK re-sends it) keeps the phase
         self.intervals[msgid] = interval_s
         self.next_due[msgid] = now
+        self.wake_s = 0.0
 
     def reset_interval(self, msgid: int, now: float) -> None:
         self.set_interval(msgid, period_s(self.default_rates.get(msgid, 0.0)), now)

@@ -4,9 +4,13 @@ Every stream is a message id with an encoder in :data:`ENCODERS` (``encoder(stat
 queues one message on the link's encoder ``mav``). Each :class:`~sitl.peer_link.Link` keeps a
 period per stream (``intervals``, seeded from :func:`onboard_rates` or :func:`gcs_rates`,
 changed by SET_MESSAGE_INTERVAL) and the time it is next due; :func:`send_due` queues every
-stream that is due. A stream that falls behind skips ahead instead of bursting. While the
+stream that is due (a link whose earliest due time, ``Link.wake_s``, lies ahead is not looked
+at). A stream that falls behind skips ahead instead of bursting. While the
 ``telemetry=stop`` fault is active only HEARTBEAT is sent. REQUEST_MESSAGE sends any stream once
-(:func:`send_stream`), AUTOPILOT_VERSION only on request.
+(:func:`send_stream`), AUTOPILOT_VERSION only on request. The streams sent at high rates
+(HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE, ODOMETRY, GLOBAL_POSITION_INT, SYS_STATUS,
+EXTENDED_SYS_STATE) are packed by ``sitl.mavlink_wire`` without building pymavlink message
+objects, byte for byte as pymavlink would (the others through pymavlink's ``*_send``).
 
 Positions and velocities are the autopilot's *estimate* (with noise, faults and, with
 ``--sensing``, the GNSS/EKF error of ``sitl.airframe.sensing``), except GPS_RAW_INT, which
@@ -33,6 +37,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import mavlink_wire as wire
 from . import modes, physics
 from .modes import State
 from .peer_link import Link
@@ -82,6 +87,8 @@ UNUSED_CELL = 65535  # UINT16_MAX: no such cell
 UNKNOWN = -1  # current consumed / energy consumed / current: not known
 GPS_EPH_CM, GPS_EPV_CM, GPS_SATELLITES = 80, 120, 12
 ODOMETRY_QUALITY_PCT = 100
+NO_COVARIANCE: tuple[float, ...] = (math.nan,) + (0.0,) * 20  # ODOMETRY: covariance unknown
+MAVLINK_VERSION = 3  # HEARTBEAT.mavlink_version
 MIN_STREAM_INTERVAL_S = 0.002  # SET_MESSAGE_INTERVAL faster than 500 Hz is capped
 STATUSTEXT_MAX_CHARS = 50
 ON_GROUND: int = mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -116,18 +123,25 @@ def send_due(v: VehicleState, now: float) -> None:
         v.origin_pending = False
         for lk in v.links:
             gps_global_origin(v, lk.mav)
+    soon = now + 1e-6
     for lk in v.links:
+        if soon < lk.wake_s:  # no stream due yet on this link (most ticks)
+            continue
         nd = lk.next_due
+        wake = math.inf
         for mid, iv in lk.intervals.items():
             if iv <= 0.0:
                 continue
             due = nd.get(mid, 0.0)
-            if now + 1e-6 < due:
+            if soon < due:
+                wake = due if due < wake else wake
                 continue
-            nd[mid] = due + iv if due + iv > now else now + iv
+            nd[mid] = due = due + iv if due + iv > now else now + iv
+            wake = due if due < wake else wake
             if stopped and mid != HEARTBEAT:
                 continue
             send_stream(v, mid, lk)
+        lk.wake_s = wake
 
 
 def send_stream(v: VehicleState, mid: int, link: Link) -> None:
@@ -193,19 +207,19 @@ def _battery_mv(v: VehicleState) -> int:
 def heartbeat(v: VehicleState, m: Any) -> None:
     st = v.mode
     status = mavlink.MAV_STATE_ACTIVE if st is not State.DISARMED else mavlink.MAV_STATE_STANDBY
-    m.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, modes.base_mode(st),
-                     modes.custom_mode(st), status)
+    wire.HEARTBEAT.send(m, modes.custom_mode(st), mavlink.MAV_TYPE_QUADROTOR,
+                        mavlink.MAV_AUTOPILOT_PX4, modes.base_mode(st), status, MAVLINK_VERSION)
 
 
 def local_position(v: VehicleState, m: Any) -> None:
     p, vel = v.est_pos, v.est_vel
-    m.local_position_ned_send(_boot_ms(v), p[0], p[1], p[2], vel[0], vel[1], vel[2])
+    wire.LOCAL_POSITION_NED.send(m, _boot_ms(v), p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
 
 def attitude(v: VehicleState, m: Any) -> None:
     r, p, y = _attitude_now(v)
     wx, wy, wz = v.body.rates
-    m.attitude_send(_boot_ms(v), r, p, y, wx, wy, wz)
+    wire.ATTITUDE.send(m, _boot_ms(v), r, p, y, wx, wy, wz)
 
 
 def odometry(v: VehicleState, m: Any) -> None:
@@ -215,15 +229,16 @@ def odometry(v: VehicleState, m: Any) -> None:
     c, s = math.cos(y), math.sin(y)
     # velocity in the body frame (FRD), yaw only: small-tilt approximation
     vf, vr = vel[0] * c + vel[1] * s, -vel[0] * s + vel[1] * c
-    no_covariance = [math.nan] + [0.0] * 20
-    pose_cov = no_covariance
+    pose_cov = NO_COVARIANCE
     if v.sensing is not None:  # upper-right triangle, row-major: x, y, z variances at 0, 6, 11
-        pose_cov = [0.0] * 21
+        cov = [0.0] * 21
         eh, ev = v.sensing.p.eph_m / math.sqrt(2.0), v.sensing.p.epv_m
-        pose_cov[0], pose_cov[6], pose_cov[11] = eh * eh, eh * eh, ev * ev
-    m.odometry_send(int(v.now * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                    p[0], p[1], p[2], q, vf, vr, vel[2], 0.0, 0.0, 0.0, pose_cov,
-                    no_covariance, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, ODOMETRY_QUALITY_PCT)
+        cov[0], cov[6], cov[11] = eh * eh, eh * eh, ev * ev
+        pose_cov = tuple(cov)
+    wire.ODOMETRY.send(m, int(v.now * 1e6), p[0], p[1], p[2], *q, vf, vr, vel[2], 0.0, 0.0, 0.0,
+                       *pose_cov, *NO_COVARIANCE, mavlink.MAV_FRAME_LOCAL_NED,
+                       mavlink.MAV_FRAME_BODY_FRD, 0, mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN,
+                       ODOMETRY_QUALITY_PCT)
 
 
 def global_position(v: VehicleState, m: Any) -> None:
@@ -231,8 +246,9 @@ def global_position(v: VehicleState, m: Any) -> None:
     lat, lon, alt = _lla(v, v.est_pos)
     vel = v.est_vel
     hdg_cdeg = int(math.degrees(v.body.yaw_rad) % 360 * 100)
-    m.global_position_int_send(_boot_ms(v), lat, lon, alt, int(-ps[2] * 1000),
-                               int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), hdg_cdeg)
+    wire.GLOBAL_POSITION_INT.send(m, _boot_ms(v), lat, lon, alt, int(-ps[2] * 1000),
+                                  int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100),
+                                  hdg_cdeg)
 
 
 def gps_raw(v: VehicleState, m: Any) -> None:
@@ -268,12 +284,14 @@ def estimator_status(v: VehicleState, m: Any) -> None:
 
 def sys_status(v: VehicleState, m: Any) -> None:
     health = SENSORS if v.healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-    m.sys_status_send(SENSORS, SENSORS, health, 100, _battery_mv(v), UNKNOWN,
-                      int(v.battery_pct), 0, 0, 0, 0, 0, 0)
+    # wire order: present, enabled, health, load, voltage, current, drop rate, errors (5),
+    # battery remaining, the extended sensor bits (3)
+    wire.SYS_STATUS.send(m, SENSORS, SENSORS, health, 100, _battery_mv(v), UNKNOWN, 0, 0, 0, 0,
+                         0, 0, int(v.battery_pct), 0, 0, 0)
 
 
 def extended_sys_state(v: VehicleState, m: Any) -> None:
-    m.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state(v))
+    wire.EXTENDED_SYS_STATE.send(m, mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state(v))
 
 
 def battery(v: VehicleState, m: Any) -> None:

@@ -20,6 +20,7 @@ from swarm_sitl.fleet_config import ConfigError, FleetConfig
 from swarm_sitl.modes import Input, State
 from swarm_sitl.multirotor import Multirotors
 from swarm_sitl.navigator import Setpoint
+from swarm_sitl.peer_link import Outbox
 from swarm_sitl.telemetry import attitude, estimator_status, gps_raw
 from swarm_sitl.vehicle import Vehicle
 
@@ -93,9 +94,6 @@ class _Mav:
     def estimator_status_send(self, *a) -> None:
         self.sent["est"] = a
 
-    def attitude_send(self, *a) -> None:
-        self.sent["att"] = a
-
 
 def _vehicles(cfg: FleetConfig) -> list[Vehicle]:
     return [Vehicle(sysid=i + 1, spawn_ne=p, rigid_body=True, sensing=cfg.sensing, seed=cfg.seed)
@@ -133,8 +131,10 @@ def test_a_vehicle_takes_off_flies_offboard_and_lands_on_the_airframe() -> None:
     m = _Mav()
     gps_raw(vs[0].vs, m)
     estimator_status(vs[0].vs, m)
-    attitude(vs[0].vs, m)
-    assert m.sent["att"][2] < -0.04  # ATTITUDE: the body's own pitch, nose down
+    enc = mavlink.MAVLink(Outbox(), srcSystem=1, srcComponent=1)
+    attitude(vs[0].vs, enc)  # packed directly (sitl.mavlink_wire): decoded by pymavlink here
+    (att,) = mavlink.MAVLink(None).parse_buffer(enc.file.packets[0])
+    assert att.pitch < -0.04  # ATTITUDE: the body's own pitch, nose down
     assert m.sent["gps"][1] == mavlink.GPS_FIX_TYPE_RTK_FIXED and 5 < m.sent["gps"][11] < 100
     assert m.sent["est"][8] == pytest.approx(PROFILES["rtk"].eph_m)
     for v in vs:
