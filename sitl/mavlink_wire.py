@@ -2,7 +2,7 @@
 
 Building a pymavlink message object to encode one LOCAL_POSITION_NED costs about 8 µs, parsing
 one SET_POSITION_TARGET_LOCAL_NED through pymavlink's byte-by-byte parser 13 µs; a fleet of 30
-sends some 2 000 of the first and receives 1 500 of the second a second. :class:`Packer` packs
+sends 1 500 of the first a second (2 000 messages in all) and receives 1 500 of the second. :class:`Packer` packs
 a message's payload with pymavlink's own ``struct`` (the message class's ``unpacker``, fields in
 wire order), trims trailing zeros as MAVLink 2 does, frames it with the link's sequence number
 and system/component ids and appends the CRC-16/MCRF4XX with the message's CRC extra; it keeps
