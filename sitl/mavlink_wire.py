@@ -2,12 +2,13 @@
 
 Building a pymavlink message object to encode one LOCAL_POSITION_NED costs about 8 µs, parsing
 one SET_POSITION_TARGET_LOCAL_NED through pymavlink's byte-by-byte parser 13 µs; a fleet of 30
-sends 1 500 of the first a second (2 000 messages in all) and receives 1 500 of the second. :class:`Packer` packs
-a message's payload with pymavlink's own ``struct`` (the message class's ``unpacker``, fields in
-wire order), trims trailing zeros as MAVLink 2 does, frames it with the link's sequence number
-and system/component ids and appends the CRC-16/MCRF4XX with the message's CRC extra; it keeps
-the encoder's counters (``seq``, ``total_packets_sent``, ``total_bytes_sent``) as pymavlink's
-``send`` does, so fast and pymavlink-built messages share one sequence on a link.
+sends 1 500 of the first a second (2 000 messages in all) and receives 1 500 of the second.
+:class:`Packer` packs a message's payload with pymavlink's own ``struct`` (the message class's
+``unpacker``, fields in wire order), trims trailing zeros as MAVLink 2 does, frames it with the
+link's sequence number and system/component ids and appends the CRC-16/MCRF4XX with the
+message's CRC extra; it keeps the encoder's counters (``seq``, ``total_packets_sent``,
+``total_bytes_sent``) as pymavlink's ``send`` does, so fast and pymavlink-built messages share
+one sequence on a link.
 :func:`parse_setpoint` decodes a datagram that is exactly one unsigned MAVLink 2
 SET_POSITION_TARGET_LOCAL_NED with a good CRC into a :class:`SetpointMsg`, which has the
 attributes and getters of pymavlink's message that the SITL reads; anything else (another
