@@ -13,7 +13,10 @@ the companion's own loopback config (:func:`companion.link.swarm.zenoh_config.lo
 key expressions (a swarm named ``bench-floor``), a liveliness token, a state-sized put on an
 express publisher at ``--state-rate`` (10 Hz, the companion's default) and a roster put at
 2 Hz, from the same callback; it subscribes to its two neighbours' states, to every roster and
-to liveliness, and only counts what arrives.
+to liveliness, and only counts what arrives. ``--topology router`` makes that session a client
+of the loopback router on ``PORT + 0`` (:func:`~companion.link.swarm.zenoh_config.\
+loopback_client_config`), which the caller runs (``companion router``), as the companion's
+``zenoh.topology = "router"`` does.
 """
 
 from __future__ import annotations
@@ -58,15 +61,21 @@ class Link:
     """The floor's neighbour link: the companion's Zenoh traffic, none of its code."""
 
     def __init__(self, port_base: int, agent_id: int, drones: int, rate_hz: float,
-                 state_rate_hz: float, lease_ms: int = 500) -> None:
+                 state_rate_hz: float, lease_ms: int = 500, topology: str = "mesh") -> None:
         import zenoh
 
         from companion.link.swarm.key_exprs import SwarmKeys
         from companion.link.swarm.wire import STATE_BYTES
-        from companion.link.swarm.zenoh_config import DEFAULT_SPAN, loopback_config
+        from companion.link.swarm.zenoh_config import (
+            DEFAULT_SPAN,
+            loopback_client_config,
+            loopback_config,
+        )
 
-        cfg = loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN),
-                              lease_ms=lease_ms)
+        cfg = (loopback_client_config(agent_id, port_base, lease_ms=lease_ms)
+               if topology == "router" else
+               loopback_config(agent_id, port_base, span=max(drones + 1, DEFAULT_SPAN),
+                               lease_ms=lease_ms))
         self.session = zenoh.open(zenoh.Config.from_json5(cfg))
         self.received = {"state": 0, "roster": 0, "alive": 0}
         keys = SwarmKeys("bench-floor")
@@ -161,11 +170,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drones", type=int, default=1, help="the floor: how many in the ring")
     ap.add_argument("--state-rate", type=float, default=10.0, help="the floor: state puts/s")
     ap.add_argument("--lease-ms", type=int, default=500, help="the floor: zenoh.lease_ms")
+    ap.add_argument("--topology", choices=["mesh", "router"], default="mesh",
+                    help="the floor: peers (mesh) or clients of the router on --zenoh-base + 0")
     a = ap.parse_args(argv)
     if a.zenoh_base is None:
         return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds))
     link = Link(port_base=a.zenoh_base, agent_id=a.id, drones=a.drones, rate_hz=a.rate,
-                state_rate_hz=a.state_rate, lease_ms=a.lease_ms)
+                state_rate_hz=a.state_rate, lease_ms=a.lease_ms, topology=a.topology)
     try:
         return asyncio.run(fly(a.url, a.rate, a.altitude, a.seconds, link))
     finally:

@@ -14,6 +14,7 @@ Results are cached per (drones, rate), so ``bench all`` flies each swarm once.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import statistics
 import subprocess
@@ -21,6 +22,7 @@ import sys
 import tempfile
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,7 +36,7 @@ if TYPE_CHECKING:
 SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
 CENTRE_UP_M = 5.0  # the circle's height, m
-_cache: dict[tuple[int, float, float], dict[str, Any]] = {}
+_cache: dict[tuple[int, float, float, str], dict[str, Any]] = {}
 
 
 
@@ -105,7 +107,8 @@ def ceiling_m(drones: int) -> float:
     return max(30.0, math.ceil(layers_top_m(drones, CENTRE_UP_M) + CEILING_MARGIN_M))
 
 
-def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Path:
+def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int,
+                 topology: str = "mesh") -> Path:
     r = circle_radius_m(drones)
     path.write_text(
         f'[swarm]\nname = "b{uuid.uuid4().hex[:8]}"\ndrones = {list(range(1, drones + 1))}\n'
@@ -113,7 +116,7 @@ def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int) -> Pa
         f"centre_ned_m = [0.0, 0.0, {-CENTRE_UP_M:g}]\n"
         f"[control]\nrate_hz = {rate_hz:g}\n"
         f"[limits]\ngeofence_max_altitude_m = {ceiling_m(drones):g}\n"
-        f"[zenoh]\nport_base = {zenoh_base}\n", encoding="utf-8")
+        f'[zenoh]\nport_base = {zenoh_base}\ntopology = "{topology}"\n', encoding="utf-8")
     return path
 
 
@@ -138,11 +141,13 @@ def _sample(pids: list[int], seconds: float) -> tuple[list[float], list[float]]:
 
 
 def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
-              converge_cap_s: float = 0.0) -> dict[str, Any]:
-    """One swarm flight (cached); ``converge_cap_s`` > 0 waits that long at most for 5 %."""
-    key = (drones, rate_hz, converge_cap_s)
+              converge_cap_s: float = 0.0, topology: str = "mesh") -> dict[str, Any]:
+    """One swarm flight (cached); ``converge_cap_s`` > 0 waits that long at most for 5 %;
+    ``topology``: the loopback recipe's (``router``: the companions are clients of one
+    ``companion router``, whose CPU is sampled too)."""
+    key = (drones, rate_hz, converge_cap_s, topology)
     if key not in _cache:
-        _cache[key] = _fly_swarm(drones, rate_hz, measure_s, converge_cap_s)
+        _cache[key] = _fly_swarm(drones, rate_hz, measure_s, converge_cap_s, topology)
     return _cache[key]
 
 
@@ -161,19 +166,32 @@ def _wait_settled(run: SwarmRun, cap_s: float) -> None:
         time.sleep(0.5)
 
 
+def _in_formation(run: SwarmRun, measure_s: float) -> dict[str, Any]:
+    """After :data:`SETTLE_S`, the companions', the SITL's and the routers' CPU and memory."""
+    time.sleep(SETTLE_S)
+    assert run.sitl is not None
+    n = len(run.procs)
+    routers = [p.pid for p in run.routers.values()]
+    cpu, rss = _sample([*(p.pid for p in run.procs.values()), run.sitl.pid, *routers],
+                       measure_s)
+    return {"companion_cpu_pct": cpu[:n], "companion_rss_mb": rss[:n], "sitl_cpu_pct": cpu[n],
+            "sitl_rss_mb": rss[n], "router_cpu_pct": sum(cpu[n + 1:]) if routers else None}
+
+
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
-               converge_cap_s: float) -> dict[str, Any]:
+               converge_cap_s: float, topology: str) -> dict[str, Any]:
     from companion.analysis.summary import min_separation_m, spacing_series, summarize
     from companion.flight.machine import State
     from companion.ground.rehearsal import SwarmRun
     from companion.logs.reading import read_flight_logs
 
-    out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz,
+    out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz, "topology": topology,
                            "radius_m": round(circle_radius_m(drones), 3)}
     out["quiet_wait_s"], out["idle_before"] = wait_quiet()  # the last flight's processes gone
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
         work = Path(tmp)
-        cfg = write_config(work / "swarm.toml", drones, rate_hz, tcp_base(max(drones, 16) + 1))
+        cfg = write_config(work / "swarm.toml", drones, rate_hz, tcp_base(max(drones, 16) + 1),
+                           topology)
         run = SwarmRun(cfg, drones, work / "run", base_port=udp_base(drones))
         t_start = time.monotonic()
         try:
@@ -182,12 +200,7 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
             out["formed"] = formed
             out["join_s"] = round(time.monotonic() - t_start, 1)
             if formed:
-                time.sleep(SETTLE_S)
-                assert run.sitl is not None
-                pids = [p.pid for p in run.procs.values()]
-                cpu, rss = _sample([*pids, run.sitl.pid], measure_s)
-                out.update(companion_cpu_pct=cpu[:-1], companion_rss_mb=rss[:-1],
-                           sitl_cpu_pct=cpu[-1], sitl_rss_mb=rss[-1])
+                out.update(_in_formation(run, measure_s))
                 _wait_settled(run, converge_cap_s)
             run.command("land")
             run.wait_exit(60.0)
@@ -224,25 +237,29 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
 
 
 def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0,
-                  floor: bool = False) -> dict[str, Any]:
+                  floor: bool = False, topology: str = "mesh") -> dict[str, Any]:
     """``count`` bare MAVSDK baselines (:mod:`bench.baseline_mavsdk`) on one SITL fleet: their
     CPU % of one core and resident memory while all stream, as :func:`fly_swarm` samples them.
     ``floor``: each also carries the companion's Zenoh traffic (its ``--zenoh-base``), in one
-    ring of ``count``."""
+    ring of ``count``; ``topology = "router"``: as clients of one ``companion router`` (its CPU
+    in ``router_cpu_pct``)."""
     from swarm_sitl.process import SitlProcess
 
-    key = (-count, rate_hz, 1.0 if floor else 0.0)
+    key = (-count, rate_hz, 1.0 if floor else 0.0, topology if floor else "")
     if key in _cache:
         return _cache[key]
     script = str(Path(__file__).with_name("baseline_mavsdk.py"))
     base = udp_base(count)
     link: list[str] = []
+    zenoh_base = tcp_base(max(count, 16) + 1)
     if floor:
-        link = ["--zenoh-base", str(tcp_base(max(count, 16) + 1)), "--drones", str(count)]
+        link = ["--zenoh-base", str(zenoh_base), "--drones", str(count), "--topology", topology]
     procs: list[subprocess.Popen[str]] = []
-    out: dict[str, Any] = {"processes": count, "rate_hz": rate_hz, "floor": floor}
+    out: dict[str, Any] = {"processes": count, "rate_hz": rate_hz, "floor": floor,
+                           "topology": topology if floor else None}
     out["quiet_wait_s"], out["idle_before"] = wait_quiet()
-    with SitlProcess(count=count, base_port=base, gcs_port=0) as sitl:
+    with SitlProcess(count=count, base_port=base, gcs_port=0) as sitl, \
+            _floor_router(zenoh_base if floor and topology == "router" else None) as router:
         try:
             for i in range(1, count + 1):
                 procs.append(subprocess.Popen(
@@ -257,8 +274,10 @@ def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0,
                     out["error"] = f"a baseline did not stream: {line.strip()!r}"
                     return out
             time.sleep(SETTLE_S)
-            cpu, rss = _sample([*(p.pid for p in procs), sitl.pid], measure_s)
-            out.update(cpu_pct=cpu[:-1], rss_mb=rss[:-1], sitl_cpu_pct=cpu[-1])
+            cpu, rss = _sample([*(p.pid for p in procs), sitl.pid,
+                                *([router.pid] if router else [])], measure_s)
+            out.update(cpu_pct=cpu[:count], rss_mb=rss[:count], sitl_cpu_pct=cpu[count],
+                       router_cpu_pct=cpu[count + 1] if router else None)
         finally:
             for p in procs:
                 if p.poll() is None:
@@ -271,6 +290,34 @@ def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0,
                     p.wait()
     _cache[key] = out
     return out
+
+
+@contextlib.contextmanager
+def _floor_router(port_base: int | None) -> Iterator[subprocess.Popen[str] | None]:
+    """``companion router`` for the floor's swarm (``bench-floor``) on ``port_base + 0``, up
+    until the block ends (``None``: no router)."""
+    if port_base is None:
+        yield None
+        return
+    with tempfile.TemporaryDirectory(prefix="bench-router-") as tmp:
+        cfg = Path(tmp) / "floor.toml"
+        cfg.write_text(f'[swarm]\nname = "bench-floor"\n[zenoh]\nport_base = {port_base}\n'
+                       'topology = "router"\n', encoding="utf-8")
+        p = subprocess.Popen([sys.executable, "-m", "companion", "router", "--config", str(cfg)],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            assert p.stdout is not None
+            line = p.stdout.readline()
+            if not line.startswith("router: ready"):
+                raise RuntimeError(f"the floor's router did not start: {line.strip()!r}")
+            yield p
+        finally:
+            p.terminate()
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def median(values: list[float] | None) -> float:

@@ -18,6 +18,7 @@ TARGET_MISSED_PCT = 1.0
 TARGET_CPU_RATIO, TARGET_RSS_MB = 1.5, 60.0
 SCALE_NS = (10, 20, 30)
 TARGET_SCALE_N = 30
+TOPOLOGIES = ("mesh", "router")  # the loopback recipe's zenoh.topology
 TARGET_CONSENSUS_RATIO = 1.5
 MIN_SEPARATION_M = 1.0
 
@@ -105,9 +106,26 @@ def run_cost(quick: bool) -> tuple[dict[str, Any], list[Row]]:
         f = fly_swarm(LOOP_DRONES, 50.0, converge_cap_s=_cap_s(LOOP_DRONES))
         b = fly_baselines(LOOP_DRONES, 50.0)
         fl = fly_baselines(LOOP_DRONES, 50.0, floor=True)
+    flr = ({"processes": LOOP_DRONES, "rate_hz": 50.0, "cpu_pct": [4.0] * LOOP_DRONES,
+            "rss_mb": [55.0] * LOOP_DRONES, "router_cpu_pct": 3.0} if quick
+           else fly_baselines(LOOP_DRONES, 50.0, floor=True, topology="router"))
     data, rows = cost_rows(f, b, fl)
-    data["flight"], data["baseline"], data["floor"] = f, b, fl
+    rows.append(router_floor_row(flr, median(b.get("cpu_pct"))))
+    data["flight"], data["baseline"], data["floor"], data["floor_router"] = f, b, fl, flr
     return data, rows
+
+
+def router_floor_row(fl: dict[str, Any], base: float) -> Row:
+    """The floor through a router: per process (MAVSDK + the companion's Zenoh traffic as a
+    client of ``companion router``) plus the router's share of it, beside the baseline."""
+    per, router = median(fl.get("cpu_pct")), fl.get("router_cpu_pct")
+    n = fl["processes"]
+    share = router / n if router is not None else math.nan
+    ratio = (per + share) / base if base and base == base else None
+    return Row("cost", "floor through a router (same traffic, clients of companion router) CPU",
+               f"{fmt(per, 1, ' %')} + router {fmt(router, 1, ' %')} / {n} = "
+               f"{fmt(per + share, 1, ' %')} ({fmt(ratio, 2, '×')} the baseline); "
+               f"{fmt(median(fl.get('rss_mb')), 1, ' MB')}")
 
 
 def real_time(f: dict[str, Any]) -> bool:
@@ -122,26 +140,33 @@ def real_time(f: dict[str, Any]) -> bool:
 
 
 def floor_row(fl: dict[str, Any]) -> Row:
-    """What N floor processes (MAVSDK + the companion's Zenoh traffic, none of its code) and
-    the SITL take of the machine: the share the companions' own code would have to fit in."""
+    """What N floor processes (MAVSDK + the companion's Zenoh traffic, none of its code), the
+    router (topology ``router``) and the SITL take of the machine: the share the companions'
+    own code would have to fit in."""
     procs, sitl = sum(fl.get("cpu_pct") or [math.nan]), fl.get("sitl_cpu_pct", math.nan)
+    router = fl.get("router_cpu_pct")
+    total = procs + sitl + (router or 0.0)
     cap = 100.0 * (os.cpu_count() or 1)
-    return Row("scale", f"floor at N = {fl['processes']} (MAVSDK + Zenoh each, SITL; "
-               f"{fl['rate_hz']:g} Hz)",
-               f"{fmt(procs, 0, ' %')} + SITL {fmt(sitl, 0, ' %')} = "
-               f"{fmt(procs + sitl, 0, ' %')} of the machine's {cap:.0f} % "
-               f"({fmt(median(fl.get('cpu_pct')), 1, ' %')} per process)")
+    topology = fl.get("topology") or "mesh"
+    return Row("scale", f"{topology} floor at N = {fl['processes']} (MAVSDK + Zenoh each, "
+               f"SITL; {fl['rate_hz']:g} Hz)",
+               f"{fmt(procs, 0, ' %')}" + (f" + router {fmt(router, 0, ' %')}"
+                                            if router is not None else "")
+               + f" + SITL {fmt(sitl, 0, ' %')} = {fmt(total, 0, ' %')} of the machine's "
+               f"{cap:.0f} % ({fmt(median(fl.get('cpu_pct')), 1, ' %')} per process)")
 
 
-def scale_rows(flights: list[dict[str, Any]], fl: dict[str, Any] | None = None
+def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | None = None
                ) -> tuple[dict[str, Any], list[Row]]:
-    """``fl``: the floor at the target N (:func:`floor_row`), when measured."""
-    ok = [f["drones"] for f in flights if real_time(f)]
-    best = max(ok) if ok else 0
+    """``flights`` of either topology (``topology``, default mesh); ``floors``: the floor at
+    the target N per topology (:func:`floor_row`), when measured. The largest N flown in real
+    time, per topology."""
     rows = []
     for f in flights:
+        router = f.get("router_cpu_pct")
         rows.append(Row(
-            "scale", f"N = {f['drones']} (circle r = {f['radius_m']:.1f} m)",
+            "scale", f"{f.get('topology', 'mesh')} N = {f['drones']} (circle r = "
+            f"{f['radius_m']:.1f} m)",
             f"{'real time' if real_time(f) else 'NOT real time'}: missed "
             f"{fmt(f.get('missed_pct'), 2, ' %')}, all in formation at "
             f"{fmt(f.get('all_in_formation_s'), 1)} s, from there 5 % in "
@@ -151,25 +176,36 @@ def scale_rows(flights: list[dict[str, Any]], fl: dict[str, Any] | None = None
             f"{fmt(f.get('min_separation_m'), 2, ' m')} (whole flight "
             f"{fmt(f.get('min_separation_flying_m'), 2, ' m')}), companion CPU "
             f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
-            f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"))
-    if fl is not None:
-        rows.append(floor_row(fl))
-    rows.append(Row("scale", "largest N flown in real time", str(best), f"≥ {TARGET_SCALE_N}",
-                    best >= TARGET_SCALE_N))
-    return {"largest_real_time_n": best, "flights": flights, "floor": fl}, rows
+            f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"
+            + (f", router {fmt(router, 0, ' %')}" if router is not None else "")))
+    rows += [floor_row(fl) for fl in floors or []]
+    best: dict[str, int] = {}
+    for topology in TOPOLOGIES:
+        mine = [f for f in flights if f.get("topology", "mesh") == topology]
+        if not mine:
+            continue
+        best[topology] = max((f["drones"] for f in mine if real_time(f)), default=0)
+        rows.append(Row("scale", f"largest N flown in real time ({topology})",
+                        str(best[topology]), f"≥ {TARGET_SCALE_N}",
+                        best[topology] >= TARGET_SCALE_N))
+    return {"largest_real_time_n": best, "flights": flights, "floors": floors}, rows
 
 
 def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
-    flights = []
-    for n in SCALE_NS:
-        f = _fake_flight(n, 50.0) if quick else fly_swarm(n, 50.0, converge_cap_s=_cap_s(n))
-        flights.append(f)
-        if not f.get("formed") or (f.get("missed_pct") or 0.0) >= TARGET_MISSED_PCT:
-            break  # out of CPU: a larger swarm will not do better
-    fl = ({"processes": TARGET_SCALE_N, "rate_hz": 50.0, "cpu_pct": [5.5] * TARGET_SCALE_N,
-           "rss_mb": [50.0] * TARGET_SCALE_N, "sitl_cpu_pct": 21.0} if quick
-          else fly_baselines(TARGET_SCALE_N, 50.0, floor=True))
-    return scale_rows(flights, fl)
+    flights, floors = [], []
+    for topology in TOPOLOGIES:
+        for n in SCALE_NS:
+            f = ({**_fake_flight(n, 50.0), "topology": topology} if quick
+                 else fly_swarm(n, 50.0, converge_cap_s=_cap_s(n), topology=topology))
+            flights.append(f)
+            if not f.get("formed") or (f.get("missed_pct") or 0.0) >= TARGET_MISSED_PCT:
+                break  # out of CPU: a larger swarm will not do better
+        floors.append({"processes": TARGET_SCALE_N, "rate_hz": 50.0, "topology": topology,
+                       "cpu_pct": [5.5] * TARGET_SCALE_N, "rss_mb": [50.0] * TARGET_SCALE_N,
+                       "sitl_cpu_pct": 21.0,
+                       "router_cpu_pct": 8.0 if topology == "router" else None} if quick
+                      else fly_baselines(TARGET_SCALE_N, 50.0, floor=True, topology=topology))
+    return scale_rows(flights, floors)
 
 
 def _fake_flight(drones: int, rate_hz: float) -> dict[str, Any]:

@@ -24,10 +24,14 @@ class NetnsSwarmRun(SwarmRun):
     """:class:`SwarmRun` with each computer in its own namespace of ``lab``: the SITL, the
     router (``router=True``) and the roster watcher in the ground station's, companion *i* in
     drone *i*'s, dialling its vehicle over the MAVLink cable (``udpout://``; the SITL replies
-    to whoever last sent). Stopping is SwarmRun's, by PID, plus the router's."""
+    to whoever last sent). With ``host_of`` (drone id → the lab computer it runs on) the
+    companions share computers instead, and dial their vehicles over the Wi-Fi: a rehearsal
+    spread over laptops. Stopping is SwarmRun's, by PID, plus the router's."""
 
-    def __init__(self, lab: Lab, config_path: Path, out_dir: Path, router: bool) -> None:
-        super().__init__(config_path, lab.drones, out_dir)
+    def __init__(self, lab: Lab, config_path: Path, out_dir: Path, router: bool,
+                 host_of: dict[int, int] | None = None) -> None:
+        super().__init__(config_path, len(host_of) if host_of else lab.drones, out_dir)
+        self.host_of = host_of
         self.lab = lab
         self.with_router = router
         self.router: NsProcess | None = None
@@ -50,8 +54,12 @@ class NetnsSwarmRun(SwarmRun):
                                          str(self.config_path)])
             self.router.line("router: ready", 30.0)
         self.watcher = NsWatcher(gs, self.config_path)  # type: ignore[assignment]
-        for i, ns in self.lab.drone_ns.items():
-            url = f"udpout://{cable_addrs(i)[0]}:{vehicle_ports[i - 1]}"
+        for i in range(1, self.drones + 1):
+            if self.host_of is None:
+                ns, url = self.lab.drone_ns[i], f"udpout://{cable_addrs(i)[0]}:"
+            else:
+                ns, url = self.lab.drone_ns[self.host_of[i]], f"udpout://{GS_WIFI_ADDR}:"
+            url += vehicle_ports[i - 1]
             proc = NsProcess(ns, [py, "-m", "companion", "run", "--config",
                                   str(self.config_path), "--id", str(i), "--connect", url,
                                   "--log-dir", str(self.log_dir), "--autostart"],
@@ -110,18 +118,20 @@ def land_everyone(run: NetnsSwarmRun, rounds: int = 5) -> None:
 
 
 def field_swarm(lab: Lab, profile: str, tmp_path: Path,
-                tables: dict[str, dict[str, Any]] | None = None) -> NetnsSwarmRun:
+                tables: dict[str, dict[str, Any]] | None = None,
+                host_of: dict[int, int] | None = None) -> NetnsSwarmRun:
     """A :class:`NetnsSwarmRun` of ``profile`` (``field-mesh`` or ``field-router``) for every
-    drone of ``lab``, with fresh keys from ``companion keys`` and the keys of ``tables`` set in
-    the profile's copy. Not started."""
+    drone of ``lab`` (or of ``host_of``: see NetnsSwarmRun), with fresh keys from ``companion
+    keys`` and the keys of ``tables`` set in the profile's copy. Not started."""
     router = profile == "field-router"
+    drones = len(host_of) if host_of else lab.drones
     keys = tmp_path / "keys"
     made = subprocess.run([sys.executable, "-m", "companion", "keys", "--out", str(keys),
-                           "--drones", str(lab.drones),
+                           "--drones", str(drones),
                            *(["--routers", "router"] if router else [])],
                           capture_output=True, text=True, timeout=60)
     assert made.returncode == 0, made.stderr
     cfg = profile_copy(profile, tmp_path / "profile", swarm=f"n{uuid.uuid4().hex[:8]}",
-                       drones=range(1, lab.drones + 1), keys=keys,
+                       drones=range(1, drones + 1), keys=keys,
                        replace={"192.168.1.10": GS_WIFI_ADDR}, tables=tables)
-    return NetnsSwarmRun(lab, cfg, tmp_path / "run", router)
+    return NetnsSwarmRun(lab, cfg, tmp_path / "run", router, host_of)

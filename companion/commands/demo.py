@@ -130,8 +130,11 @@ def secure_demo_config(config: Path, drones: int, out: Path) -> Path:
     security.update(profile="mtls", keys_dir=str(keys))
     operators = security.setdefault("operators", ["operator"])
     data.setdefault("swarm", {})["drones"] = list(range(1, drones + 1))
+    routers = []
+    if data.get("zenoh", {}).get("topology") == "router":  # the router's certificate too
+        routers = [security.setdefault("router", "router")]
     write_swarm_keys(keys, str(data["swarm"].get("name", "sitl")), range(1, drones + 1),
-                     operators)
+                     operators, routers)
     path = out / "swarm-secure.toml"
     out.mkdir(parents=True, exist_ok=True)
     path.write_text(tomli_w.dumps(data), encoding="utf-8")
@@ -204,9 +207,18 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
         config = secure_demo_config(config, drones, out)
         say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
     run = SwarmRun(config, drones, out, sitl_args=sitl)
-    page = start_console(config, console, say) if console else None
+    page = None
     try:
+        run.start_routers()  # zenoh.topology = "router": before anyone needs them
+        if run.routers:
+            say(f"{len(run.routers)} Zenoh router(s) up (companion router, pid "
+                f"{', '.join(str(p.pid) for p in run.routers.values())})")
+        page = start_console(config, console, say) if console else None
         ok = _fly(run, drones, formation_s, say)
+    except RuntimeError as exc:  # a router that did not start
+        say(f"failed: {exc}")
+        run.stop()
+        ok = False
     finally:
         stop_console(page)
     summary = _report(run, out, say)

@@ -165,10 +165,27 @@ def _check_semantics(cfg: SwarmConfig) -> list[tuple[str, str]]:
         problems.append(("security.router", f"{sec.router!r} is an operator's certificate "
                          "(security.operator, security.operators); the router needs its own: "
                          "companion keys --routers NAME"))
+    problems += _topology_problems(cfg)
     for drone_id in cfg.drone:
         if not drone_id.isdigit() or not 1 <= int(drone_id) <= MAX_AGENT_ID:
             problems.append((f"drone.{drone_id}", "drone tables are named by id "
                              f"1..{MAX_AGENT_ID}: [drone.2]"))
+    return problems
+
+
+def _topology_problems(cfg: SwarmConfig) -> list[tuple[str, str]]:
+    """``zenoh.routers`` belongs to the loopback router recipe; its routers need a certificate
+    under ``mtls``."""
+    z, sec = cfg.zenoh, cfg.security
+    problems: list[tuple[str, str]] = []
+    if z.routers > 1 and z.topology != "router":
+        problems.append(("zenoh.routers", "needs zenoh.topology = \"router\""))
+    elif z.routers > 1 and (z.config_file or z.config is not None):
+        problems.append(("zenoh.routers", "is for the loopback recipe; with zenoh.config_file "
+                         "the routers are in the Zenoh files (docs: Several routers)"))
+    if z.topology == "router" and sec.profile == "mtls" and sec.router is None:
+        problems.append(("security.router", "zenoh.topology = \"router\" with mtls needs the "
+                         "router's certificate name (companion keys --routers router)"))
     return problems
 
 

@@ -151,6 +151,12 @@ class ZenohSection(_Model):
     router_config_file: str | None = None
     lease_ms: Annotated[int, Field(ge=100, le=60_000)] = 500
     port_base: Annotated[int, Field(ge=1024, le=65000)] = 7447
+    #: The loopback recipe's shape (no ``config_file``): ``mesh`` = every drone a peer of every
+    #: other; ``router`` = every drone and tool a client of ``companion router`` on
+    #: ``port_base + 0`` (docs "Swarm link", "Mesh or router").
+    topology: Literal["mesh", "router"] = "mesh"
+    #: Loopback routers, linked (topology ``router``): router k listens on ``port_base + k``.
+    routers: Annotated[int, Field(ge=1, le=16)] = 1
 
 
 class FlightSection(_Model):

@@ -1,6 +1,8 @@
 """A rehearsal on one machine: the bundled SITL fleet plus one ``companion run`` process per
-vehicle, on loopback ports, watched through the swarm's roster; every process it starts is
-stopped by its PID (SIGINT first: the companions land)."""
+vehicle, on loopback ports, watched through the swarm's roster; with ``zenoh.topology =
+"router"`` (the loopback recipe) it starts the swarm's ``companion router`` processes first.
+Every process it starts is stopped by its PID (SIGINT first: the companions land; the routers
+last)."""
 
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from companion.config.load import load_config
 from companion.config.schema import SwarmConfig
 from companion.flight.machine import State
 from companion.ground.status_table import swarm_rows
-from companion.link.swarm.session import zenoh_json5
+from companion.link.swarm.session import loopback_routers, zenoh_json5
 from companion.link.swarm.wire import AgentState
 from companion.logs.reading import read_flight_logs
 
@@ -53,6 +55,9 @@ class SwarmRun:
         self.sitl: SitlProcess | None = None
         self.procs: dict[int, subprocess.Popen[bytes]] = {}
         self.watcher: RosterWatcher | None = None
+        #: The loopback routers' processes by index (``zenoh.topology = "router"``).
+        self.routers: dict[int, subprocess.Popen[bytes]] = {}
+        self.router_exits: dict[int, int] = {}
         self.sitl_exit: dict[str, object] = {}
 
     @property
@@ -66,6 +71,7 @@ class SwarmRun:
         self.out.mkdir(parents=True, exist_ok=True)
         for old in self.log_dir.glob("agent-*.csv"):
             old.unlink()
+        self.start_routers()
         base = self.base_port or free_udp_base(self.drones)
         sitl = SitlProcess(count=self.drones, base_port=base, gcs_port=0,
                            args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args])
@@ -85,6 +91,53 @@ class SwarmRun:
         with (self.out / f"companion-{i}.out").open("ab" if i in self.procs else "wb") as f:
             self.procs[i] = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
         return self.procs[i]
+
+    def start_routers(self) -> None:
+        """Every loopback router the config needs and that is not running, each up (its ready
+        line) before this returns."""
+        for k in range(loopback_routers(self.cfg)):
+            if k not in self.routers or self.routers[k].poll() is not None:
+                self.start_router(k)
+
+    def start_router(self, k: int, timeout_s: float = 20.0) -> subprocess.Popen[bytes]:
+        """``companion router --index k`` (again: its output file is appended to); raises
+        ``RuntimeError`` if it is not ready within ``timeout_s``."""
+        from companion.ground.router_node import READY_PREFIX
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        path = self.out / f"router-{k}.out"
+        with path.open("ab") as f:
+            start = f.tell()
+            p = subprocess.Popen([sys.executable, "-m", "companion", "router", "--config",
+                                  str(self.config_path), "--index", str(k)],
+                                 stdout=f, stderr=subprocess.STDOUT,
+                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.routers[k] = p
+        end = time.monotonic() + timeout_s
+        while READY_PREFIX.encode() not in path.read_bytes()[start:]:
+            if p.poll() is not None or time.monotonic() > end:
+                self.stop_router(k)
+                raise RuntimeError(f"router {k} did not start: "
+                                   f"{path.read_text(errors='replace')[start:].strip()}")
+            time.sleep(0.05)
+        return p
+
+    def stop_router(self, k: int, sig: int = signal.SIGINT) -> int | None:
+        """Stop loopback router ``k`` (``sig``: SIGINT is a clean stop, SIGKILL a crash); its
+        exit code, also kept in ``router_exits``."""
+        p = self.routers.pop(k, None)
+        if p is None:
+            return None
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, sig)
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.router_exits[k] = p.returncode
+        return p.returncode
 
     # --- watching ----------------------------------------------------------------------
     def roster(self) -> dict[int, AgentState]:
@@ -173,6 +226,8 @@ class SwarmRun:
         if self.watcher is not None:
             self.watcher.close()
             self.watcher = None
+        for k in list(self.routers):
+            self.stop_router(k)
         if self.sitl is not None:
             sitl, self.sitl = self.sitl, None
             sitl.stop()

@@ -2,11 +2,14 @@
 
 Theory of operation
 -------------------
-In the router profile (``configs/field-router.toml``) the drones and the operator's tools are
-Zenoh *clients*: each has one link, to this router, which routes every publication,
-subscription and liveliness token between them. A Python session in mode ``router`` routes by
-itself, so no ``zenohd`` binary is needed (zenoh.md). Its config is
-``zenoh.router_config_file`` (``--listen`` replaces its listen endpoints); with
+In the router profile (``configs/field-router.toml``, or ``zenoh.topology = "router"`` on
+loopback) the drones and the operator's tools are Zenoh *clients*: each has one link, to this
+router, which routes every publication, subscription and liveliness token between them. A
+Python session in mode ``router`` routes by itself, so no ``zenohd`` binary is needed
+(zenoh.md). Its config is ``zenoh.router_config_file``, else the loopback recipe's router
+``--index`` (:func:`companion.link.swarm.zenoh_config.loopback_router_config`); ``--listen``
+replaces its listen endpoints, ``--connect`` links it to other routers (one per ground
+station: routers route between themselves); with
 ``security.profile = "mtls"`` the config layer adds mutual TLS with the certificate named by
 ``security.router`` and the router's access control
 (:func:`companion.link.swarm.zenoh_config.security_blocks` with ``router=True``).
@@ -44,11 +47,12 @@ READY_PREFIX = "router: ready"
 
 
 def run_router(cfg: SwarmConfig, listen: Sequence[str] = (),
-               stop: threading.Event | None = None) -> int:
+               stop: threading.Event | None = None, *, index: int = 0,
+               connect: Sequence[str] = ()) -> int:
     """Route the swarm until SIGINT/SIGTERM (or ``stop`` is set); 0 after a clean stop."""
     import zenoh
 
-    json5 = router_json5(cfg, listen)
+    json5 = router_json5(cfg, listen, index, connect)
     stop = stop or threading.Event()
     previous = _on_signals(stop)
     try:

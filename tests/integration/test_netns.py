@@ -29,6 +29,7 @@ pytestmark = pytest.mark.slow
 DRONES = 3
 LOSS_PCT, DELAY_MS = 10.0, 20.0
 FORMATION_S = 20.0
+HOSTS_LOSS_PCT, HOSTS_DELAY_MS = 2.0, 10.0  # a laptop LAN (with some loss)
 
 
 @pytest.fixture
@@ -41,12 +42,13 @@ def lab(tmp_path: Path):
         yield made
 
 
-def fly(lab: Lab, profile: str, tmp_path: Path) -> tuple[NetnsSwarmRun, dict[int, int | None]]:
-    run = field_swarm(lab, profile, tmp_path)
+def fly(lab: Lab, profile: str, tmp_path: Path, formation_s: float = FORMATION_S,
+        host_of: dict[int, int] | None = None) -> tuple[NetnsSwarmRun, dict[int, int | None]]:
+    run = field_swarm(lab, profile, tmp_path, host_of=host_of)
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 150.0), run.progress_line()
-        run.wait_until(lambda: False, FORMATION_S)
+        run.wait_until(lambda: False, formation_s)
         land_everyone(run)
         codes = run.wait_exit(90.0)
     finally:
@@ -54,18 +56,19 @@ def fly(lab: Lab, profile: str, tmp_path: Path) -> tuple[NetnsSwarmRun, dict[int
     return run, codes
 
 
-def check_and_report(run: NetnsSwarmRun, codes: dict[int, int | None], what: str) -> None:
-    s = run.summary()
+def check_and_report(run: NetnsSwarmRun, codes: dict[int, int | None], what: str,
+                     min_sep_m: float = 0.5) -> None:
+    s, lab = run.summary(), run.lab
     sep_m = run.sitl_exit.get("min_separation_flying_m")
-    print(f"{what} under {LOSS_PCT:g} % loss + {DELAY_MS:g} ms delay ({run.lab.impairment}): "
-          f"time to 5 % spacing {s.time_to_spacing_5pct_s} s, final spacing error "
+    print(f"{what} under {lab.loss_pct:g} % loss + {lab.delay_ms:g} ms delay ({lab.impairment}):"
+          f" time to 5 % spacing {s.time_to_spacing_5pct_s} s, final spacing error "
           f"{s.final_spacing_error_pct} %, min separation (SITL truth, airborne) {sep_m} m, "
           f"sample→setpoint median {s.latency_ms_median} ms")
-    assert codes == dict.fromkeys(range(1, DRONES + 1), 0), codes
-    assert s.agents == DRONES
+    assert codes == dict.fromkeys(range(1, run.drones + 1), 0), codes
+    assert s.agents == run.drones
     assert s.time_to_spacing_5pct_s is not None, s
     assert s.final_spacing_error_pct is not None and s.final_spacing_error_pct < 5.0, s
-    assert sep_m is not None and float(str(sep_m)) > 0.5, run.sitl_exit
+    assert sep_m is not None and float(str(sep_m)) > min_sep_m, run.sitl_exit
     if run.with_router:
         assert run.router_exit == 0, (run.out / "router.out").read_text()
 
@@ -119,3 +122,21 @@ def test_a_router_outage_then_the_operators_land_ends_with_everyone_on_the_groun
           "included)")
     assert codes == dict.fromkeys(range(1, DRONES + 1), 0), codes
     assert closest is not None and float(str(closest)) >= 1.0, run.sitl_exit
+
+
+@pytest.mark.timeout(300)
+def test_a_rehearsal_spread_over_three_hosts_flies_through_the_router(tmp_path):
+    """The SITL (all four vehicles) and ``companion router`` on one host, two companions on
+    each of two other hosts, dialling their vehicles over the impaired Wi-Fi (``udpout://`` to
+    the SITL's address: its MAVLink ports are on every address of its host) and meeting only
+    through the router (clients, mTLS): the multi-host rehearsal of docs/deploy.md on three
+    namespaces. Four drones form, fly 10 s and land on the operator's ``land``."""
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"cannot make network namespaces here: {reason}")
+    t0 = time.monotonic()
+    with Lab(2, HOSTS_LOSS_PCT, HOSTS_DELAY_MS, tmp_path) as lab:
+        run, codes = fly(lab, "field-router", tmp_path, formation_s=10.0,
+                         host_of={1: 1, 2: 1, 3: 2, 4: 2})
+    check_and_report(run, codes, f"three hosts, four drones ({time.monotonic() - t0:.0f} s in "
+                     "all)", min_sep_m=1.0)

@@ -15,7 +15,8 @@ from bench.flights import (
     missed_deadlines,
     theory_consensus_s,
 )
-from bench.stack import cost_rows, floor_row, real_time
+from bench.stack import cost_rows, floor_row, real_time, router_floor_row
+from bench.zenoh_bench import crossover_n
 from companion.analysis.summary import SpacingSeries
 from companion.logs.flight_log import FlightLog
 from swarm_sitl.intervals import IntervalHistogram
@@ -34,10 +35,16 @@ def test_bench_all_quick_writes_every_part_and_its_rows(tmp_path, capsys):
     conv = doc["parts"]["convergence"]["runs"]
     assert [c["n"] for c in conv] == [3, 10, 25]
     assert doc["parts"]["analysis"]["peak_rss_mb"] > 10
-    assert doc["parts"]["cost"]["floor"]["cpu_pct"] and doc["parts"]["scale"]["floor"]["processes"]
+    assert doc["parts"]["cost"]["floor"]["cpu_pct"] and doc["parts"]["cost"]["floor_router"]
+    assert [f["topology"] for f in doc["parts"]["scale"]["floors"]] == ["mesh", "router"]
+    assert set(doc["parts"]["scale"]["largest_real_time_n"]) == {"mesh", "router"}
     table = capsys.readouterr().out
-    assert "companion / baseline CPU" in table and "largest N flown in real time" in table
-    assert "floor at N = 30" in table
+    assert "companion / baseline CPU" in table and "floor through a router" in table
+    for topology in ("mesh", "router"):
+        assert f"largest N flown in real time ({topology})" in table
+        assert f"{topology} floor at N = 30" in table
+        assert f"{topology} N = 3: one-way state latency" in table
+    assert "router's total CPU is below the mesh's from N =" in table
 
 
 def test_the_floor_is_set_beside_the_baseline_and_summed_against_the_machine(monkeypatch):
@@ -53,7 +60,18 @@ def test_the_floor_is_set_beside_the_baseline_and_summed_against_the_machine(mon
     row = floor_row({"processes": 30, "rate_hz": 50.0, "cpu_pct": [5.5] * 30,
                      "sitl_cpu_pct": 21.0})
     assert row.value == "165 % + SITL 21 % = 186 % of the machine's 200 % (5.5 % per process)"
+    assert row.what.startswith("mesh floor at N = 30")
     assert row.met is None  # a figure, not a target
+
+
+def test_the_floor_through_a_router_counts_the_routers_share_and_the_crossover_interpolates():
+    row = router_floor_row({"processes": 10, "cpu_pct": [3.0] * 10, "rss_mb": [50.0] * 10,
+                            "router_cpu_pct": 10.0}, 2.0)
+    assert row.value == "3.0 % + router 10.0 % / 10 = 4.0 % (2.00× the baseline); 50.0 MB"
+    # the figures: mesh 30 peers 130 %, router 58 %; 10 agents 22 % against 12 %
+    assert crossover_n({10: 22.0, 30: 130.0}, {10: 12.0, 30: 58.0}) == 10.0
+    assert math.isclose(crossover_n({3: 3.0, 10: 22.0}, {3: 6.0, 10: 12.0}), 3 + 7 * 3 / 13)
+    assert crossover_n({3: 3.0, 10: 5.0}, {3: 6.0, 10: 12.0}) is None
 
 
 def test_missed_deadlines_counts_gaps_over_one_and_a_half_periods():

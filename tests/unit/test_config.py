@@ -40,6 +40,13 @@ def test_default_file_is_the_paper_setup():
         ({"drone": {"x": {}}}, "drone.x", "id"),
         ({"control": {"state_rate_hz": 2.0}}, "flight.neighbour_timeout_s", "4 state periods"),
         ({"control": {"state_rate_hz": 0.5}}, "control.state_rate_hz", "greater than or equal"),
+        ({"zenoh": {"topology": "star"}}, "zenoh.topology", "'mesh' or 'router'"),
+        ({"zenoh": {"routers": 2}}, "zenoh.routers", "zenoh.topology = \"router\""),
+        ({"zenoh": {"topology": "router", "routers": 0}}, "zenoh.routers", "greater than"),
+        ({"zenoh": {"topology": "router", "routers": 2, "config_file": "z.json5"}},
+         "zenoh.routers", "loopback recipe"),
+        ({"zenoh": {"topology": "router"}, "security": {"profile": "mtls"}}, "security.router",
+         "--routers router"),
     ],
 )
 def test_each_bad_value_is_one_line_naming_the_key(data, key, words):

@@ -20,7 +20,9 @@ from companion.errors import ConfigError
 from companion.link.swarm.certs import identity_problem, loose_keys
 from companion.link.swarm.zenoh_config import (
     Secure,
+    loopback_client_config,
     loopback_config,
+    loopback_router_config,
     one_line,
     security_blocks,
 )
@@ -39,8 +41,18 @@ def zenoh_json5(cfg: SwarmConfig, drone_id: int | None) -> str:
     if z.config is not None:
         _parse(json.dumps(z.config), "zenoh.config")
         return _secured(json.dumps(z.config), cfg, drone_id, "zenoh.config")
-    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms,
-                           secure=secure_session(cfg, drone_id, verify_names=True))
+    secure = secure_session(cfg, drone_id, verify_names=True)
+    if z.topology == "router":
+        return loopback_client_config(drone_id, z.port_base, z.routers, z.lease_ms, secure)
+    return loopback_config(drone_id, z.port_base, lease_ms=z.lease_ms, secure=secure)
+
+
+def loopback_routers(cfg: SwarmConfig) -> int:
+    """How many loopback routers the swarm needs (``companion router --index 0 ..``): 0 in
+    a mesh or where the Zenoh files are the user's."""
+    z = cfg.zenoh
+    loopback = not z.config_file and z.config is None
+    return z.routers if loopback and z.topology == "router" else 0
 
 
 def check_sessions(cfg: SwarmConfig, drone_id: int | None, listen_free: bool = True) -> None:
@@ -100,17 +112,52 @@ def _read(path: str, key: str) -> str:
         raise ConfigError(key, f"cannot read {path}: {exc}") from None
 
 
-def router_json5(cfg: SwarmConfig, listen: Sequence[str] = ()) -> str:
+def router_json5(cfg: SwarmConfig, listen: Sequence[str] = (), index: int = 0,
+                 connect: Sequence[str] = ()) -> str:
     """The session config of ``companion router``: ``zenoh.router_config_file`` (mode
-    ``router``) with its listen endpoints replaced by ``listen`` if given, secured like
-    :func:`zenoh_json5` but with ``security.router``'s certificate and the router's access
-    control (:func:`~companion.link.swarm.zenoh_config.security_blocks` with ``router=True``)."""
-    key = "zenoh.router_config_file"
-    if not cfg.zenoh.router_config_file:
-        raise ConfigError(key, "companion router needs a Zenoh JSON5 file in mode \"router\" "
-                          "(e.g. configs/zenoh/field-router.json5)")
+    ``router``), else with ``zenoh.topology = "router"`` loopback router ``index`` of the
+    recipe; its listen endpoints replaced by ``listen`` and ``connect`` (other routers) added
+    to its own, if given; secured like :func:`zenoh_json5` but with ``security.router``'s
+    certificate and the router's access control
+    (:func:`~companion.link.swarm.zenoh_config.security_blocks` with ``router=True``)."""
     import zenoh
 
+    key, z = "zenoh.router_config_file", cfg.zenoh
+    if z.router_config_file:
+        if index:
+            raise ConfigError("--index", "is for the loopback recipe (zenoh.topology = "
+                              "\"router\" without zenoh.router_config_file)")
+        zc = _router_file(cfg)
+    elif loopback_routers(cfg):
+        if not 0 <= index < z.routers:
+            raise ConfigError("--index", f"must be in 0..{z.routers - 1} (zenoh.routers = "
+                              f"{z.routers})")
+        sec = secure_session(cfg, None, verify_names=True, router=True)
+        zc = zenoh.Config.from_json5(
+            loopback_router_config(index, z.port_base, z.routers, z.lease_ms, sec))
+    else:
+        raise ConfigError(key, "companion router needs a Zenoh JSON5 file in mode \"router\" "
+                          "(e.g. configs/zenoh/field-router.json5), or zenoh.topology = "
+                          "\"router\" for the loopback recipe")
+    for flag, path, endpoints, keep in (("--listen", "listen/endpoints", listen, False),
+                                        ("--connect", "connect/endpoints", connect, True)):
+        if endpoints:
+            old = json.loads(zc.get_json(path) or "[]") if keep else []
+            try:
+                zc.insert_json5(path, json.dumps([*_per_mode(old, "router"), *endpoints]))
+            except zenoh.ZError as exc:
+                raise ConfigError(flag, f"{', '.join(endpoints)}: {exc}") from None
+    if not z.router_config_file:
+        return str(zc)  # the recipe's: secured already
+    return _secured(str(zc), cfg, None, key, router=True)
+
+
+def _router_file(cfg: SwarmConfig) -> Any:
+    """``zenoh.router_config_file`` parsed; its mode must be ``router``."""
+    import zenoh
+
+    key = "zenoh.router_config_file"
+    assert cfg.zenoh.router_config_file
     zc = _parse(_read(cfg.zenoh.router_config_file, key), key)
     try:
         mode = json.loads(zc.get_json("mode") or "null")
@@ -118,12 +165,7 @@ def router_json5(cfg: SwarmConfig, listen: Sequence[str] = ()) -> str:
         raise ConfigError(key, f"not a valid Zenoh config: {one_line(str(exc))}") from None
     if mode != "router":
         raise ConfigError(key, f"mode must be \"router\", got {json.dumps(mode)}")
-    if listen:
-        try:
-            zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        except zenoh.ZError as exc:
-            raise ConfigError("--listen", f"{', '.join(listen)}: {exc}") from None
-    return _secured(str(zc), cfg, None, key, router=True)
+    return zc
 
 
 def secure_session(cfg: SwarmConfig, drone_id: int | None, verify_names: bool,

@@ -22,6 +22,18 @@ A lower id that starts late is dialled by the higher ones within the 500 ms retr
 the span, so it sees whichever agents are up. Agents with ``id >= span`` dial the whole span and
 need at least one agent of the span to be running (or gossip from one that is). Opening a
 session never waits more than ``scouting/delay`` (200 ms) for absent endpoints.
+
+Loopback routers (:func:`loopback_client_config`, :func:`loopback_router_config`)
+-----------------------------------------------------------------------------------
+``zenoh.topology = "router"``: every drone and tool is a Zenoh *client* with one link, to a
+router (``companion router``); nobody listens but the routers. Router ``k`` of ``routers``
+listens on ``tcp/127.0.0.1:<port_base + k>`` (one router: ``port_base + 0``, the port no drone
+of the mesh uses) and connects to every lower router (the mesh's "all lower ids" rule: any
+routers that are up form one network). Drone ``i`` lists router ``i mod routers`` first and
+the others after it: a client links to the first it reaches, so the drones spread over the
+routers, and one whose router dies re-dials down the list (the same router once it is back).
+A client opening its session waits ``connect/timeout_ms`` for a router (drones 30 s, as the
+field client; tools 5 s), then fails. Lease, retry and handshake timeouts are the mesh's.
 """
 
 from __future__ import annotations
@@ -64,25 +76,82 @@ def loopback_config(
     else:
         listen = [f"{proto}/127.0.0.1:{port_base + agent_id}"]
         dial = range(min(agent_id, span))
-    cfg: dict[str, Any] = {
-        "mode": "peer",
+    cfg = _base("peer", listen, [f"{proto}/127.0.0.1:{port_base + i}" for i in dial],
+                lease_ms, gossip=True)
+    return _with_security(cfg, secure, agent_id)
+
+
+#: How long a loopback client waits for a router when its session opens: a drone, a tool.
+ROUTER_WAIT_MS = {"drone": 30_000, "tool": 5_000}
+
+
+def router_endpoint(k: int, port_base: int, secure: bool = False) -> str:
+    """Loopback router ``k``'s listen endpoint (``port_base + k``)."""
+    return f"{'tls' if secure else 'tcp'}/127.0.0.1:{port_base + k}"
+
+
+def loopback_client_config(agent_id: int | None, port_base: int, routers: int = 1,
+                           lease_ms: int = 500, secure: Secure | None = None) -> str:
+    """Drone ``agent_id``'s (``None``: a tool's) session as a client of the loopback routers."""
+    _check_routers(routers, port_base, lease_ms)
+    first = 0 if agent_id is None else agent_id % routers
+    order = [(first + k) % routers for k in range(routers)]
+    cfg = _base(
+        "client", [], [router_endpoint(k, port_base, secure is not None) for k in order],
+        lease_ms, gossip=False)
+    cfg["connect"]["timeout_ms"] = ROUTER_WAIT_MS["tool" if agent_id is None else "drone"]
+    return _with_security(cfg, secure, agent_id)
+
+
+def loopback_router_config(k: int, port_base: int, routers: int = 1, lease_ms: int = 500,
+                           secure: Secure | None = None) -> str:
+    """Loopback router ``k``'s session (mode ``router``), linked to every lower router."""
+    _check_routers(routers, port_base, lease_ms)
+    if not 0 <= k < routers:
+        raise ValueError(f"router index must be in [0, {routers - 1}], got {k}")
+    tls = secure is not None
+    cfg = _base("router", [router_endpoint(k, port_base, tls)],
+                [router_endpoint(j, port_base, tls) for j in range(k)], lease_ms, gossip=False)
+    return _with_security(cfg, secure, None, router=True)
+
+
+def _check_routers(routers: int, port_base: int, lease_ms: int) -> None:
+    if routers < 1:
+        raise ValueError(f"routers must be >= 1, got {routers}")
+    if lease_ms < 100:
+        raise ValueError(f"lease_ms must be >= 100, got {lease_ms}")
+    if port_base < 1024 or port_base + routers - 1 > 65535:
+        raise ValueError(f"ports {port_base}..{port_base + routers - 1} are not all in "
+                         "1024..65535")
+
+
+def _base(mode: str, listen: list[str], connect: list[str], lease_ms: int, *, gossip: bool
+          ) -> dict[str, Any]:
+    """The loopback recipe's session: endpoints, retry, scouting, handshakes and lease."""
+    return {
+        "mode": mode,
         "listen": {"endpoints": listen},
         "connect": {
-            "endpoints": [f"{proto}/127.0.0.1:{port_base + i}" for i in dial],
+            "endpoints": connect,
             "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2},
         },
         "scouting": {
             "delay": 200,
             "multicast": {"enabled": False},
-            "gossip": {"enabled": True},
+            "gossip": {"enabled": gossip},
         },
         "transport": {
             "unicast": {"open_timeout": 1000, "accept_timeout": 1000},
             "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
         },
     }
+
+
+def _with_security(cfg: dict[str, Any], secure: Secure | None, agent_id: int | None,
+                   router: bool = False) -> str:
+    """``cfg`` as JSON, with the ``mtls`` profile's TLS and access control if ``secure``."""
     if secure is not None:
-        tls, acl = security_blocks(secure, agent_id)
+        tls, acl = security_blocks(secure, agent_id, router=router)
         cfg["transport"]["link"].update({"protocols": ["tls"], "tls": tls})
         cfg["access_control"] = acl
     return json.dumps(cfg, indent=2)
@@ -127,14 +196,17 @@ def security_blocks(sec: Secure, agent_id: int | None, *, router: bool = False
     keys from ``router_cn`` and sends to it what it would send to a drone. ``router=True`` is
     that router (``agent_id`` None, ``sec.cn`` its certificate): the per-drone and operator
     rules above on its ingress — on every link, so a drone's certificate still cannot speak
-    for another drone or command — and everything it took forwarded on egress.
+    for another drone or command — and everything it took forwarded on egress. Linked routers
+    (one per ground station) share that certificate: each takes what the others forward, which
+    they took under the same rules, and forwards to them.
     """
     p = f"swarm/{sec.swarm}"
     subjects: list[dict[str, Any]] = [
         {"id": "drones", "cert_common_names": [f"drone-{j}" for j in sec.drone_ids]},
         {"id": "operators", "cert_common_names": list(sec.operators)},
     ]
-    via = [] if sec.router_cn is None or router else ["router"]  # a router we send through
+    routers_cn = sec.cn if router else sec.router_cn  # linked routers share one certificate
+    via = [] if routers_cn is None else ["router"]  # routers we take from and send through
     rules: list[dict[str, Any]] = [
         _rule("subs", ["ingress", "egress"], ["declare_subscriber",
               "declare_liveliness_subscriber", "liveliness_query"], [f"{p}/**"]),
@@ -152,12 +224,12 @@ def security_blocks(sec: Secure, agent_id: int | None, *, router: bool = False
         rules.append(_rule("cmd_out", ["egress"], ["put"], [f"{p}/cmd/**"]))
         policies.append(_policy("p_cmd_out", ["cmd_out"], ["drones", *via]))
     if via:
-        subjects.append({"id": "router", "cert_common_names": [sec.router_cn]})
+        subjects.append({"id": "router", "cert_common_names": [routers_cn]})
         rules.append(_rule("from_router", ["ingress"], _FORWARDED, [f"{p}/**"]))
         policies.append(_policy("p_router", ["from_router"], ["router"]))
     if router:
         rules.append(_rule("forward", ["egress"], _FORWARDED, [f"{p}/**"]))
-        policies.append(_policy("p_forward", ["forward"], ["drones", "operators"]))
+        policies.append(_policy("p_forward", ["forward"], ["drones", "operators", *via]))
     _per_drone_ingress(sec, agent_id, subjects, rules, policies)
     acl = {"enabled": True, "default_permission": "deny", "rules": rules,
            "subjects": subjects, "policies": policies}
