@@ -72,8 +72,8 @@ def test_routers_killed_in_formation_fail_over_then_hold_the_swarm_until_they_ar
     want = load_config(cfg_path).safety.min_separation_m
     print(f"\nrouter 0 killed {t_formed:.0f} s in (all in formation): whole again through "
           f"router 1 after {failover_s:.1f} s; router 1 killed, both back after {OUTAGE_S:g} s: "
-          f"whole again {healed_s:.1f} s after they were started; closest approach {closest:.2f} m (SITL truth, "
-          f"ground included); {time.monotonic() - t0:.0f} s in all")
+          f"whole again {healed_s:.1f} s after they were started; closest approach "
+          f"{closest:.2f} m (SITL truth, ground included); {time.monotonic() - t0:.0f} s in all")
     assert codes == dict.fromkeys(range(1, DRONES + 1), 0), codes
     for i, out in outputs.items():  # each saw the others lost at once, and held
         assert "lost in the air" in out and "the formation holds" in out, (i, out[-2000:])
