@@ -9,7 +9,9 @@ instead of ``tc netem``). The profiles are per-test copies of ``configs/field-me
 the test's ground-station address; the Wi-Fi interface is ``wlan0``, as shipped. Three drones
 take off, join, fly 20 s of formation and land on the operator's ``land``; every companion
 must exit 0, the spacing must converge (5 %) and the SITL's ground truth must keep them more
-than 0.5 m apart in the air. Skipped where namespaces cannot be made (not root, no ``ip``).
+than 0.5 m apart in the air. A rehearsal spread over three hosts (the SITL and the router on
+one, companions on two others, 2 % loss + 10 ms) flies four drones. Skipped where namespaces
+cannot be made (not root, no ``ip``).
 """
 
 from __future__ import annotations
