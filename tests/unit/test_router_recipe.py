@@ -95,6 +95,8 @@ def test_mtls_routers_enforce_the_rules_and_take_from_each_other(tmp_path):
     assert policies["p_router"]["subjects"] == ["router"]  # what the other router forwards
     assert policies["p_forward"]["subjects"] == ["drones", "operators", "router"]
     assert policies["p2"]["subjects"] == ["d2"]  # drone 2's keys from drone-2 alone
+    with pytest.raises(ConfigError, match=r"--listen: .* tls/ endpoints only, got tcp/"):
+        router_json5(cfg, ["tcp/0.0.0.0:7447"])
     drone = json.loads(zenoh_json5(cfg, 2))
     assert drone["mode"] == "client" and drone["connect"]["endpoints"][0] == "tls/127.0.0.1:7100"
     drone_subjects = {s["id"]: s["cert_common_names"] for s in drone["access_control"]["subjects"]}

@@ -147,9 +147,14 @@ def router_json5(cfg: SwarmConfig, listen: Sequence[str] = (), index: int = 0,
                 zc.insert_json5(path, json.dumps([*_per_mode(old, "router"), *endpoints]))
             except zenoh.ZError as exc:
                 raise ConfigError(flag, f"{', '.join(endpoints)}: {exc}") from None
-    if not z.router_config_file:
-        return str(zc)  # the recipe's: secured already
-    return _secured(str(zc), cfg, None, key, router=True)
+    if z.router_config_file:
+        return _secured(str(zc), cfg, None, key, router=True)
+    plain = [e for e in (*listen, *connect) if not e.startswith("tls/")]
+    if cfg.security.profile == "mtls" and plain:  # the recipe's own endpoints are tls/
+        raise ConfigError("--listen" if set(plain) & set(listen) else "--connect",
+                          f"security.profile = \"mtls\" needs tls/ endpoints only, got "
+                          f"{', '.join(plain)}")
+    return str(zc)  # the recipe's: secured already
 
 
 def _router_file(cfg: SwarmConfig) -> Any:
