@@ -198,6 +198,8 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
             run.start()
             formed = run.wait_until(lambda: run.all_in(State.FORMATION), 60.0 + 3.0 * drones)
             out["formed"] = formed
+            if not formed:  # who was where, and the last words of any companion that exited
+                out["progress"] = run.progress_line()
             out["join_s"] = round(time.monotonic() - t_start, 1)
             if formed:
                 out.update(_in_formation(run, measure_s))
