@@ -14,7 +14,10 @@ Syntax (CLI ``--fault``, repeatable; TOML ``[[fault]]`` tables use the same keys
   deliver it in a burst when the fault ends), ``telemetry=stop`` (no telemetry streams; the
   HEARTBEAT, command acks and parameter replies continue),
   ``jump=N,E,D`` (the position estimate jumps by N,E,D metres; the vehicle's own controller
-  flies on the estimate, so a holding vehicle physically moves by -N,-E,-D).
+  flies on the estimate, so a holding vehicle physically moves by -N,-E,-D),
+  ``eph=M`` (the receiver's reported accuracy degrades: GPS_RAW_INT and ESTIMATOR_STATUS say
+  eph M metres and epv :data:`EPV_PER_EPH` × M, with a plain 3D fix; the estimate itself is
+  not moved — the fault tests what the companion does with the report).
 """
 
 from __future__ import annotations
@@ -23,7 +26,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-EFFECTS = ("drop", "latency", "link", "telemetry", "jump")
+EFFECTS = ("drop", "latency", "link", "telemetry", "jump", "eph")
+#: Under an ``eph`` fault the vertical accuracy reported is this many times the horizontal
+#: (a GNSS receiver's vertical is the worse: its satellites are all above it).
+EPV_PER_EPH = 1.5
+GPS_FIX_3D = 3
 
 
 class FaultSyntaxError(ValueError):
@@ -106,6 +113,10 @@ def from_mapping(d: dict[str, Any]) -> Fault:
         value = str(raw)
         if value != "stop":
             raise FaultSyntaxError("telemetry must be stop")
+    elif eff == "eph":
+        value = _num(eff, str(raw))
+        if not 0.0 < value <= 1000.0:
+            raise FaultSyntaxError("eph must be in (0, 1000] m")
     else:  # jump
         parts = list(raw) if isinstance(raw, list | tuple) else str(raw).split(",")
         if len(parts) != 3:
@@ -137,6 +148,7 @@ class ActiveFaults:
     freeze: bool = False
     telemetry_stopped: bool = False
     jump: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    eph_m: float | None = None  # the reported accuracy under an ``eph`` fault
 
     @property
     def any(self) -> bool:
@@ -164,9 +176,19 @@ def combine(faults: list[Fault], sysid: int, t_s: float) -> ActiveFaults:
             out.telemetry_stopped = True
         elif f.effect == "jump":
             jn, je, jd = jn + f.value[0], je + f.value[1], jd + f.value[2]
+        elif f.effect == "eph":
+            out.eph_m = max(out.eph_m or 0.0, f.value)
     out.drop = 1.0 - keep
     out.jump = (jn, je, jd)
     return out
+
+
+def accuracy(active: ActiveFaults, fix_type: int, eph_m: float, epv_m: float
+             ) -> tuple[int, float, float]:
+    """The fix type, eph and epv (m) a receiver reporting these reports under ``active``."""
+    if active.eph_m is None:
+        return fix_type, eph_m, epv_m
+    return GPS_FIX_3D, active.eph_m, EPV_PER_EPH * active.eph_m
 
 
 def transitions(faults: list[Fault]) -> list[float]:

@@ -33,7 +33,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
-from . import modes, physics
+from . import faults, modes, physics
 from .modes import State
 from .peer_link import Link
 from .state import RtlPhase, VehicleState
@@ -237,31 +237,37 @@ def global_position(v: VehicleState, m: Any) -> None:
 
 def gps_raw(v: VehicleState, m: Any) -> None:
     """The receiver's fix: the truth, or with ``--sensing`` the truth plus the profile's error,
-    its fix type, eph/epv (DOP × 100, as PX4 sends them) and h_acc/v_acc/vel_acc (mm, mm/s)."""
+    its fix type, eph/epv (DOP × 100, as PX4 sends them) and h_acc/v_acc/vel_acc (mm, mm/s);
+    an ``eph`` fault degrades the accuracy reported (``faults.accuracy``)."""
     b = v.local(v.body.pos)
     vel = v.body.vel
     speed_cm_s = int(math.hypot(vel[0], vel[1]) * 100)
     sn = v.sensing
     if sn is None:
+        fix, eph, epv = faults.accuracy(v.faults, mavlink.GPS_FIX_TYPE_3D_FIX,
+                                        TRUTH_ACCURACY_M, TRUTH_ACCURACY_M)
         lat, lon, alt = _lla(v, b)
-        m.gps_raw_int_send(int(v.now * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt,
-                           GPS_EPH_CM, GPS_EPV_CM, speed_cm_s, 0, GPS_SATELLITES)
+        m.gps_raw_int_send(int(v.now * 1e6), fix, lat, lon, alt, GPS_EPH_CM, GPS_EPV_CM,
+                           speed_cm_s, 0, GPS_SATELLITES, 0, int(eph * 1000), int(epv * 1000))
         return
     e, p = sn.last, sn.p
+    fix, eph, epv = faults.accuracy(v.faults, p.fix_type, p.eph_m, p.epv_m)
     lat, lon, alt = _lla(v, (b[0] + e[0], b[1] + e[1], b[2] + e[2]))
-    m.gps_raw_int_send(int(v.now * 1e6), p.fix_type, lat, lon, alt, int(p.hdop * 100),
+    m.gps_raw_int_send(int(v.now * 1e6), fix, lat, lon, alt, int(p.hdop * 100),
                        int(p.hdop * 150), speed_cm_s, 0, GPS_SATELLITES, 0,
-                       int(p.eph_m * 1000), int(p.epv_m * 1000), int(p.vel_sigma_m_s * 1000))
+                       int(eph * 1000), int(epv * 1000), int(p.vel_sigma_m_s * 1000))
 
 
 def estimator_status(v: VehicleState, m: Any) -> None:
-    """EKF2's status: flags, test ratios and the position accuracy (m, 1 σ)."""
+    """EKF2's status: flags, test ratios and the position accuracy (m, 1 σ; an ``eph`` fault
+    degrades it)."""
     sn = v.sensing
     if sn is None:
         h = vr = 0.0
         eph = epv = TRUTH_ACCURACY_M
     else:
         (h, vr), eph, epv = sn.test_ratios(), sn.p.eph_m, sn.p.epv_m
+    _, eph, epv = faults.accuracy(v.faults, 0, eph, epv)
     m.estimator_status_send(int(v.now * 1e6), ESTIMATOR_FLAGS, 0.1, h, vr, 0.1, 0.0, 0.0, eph,
                             epv)
 

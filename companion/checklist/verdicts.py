@@ -17,6 +17,13 @@ or exits 1 (``preflight``); a ``warn`` is said and flown with; nothing here does
 * ``px4.health`` — PX4 says it can arm; if not, in PX4's own words (its arming-check report).
 * ``px4.battery`` — warn below :data:`BATTERY_WARN_PCT`, fail below :data:`BATTERY_FAIL_PCT`.
 * ``px4.gps`` — a 3D fix; required (fail) with ``frame.mode = "geodetic"``, else informative.
+* ``px4.positioning`` — the positioning rule (:mod:`companion.law.safety`): the closest two of
+  ``swarm.drones`` evenly spaced on the curve must keep ``safety.min_separation_m`` with each
+  off by up to :data:`~companion.law.safety.ACCURACY_SIGMAS` × its reported accuracy, so the
+  accuracy needed is ``(spacing − min_separation) / 6``; fail when the autopilot reports worse
+  (the larger of eph and epv), or when no positioning can do it; warn when it reports none.
+  The line says which positioning the curve needs ("spacing 1.76 m needs eph, epv ≤ 0.127 m:
+  RTK fixed").
 * ``px4.ekf`` — a valid, fresh, finite local position inside the geofence; with
   ``geodetic`` also a valid GPS global origin.
 * ``px4.COM_OF_LOSS_T`` / ``px4.COM_OBL_RC_ACT`` — what PX4 does when the companion dies: how
@@ -59,11 +66,13 @@ from companion.flight.checks import outside_geofence, position_valid
 from companion.law.control import validate_gains
 from companion.law.curves import make_curve
 from companion.law.safety import (
+    accuracy_needed_m,
     formation_min_separation_m,
     highest_altitude_m,
     horizontal_extent_m,
     lowest_altitude_m,
     min_self_separation_m,
+    positioning_for,
 )
 from companion.link.autopilot.protocol import (
     NO_GLOBAL_ORIGIN,
@@ -202,6 +211,7 @@ def vehicle_lines(cfg: SwarmConfig, drone_id: int, facts: PreflightFacts) -> lis
               if st.armed and st.in_air else "armable"),
         _battery_line(st.battery_pct),
         _gps_line(cfg, st.gps_fix),
+        positioning_line(cfg, st.eph_m, st.epv_m),
         judged("px4.ekf", ekf_problems(cfg, sample, st, facts.now_s), [],
               f"local position valid at {where} (swarm frame){origin}"),
     ]
@@ -225,6 +235,34 @@ def _gps_line(cfg: SwarmConfig, fix: int) -> Line:
     if cfg.frame.mode == "geodetic":
         return Line("px4.gps", Verdict.FAIL, f"{text}: frame.mode = geodetic needs a 3D fix")
     return Line("px4.gps", Verdict.PASS, f"{text} (not needed with frame.mode = local)")
+
+
+def positioning_need(cfg: SwarmConfig) -> tuple[float, float]:
+    """The design spacing of ``swarm.drones`` on the curve (m; ``inf``: fewer than two) and the
+    accuracy it needs (m, 1 σ; ``inf``: any)."""
+    spacing = _separations_m(cfg.curve.type, cfg.curve.radius_m, len(cfg.swarm.drones))[1]
+    return spacing, accuracy_needed_m(spacing, cfg.safety.min_separation_m)
+
+
+def positioning_line(cfg: SwarmConfig, eph_m: float, epv_m: float) -> Line:
+    """The positioning rule against the accuracy the autopilot reports (NaN: none)."""
+    name = "px4.positioning"
+    spacing, need = positioning_need(cfg)
+    if not math.isfinite(spacing):
+        return Line(name, Verdict.PASS, "fewer than 2 drones in swarm.drones: no spacing to "
+                    "hold")
+    system = positioning_for(need)
+    rule = (f"spacing {spacing:.2f} m needs eph, epv ≤ {need:.3f} m: {system}" if system
+            else f"spacing {spacing:.2f} m needs eph, epv ≤ {need:.3f} m: no positioning "
+            "does (spread the drones: curve.radius_m, fewer drones)")
+    reported = [a for a in (eph_m, epv_m) if math.isfinite(a)]
+    if not reported:
+        return Line(name, Verdict.WARN if system else Verdict.FAIL,
+                    f"{rule}; the autopilot reports no accuracy")
+    says = f"the autopilot reports eph {eph_m:.3f} m, epv {epv_m:.3f} m"
+    if system is None or max(reported) > need:
+        return Line(name, Verdict.FAIL, f"{rule}; {says}")
+    return Line(name, Verdict.PASS, f"{rule}; {says}")
 
 
 # --- the swarm and the disk ------------------------------------------------------------------

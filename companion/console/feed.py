@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.flight.checks import failsafe_text
 from companion.flight.machine import AIRBORNE, IN_RING, OPERATOR_COMMANDS, TRANSITIONS, State
 from companion.ground.status_table import GPS_FIX, Row, hold_text, swarm_rows
 from companion.law.ring import ring_neighbours
@@ -27,6 +28,7 @@ from companion.link.swarm.wire import (
     AP_LOCAL_OK,
     FLIGHT_MODES,
     FORMATION_HELD,
+    GUARD_ACTIVE,
     UNKNOWN_U8,
     AgentState,
 )
@@ -84,6 +86,9 @@ def drone_cells(s: AgentState) -> dict[str, Any]:
         "hold_why": hold_text(s),
         "battery": None if s.battery_pct == UNKNOWN_U8 else s.battery_pct,
         "gps": None if s.gps_fix == UNKNOWN_U8 else GPS_FIX.get(s.gps_fix, f"fix {s.gps_fix}"),
+        "eph": None if s.eph_m < 0.0 else round(s.eph_m, 3),
+        "epv": None if s.epv_m < 0.0 else round(s.epv_m, 3),
+        "guard": bool(s.autopilot_flags & GUARD_ACTIVE), "failsafe": failsafe_text(s.failsafe),
         "phase": round(s.phase_rad, 4), "pos": _pos(s), "pos_err": _finite(s.pos_error_m),
         "n_live": s.n_live, "seq": s.seq, "sent_s": s.time_s,
         "cmd_ok": s.cmd_accepted, "cmd_refused": s.cmd_rejected,
@@ -103,6 +108,7 @@ class _Seen:
     state: str = ""
     held: bool = False
     refused: int = 0
+    failsafe: str | None = None
     live: bool = False
     loss: list[tuple[float, int, int]] = field(default_factory=list)  # (t, seq, received)
 
@@ -248,6 +254,10 @@ def _state_events(d: dict[str, Any], seen: _Seen, say: Any) -> None:
         say(i, "hold", "holds the formation for a reason of its own" if d.get("held")
             else "releases its hold")
         seen.held = bool(d.get("held"))
+    if d.get("failsafe") != seen.failsafe:
+        if d.get("failsafe"):
+            say(i, "failsafe", f"failed safe: {d['failsafe']}")
+        seen.failsafe = d.get("failsafe")
     refused = d.get("cmd_refused") or 0
     if refused > seen.refused:
         say(i, "refused", f"refused {refused - seen.refused} command(s) ({refused} in all)")

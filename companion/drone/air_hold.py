@@ -14,9 +14,11 @@ for ``safety.orphan_timeout_s`` (leaving.py's blind leave) — keeps wanting to 
   pictured — within the column clearance underneath; with one below, it steps aside first
   (:func:`aside_spot`, offboard), and holds only where no spot is clear. It says why.
 
-An operator's ``hold`` ends the wish: the drone holds until told otherwise. Why a drone holds
-in the air (:class:`HoldWhy`) goes out in its state (``AgentState.hold_why``); ``status`` shows
-it with how long.
+A drone whose position accuracy degrades past the positioning rule (accuracy.py) holds with a
+land to come (:meth:`AirHold.hold_then_leave`): it leaves by the layers once it has held
+:data:`RESUME_EVERY_S`. An operator's ``hold`` ends the wish: the drone holds until told
+otherwise. Why a drone holds in the air (:class:`HoldWhy`) goes out in its state
+(``AgentState.hold_why``); ``status`` shows it with how long.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ class HoldWhy(IntEnum):
     BLIND = 3  # leaving, it heard none of the drones in the air for orphan_timeout_s
     CANNOT_FLY = 4  # offboard refused on its way down
     BELOW = 5  # landing where it is, it waits for the column below to clear
+    ACCURACY = 6  # its position accuracy degraded past the positioning rule (accuracy.py)
 
     @property
     def text(self) -> str:
@@ -57,6 +60,7 @@ _TEXT = {
     HoldWhy.BLIND: "hears none of the drones in the air",
     HoldWhy.CANNOT_FLY: "offboard refused: cannot fly its way down",
     HoldWhy.BELOW: "a drone may be below: waiting to land",
+    HoldWhy.ACCURACY: "position accuracy degraded: leaving to land",
 }
 
 
@@ -140,6 +144,11 @@ class AirHold:
         if why is HoldWhy.OPERATOR:
             self.land_wanted = self.land_here = False
             self.resumes = 0
+
+    def hold_then_leave(self, why: HoldWhy, now_s: float) -> None:
+        """Held for ``why`` with a land to come: it holds :data:`RESUME_EVERY_S`, then leaves
+        by the transit layers (:meth:`decide`), as a land taken in a hold does."""
+        self.why, self.land_wanted, self.last_try_s = why, True, now_s
 
     def take_notes(self) -> list[str]:
         notes, self.notes = self.notes, []

@@ -21,11 +21,13 @@ from companion.link.swarm.wire import (
     AP_ORIGIN_OK,
     FLIGHT_MODES,
     FORMATION_HELD,
+    GUARD_ACTIVE,
     MAX_SEQ,
     MAX_U16,
     MAX_UPTIME_S,
     REFUSED_NOT_NOW,
     REFUSED_START_GATE,
+    UNKNOWN_F,
     UNKNOWN_U8,
     AgentState,
     command_tag,
@@ -62,8 +64,9 @@ class Announcer:
     def message(self, *, state: State, status: AutopilotStatus, link: LinkSnapshot,
                 unix_s: float, uptime_s: float, phase_rad: float, phase_rate_rad_s: float,
                 n_live: int, pos_error_m: float, pos_ned_m: Vec3, holds_own: bool,
-                layer: int, hold_why: int, state_age_s: float, vehicle: VehicleFacts
-                ) -> AgentState:
+                layer: int, hold_why: int, state_age_s: float, vehicle: VehicleFacts,
+                accuracy_m: tuple[float, float] = (UNKNOWN_F, UNKNOWN_F), guard: bool = False,
+                failsafe: int = 0) -> AgentState:
         """The next message (its ``seq`` one more than the last one's)."""
         self.seq += 1
         flags, battery, gps, mode = autopilot_cells(status)
@@ -73,12 +76,14 @@ class Announcer:
             pos_error_m=pos_error_m, pos_ned_m=pos_ned_m,
             cmd_accepted=min(self.taken, MAX_U16),
             cmd_rejected=min(link.cmd_refused + self.refused, MAX_U16), instance=self.instance,
-            uptime_s=uptime_s, autopilot_flags=flags | (FORMATION_HELD if holds_own else 0),
+            uptime_s=uptime_s, autopilot_flags=flags | (FORMATION_HELD if holds_own else 0)
+            | (GUARD_ACTIVE if guard else 0),
             battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer,
             hold_why=hold_why, state_age_s=min(max(state_age_s, 0.0), MAX_UPTIME_S),
             obl_action=vehicle.obl_action, obl_loss_s=vehicle.obl_loss_s,
             land_speed_m_s=vehicle.land_speed_m_s, refused_code=self.refusal[0],
-            refused_tag=self.refusal[1])
+            refused_tag=self.refusal[1], eph_m=accuracy_m[0], epv_m=accuracy_m[1],
+            failsafe=failsafe)
 
     def roster_due(self, now_s: float, state: State, holds_own: bool) -> bool:
         """The roster goes out every ROSTER_PERIOD_S, and on CHANGE_REPEATS ticks at once when

@@ -4,7 +4,9 @@ Any airborne drone closer than ``safety.separation_guard_m`` adds a velocity awa
 (:func:`companion.law.control.separation_push`), growing to ``safety.avoid_speed_m_s`` at
 contact; the push is added after the speed limit so the limit cannot squash it. Joining drones
 cross the swarm on paths nobody planned, so they keep :data:`JOIN_GUARD_FACTOR` times the
-distance. Odd ids part upwards from a drone at the very same spot, even ids downwards.
+distance, and a drone whose announced position accuracy is past the positioning rule its
+uncertainty more (accuracy.py). Odd ids part upwards from a drone at the very same spot, even
+ids downwards.
 
 A drone that may be descending — in failsafe (PX4 lands it where it is), landing, or lost in
 the air (its offboard-loss action may land it) — threatens the whole column below it, not just
@@ -27,7 +29,7 @@ drone away (it was 12.4 m/s from 20 forged entries before the cap).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from companion.law.control import separation_push
@@ -58,14 +60,22 @@ class SeparationGuard:
     active: bool = False
     activations: int = 0  # onsets, reported at exit (a deconflicted join needs none)
 
-    def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool
-             ) -> tuple[Vec3, str | None]:
-        """The push for this tick, and a note when the guard has just become active."""
+    def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool,
+             extra_m: Mapping[Vec3, float] | None = None) -> tuple[Vec3, str | None]:
+        """The push for this tick, and a note when the guard has just become active.
+        ``extra_m``: the guard's extra distance from the others at those positions (a drone
+        whose position is uncertain: accuracy.py)."""
         guard = self.guard_m * (JOIN_GUARD_FACTOR if joining else 1.0)
-        push, self.nearest_m = separation_push(pos_ned_m, others_ned_m, guard,
-                                               self.avoid_speed_m_s,
-                                               tie_up=self.drone_id % 2 == 1)
-        push = cap_norm(push, self.avoid_speed_m_s)
+        extra = extra_m or {}
+        plain = [o for o in others_ned_m if o not in extra]
+        groups = [(plain, guard)] + [([o], guard + extra[o]) for o in others_ned_m if o in extra]
+        total, self.nearest_m = NO_PUSH, math.inf
+        for group, distance_m in groups:
+            p, nearest = separation_push(pos_ned_m, group, distance_m, self.avoid_speed_m_s,
+                                         tie_up=self.drone_id % 2 == 1)
+            total = (total[0] + p[0], total[1] + p[1], total[2] + p[2])
+            self.nearest_m = min(self.nearest_m, nearest)
+        push = cap_norm(total, self.avoid_speed_m_s)
         was, self.active = self.active, push != NO_PUSH
         self.activations += self.active and not was
         note = (f"separation guard: another drone {self.nearest_m:.2f} m away"

@@ -9,10 +9,10 @@ the machine's to say (:data:`~companion.flight.machine.ON_ENTRY`,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from companion.config.schema import SwarmConfig
 from companion.drone import air_hold, ring_view
+from companion.drone.accuracy import AccuracyWatch, clearances, wire_accuracy
 from companion.drone.air_hold import AirHold, HoldWhy
 from companion.drone.announce import Announcer, empty_row, reference_cells, state_cells
 from companion.drone.aside import StepAside
@@ -28,11 +28,12 @@ from companion.drone.obstacles import ObstacleWatch, Picture
 from companion.drone.orphan_plan import VehicleFacts
 from companion.drone.overload import LoopWatch, stall
 from companion.drone.ring_view import states_of
+from companion.drone.scene import Decision, Scene
 from companion.drone.setpoints import ZERO, floats, shape
 from companion.drone.swarm_clock import SwarmClock
 from companion.drone.transit import Transit
 from companion.drone.watch import JUMP_FAILSAFE_M, FlightWatch, JoinSettle, JumpWatch
-from companion.flight.checks import position_valid
+from companion.flight.checks import ACCURACY_FAILSAFE, FAILSAFE_CODES, position_valid
 from companion.flight.machine import (
     AIRBORNE,
     IN_RING,
@@ -47,34 +48,16 @@ from companion.flight.machine import (
 )
 from companion.law.control import Controller, StepOut
 from companion.law.ops import SCALAR
-from companion.law.safety import highest_altitude_m
+from companion.law.safety import (
+    accuracy_needed_m,
+    formation_min_separation_m,
+    highest_altitude_m,
+)
 from companion.link.autopilot.protocol import PositionSample, Vec3
 from companion.link.swarm.store import Received
 from companion.logs.flight_log import NAN, LogRow
 
 FLYING = (State.JOINING, State.FORMATION)
-
-
-class _Decision:
-    """What a tick accumulates before it is frozen into a :class:`TickOut`."""
-
-    def __init__(self) -> None:
-        self.actions: list[Action] = []
-        self.notes: list[str] = []
-
-
-@dataclass(frozen=True)
-class _Scene:
-    """What one tick sees around the drone, before it steers."""
-
-    pos: Vec3
-    vel: Vec3
-    phase_rad: float
-    others: dict[int, Received]
-    airborne: list[tuple[int, Vec3]]
-    pic: Picture
-    ring: ring_view.Ring
-    push: Vec3
 
 
 class DroneCore:
@@ -93,6 +76,9 @@ class DroneCore:
         self.guard = SeparationGuard(drone_id, cfg.safety.separation_guard_m,
                                      cfg.safety.avoid_speed_m_s)
         self.watch = FlightWatch(cfg)
+        self.accuracy = AccuracyWatch(accuracy_needed_m(formation_min_separation_m(
+            self.ctl.curve, len(cfg.swarm.drones)), cfg.safety.min_separation_m))
+        self.failsafe = 0  # the last failsafe's code (flight/checks.py's FAILSAFE_REASONS)
         self.jumps = JumpWatch()
         self.loop_watch = LoopWatch(1.0 / cfg.control.rate_hz)
         self.obstacles = ObstacleWatch(cfg.safety.orphan_timeout_s, drone_id,
@@ -149,6 +135,8 @@ class DroneCore:
         The machine says what the move does (:data:`~companion.flight.machine.ON_ENTRY`,
         :data:`~companion.flight.machine.ON_ACTION`); this performs it."""
         step = self.machine.step(inp)
+        if step.after is State.FAILSAFE and step.before is not State.FAILSAFE:
+            self.failsafe = FAILSAFE_CODES.get(inp, self.failsafe)
         for effect in step.effects:
             self._perform(effect, now_s)
         if step.after is not step.before:
@@ -187,7 +175,7 @@ class DroneCore:
     def on_offboard_started(self, now_s: float) -> None:
         self.offboard_since_s = now_s
 
-    def _try(self, inp: Input, now_s: float, d: _Decision) -> bool:
+    def _try(self, inp: Input, now_s: float, d: Decision) -> bool:
         before = self.state
         try:
             d.actions.extend(self.handle(inp, now_s))
@@ -199,7 +187,7 @@ class DroneCore:
 
     # --- one tick ------------------------------------------------------------------------
     def tick(self, obs: Observation) -> TickOut:
-        now, d = obs.now_s, _Decision()
+        now, d = obs.now_s, Decision()
         if self.started_s is None:
             self.started_s = now
         dup = self.identity.check(obs, self.state, self.machine.done, self.uptime_s(obs),
@@ -215,7 +203,7 @@ class DroneCore:
                            stop_setpoint(obs, self.state, self.entered_s))
         return self._fly(obs, sample, d)
 
-    def _operator(self, obs: Observation, d: _Decision) -> None:
+    def _operator(self, obs: Observation, d: Decision) -> None:
         """The operator's commands of this tick, then ``--autostart``."""
         for cmd in obs.link.commands:
             inp = OPERATOR_COMMANDS.get(cmd.command)
@@ -229,7 +217,7 @@ class DroneCore:
         if self.autostart and self.state is State.READY and self._may_start(obs, d, quiet=True):
             self._try(Input.START, obs.now_s, d)
 
-    def _watch(self, obs: Observation, d: _Decision) -> None:
+    def _watch(self, obs: Observation, d: Decision) -> None:
         """An overloaded loop, the flight watch, the autopilot's mode, a position jump."""
         now = obs.now_s
         overloaded = self.loop_watch.tick(now)
@@ -256,8 +244,13 @@ class DroneCore:
             d.notes.append(note)
             if jump > JUMP_FAILSAFE_M and self.state in AIRBORNE:
                 self._try(Input.POSITION_LOST, now, d)
+        degraded, note = self.accuracy.check(obs.status, now)
+        d.notes.extend([note] if note else [])
+        if degraded and self.state in FLYING and self._try(Input.HOLD, now, d):  # accuracy.py
+            self.air_hold.hold_then_leave(HoldWhy.ACCURACY, now)
+            self.failsafe = ACCURACY_FAILSAFE
 
-    def _fly(self, obs: Observation, sample: PositionSample, d: _Decision) -> TickOut:
+    def _fly(self, obs: Observation, sample: PositionSample, d: Decision) -> TickOut:
         scene = self._scene(obs, sample, d)
         row = empty_row()
         setpoint, rate, pos_err = self._steer(obs, scene, row, d)
@@ -265,7 +258,7 @@ class DroneCore:
             setpoint = stop_setpoint(obs, self.state, self.entered_s)
         return self._report(obs, scene, d, setpoint, (rate, pos_err), row)
 
-    def _scene(self, obs: Observation, sample: PositionSample, d: _Decision) -> _Scene:
+    def _scene(self, obs: Observation, sample: PositionSample, d: Decision) -> Scene:
         pos = sample.pos_ned_m
         phase = float(self.ctl.phase(*pos, xp=SCALAR))
         others = ring_view.newest_others(obs.link, self.id, obs.now_s)
@@ -282,7 +275,8 @@ class DroneCore:
             crowd = [p for _, p in airborne] + pic.positions
             # joining on paths nobody planned (by the law, not the legs): the guard keeps more
             crossing = self.state is State.JOINING and self.join.plan is None
-            push, note = self.guard.push(pos, crowd, joining=crossing)
+            push, note = self.guard.push(pos, crowd, joining=crossing,
+                                         extra_m=clearances(others, self.accuracy.need_m))
             if note:
                 d.notes.append(note)
             if self.state in FLYING:  # and the step aside from its point of the curve
@@ -291,10 +285,10 @@ class DroneCore:
                                        self.clear_m, tie_north=self.id % 2 == 1,
                                        kp_1_s=g.k_x / g.k_v)
                 d.notes.extend(self.aside.take_notes())
-        return _Scene(pos=pos, vel=sample.vel_ned_m_s, phase_rad=phase, others=others,
+        return Scene(pos=pos, vel=sample.vel_ned_m_s, phase_rad=phase, others=others,
                       airborne=airborne, pic=pic, ring=ring, push=push)
 
-    def _steer(self, obs: Observation, s: _Scene, row: LogRow[float], d: _Decision
+    def _steer(self, obs: Observation, s: Scene, row: LogRow[float], d: Decision
                ) -> tuple[Setpoint | None, float, float]:
         """This tick's setpoint, phase rate (rad/s) and distance to the reference (m)."""
         if self.state is State.JOINING and self.join.flying(self.ctl, obs.now_s,
@@ -312,7 +306,7 @@ class DroneCore:
         way_down = self.state in (State.LEAVING, State.HOLDING)
         return self._way_down(obs, s, d) if way_down else None, 0.0, math.nan
 
-    def _way_down(self, obs: Observation, s: _Scene, d: _Decision) -> Setpoint | None:
+    def _way_down(self, obs: Observation, s: Scene, d: Decision) -> Setpoint | None:
         """Leaving by the transit layers (transit.py), or held in the air (PX4 Hold, no
         setpoint) with a land to come (air_hold.py): never straight down onto a drone below."""
         known = air_hold.known_positions(obs.link, s.others, s.pic.positions, self.id)
@@ -335,7 +329,7 @@ class DroneCore:
                 hold.hold(HoldWhy.BLIND)
         return setpoint
 
-    def _follow_law(self, obs: Observation, s: _Scene, row: LogRow[float], d: _Decision
+    def _follow_law(self, obs: Observation, s: Scene, row: LogRow[float], d: Decision
                     ) -> tuple[Setpoint, float, float]:
         """The formation law (joining: at the join speed), held while the formation holds."""
         held = self.holding_for is not None
@@ -352,7 +346,7 @@ class DroneCore:
             self._try(Input.ON_CURVE, obs.now_s, d)
         return setpoint, float(step.phase_rate_rad_s), pos_err
 
-    def _report(self, obs: Observation, s: _Scene, d: _Decision, setpoint: Setpoint | None,
+    def _report(self, obs: Observation, s: Scene, d: Decision, setpoint: Setpoint | None,
                 rate_err: tuple[float, float], row: LogRow[float]) -> TickOut:
         """The tick's message to the others, its log row, and the decision frozen."""
         rate, pos_err = rate_err
@@ -363,7 +357,10 @@ class DroneCore:
             n_live=n_live, pos_error_m=pos_err, pos_ned_m=s.pos, holds_own=self.holds_own,
             layer=self.transit.plan.layer if self.state is State.LEAVING else 0,
             hold_why=int(self.air_hold.why) if self.state is State.HOLDING else 0,
-            state_age_s=obs.now_s - self.entered_s, vehicle=self.vehicle)
+            state_age_s=obs.now_s - self.entered_s, vehicle=self.vehicle,
+            accuracy_m=wire_accuracy(obs.status),
+            guard=self.guard.active and self.state in STREAMING,
+            failsafe=self.failsafe)
         roster_due = self.announcer.roster_due(obs.now_s, self.state, self.holds_own)
         state_due = self.announcer.state_due(roster_due)
         state_cells(row, t_s=self.clock.swarm_unix_s(obs.unix_s), drone_id=self.id,
@@ -373,7 +370,7 @@ class DroneCore:
                        state_msg=msg, state_due=state_due, roster_due=roster_due,
                        neighbours=(s.ring[0], s.ring[1]), row=row)
 
-    def _obstacles(self, obs: Observation, others: dict[int, Received], d: _Decision
+    def _obstacles(self, obs: Observation, others: dict[int, Received], d: Decision
                    ) -> Picture:
         """Airborne drones out of the formation: hold the formation, or land (obstacles.py)."""
         pic, notes = self.obstacles.update(obs.link, others, obs.now_s)
@@ -394,5 +391,5 @@ class DroneCore:
     def uptime_s(self, obs: Observation) -> float:
         return obs.now_s - (obs.now_s if self.started_s is None else self.started_s)
 
-    def _may_start(self, obs: Observation, d: _Decision, quiet: bool = False) -> bool:
+    def _may_start(self, obs: Observation, d: Decision, quiet: bool = False) -> bool:
         return self.identity.may_start(obs, self.uptime_s(obs), d.notes, quiet)

@@ -6,7 +6,25 @@ from __future__ import annotations
 import math
 
 from companion.config.schema import SwarmConfig
+from companion.flight.machine import Input
 from companion.link.autopilot.protocol import PositionSample
+
+#: A drone's last failsafe, as its state carries it (``AgentState.failsafe``; 0: none yet):
+#: a code, once sent, never changes. The flight machine's inputs that fail it safe (into
+#: ``failsafe``: PX4 lands it), and its positioning failsafe (drone/accuracy.py: it holds, then
+#: leaves).
+FAILSAFE_REASONS: dict[int, str] = {
+    1: "position lost", 2: "offboard lost", 3: "autopilot link lost", 4: "geofence",
+    5: "take-off failed", 6: "offboard refused", 7: "position accuracy degraded"}
+FAILSAFE_CODES: dict[Input, int] = {
+    Input.POSITION_LOST: 1, Input.OFFBOARD_LOST: 2, Input.LINK_LOST: 3, Input.GEOFENCE: 4,
+    Input.TAKEOFF_FAILED: 5, Input.OFFBOARD_FAILED: 6}
+ACCURACY_FAILSAFE = 7
+
+
+def failsafe_text(code: int) -> str | None:
+    """A failsafe code's words (``None``: none)."""
+    return FAILSAFE_REASONS.get(code, f"reason {code}") if code else None
 
 
 def outside_geofence(cfg: SwarmConfig, pos_ned_m: tuple[float, float, float]) -> bool:

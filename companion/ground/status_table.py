@@ -15,11 +15,19 @@ from rich.table import Table
 
 from companion.config.schema import SwarmConfig
 from companion.drone.air_hold import HoldWhy
+from companion.flight.checks import failsafe_text
 from companion.flight.machine import IN_RING, State
 from companion.law.ring import ring_neighbours, wrap_2pi
 from companion.link.swarm.neighbours import RosterView
 from companion.link.swarm.store import Received
-from companion.link.swarm.wire import AP_ARMED, AP_LOCAL_OK, FLIGHT_MODES, UNKNOWN_U8, AgentState
+from companion.link.swarm.wire import (
+    AP_ARMED,
+    AP_LOCAL_OK,
+    FLIGHT_MODES,
+    GUARD_ACTIVE,
+    UNKNOWN_U8,
+    AgentState,
+)
 
 TWO_PI = 2.0 * math.pi
 
@@ -38,6 +46,7 @@ class Row:
     cmd_accepted: int = 0
     cmd_refused: int = 0
     autopilot: str = "–"  # the autopilot's own view: mode, armed, battery, GPS/EKF
+    alerts: str = ""  # its separation guard pushing, its last failsafe
 
 
 def hold_text(s: AgentState) -> str | None:
@@ -94,7 +103,8 @@ def swarm_rows(roster: dict[int, Received], live: frozenset[int], now_s: float,
                         phase_rad=wrap_2pi(s.phase_rad), gap_ahead_rad=ahead, gap_behind_rad=behind,
                         spacing_error_pct=err, pos_error_m=s.pos_error_m, n_live=s.n_live,
                         age_s=now_s - r.rx_mono_s, cmd_accepted=s.cmd_accepted,
-                        cmd_refused=s.cmd_rejected, autopilot=autopilot_view(s)))
+                        cmd_refused=s.cmd_rejected, autopilot=autopilot_view(s),
+                        alerts=alerts_text(s)))
     return rows
 
 
@@ -102,14 +112,32 @@ GPS_FIX = {0: "no GPS", 1: "no fix", 2: "2D", 3: "3D", 4: "DGPS", 5: "RTK float"
            6: "RTK fixed", 7: "static", 8: "PPP"}
 
 
+def accuracy_text(s: AgentState) -> str | None:
+    """``±0.018/0.022 m``: the reported accuracy, eph/epv (``None``: not reported)."""
+    if s.eph_m < 0.0 and s.epv_m < 0.0:
+        return None
+    return "±" + "/".join("?" if a < 0.0 else f"{a:.3f}" for a in (s.eph_m, s.epv_m)) + " m"
+
+
+def alerts_text(s: AgentState) -> str:
+    """``guard, failsafe: geofence`` — its separation guard pushing it, its last failsafe."""
+    fs = failsafe_text(s.failsafe)
+    return ", ".join((["guard"] if s.autopilot_flags & GUARD_ACTIVE else [])
+                     + ([f"failsafe: {fs}"] if fs else []))
+
+
 def autopilot_view(s: AgentState) -> str:
-    """``OFFBOARD armed 87% 3D EKF ok`` — the autopilot's mode, armed state, battery and GPS/EKF."""
+    """``OFFBOARD armed 87% 3D ±0.018/0.022 m EKF ok`` — the autopilot's mode, armed state,
+    battery, GPS fix and accuracy, EKF."""
     mode = FLIGHT_MODES[s.flight_mode] if s.flight_mode < len(FLIGHT_MODES) else "?"
     parts = [mode, "armed" if s.autopilot_flags & AP_ARMED else "disarmed"]
     if s.battery_pct != UNKNOWN_U8:
         parts.append(f"{s.battery_pct}%")
     if s.gps_fix != UNKNOWN_U8:
         parts.append(GPS_FIX.get(s.gps_fix, f"fix {s.gps_fix}"))
+    acc = accuracy_text(s)
+    if acc:
+        parts.append(acc)
     parts.append("EKF ok" if s.autopilot_flags & AP_LOCAL_OK else "EKF not ok")
     return " ".join(parts)
 
@@ -126,13 +154,14 @@ def render(cfg: SwarmConfig, rows: list[Row]) -> Table:
              + (f", target gap {TWO_PI / n_ring:.3f} rad" if n_ring else ""))
     t = Table(title=title)
     for col in ("id", "state", "phase rad", "gap ahead", "gap behind", "spacing err %",
-                "pos err m", "N_live", "age s", "cmds ok/refused", "autopilot"):
+                "pos err m", "N_live", "age s", "cmds ok/refused", "autopilot", "alerts"):
         t.add_column(col, justify="left" if col == "state" else "right", no_wrap=True)
     for r in rows:
         t.add_row(str(r.agent_id), r.state, _num(r.phase_rad, ".3f"), _num(r.gap_ahead_rad, ".3f"),
                   _num(r.gap_behind_rad, ".3f"), _num(r.spacing_error_pct, ".1f"),
                   _num(r.pos_error_m, ".3f"), str(r.n_live) if r.n_live else "–",
-                  _num(r.age_s, ".1f"), f"{r.cmd_accepted}/{r.cmd_refused}", r.autopilot)
+                  _num(r.age_s, ".1f"), f"{r.cmd_accepted}/{r.cmd_refused}", r.autopilot,
+                  r.alerts)
     return t
 
 

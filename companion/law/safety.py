@@ -79,3 +79,38 @@ def formation_speeds_m_s(curve: Curve, frame: CurveFrame, phase_rate_rad_s: floa
     vd_arr = np.asarray(vd, dtype=np.float64)
     return (float(np.hypot(vn, ve).max()), float(max(0.0, -vd_arr.min())),
             float(max(0.0, vd_arr.max())), float(np.hypot(an, ae).max()))
+
+
+# --- the positioning rule: position uncertainty inside the separation design -----------------
+ACCURACY_SIGMAS = 3.0
+"""A drone's position is taken to be within this many reported σ of where it says it is."""
+
+POSITIONING: tuple[tuple[str, float], ...] = (
+    ("motion capture", 0.002), ("RTK fixed", 0.02), ("RTK float", 0.3), ("DGPS/SBAS", 0.7),
+    ("GNSS", 1.5))
+"""Positioning systems and the accuracy (m, 1 σ, the larger of eph and epv) each typically
+reports, most precise first: a Vicon-class motion capture, an RTK receiver with a fixed and a
+float solution, a receiver with differential or SBAS corrections, and one without."""
+
+
+def uncertainty_m(eph_m: float, epv_m: float) -> float:
+    """A drone's position uncertainty (m): :data:`ACCURACY_SIGMAS` × the larger of its
+    reported horizontal and vertical accuracy — the radius of a sphere that holds its error
+    ellipsoid at that many σ (NaN: neither reported)."""
+    known = [a for a in (eph_m, epv_m) if math.isfinite(a)]
+    return ACCURACY_SIGMAS * max(known) if known else math.nan
+
+
+def accuracy_needed_m(spacing_m: float, min_separation_m: float) -> float:
+    """The worst accuracy (m, 1 σ, eph and epv) at which two drones ``spacing_m`` apart by
+    design still keep ``min_separation_m``, each possibly :func:`uncertainty_m` off:
+    ``(spacing − min_separation) / (2 · ACCURACY_SIGMAS)`` (negative: not even exact positions
+    would do; ``inf`` for an infinite spacing: one drone)."""
+    return (spacing_m - min_separation_m) / (2.0 * ACCURACY_SIGMAS)
+
+
+def positioning_for(accuracy_m: float) -> str | None:
+    """The least precise positioning of :data:`POSITIONING` whose accuracy is within
+    ``accuracy_m`` (``None``: not even the most precise)."""
+    fits = [name for name, acc in POSITIONING if acc <= accuracy_m]
+    return fits[-1] if fits else None

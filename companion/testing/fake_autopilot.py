@@ -11,8 +11,8 @@ heartbeat only (``answers`` off: no read is ever answered; with ``position_froze
 position either), slow answers (``answer_delay_s`` on every read) and a port another program
 holds (``port_taken``: connecting fails at once). For preflight it answers PX4 parameters
 (:data:`PX4_DEFAULTS`, change ``param_values``), reports ``battery_pct``, ``gps_fix``,
-``armable`` and ``reasons`` as told, and keeps every geofence uploaded (``fences``; refuse
-``"geofence"`` to play a refusal).
+``eph_m``/``epv_m``, ``armable`` and ``reasons`` as told, and keeps every geofence uploaded
+(``fences``; refuse ``"geofence"`` to play a refusal).
 """
 
 from __future__ import annotations
@@ -69,6 +69,10 @@ class FakeAutopilot:
     origin_answers: bool = True
     battery_pct: float = 100.0
     gps_fix: int = 3
+    #: the reported accuracy (m, 1 σ; NaN: none), as the bundled SITL without ``--sensing``
+    #: reports its truth; a test degrades it mid-flight by setting it
+    eph_m: float = 0.001
+    epv_m: float = 0.001
     armable: bool = True
     reasons: list[str] = field(default_factory=list)  # what health_reasons() answers
     param_values: dict[str, float] = field(default_factory=lambda: dict(PX4_DEFAULTS))
@@ -171,7 +175,7 @@ class FakeAutopilot:
                                in_air=self.in_air,
                                flight_mode=self.mode, armable=self.armable, local_position_ok=True,
                                battery_pct=self.battery_pct,
-                               gps_fix=self.gps_fix)
+                               gps_fix=self.gps_fix, eph_m=self.eph_m, epv_m=self.epv_m)
 
     def link_info(self) -> LinkInfo:
         return LinkInfo("fake://", 1, "fake" if self.connected_ else None)

@@ -167,6 +167,9 @@ def check_rows_match_truth(driver: Any, run: Any) -> None:
         assert err < 0.3, (d["pos"], t)
         row = driver.find_element(By.ID, f"drone-{d['id']}")
         assert row.find_element(By.CLASS_NAME, "state").text == "ready"
+        # the SITL without --sensing reports its truth: a 3D fix, eph = epv = 1 mm
+        assert (d["eph"], d["epv"], d["guard"], d["failsafe"]) == (0.001, 0.001, False, None)
+        assert row.find_element(By.CLASS_NAME, "gps").text == "3D ±0.001/0.001 m"
         assert drawn(driver, d["id"]), f"drone {d['id']} not drawn"
 
 

@@ -21,6 +21,7 @@ from tests.swarm_fixtures import (
     closest_flying_m,
     spacing_error_pct,
     swarm_run,
+    truth_rows,
     truth_time_s,
     write_config,
 )
@@ -106,6 +107,48 @@ def test_a_mavlink_cut_ends_in_a_landing_that_is_retried_until_it_happens(tmp_pa
     assert "sending it again" in out and "autopilot in LAND, as commanded" in out
     print(f"\nMAVLink cut: closest {run.sitl_exit['min_separation_flying_m']} m (truth, "
           "whole flight)")
+    assert run.sitl_exit["min_separation_flying_m"] >= 1.0, run.sitl_exit
+
+
+def modes_after(run, sysid: int, t0_s: float) -> list[str]:
+    """Vehicle ``sysid``'s PX4 modes in the truth log from ``t0_s`` on, repeats collapsed."""
+    out: list[str] = []
+    for r in truth_rows(run):
+        if int(r["sysid"]) == sysid and float(r["t_s"]) >= t0_s and r["mode"] not in out[-1:]:
+            out.append(r["mode"])
+    return out
+
+
+@pytest.mark.timeout(200)
+def test_a_degraded_position_accuracy_holds_the_drone_then_it_leaves_and_lands(tmp_path):
+    """Vehicle 2's receiver reports eph 1 m from 30 s (``eph=1``; the positioning rule of three
+    drones on the default dumbbell needs 0.24 m): it holds (PX4 Hold), then leaves by the
+    transit layers and lands, while the other two hold (it is an obstacle) with their guard
+    4.5 m wider of it; as it leaves, the operator lands them too. Judged from the SITL's
+    truth."""
+    run = swarm_run(write_config(tmp_path, swarm="drones = [1, 2, 3]\n"), 3, tmp_path / "run",
+                    sitl_args=["--fault", "vehicle=2 at=30 eph=1"])
+    try:
+        run.start()
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 29.0), run.progress_line()
+        assert run.wait_until(lambda: run.states().get(2) is State.LEAVING, 15.0), \
+            run.progress_line()
+        assert run.command("land")  # the others leave with it, their guard wide of it
+        codes = run.wait_exit(60.0)
+    finally:
+        run.stop()
+    assert codes == {1: 0, 2: 0, 3: 0}, codes
+    modes = modes_after(run, 2, 30.0)
+    assert modes[:3] == ["OFFBOARD", "HOLD", "OFFBOARD"] and "LAND" in modes, modes
+    assert [r["landed"] for r in truth_rows(run) if r["sysid"] == "2"][-1] == "1"
+    out2 = (run.out / "companion-2.out").read_text()
+    assert "position accuracy degraded: eph 1.00 m" in out2, out2[-2000:]
+    out1 = (run.out / "companion-1.out").read_text()
+    assert "formation holds: drone 2 is out of formation in the air" in out1
+    closest = closest_flying_m(run, 30.0)
+    print(f"\naccuracy degraded: closest {closest:.2f} m after the fault (truth, ground "
+          f"included); whole flight {run.sitl_exit['min_separation_flying_m']} m")
+    assert closest >= load_config(run.config_path).safety.min_separation_m, closest
     assert run.sitl_exit["min_separation_flying_m"] >= 1.0, run.sitl_exit
 
 

@@ -145,3 +145,43 @@ def test_a_drone_holding_in_the_air_shows_why_and_how_long_in_its_row():
                    flight_state=int(State.HOLDING), n_live=1, hold_why=int(HoldWhy.CANNOT_FLY),
                    state_age_s=12.0)
     assert drone_cells(s)["hold_why"] == "12 s: offboard refused: cannot fly its way down"
+
+
+def test_a_row_shows_the_gnss_accuracy_the_guard_and_the_last_failsafe_and_an_event_says_it():
+    from companion.console.feed import drone_cells
+    from companion.drone.air_hold import HoldWhy
+    from companion.flight.checks import ACCURACY_FAILSAFE, FAILSAFE_CODES
+    from companion.link.swarm.wire import GUARD_ACTIVE, decode_state, encode_state
+
+    s = AgentState(agent_id=2, seq=1, time_s=1.7e9, phase_rad=0.0, phase_rate_rad_s=0.0,
+                   flight_state=int(State.HOLDING), n_live=3, gps_fix=3, eph_m=1.0, epv_m=1.5,
+                   autopilot_flags=GUARD_ACTIVE, failsafe=ACCURACY_FAILSAFE,
+                   hold_why=int(HoldWhy.ACCURACY), state_age_s=2.0)
+    cells = drone_cells(decode_state(encode_state(s)))  # as it comes over the wire
+    assert (cells["gps"], cells["eph"], cells["epv"]) == ("3D", 1.0, 1.5)
+    assert cells["guard"] is True and cells["failsafe"] == "position accuracy degraded"
+    assert cells["hold_why"] == "2 s: position accuracy degraded: leaving to land"
+    quiet = drone_cells(AgentState(agent_id=1, seq=1, time_s=1.0, phase_rad=0.0,
+                                   phase_rate_rad_s=0.0, flight_state=6, n_live=3))
+    assert (quiet["eph"], quiet["epv"], quiet["guard"], quiet["failsafe"]) == (
+        None, None, False, None)  # not reported: nothing shown
+    b = FrameBuilder()
+    b.frame(100.0, frozenset({1}), {1: st(1, 0.0)}, {})
+    lost = Received(AgentState(agent_id=1, seq=2, time_s=101.0, phase_rad=0.0,
+                               phase_rate_rad_s=0.0, flight_state=int(State.FAILSAFE), n_live=1,
+                               failsafe=FAILSAFE_CODES[Input.GEOFENCE]), 101.0)
+    f = b.frame(101.0, frozenset({1}), {1: lost}, {})
+    assert "drone 1 failed safe: geofence" in [e["text"] for e in f["events"]]
+    assert f["drones"][0]["failsafe"] == "geofence"
+
+
+def test_status_shows_the_gnss_accuracy_and_the_alerts():
+    from companion.ground.status_table import alerts_text, autopilot_view
+    from companion.link.swarm.wire import AP_ARMED, AP_LOCAL_OK, GUARD_ACTIVE
+
+    s = AgentState(agent_id=2, seq=1, time_s=1.0, phase_rad=0.0, phase_rate_rad_s=0.0,
+                   flight_state=6, n_live=3, gps_fix=6, eph_m=0.018, epv_m=0.022,
+                   flight_mode=7, battery_pct=90,
+                   autopilot_flags=AP_ARMED | AP_LOCAL_OK | GUARD_ACTIVE, failsafe=4)
+    assert autopilot_view(s) == "OFFBOARD armed 90% RTK fixed ±0.018/0.022 m EKF ok"
+    assert alerts_text(s) == "guard, failsafe: geofence"

@@ -64,7 +64,7 @@ def f32(x: float) -> float:
         return math.inf if x > 0 else -math.inf
 
 
-STATE_LAYOUT = "<BBHIdddBHffffHHIfBBBBBBfBffBI"  # wire.py's state, written out: 87 bytes
+STATE_LAYOUT = "<BBHIdddBHffffHHIfBBBBBBfBffBIffB"  # wire.py's state, written out: 96 bytes
 COMMAND_LAYOUT = "<BBBHHQd"  # 23 bytes
 COMMAND_BYTES = struct.calcsize(COMMAND_LAYOUT)
 full_state_bytes = st.builds(
@@ -72,9 +72,10 @@ full_state_bytes = st.builds(
     tail:
     struct.pack(STATE_LAYOUT, 0x53, STATE_VERSION, aid, seq, t, ph, rate, fs, n, f32(err),
                 *(f32(x) for x in p), acc, rej, inst, f32(up), fl, bat, gps, mode, layer,
-                tail[0], f32(tail[1]), tail[2], f32(tail[3]), f32(tail[4]), tail[5], tail[6]),
+                tail[0], f32(tail[1]), tail[2], f32(tail[3]), f32(tail[4]), tail[5], tail[6],
+                f32(tail[7]), f32(tail[8]), tail[9]),
     u16, u32, wild, wild, wild, u8, u16, wild, st.tuples(wild, wild, wild), u16, u16, u32, wild,
-    u8, u8, u8, u8, u8, st.tuples(u8, wild, u8, wild, wild, u8, u32),
+    u8, u8, u8, u8, u8, st.tuples(u8, wild, u8, wild, wild, u8, u32, wild, wild, u8),
 )
 full_command_bytes = st.builds(
     lambda code, target, op, counter, t: struct.pack(COMMAND_LAYOUT, 0x43, VERSION, code,
@@ -155,9 +156,10 @@ class Seeded:
         return struct.pack(STATE_LAYOUT, 0x53, STATE_VERSION, k(1, 30, 16), u(32),
                            n(0.0, 2e9), n(-3.2, 3.2), n(-5.0, 5.0), u(8), k(1, 30, 16),
                            f32(n(0.0, 5.0)), *pos, u(16), u(16), u(32), f32(n(0.0, 1e5)),
-                           k(0, 0x1F, 8), k(0, 100, 8), k(0, 8, 8), k(0, 14, 8), u(8),
+                           k(0, 0x3F, 8), k(0, 100, 8), k(0, 8, 8), k(0, 14, 8), u(8),
                            k(0, 5, 8), f32(n(0.0, 1e3)), k(0, 7, 8), f32(n(0.0, 5.0)),
-                           f32(n(0.1, 3.0)), u(8), u(32))
+                           f32(n(0.1, 3.0)), u(8), u(32), f32(n(0.0, 3.0)), f32(n(0.0, 3.0)),
+                           u(8))
 
     def command(self) -> bytes:
         r = self.rng.random()

@@ -29,7 +29,7 @@ from companion.testing.fake_swarm import FakeSwarm
 PASS, WARN, FAIL = Verdict.PASS, Verdict.WARN, Verdict.FAIL
 ORIGIN = GlobalOrigin(47.397742, 8.545594, 488.0)
 LINES = ["config.gains", "config.fence", "config.altitude", "config.separation", "config.join",
-         "mavlink.link", "px4.health", "px4.battery", "px4.gps", "px4.ekf",
+         "mavlink.link", "px4.health", "px4.battery", "px4.gps", "px4.positioning", "px4.ekf",
          "px4.COM_OF_LOSS_T", "px4.COM_OBL_RC_ACT", "px4.MPC_XY_VEL_MAX", "px4.MPC_Z_VEL_MAX_UP",
          "px4.MPC_Z_VEL_MAX_DN", "px4.MPC_ACC_HOR_MAX", "px4.GF_ACTION", "px4.geofence",
          "swarm.zenoh", "swarm.clock", "log.dir"]
@@ -45,7 +45,8 @@ def good(**changes: object) -> pf.PreflightFacts:
         now_s=10.0,
         sample=PositionSample((-5.0, 0.0, 0.0), (0.0, 0.0, 0.0), 9.95),
         status=AutopilotStatus(True, armable=True, local_position_ok=True,
-                               global_origin_ok=True, battery_pct=90.0, gps_fix=3),
+                               global_origin_ok=True, battery_pct=90.0, gps_fix=6,
+                               eph_m=0.018, epv_m=0.022),
         link=LinkInfo("udpin://127.0.0.1:14540", 1, "127.0.0.1:50000"),
         params={**PX4_DEFAULTS, "MPC_Z_VEL_MAX_DN": 3.0},
         swarm=pf.SwarmFacts(None, frozenset({1, 2, 3}), {2: 0.01, 3: -0.02}),
@@ -91,6 +92,11 @@ FACT_CASES = [  # (what changed, line, verdict, words in the line)
     (dict(status=status(battery_pct=24.0)), "px4.battery", FAIL, "24 %, below 25 %"),
     (dict(status=status(battery_pct=math.nan)), "px4.battery", WARN, "not reported"),
     (dict(status=status(gps_fix=0)), "px4.gps", PASS, "not needed with frame.mode = local"),
+    (dict(status=status(eph_m=1.0, epv_m=1.2)), "px4.positioning", FAIL,
+     "spacing 2.44 m needs eph, epv ≤ 0.240 m: RTK fixed; the autopilot reports eph 1.000 m"),
+    (dict(status=status(eph_m=0.018, epv_m=0.3)), "px4.positioning", FAIL, "epv 0.300 m"),
+    (dict(status=status(eph_m=math.nan, epv_m=math.nan)), "px4.positioning", WARN,
+     "reports no accuracy"),
     (dict(status=status(local_position_ok=False)), "px4.ekf", FAIL, "no valid local position"),
     (dict(sample=None), "px4.ekf", FAIL, "no position received"),
     (dict(sample=PositionSample((0, 0, 0), (0, 0, 0), 5.0)), "px4.ekf", FAIL, "stale"),

@@ -22,7 +22,7 @@ def test_parse_cli_fault() -> None:
     "at=3 link=cut", "vehicle=0 link=cut", "vehicle=1 link=melt", "vehicle=1 drop=2",
     "vehicle=1", "vehicle=1 link=cut drop=0.1", "vehicle=1 at=-1 link=cut", "vehicle=1 jump=1,2",
     "vehicle=1 latency=nan", "vehicle=1 colour=red link=cut", "vehicle=1 for=0 link=cut",
-    "vehicle", "vehicle=1.5 link=cut",
+    "vehicle", "vehicle=1.5 link=cut", "vehicle=1 eph=0", "vehicle=1 eph=-2", "vehicle=1 eph=x",
 ])
 def test_bad_faults_raise_syntax_error(bad: str) -> None:
     with pytest.raises(FaultSyntaxError):
@@ -41,6 +41,16 @@ def test_combine_and_transitions() -> None:
     assert not faults.combine(fs, 2, 1.0).telemetry_stopped
     assert faults.combine(fs, 1, 0.5) == faults.ActiveFaults()
     assert faults.transitions(fs) == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+
+def test_an_eph_fault_degrades_the_reported_accuracy_while_it_lasts() -> None:
+    fs = [faults.parse("vehicle=2 at=20 for=30 eph=2.5"), faults.parse("vehicle=2 at=30 eph=1")]
+    assert faults.combine(fs, 2, 19.0).eph_m is None
+    assert faults.combine(fs, 2, 35.0).eph_m == 2.5  # the worse of two
+    assert faults.combine(fs, 2, 60.0).eph_m == 1.0 and faults.combine(fs, 1, 35.0).eph_m is None
+    rtk = (6, 0.018, 0.022)
+    assert faults.accuracy(faults.combine(fs, 2, 10.0), *rtk) == rtk
+    assert faults.accuracy(faults.combine(fs, 2, 25.0), *rtk) == (3, 2.5, 2.5 * faults.EPV_PER_EPH)
 
 
 def test_default_spawn_grid_never_overlaps() -> None:

@@ -40,7 +40,7 @@ states = st.builds(
     cmd_rejected=st.integers(0, 0xFFFF),
     instance=st.integers(0, 2**32 - 1),
     uptime_s=st.floats(0.0, 1e6, width=32),
-    autopilot_flags=st.integers(0, 31),
+    autopilot_flags=st.integers(0, 63),
     battery_pct=st.integers(0, 100) | st.just(255),
     gps_fix=st.integers(0, 8) | st.just(255),
     flight_mode=st.integers(0, 14),
@@ -52,6 +52,9 @@ states = st.builds(
     land_speed_m_s=st.floats(0.0, 20.0, width=32) | st.just(-1.0),
     refused_code=st.integers(0, 255),
     refused_tag=st.integers(0, 2**32 - 1),
+    eph_m=st.floats(0.0, 1e4, width=32) | st.just(-1.0),
+    epv_m=st.floats(0.0, 1e4, width=32) | st.just(-1.0),
+    failsafe=st.integers(0, 255),
 )
 commands = st.builds(
     OperatorCommand,
@@ -69,7 +72,7 @@ GOOD = AgentState(agent_id=3, seq=7, time_s=1.7e9, phase_rad=1.25, phase_rate_ra
 @given(states)
 def test_state_round_trip(s: AgentState) -> None:
     b = encode_state(s)
-    assert len(b) == STATE_BYTES == 87
+    assert len(b) == STATE_BYTES == 96
     assert decode_state(b) == s
     assert decode_state(bytearray(b)) == s
     assert decode_state(memoryview(b)) == s

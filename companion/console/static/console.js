@@ -121,12 +121,16 @@ function drawRing() {
 
 const fmt = (v, n) => (v == null ? "–" : Number(v).toFixed(n));
 
+// The GNSS cell: the fix and the reported accuracy, eph/epv (m, 1 σ), as `companion status`.
+const gnss = (d) => (d.gps || "–") + (d.eph == null && d.epv == null ? "" : ` ±${fmt(d.eph, 3)}/${fmt(d.epv, 3)} m`);
+
 function cells(d) {
-  if (d.code == null) return [d.id, d.state, "", "", "", "", "", "", "", "", "", "", "", ""];
+  if (d.code == null) return [d.id, d.state, "", "", "", "", "", "", "", "", "", "", "", "", "", ""];
   return [d.id, d.state, d.mode === "UNKNOWN" ? "–" : d.mode,
     (d.armed ? "armed" : "disarmed") + (d.in_air ? " / air" : " / ground"),
-    d.battery == null ? "–" : `${d.battery} %`, d.gps || "–", d.ekf_ok ? "ok" : "–",
-    fmt(d.age_s, 1), fmt(d.loss_pct, 0), d.hold_why || (d.held ? "holds" : ""), d.layer || "",
+    d.battery == null ? "–" : `${d.battery} %`, gnss(d), d.ekf_ok ? "ok" : "–",
+    fmt(d.age_s, 1), fmt(d.loss_pct, 0), d.hold_why || (d.held ? "holds" : ""),
+    d.guard ? "pushing" : "", d.failsafe || "", d.layer || "",
     fmt(d.gap_ahead, 3), fmt(d.spacing_err, 1), `${d.cmd_ok ?? 0} / ${d.cmd_refused ?? 0}`];
 }
 
@@ -138,7 +142,7 @@ function drawTable() {
     let tr = $(`drone-${d.id}`);
     if (!tr) {
       tr = document.createElement("tr"); tr.id = `drone-${d.id}`; tr.dataset.id = d.id;
-      const names = ["id", "state", "mode", "armed", "battery", "gps", "ekf", "age", "loss", "hold", "layer", "gap", "spacing", "cmds"];
+      const names = ["id", "state", "mode", "armed", "battery", "gps", "ekf", "age", "loss", "hold", "guard", "failsafe", "layer", "gap", "spacing", "cmds"];
       tr.innerHTML = names.map((n) => `<td class="${n}"></td>`).join("") + '<td class="op"></td>';
       if (S.operator) {
         const b = document.createElement("button"); b.textContent = "Land"; b.className = "danger";

@@ -67,6 +67,12 @@ def _sync(plugin: Any) -> Any:
     return plugin._plugin
 
 
+def _accuracy(value: Any) -> float:
+    """An accuracy as MAVSDK reports it (m), NaN where none was sent (0, or not finite)."""
+    v = float(value)
+    return v if math.isfinite(v) and v > 0.0 else math.nan
+
+
 class MavsdkAutopilot:
     """:class:`companion.link.autopilot.protocol.Autopilot` over MAVSDK. ``url`` e.g. ``udpin://127.0.0.1:14540``."""
 
@@ -85,6 +91,7 @@ class MavsdkAutopilot:
         self._armed = self._in_air = self._armable = self._local_ok = False
         self._mode = "UNKNOWN"
         self._battery_pct, self._gps_fix, self._sysid = math.nan, -1, None
+        self._eph_m = self._epv_m = math.nan
         #: PX4's recent warnings (STATUSTEXT, warning or worse), newest last: health reasons
         #: where PX4 sends no arming-check report (events).
         self._warnings: collections.deque[str] = collections.deque(maxlen=WARNINGS_KEPT)
@@ -112,6 +119,7 @@ class MavsdkAutopilot:
         tel.subscribe_health(self._on_health)
         tel.subscribe_battery(self._on_battery)
         tel.subscribe_gps_info(self._on_gps_info)
+        tel.subscribe_raw_gps(self._on_raw_gps)
         tel.subscribe_status_text(self._on_status_text)
         self._param, self._events = ParamAsync(system), EventsAsync(system)
         self._geofence = GeofenceAsync(system)
@@ -173,6 +181,11 @@ class MavsdkAutopilot:
     def _on_gps_info(self, gps: Any, _ud: Any = None) -> None:
         self._gps_fix = int(gps.fix_type)
 
+    def _on_raw_gps(self, raw: Any, _ud: Any = None) -> None:
+        """GPS_RAW_INT's h_acc / v_acc (MAVSDK gives them in m; 0: the receiver sent none)."""
+        self._eph_m = _accuracy(raw.horizontal_uncertainty_m)
+        self._epv_m = _accuracy(raw.vertical_uncertainty_m)
+
     def _on_status_text(self, st: Any, _ud: Any = None) -> None:
         if st.type >= StatusTextType.WARNING:
             self._warnings.append(str(st.text))
@@ -186,7 +199,7 @@ class MavsdkAutopilot:
         return AutopilotStatus(connected=connected, armed=self._armed, in_air=self._in_air,
                                flight_mode=self._mode, armable=self._armable,
                                local_position_ok=self._local_ok, battery_pct=self._battery_pct,
-                               gps_fix=self._gps_fix)
+                               gps_fix=self._gps_fix, eph_m=self._eph_m, epv_m=self._epv_m)
 
     def link_info(self) -> LinkInfo:
         pin = self.pin

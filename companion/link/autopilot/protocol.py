@@ -76,6 +76,11 @@ class AutopilotStatus:
     battery_pct: float = math.nan
     #: GPS fix type as MAVLink's GPS_FIX_TYPE (0 none, 3 3D, 4 DGPS, 5/6 RTK; -1 unknown).
     gps_fix: int = -1
+    #: The position's reported accuracy, horizontal and vertical (m, 1 σ: GPS_RAW_INT's
+    #: h_acc / v_acc, MAVSDK's raw_gps uncertainties; NaN: not reported). The separation
+    #: design counts on it (:mod:`companion.law.safety`'s positioning rule).
+    eph_m: float = math.nan
+    epv_m: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,7 +5,7 @@ little-endian, fixed length, and start with a two-byte header ``(magic, version)
 byte names the message kind, so a state sent to a command key (or garbage) is rejected instead
 of misread.
 
-``AgentState`` (87 bytes, magic ``b"S"``, version 4)::
+``AgentState`` (96 bytes, magic ``b"S"``, version 5)::
 
     B magic  B version  H agent_id  I seq  d time_s  d phase_rad  d phase_rate_rad_s
     B flight_state  H n_live  f pos_error_m (NaN = no reference)
@@ -13,7 +13,8 @@ of misread.
     H cmd_accepted  H cmd_rejected (operator commands this drone took / refused, saturating)
     I instance (random per companion process)  f uptime_s (seconds since that process started)
     B flags (bit 0 armed, 1 in air, 2 local position ok, 3 global origin ok: the autopilot's
-      own view; bit 4 the sender's formation holds for a reason of its own)
+      own view; bit 4 the sender's formation holds for a reason of its own; bit 5 its
+      separation guard pushes it off another drone, drone/guard.py)
     B battery % (255 = unknown)  B GPS fix type (MAVLink GPS_FIX_TYPE, 255 = unknown)
     B the autopilot's flight mode (index in :data:`FLIGHT_MODES`)
     — the autopilot's own view, for ``companion status``
@@ -25,6 +26,9 @@ of misread.
       255 / −1 unknown)
     B refused_code  I refused_tag (the last operator command it refused and why: a code of
       :data:`REFUSALS`, and :func:`command_tag` of that command's counter; 0 none)
+    f eph_m  f epv_m (its autopilot's reported accuracy, m, 1 σ; −1 unknown)
+    B failsafe (its last failsafe's reason: a code of flight/checks.py's FAILSAFE_REASONS;
+      0 none)
 
 A roster entry is an ``AgentState`` followed by the ids whose liveliness the sender sees
 (itself included), ``H`` each, strictly increasing, at most :data:`MAX_HEARD`
@@ -58,7 +62,13 @@ import zlib
 from dataclasses import dataclass
 from typing import Final
 
-from companion.errors import ProtocolError
+from companion.link.swarm.wire_checks import (
+    WireError,
+    as_bytes,
+    check_header,
+    check_int,
+    check_within,
+)
 
 __all__ = [
     "COMMANDS",
@@ -79,7 +89,7 @@ __all__ = [
 ]
 
 VERSION: Final = 3  # of the command message
-STATE_VERSION: Final = 4
+STATE_VERSION: Final = 5
 MAX_AGENT_ID: Final = 0xFFFE
 _ALL_TARGET: Final = 0xFFFF
 MAX_SEQ: Final = 0xFFFF_FFFF
@@ -99,7 +109,11 @@ UNKNOWN_F: Final = -1.0
 AP_ARMED, AP_IN_AIR, AP_LOCAL_OK, AP_ORIGIN_OK = 1, 2, 4, 8
 #: Not the autopilot's: the sender's formation holds for a reason of its own (drone/holding.py).
 FORMATION_HELD: Final = 16
-MAX_FLAGS: Final = 0x1F
+#: Not the autopilot's: the sender's separation guard pushes it off another drone (guard.py).
+GUARD_ACTIVE: Final = 32
+MAX_FLAGS: Final = 0x3F
+#: A reported accuracy beyond this (m) is absurd.
+MAX_ACCURACY_M: Final = 1e4
 MAX_HOLD_WHY: Final = 15
 #: Why a drone refused an operator command it had received whole and for itself.
 REFUSALS: Final[dict[int, str]] = {
@@ -118,7 +132,7 @@ MAX_HEARD: Final = 1000
 
 _STATE_MAGIC: Final = 0x53  # "S"
 _COMMAND_MAGIC: Final = 0x43  # "C"
-_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBBBfBffBI")
+_STATE: Final = struct.Struct("<BBHIdddBHffffHHIfBBBBBBfBffBIffB")
 _COMMAND: Final = struct.Struct("<BBBHHQd")
 #: An encoded state's length, bytes.
 STATE_BYTES: Final = _STATE.size
@@ -131,17 +145,10 @@ COMMANDS: Final[tuple[str, ...]] = ("start", "hold", "land", "return", "stop")
 _COMMAND_NAME: Final = {code: name for name, code in COMMAND_CODES.items()}
 
 
-class WireError(ProtocolError, ValueError):
-    """A message that cannot be encoded or decoded (the sender's fault, or a corrupt link).
-
-    A :class:`~companion.errors.ProtocolError`, and a ``ValueError`` for callers of the pure API.
-    """
-
-
 @dataclass(frozen=True, slots=True, kw_only=True)
 class AgentState:
     """One drone's ring state, as published at ``control.state_rate_hz`` and in the roster.
-    Built with keywords only (25 fields).
+    Built with keywords only (28 fields).
 
     ``time_s`` is the sender's UNIX time (s) at which ``phase_rad`` was sampled, so that the
     receiver can extrapolate by ``phase_rate_rad_s``. ``seq`` counts the sender's messages.
@@ -194,6 +201,12 @@ class AgentState:
     """Why it refused the last operator command it refused (:data:`REFUSALS`; 0 none)."""
     refused_tag: int = 0
     """:func:`command_tag` of that command's counter: the tool that sent it knows it."""
+    eph_m: float = UNKNOWN_F
+    """Its autopilot's reported horizontal accuracy (m, 1 σ, float32), −1 unknown."""
+    epv_m: float = UNKNOWN_F
+    """Its autopilot's reported vertical accuracy (m, 1 σ, float32), −1 unknown."""
+    failsafe: int = 0
+    """Its last failsafe's reason (flight/checks.py's ``FAILSAFE_REASONS``; 0 none)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,87 +237,58 @@ def operator_id(name: str) -> int:
     return zlib.crc32(name.encode("utf-8")) & MAX_U16
 
 
-def _check_int(name: str, value: int, lo: int, hi: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise WireError(f"{name} must be an int in [{lo}, {hi}], got {value!r}")
-
-
-def _check_finite(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise WireError(f"{name} must be a finite number, got {value!r}")
-
-
-def _check_within(name: str, value: float, lo: float, hi: float) -> None:
-    _check_finite(name, value)
-    if not lo <= value <= hi:
-        raise WireError(f"{name} must be in [{lo:g}, {hi:g}], got {value!r}")
-
-
 def _check_state(s: AgentState) -> None:
-    _check_int("agent_id", s.agent_id, 0, MAX_AGENT_ID)
-    _check_int("seq", s.seq, 0, MAX_SEQ)
-    _check_within("time_s", s.time_s, 0.0, MAX_TIME_S)
-    _check_within("phase_rad", s.phase_rad, -MAX_PHASE_RAD, MAX_PHASE_RAD)
-    _check_within("phase_rate_rad_s", s.phase_rate_rad_s, -MAX_PHASE_RATE_RAD_S,
+    check_int("agent_id", s.agent_id, 0, MAX_AGENT_ID)
+    check_int("seq", s.seq, 0, MAX_SEQ)
+    check_within("time_s", s.time_s, 0.0, MAX_TIME_S)
+    check_within("phase_rad", s.phase_rad, -MAX_PHASE_RAD, MAX_PHASE_RAD)
+    check_within("phase_rate_rad_s", s.phase_rate_rad_s, -MAX_PHASE_RATE_RAD_S,
                   MAX_PHASE_RATE_RAD_S)
-    _check_int("flight_state", s.flight_state, 0, MAX_FLIGHT_STATE)
-    _check_int("n_live", s.n_live, 1, MAX_N_LIVE)
+    check_int("flight_state", s.flight_state, 0, MAX_FLIGHT_STATE)
+    check_int("n_live", s.n_live, 1, MAX_N_LIVE)
     if not (math.isnan(s.pos_error_m) or 0.0 <= s.pos_error_m <= MAX_POS_M):
         raise WireError(f"pos_error_m must be in [0, {MAX_POS_M:g}] m, or NaN, "
                         f"got {s.pos_error_m!r}")
     if len(s.pos_ned_m) != 3 or any(math.isinf(v) or abs(v) > MAX_POS_M for v in s.pos_ned_m):
         raise WireError(f"pos_ned_m must be 3 numbers within ±{MAX_POS_M:g} m, or NaN, "
                         f"got {s.pos_ned_m!r}")
-    _check_int("cmd_accepted", s.cmd_accepted, 0, MAX_U16)
-    _check_int("cmd_rejected", s.cmd_rejected, 0, MAX_U16)
-    _check_int("instance", s.instance, 0, MAX_SEQ)
-    _check_int("autopilot_flags", s.autopilot_flags, 0, MAX_FLAGS)
+    check_int("cmd_accepted", s.cmd_accepted, 0, MAX_U16)
+    check_int("cmd_rejected", s.cmd_rejected, 0, MAX_U16)
+    check_int("instance", s.instance, 0, MAX_SEQ)
+    check_int("autopilot_flags", s.autopilot_flags, 0, MAX_FLAGS)
     if s.battery_pct != UNKNOWN_U8:
-        _check_int("battery_pct", s.battery_pct, 0, 100)
+        check_int("battery_pct", s.battery_pct, 0, 100)
     if s.gps_fix != UNKNOWN_U8:
-        _check_int("gps_fix", s.gps_fix, 0, 8)
-    _check_int("flight_mode", s.flight_mode, 0, len(FLIGHT_MODES) - 1)
-    _check_within("uptime_s", s.uptime_s, 0.0, MAX_UPTIME_S)
-    _check_int("layer", s.layer, 0, 0xFF)
-    _check_int("hold_why", s.hold_why, 0, MAX_HOLD_WHY)
-    _check_within("state_age_s", s.state_age_s, 0.0, MAX_UPTIME_S)
+        check_int("gps_fix", s.gps_fix, 0, 8)
+    check_int("flight_mode", s.flight_mode, 0, len(FLIGHT_MODES) - 1)
+    check_within("uptime_s", s.uptime_s, 0.0, MAX_UPTIME_S)
+    check_int("layer", s.layer, 0, 0xFF)
+    check_int("hold_why", s.hold_why, 0, MAX_HOLD_WHY)
+    check_within("state_age_s", s.state_age_s, 0.0, MAX_UPTIME_S)
     if s.obl_action != UNKNOWN_U8:
-        _check_int("obl_action", s.obl_action, 0, MAX_OBL_ACTION)
-    _check_int("refused_code", s.refused_code, 0, 0xFF)
-    _check_int("refused_tag", s.refused_tag, 0, MAX_SEQ)
+        check_int("obl_action", s.obl_action, 0, MAX_OBL_ACTION)
+    check_int("refused_code", s.refused_code, 0, 0xFF)
+    check_int("refused_tag", s.refused_tag, 0, MAX_SEQ)
+    check_int("failsafe", s.failsafe, 0, 0xFF)
     for name, v, hi in (("obl_loss_s", s.obl_loss_s, 600.0),
-                        ("land_speed_m_s", s.land_speed_m_s, 20.0)):
+                        ("land_speed_m_s", s.land_speed_m_s, 20.0),
+                        ("eph_m", s.eph_m, MAX_ACCURACY_M), ("epv_m", s.epv_m, MAX_ACCURACY_M)):
         if v != UNKNOWN_F:
-            _check_within(name, v, 0.0, hi)
+            check_within(name, v, 0.0, hi)
 
 
 def _check_command(c: OperatorCommand) -> None:
     if c.command not in COMMAND_CODES:
         raise WireError(f"command must be one of {', '.join(COMMANDS)}, got {c.command!r}")
     if c.target_id is not None:
-        _check_int("target_id", c.target_id, 0, MAX_AGENT_ID)
-    _check_int("counter", c.counter, 0, MAX_COUNTER)
-    _check_int("operator_id", c.operator_id, 0, MAX_U16)
-    _check_within("time_s", c.time_s, 0.0, MAX_TIME_S)
-
-
-def _as_bytes(data: bytes | bytearray | memoryview) -> bytes:
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise WireError(f"expected bytes, got {type(data).__name__}")
-    return bytes(data)
-
-
-def _check_header(raw: bytes, magic: int, size: int, what: str, version: int) -> None:
-    if len(raw) != size:
-        raise WireError(f"{what}: expected {size} bytes, got {len(raw)}")
-    if raw[0] != magic:
-        raise WireError(f"{what}: bad magic 0x{raw[0]:02x}")
-    if raw[1] != version:
-        raise WireError(f"{what}: unknown version {raw[1]}")
+        check_int("target_id", c.target_id, 0, MAX_AGENT_ID)
+    check_int("counter", c.counter, 0, MAX_COUNTER)
+    check_int("operator_id", c.operator_id, 0, MAX_U16)
+    check_within("time_s", c.time_s, 0.0, MAX_TIME_S)
 
 
 def encode_state(s: AgentState) -> bytes:
-    """Encode ``s`` in 87 bytes; raise :class:`WireError` if a field is out of range."""
+    """Encode ``s`` in 96 bytes; raise :class:`WireError` if a field is out of range."""
     _check_state(s)
     return _STATE.pack(
         _STATE_MAGIC,
@@ -334,23 +318,27 @@ def encode_state(s: AgentState) -> bytes:
         float(s.land_speed_m_s),
         s.refused_code,
         s.refused_tag,
+        float(s.eph_m),
+        float(s.epv_m),
+        s.failsafe,
     )
 
 
 def decode_state(data: bytes | bytearray | memoryview) -> AgentState:
     """Decode an :class:`AgentState`; raise :class:`WireError` for anything malformed."""
-    raw = _as_bytes(data)
-    _check_header(raw, _STATE_MAGIC, _STATE.size, "state", STATE_VERSION)
+    raw = as_bytes(data)
+    check_header(raw, _STATE_MAGIC, _STATE.size, "state", STATE_VERSION)
     (_, _, agent_id, seq, time_s, phase, rate, flight_state, n_live, err, n, e, d, acc, rej,
      instance, uptime, flags, battery, gps, mode, layer, hold_why, age, obl, loss,
-     land_speed, refused, tag) = _STATE.unpack(raw)
+     land_speed, refused, tag, eph, epv, failsafe) = _STATE.unpack(raw)
     s = AgentState(agent_id=agent_id, seq=seq, time_s=time_s, phase_rad=phase,
                    phase_rate_rad_s=rate, flight_state=flight_state, n_live=n_live,
                    pos_error_m=err, pos_ned_m=(n, e, d), cmd_accepted=acc, cmd_rejected=rej,
                    instance=instance, uptime_s=uptime, autopilot_flags=flags,
                    battery_pct=battery, gps_fix=gps, flight_mode=mode, layer=layer,
                    hold_why=hold_why, state_age_s=age, obl_action=obl, obl_loss_s=loss,
-                   land_speed_m_s=land_speed, refused_code=refused, refused_tag=tag)
+                   land_speed_m_s=land_speed, refused_code=refused, refused_tag=tag,
+                   eph_m=eph, epv_m=epv, failsafe=failsafe)
     _check_state(s)
     return s
 
@@ -365,7 +353,7 @@ def decode_roster(data: bytes | bytearray | memoryview
                   ) -> tuple[AgentState, frozenset[int] | None]:
     """A roster entry: the state and the ids its sender hears (``None``: a bare state, which
     says nothing of them); raise :class:`WireError` for anything malformed."""
-    raw = _as_bytes(data)
+    raw = as_bytes(data)
     head, tail = raw[:STATE_BYTES], raw[STATE_BYTES:]
     s = decode_state(head)
     if not tail:
@@ -388,8 +376,8 @@ def encode_command(c: OperatorCommand) -> bytes:
 
 def decode_command(data: bytes | bytearray | memoryview) -> OperatorCommand:
     """Decode an :class:`OperatorCommand`; raise :class:`WireError` for anything malformed."""
-    raw = _as_bytes(data)
-    _check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command", VERSION)
+    raw = as_bytes(data)
+    check_header(raw, _COMMAND_MAGIC, _COMMAND.size, "command", VERSION)
     _, _, code, target, operator, counter, time_s = _COMMAND.unpack(raw)
     if code not in _COMMAND_NAME:
         raise WireError(f"command: unknown command code {code}")
