@@ -274,6 +274,11 @@ async def check_an_armable_vehicle_reports_no_reasons(rig: AutopilotRig) -> None
     assert await ap.health_reasons() == []
     s = ap.status()
     assert 0.0 <= s.battery_pct <= 100.0 and s.gps_fix >= 3
+    # the reported accuracy (GPS_RAW_INT h_acc/v_acc): the SITL without sensing, like the
+    # fake, reports its truth at 1 mm
+    await wait_for(rig, lambda: math.isfinite(ap.status().epv_m), 5.0)
+    s = ap.status()
+    assert s.eph_m == pytest.approx(0.001) and s.epv_m == pytest.approx(0.001)
 
 
 #: Every check of the contract, in the order they are run.
