@@ -339,3 +339,24 @@ def test_a_crossing_waits_beside_a_drone_still_climbing_to_its_layer():
     low = -layer_altitude_m(5, top_m)  # a crossing at layer 5 over that climb waits
     assert column is not None and not path_clear((2.0, -1.0, low), (-4.0, -1.0, low), [column],
                                                  1.5)
+
+
+def test_the_last_failsafe_and_the_guard_go_out_in_the_state():
+    from companion.flight.checks import FAILSAFE_CODES, failsafe_text
+    from companion.link.swarm.wire import GUARD_ACTIVE
+
+    core = core_in(TO_FORMATION)
+    out = core.tick(obs(1.0, (0.0, 2.0, -5.0)))
+    assert out.state_msg is not None and out.state_msg.failsafe == 0
+    assert not out.state_msg.autopilot_flags & GUARD_ACTIVE
+    assert (out.state_msg.eph_m, out.state_msg.epv_m) == (-1.0, -1.0)  # none reported
+    near = AgentState(agent_id=2, seq=1, time_s=1.7e9 + 1.0, phase_rad=0.0,
+                      phase_rate_rad_s=0.0, flight_state=int(State.FORMATION), n_live=2,
+                      pos_error_m=0.0, pos_ned_m=(0.0, 2.3, -5.0))
+    link = LinkSnapshot(frozenset({1, 2}), {2: Received(near, 1.1)})
+    out = core.tick(obs(1.1, (0.0, 2.0, -5.0), link))
+    assert out.state_msg is not None and out.state_msg.autopilot_flags & GUARD_ACTIVE
+    out = core.tick(obs(1.2, (60.0, 0.0, -5.0)))  # outside the geofence: fails safe
+    assert core.state is State.FAILSAFE and out.state_msg is not None
+    assert out.state_msg.failsafe == FAILSAFE_CODES[Input.GEOFENCE]
+    assert failsafe_text(out.state_msg.failsafe) == "geofence"
