@@ -6,7 +6,8 @@
 :mod:`~companion.drone.identity` (a duplicate id, the start gate),
 :mod:`~companion.drone.mode_confirm` (land, hold and return retried until confirmed),
 :mod:`~companion.drone.guard` (the separation guard), :mod:`~companion.drone.accuracy` (the
-positioning rule in the air), :mod:`~companion.drone.holding` (why the formation holds), :mod:`~companion.drone.joining` (the deconflicted join),
+positioning rule in the air), :mod:`~companion.drone.holding` (why the formation holds),
+:mod:`~companion.drone.joining` (the deconflicted join),
 :mod:`~companion.drone.transit` (leaving by transit layers), :mod:`~companion.drone.announce`
 (what goes to the others, and when) and :mod:`~companion.drone.setpoints` (setpoint shaping).
 What a move of the flight machine does to this bookkeeping is the machine's to say
