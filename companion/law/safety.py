@@ -1,4 +1,5 @@
-"""Load-time safety checks of a curve: injectivity and altitude (see math.md)."""
+"""Load-time safety checks of a curve (injectivity, altitude, the formation's spacing; see math.md)
+and the positioning rule: the accuracy that spacing needs of every drone."""
 
 from __future__ import annotations
 
