@@ -1,6 +1,8 @@
 """``python -m bench all|loop|cost|link|scale|convergence|analysis|batch|airframe [--quick]
 [--json PATH]``: the performance benchmark (README.md, "Performance"); not part of the tests'
-pass/fail.
+pass/fail. ``python -m bench fidelity|setpoints|safety [--case NAME]``: the airframe's proof
+(docs/airframe.md; bench/airframe_parts.py), flights measured on the SITL's truth, not in
+``all``.
 
 ``all`` runs every part in that order and prints one table; each part by name prints its rows.
 Both write JSON (default ``runs/bench/bench.json``). ``--quick`` runs each part's pure code on
@@ -22,11 +24,18 @@ from bench.measure import Row, load_average, machine, now_utc, wait_quiet
 
 PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch", "airframe")
 OLD = ("core", "sitl", "zenoh", "profiles")
+PROOF = ("fidelity", "setpoints", "safety")
 
 Part = Callable[[bool], tuple[dict[str, Any], list[Row]]]
 
 
-def part(name: str) -> Part:
+def part(name: str, cases: list[str] | None = None) -> Part:
+    if name in PROOF:
+        from bench import airframe_parts as ap
+
+        run = {"fidelity": ap.run_fidelity, "setpoints": ap.run_setpoints,
+               "safety": ap.run_safety}[name]
+        return lambda quick: run(quick, cases)
     if name in ("loop", "cost", "scale"):
         from bench import stack
 
@@ -44,7 +53,8 @@ def part(name: str) -> Part:
     return run
 
 
-def run_parts(names: list[str], quick: bool, json_path: Path | None) -> dict[str, Any]:
+def run_parts(names: list[str], quick: bool, json_path: Path | None,
+              cases: list[str] | None = None) -> dict[str, Any]:
     from bench.report import print_rows, write_json
 
     doc: dict[str, Any] = {"machine": machine(), "date_utc": now_utc(), "quick": quick,
@@ -52,12 +62,13 @@ def run_parts(names: list[str], quick: bool, json_path: Path | None) -> dict[str
     rows: list[Row] = []
     t0 = time.monotonic()
     for name in names:
-        waited_s, idle = (0.0, 1.0) if quick else wait_quiet()
+        # (the airframe's proof is measured on the SITL's truth, not the CPU: no wait)
+        waited_s, idle = (0.0, 1.0) if quick or name in PROOF else wait_quiet()
         t = time.monotonic()
         print(f"[bench {time.monotonic() - t0:6.1f} s] {name} … (after {waited_s:.0f} s for a "
               f"quiet machine: {100.0 * idle:.0f} % idle)", file=sys.stderr, flush=True)
         try:
-            data, part_rows = part(name)(quick)
+            data, part_rows = part(name, cases)(quick)
         except Exception as exc:  # one part failing (a flight that did not form…) ends no run
             data, part_rows = {"error": f"{type(exc).__name__}: {exc}"}, [
                 Row(name, "FAILED", f"{type(exc).__name__}: {exc}"[:100])]
@@ -86,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
     from bench.report import DEFAULT_JSON
 
     args = sys.argv[1:] if argv is None else argv
-    if not args or args[0] not in ("all", *PARTS, *OLD):
+    if not args or args[0] not in ("all", *PARTS, *PROOF, *OLD):
         print(f"usage: python -m bench {{all,{','.join(PARTS)}}} [--quick] [--json PATH]\n"
+              f"       python -m bench {{{','.join(PROOF)}}} [--case NAME] [--quick] "
+              f"[--json PATH]\n"
               f"       python -m bench {{{','.join(OLD)}}} [options]", file=sys.stderr)
         return 2
     which, rest = args[0], args[1:]
@@ -98,8 +111,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="small or made-up inputs, no real-stack flight (the smoke test)")
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON,
                     help=f"write the results here (default {DEFAULT_JSON})")
+    ap.add_argument("--case", action="append", default=None, metavar="NAME",
+                    help="fidelity, setpoints: fly only this case (repeatable): paper, exact; "
+                         "acceleration, velocity, pva")
     a = ap.parse_args(rest)
-    run_parts(list(PARTS) if which == "all" else [which], a.quick, a.json)
+    run_parts(list(PARTS) if which == "all" else [which], a.quick, a.json, a.case)
     return 0
 
 

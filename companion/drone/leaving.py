@@ -63,6 +63,10 @@ LEAVE_TIMEOUT_S = 60.0
 CLIMB_CLEAR_SHARE = 0.8
 #: ... this far below it.
 CLIMB_KEEP_M = 1.25
+#: A drone less than this above is level, not above: climbing, the gap to it can shrink only
+#: from √(d² + h²) to d, less than 5 mm at d = 1 m (two drones at one height, each the other's
+#: "above" by a millimetre of estimate, waited for each other to the leave timeout).
+LEVEL_M = 0.1
 #: A drone unheard that may still be flying (silent, or lost in a partition: its companion
 #: lives) may have flown on this far before it heard of the hold, or stepped aside: a climb
 #: keeps that much more room from it (a drone leaving by itself after a partition may climb
@@ -252,6 +256,6 @@ def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float
     down = target[2]
     for o in others:
         if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < clear_m
-                and target[2] - CLIMB_KEEP_M < o[2] < pos[2]):  # above me, not above my layer
+                and target[2] - CLIMB_KEEP_M < o[2] < pos[2] - LEVEL_M):  # above, under my layer
             down = max(down, o[2] + CLIMB_KEEP_M)
     return (target[0], target[1], min(down, pos[2]))  # (NED: down is positive)

@@ -3,7 +3,12 @@
 ``acceleration`` and ``velocity`` carry the commanded acceleration and velocity of the
 companion's own loop. ``pva`` hands PX4's position controller the reference itself, or — when
 the reference is more than :data:`CARROT_M` away — a carrot that far along the way with the
-commanded velocity, so PX4 does not rush to a distant point.
+commanded velocity, so PX4 does not rush to a distant point. While the separation guard
+pushes (``pushed``), ``pva`` hands PX4 the drone's own position with the commanded velocity
+(the push in it): the reference would pull it back into the push, PX4's position loop against
+the guard.
+
+:func:`leg_kind`: the kind a go-to leg (the way down from the formation) is flown on.
 """
 
 from __future__ import annotations
@@ -23,12 +28,24 @@ def floats(v: Any) -> Vec3:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
+def leg_kind(kind: SetpointKind) -> SetpointKind:
+    """``acceleration`` legs are flown on ``velocity`` setpoints: PX4 adds no feedback to an
+    acceleration setpoint, so a steady push (wind, a hover-thrust estimate off) leaves the
+    companion's PD short of the leg's end by push / k_x — 0.5 m in a 2 m/s wind on the SIH
+    quad, past the leg's 0.4 m tolerance, and the leg waited out its timeout — while PX4's
+    velocity loop integrates it away (docs/airframe.md, "Setpoint kinds")."""
+    return "velocity" if kind == "acceleration" else kind
+
+
 def shape(kind: SetpointKind, pos: Vec3, ref_pos: Any, ref_vel: Any, ref_acc: Any,
-          vel_cmd: Any, acc_cmd: Any) -> Setpoint:
-    """The setpoint of ``kind`` for a drone at ``pos`` (all local NED)."""
+          vel_cmd: Any, acc_cmd: Any, pushed: bool = False) -> Setpoint:
+    """The setpoint of ``kind`` for a drone at ``pos`` (all local NED); ``pushed``: the
+    separation guard's push is in ``vel_cmd``."""
     f = floats
     if kind != "pva":
         return Setpoint(kind, f(ref_pos), f(vel_cmd), f(acc_cmd))
+    if pushed:
+        return Setpoint("pva", f(pos), f(vel_cmd), ZERO)
     rp = f(ref_pos)
     gap = math.dist(pos, rp)
     if gap <= CARROT_M:

@@ -305,7 +305,7 @@ class DroneCore:
                                            self.ctl.gains, self.join_ctl.limits, s.push)
             d.notes.extend(plan.notes)
             plan.notes.clear()
-            return (shape(self.kind, s.pos, target, ZERO, ZERO, vcmd, acmd), 0.0,
+            return (shape(self.kind, s.pos, target, ZERO, ZERO, vcmd, acmd, any(s.push)), 0.0,
                     math.dist(s.pos, target))
         if self.state in FLYING:
             return self._follow_law(obs, s, row, d)
@@ -344,7 +344,8 @@ class DroneCore:
             s.pos, s.vel, lead_ph, lag_ph, SCALAR, s.push,
             phase_rad=self.aside.slot(held, s.phase_rad))
         setpoint = shape(self.kind, s.pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
-                         step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2)
+                         step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
+                         any(s.push))
         reference_cells(row, step)
         self.ref_ned_m = floats(step.pos_ref_ned_m)
         pos_err = math.dist(s.pos, floats(step.pos_ref_ned_m))

@@ -20,7 +20,7 @@ from companion.drone.leaving import (
 from companion.drone.observation import Setpoint
 from companion.drone.obstacles import LEAVING, Picture
 from companion.drone.orphan_plan import OrphanPlan
-from companion.drone.setpoints import ZERO, shape
+from companion.drone.setpoints import ZERO, leg_kind, shape
 from companion.flight.machine import Input
 from companion.law.control import Gains, Limits
 from companion.link.autopilot.protocol import SetpointKind, Vec3
@@ -73,7 +73,7 @@ class Transit:
             inp = Input.LEFT if own_plan.descends else Input.HOLD
         elif done or (blind_s == 0.0 and now_s - entered_s > LEAVE_TIMEOUT_S):
             inp = Input.LEFT
-        return shape(self.kind, pos, target, ZERO, ZERO, vcmd, acmd), inp
+        return shape(leg_kind(self.kind), pos, target, ZERO, ZERO, vcmd, acmd, any(push)), inp
 
     def _layer(self, pos: Vec3, airborne: list[tuple[int, Vec3]], others: dict[int, Received],
                notes: list[str]) -> int:

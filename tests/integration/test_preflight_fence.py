@@ -163,11 +163,13 @@ radius_m = 2.0
 centre_ned_m = [0.0, 0.0, -4.0]
 [control]
 phase_rate_rad_s = 1.0
+setpoint = "acceleration"
 [limits]
 join_speed_m_s = 2.0
 geofence_radius_m = 6.0
 """)
     # PX4 flies a dead companion's last acceleration setpoint for COM_OF_LOSS_T: a fly-away
+    # (on acceleration setpoints: a dead companion's last pva setpoint holds its point)
     with sitl_process(count=1, gcs_port=None, args=["--param", "COM_OF_LOSS_T=60"]) as sitl:
         proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--config",
                                  str(cfg), "--id", "1", "--connect", sitl.url(1), "--autostart"],

@@ -16,7 +16,7 @@ from companion.drone.leaving import (
     layer_count,
     transit_layer,
 )
-from companion.drone.setpoints import CARROT_M, shape
+from companion.drone.setpoints import CARROT_M, leg_kind, shape
 from companion.drone.watch import JOIN_SETTLE_S, JoinSettle
 from companion.flight.machine import Action, Input, State
 from companion.link.autopilot.protocol import AutopilotStatus, PositionSample
@@ -74,9 +74,11 @@ def test_the_core_performs_what_the_machine_says_a_move_does():
     assert rejoin.offboard_since_s is None and not rejoin.join.decided
 
 
-def test_guard_pushes_away_from_an_intruder():
+@pytest.mark.parametrize("kind", ["velocity", "pva"])
+def test_guard_pushes_away_from_an_intruder(kind):
+    """pva too: pushed, it hands PX4 its own position and the pushed velocity."""
     cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
-                        "control": {"setpoint": "velocity"}})
+                        "control": {"setpoint": kind}})
     pos = (2.0, 0.0, -5.0)
     intruder = AgentState(agent_id=2, seq=1, time_s=1.7e9 + 1.0, phase_rad=0.0,
                           phase_rate_rad_s=0.2, flight_state=int(State.FORMATION), n_live=2,
@@ -86,6 +88,7 @@ def test_guard_pushes_away_from_an_intruder():
     out = guarded.tick(obs(1.0, pos, LinkSnapshot(frozenset({1, 2}), {2: Received(intruder, 1.0)})))
     away = out.setpoint.vel_ned_m_s[0] - plain.vel_ned_m_s[0]
     assert away < -0.1  # m/s more away (north is towards the intruder)
+    assert out.setpoint.kind == kind and (kind != "pva" or out.setpoint.pos_ned_m == pos)
     assert guarded.guard.nearest_m == pytest.approx(0.3)
     assert any("separation guard" in n for n in out.notes)
 
@@ -140,6 +143,7 @@ def test_a_climb_waits_under_another_drone_in_its_way():
     assert climb_target(pos, target, [(0.5, 0.0, -14.0)], 1.2) == target  # above my layer
     assert climb_target(pos, target, [(0.5, 0.0, math.nan)], 1.2) == target
     assert climb_target(pos, target, [(0.5, 0.0, -5.5)], 1.2) == pos  # just above: wait, not down
+    assert climb_target(pos, target, [(0.5, 0.0, -5.002)], 1.2) == target  # level: it climbs
     from companion.drone.leaving import LeavePlan
 
     plan = LeavePlan()
@@ -234,6 +238,25 @@ def test_pva_far_from_the_reference_gets_a_carrot():
     sp = shape("pva", (0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert sp.pos_ned_m == (CARROT_M, 0.0, 0.0) and sp.vel_ned_m_s == (2.0, 0.0, 0.0)
+
+
+def test_pva_under_the_guards_push_flies_the_push_not_the_reference():
+    """Near the reference, pva hands PX4 the reference; pushed, the drone's own position with
+    the commanded velocity (push included), or PX4's position loop would fly it back."""
+    near = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                 (1.4, -0.9, 0.0), (0.0, 0.0, 0.0))
+    assert near.pos_ned_m == (0.5, 0.0, 0.0) and near.vel_ned_m_s == (1.0, 0.0, 0.0)
+    pushed = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                   (1.4, -0.9, 0.0), (0.0, 0.0, 0.0), pushed=True)
+    assert pushed.pos_ned_m == (0.0, 0.0, 0.0) and pushed.vel_ned_m_s == (1.4, -0.9, 0.0)
+
+
+@pytest.mark.parametrize(("kind", "leg"), [("acceleration", "velocity"),
+                                           ("velocity", "velocity"), ("pva", "pva")])
+def test_the_way_down_is_flown_with_feedback_in_px4(kind, leg):
+    """An acceleration setpoint gets no feedback in PX4: a steady push keeps a leg short of
+    its tolerance, so acceleration legs go as velocity setpoints."""
+    assert leg_kind(kind) == leg
 
 
 def test_guard_push_is_bounded_under_a_flood_of_fake_neighbours():
