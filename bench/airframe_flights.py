@@ -35,6 +35,7 @@ UDP_BASE, ZENOH_BASE = 29000, 29500  # this bench's ports (29000-29999)
 JOIN_TIMEOUT_S, LAND_TIMEOUT_S = 150.0, 150.0
 TRUTH_HZ = 50.0
 RUNS = Path("runs/bench/airframe")
+OVERHEAD_M = 1.0  # another vehicle this close sideways and above: this one is in its wake
 TWO_PI = 2.0 * math.pi
 
 Action = tuple[float, Callable[[Any], None]]  # (s after all in formation, what to do to the run)
@@ -77,7 +78,8 @@ def fly(tag: str, drones: int, control: dict[str, str], sitl_args: list[str],
     cfg.write_text(swarm_toml(drones, control, curve, extra), encoding="utf-8")
     (work / "sitl.toml").write_text(sitl_toml(airframe), encoding="utf-8")
     run = SwarmRun(cfg, drones, work / "run", base_port=UDP_BASE, sitl_args=[
-        "--config", str(work / "sitl.toml"), "--truth-hz", f"{TRUTH_HZ:g}", *sitl_args])
+        "--config", str(work / "sitl.toml"), "--model", "multirotor", "--truth-hz",
+        f"{TRUTH_HZ:g}", *sitl_args])
     t0 = time.monotonic()
     try:
         run.start()
@@ -126,6 +128,24 @@ def read_truth(path: Path) -> dict[int, np.ndarray]:
     return {k: np.array(v) for k, v in rows.items()}
 
 
+def overhead_split(tt: np.ndarray, tr: np.ndarray, truth: dict[int, np.ndarray], me: int,
+                   err: np.ndarray) -> dict[str, float | None]:
+    """The 3D tracking error's RMS while another vehicle is overhead (within
+    :data:`OVERHEAD_M` sideways, above) and while none is, and the share of time overhead:
+    the paper's spikes where one drone flew over another."""
+    mine = np.stack([np.interp(tt, tr[:, 0], tr[:, k]) for k in (1, 2, 3)], axis=1)
+    over = np.zeros(len(tt), bool)
+    for k, other in truth.items():
+        if k == me:
+            continue
+        o = np.stack([np.interp(tt, other[:, 0], other[:, j]) for j in (1, 2, 3)], axis=1)
+        over |= (np.hypot(*(o[:, :2] - mine[:, :2]).T) < OVERHEAD_M) & (o[:, 2] < mine[:, 2])
+    e2 = np.sum(err ** 2, axis=0)
+    return {"share": float(over.mean()),
+            "rms_under_m": float(np.sqrt(e2[over].mean())) if over.any() else None,
+            "rms_clear_m": float(np.sqrt(e2[~over].mean())) if (~over).any() else None}
+
+
 def closest_between_m(truth: dict[int, np.ndarray], t0_s: float, t1_s: float) -> float | None:
     """Closest approach in [t0_s, t1_s) of the truth log between a flying vehicle and any other
     (as tests/swarm_fixtures.closest_flying_m), on the rows every vehicle logged at once."""
@@ -153,7 +173,7 @@ def measure(log_dir: Path, truth_csv: Path, truth_t0_unix: float, t_form: float,
     c = log.columns
     truth = read_truth(truth_csv)
     win = (c["state"] == "formation") & (c["t_s"] >= t_form) & (c["t_s"] <= t_end)
-    rmse, rmse_est, gaps, leave = {}, {}, {}, {}
+    rmse, rmse_est, gaps, leave, under = {}, {}, {}, {}, {}
     for agent in log.agent_ids():
         m = win & (c["id"] == agent)
         if m.sum() < 10:
@@ -164,6 +184,7 @@ def measure(log_dir: Path, truth_csv: Path, truth_t0_unix: float, t_form: float,
                for k, ax in enumerate("xyz")]
         rmse[str(agent)] = {ax: float(np.sqrt(np.mean(e ** 2)))
                             for ax, e in zip("xyz", err, strict=True)}
+        under[str(agent)] = overhead_split(tt, tr, truth, int(agent), np.stack(err))
         rmse_est[str(agent)] = {ax: float(np.sqrt(np.mean((c[f"{ax}_m"][m] - c[f"{ax}d_m"][m])
                                                           ** 2))) for ax in "xyz"}
         g = (c["lead_phase_rad"][m] - c["phase_rad"][m]) % TWO_PI
@@ -184,7 +205,8 @@ def measure(log_dir: Path, truth_csv: Path, truth_t0_unix: float, t_form: float,
     return {"closest_m": {"join": closest_between_m(truth, 0.0, tf), "formation":
                           closest_between_m(truth, tf, te), "landing":
                           closest_between_m(truth, te, math.inf)},
-            "rmse_truth_m": rmse, "rmse_estimate_m": rmse_est, "phase_gap_rad": gaps,
+            "rmse_truth_m": rmse, "under_another": under, "rmse_estimate_m": rmse_est,
+            "phase_gap_rad": gaps,
             "spacing_error_median_pct": spacing, "final_spacing_error_pct":
             s.final_spacing_error_pct, "time_to_spacing_5pct_s": s.time_to_spacing_5pct_s,
             "leaving_s": leave, "leave_timeouts": sum(

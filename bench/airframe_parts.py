@@ -70,6 +70,11 @@ def flight_rows(part: str, tag: str, f: dict[str, Any]) -> list[Row]:
         return [Row(part, f"{tag}: FAILED", str(f.get("error", "did not form"))[:100])]
     rows = [Row(part, f"{tag}: RMSE x y z, drone {d} (truth)", _rmse_cells(f, d))
             for d in sorted(f.get("rmse_truth_m", {}), key=int)]
+    under = [u for u in (f.get("under_another") or {}).values() if u["rms_under_m"]]
+    if under:
+        rows.append(Row(part, f"{tag}: 3D error with a drone overhead / clear", ", ".join(
+            f"{fmt(u['rms_under_m'], 3)} / {fmt(u['rms_clear_m'], 3)} m "
+            f"({100 * u['share']:.0f} %)" for u in under)))
     gaps = f.get("phase_gap_rad") or {}
     if gaps:
         lo, hi = min(g["min"] for g in gaps.values()), max(g["max"] for g in gaps.values())
@@ -132,6 +137,8 @@ def fake_flight(drones: int) -> dict[str, Any]:
             "min_separation_flying_m": 1.5,
             "rmse_truth_m": {i: {"x": 0.1, "y": 0.1, "z": 0.1} for i in ids},
             "rmse_estimate_m": {i: {"x": 0.1, "y": 0.1, "z": 0.1} for i in ids},
+            "under_another": {i: {"share": 0.1, "rms_under_m": 0.2, "rms_clear_m": 0.1}
+                              for i in ids},
             "phase_gap_rad": {i: {"mean": g, "std": 0.01, "min": g - 0.02, "max": g + 0.02}
                               for i in ids},
             "spacing_error_median_pct": 1.0, "leaving_s": dict.fromkeys(ids, 20.0),

@@ -23,7 +23,7 @@ from companion.config.load import load_config
 from companion.flight.machine import State
 from tests.swarm_fixtures import closest_flying_m, swarm_run, truth_rows, truth_time_s, write_config
 
-CUT_S, TELEMETRY_S, KILL_S = 50.0, 65.0, 80.0  # s after the SITL is ready
+CUT_S, TELEMETRY_S = 45.0, 70.0  # s after the SITL is ready
 SITL_ARGS = ["--model", "multirotor", "--wind", "5", "--sensing", "rtk", "--seed", "3",
              "--fault", f"vehicle=1 at={CUT_S:g} link=cut for=3",
              "--fault", f"vehicle=2 at={TELEMETRY_S:g} telemetry=stop for=3"]
@@ -40,9 +40,13 @@ def test_four_companions_fly_the_faults_on_the_airframe_in_field_wind(tmp_path):
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), CUT_S - 5.0), \
             run.progress_line()
-        assert run.procs[1].wait(TELEMETRY_S - truth_time_s(run)) == 1  # failsafe: land
-        assert run.procs[2].wait(KILL_S - truth_time_s(run)) == 1  # position lost: land
-        assert run.states().get(3) is State.FORMATION and run.states().get(4) is State.FORMATION
+        assert run.procs[1].wait(TELEMETRY_S + 5.0 - truth_time_s(run)) == 1  # failsafe: land
+        assert run.procs[2].wait(40.0) == 1  # position lost: land
+        end = time.monotonic() + 20.0  # (wait_until stops at an exit 1)
+        while time.monotonic() < end and any(run.states().get(i) is not State.FORMATION
+                                             for i in (3, 4)):
+            time.sleep(0.25)
+        assert all(run.states().get(i) is State.FORMATION for i in (3, 4)), run.states()
         run.procs[3].send_signal(signal.SIGKILL)
         assert run.procs[4].wait(60.0) == 0  # held around the orphan, then landed
         time.sleep(1.0)

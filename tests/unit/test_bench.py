@@ -7,6 +7,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from bench.__main__ import PARTS, main
 from bench.flights import (
@@ -134,3 +135,28 @@ def test_the_wait_for_a_quiet_machine_reads_proc_and_gives_up_in_time():
     assert 0.0 <= idle <= 1.0
     waited_s, _ = wait_quiet(min_idle=0.0, timeout_s=30.0)  # always: one second's reading
     assert waited_s < 3.0
+
+
+@pytest.mark.parametrize("which", ["fidelity", "setpoints", "safety"])
+def test_the_airframes_proof_parts_quick_give_their_rows(tmp_path, capsys, which):
+    out = tmp_path / "b.json"
+    assert main([which, "--quick", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    rows = [r["what"] for r in doc["rows"]]
+    assert any("RMSE x y z, drone 1" in w for w in rows)
+    assert any("closest approach (truth, whole flight)" in w for w in rows)
+
+
+def test_the_airframes_proof_measures_rmse_and_closest_approach_on_the_truth():
+    from bench.airframe_flights import closest_between_m, overhead_split
+
+    t = np.arange(0.0, 10.0, 0.1)
+    one = lambda n, d, landed=0.0: np.stack(  # noqa: E731
+        [t, np.full_like(t, n), np.zeros_like(t), np.full_like(t, d), np.full_like(t, landed)],
+        axis=1)
+    truth = {1: one(0.0, -5.0), 2: one(0.5, -7.0), 3: one(3.0, 0.0, landed=1.0)}
+    assert closest_between_m(truth, 0.0, 100.0) == pytest.approx(np.hypot(0.5, 2.0))
+    err = np.stack([np.where(t < 5.0, 0.3, 0.1), np.zeros_like(t), np.zeros_like(t)])
+    split = overhead_split(t, truth[1], truth, 1, err)  # drone 2 is above drone 1 throughout
+    assert split["share"] == 1.0 and split["rms_clear_m"] is None
+    assert split["rms_under_m"] == pytest.approx(np.sqrt((0.09 + 0.01) / 2), rel=1e-3)
