@@ -66,10 +66,13 @@ def _rmse_cells(f: dict[str, Any], drone: str) -> str:
 
 def flight_rows(part: str, tag: str, f: dict[str, Any]) -> list[Row]:
     """Rows of one flight: per-drone RMSE (x y z, m, truth), gaps, spacing, leaving, closest."""
-    if "error" in f or not f.get("formed"):
-        return [Row(part, f"{tag}: FAILED", str(f.get("error", "did not form"))[:100])]
-    rows = [Row(part, f"{tag}: RMSE x y z, drone {d} (truth)", _rmse_cells(f, d))
-            for d in sorted(f.get("rmse_truth_m", {}), key=int)]
+    if "error" in f:
+        return [Row(part, f"{tag}: FAILED", str(f["error"])[:100])]
+    rows = [Row(part, f"{tag}: formed (all in formation)", f"after {fmt(f.get('join_s'), 0, ' s')}"
+                if f.get("formed") else "NOT within 150 s (the figures: drones that reached it)",
+                "formed", bool(f.get("formed")))]
+    rows += [Row(part, f"{tag}: RMSE x y z, drone {d} (truth)", _rmse_cells(f, d))
+             for d in sorted(f.get("rmse_truth_m", {}), key=int)]
     under = [u for u in (f.get("under_another") or {}).values() if u["rms_under_m"]]
     if under:
         rows.append(Row(part, f"{tag}: 3D error with a drone overhead / clear", ", ".join(
