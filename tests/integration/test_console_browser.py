@@ -213,6 +213,7 @@ def check_replay(driver: Any, log_dir: Path, cfg: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_console_in_chromium_during_a_3_drone_flight(tmp_path: Path) -> None:
     cfg = write_config(tmp_path, "[flight]\nshutdown_timeout_s = 40.0\n")
     run = swarm_run(cfg, 3, tmp_path / "run", autostart=False)

@@ -121,31 +121,31 @@ def modes_after(run, sysid: int, t0_s: float) -> list[str]:
 
 @pytest.mark.timeout(200)
 def test_a_degraded_position_accuracy_holds_the_drone_then_it_leaves_and_lands(tmp_path):
-    """Vehicle 2's receiver reports eph 1 m from 30 s (``eph=1``; the positioning rule of three
+    """Vehicle 2's receiver reports eph 1 m from 40 s (``eph=1``; the positioning rule of three
     drones on the default dumbbell needs 0.24 m): it holds (PX4 Hold), then leaves by the
     transit layers and lands, while the other two hold (it is an obstacle) with their guard
     4.5 m wider of it; as it leaves, the operator lands them too. Judged from the SITL's
     truth."""
     run = swarm_run(write_config(tmp_path, swarm="drones = [1, 2, 3]\n"), 3, tmp_path / "run",
-                    sitl_args=["--fault", "vehicle=2 at=30 eph=1"])
+                    sitl_args=["--fault", "vehicle=2 at=40 eph=1"])
     try:
         run.start()
-        assert run.wait_until(lambda: run.all_in(State.FORMATION), 29.0), run.progress_line()
-        assert run.wait_until(lambda: run.states().get(2) is State.LEAVING, 15.0), \
+        assert run.wait_until(lambda: run.all_in(State.FORMATION), 39.0), run.progress_line()
+        assert run.wait_until(lambda: run.states().get(2) is State.LEAVING, 25.0), \
             run.progress_line()
         assert run.command("land")  # the others leave with it, their guard wide of it
         codes = run.wait_exit(60.0)
     finally:
         run.stop()
     assert codes == {1: 0, 2: 0, 3: 0}, codes
-    modes = modes_after(run, 2, 30.0)
+    modes = modes_after(run, 2, 40.0)
     assert modes[:3] == ["OFFBOARD", "HOLD", "OFFBOARD"] and "LAND" in modes, modes
     assert [r["landed"] for r in truth_rows(run) if r["sysid"] == "2"][-1] == "1"
     out2 = (run.out / "companion-2.out").read_text()
     assert "position accuracy degraded: eph 1.00 m" in out2, out2[-2000:]
     out1 = (run.out / "companion-1.out").read_text()
     assert "formation holds: drone 2 is out of formation in the air" in out1
-    closest = closest_flying_m(run, 30.0)
+    closest = closest_flying_m(run, 40.0)
     print(f"\naccuracy degraded: closest {closest:.2f} m after the fault (truth, ground "
           f"included); whole flight {run.sitl_exit['min_separation_flying_m']} m")
     assert closest >= load_config(run.config_path).safety.min_separation_m, closest

@@ -33,7 +33,7 @@ from tests.workers import free_tcp_base, sitl_process
 pytestmark = pytest.mark.slow
 
 EXPECTED = ["config.gains", "config.fence", "config.altitude", "config.separation", "config.join",
-            "mavlink.link", "px4.health", "px4.battery", "px4.gps", "px4.ekf",
+            "mavlink.link", "px4.health", "px4.battery", "px4.gps", "px4.positioning", "px4.ekf",
             "px4.COM_OF_LOSS_T", "px4.COM_OBL_RC_ACT", "px4.MPC_XY_VEL_MAX",
             "px4.MPC_Z_VEL_MAX_UP", "px4.MPC_Z_VEL_MAX_DN", "px4.MPC_ACC_HOR_MAX",
             "px4.GF_ACTION", "swarm.zenoh", "swarm.clock", "log.dir"]
