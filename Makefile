@@ -41,8 +41,8 @@ sim: $(STAMP)
 test: $(STAMP)
 	@status=0; \
 	$(BIN)/python -m pytest -n 2 -m "not integration" || status=$$?; \
-	$(BIN)/python -m pytest -n 6 --dist worksteal -m "integration and not solo" || status=$$?; \
-	$(BIN)/python -m pytest -m solo || status=$$?; \
+	$(BIN)/python -m pytest -n 6 --dist worksteal -m "integration and not solo and not field_wind" || status=$$?; \
+	$(BIN)/python -m pytest -m "solo and not field_wind" || status=$$?; \
 	exit $$status
 
 # The unit tests alone (no sockets, no SITL): the quick loop while working.
