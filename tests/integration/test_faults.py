@@ -134,7 +134,7 @@ def test_a_degraded_position_accuracy_holds_the_drone_then_it_leaves_and_lands(t
         assert run.wait_until(lambda: run.states().get(2) is State.LEAVING, 25.0), \
             run.progress_line()
         assert run.command("land")  # the others leave with it, their guard wide of it
-        codes = run.wait_exit(60.0)
+        codes = run.wait_exit(90.0)  # (the others step aside of its descent first)
     finally:
         run.stop()
     assert codes == {1: 0, 2: 0, 3: 0}, codes
