@@ -10,7 +10,10 @@ point getting the lowest layer). A drone that takes off with the others flies th
    entry point (the layers are apart: no two crossings meet);
 3. once every other one is above its entry point too, **descend** straight onto it. Two entry
    points above one another have their layers in the same order, so the lower drone always
-   stays below the upper one; then the formation law takes over (the slots are evenly spaced:
+   stays below the upper one; and where two entry points are less than :data:`COLUMN_NEAR_M`
+   apart sideways, the upper drone waits until the lower one is down on its entry point, so
+   it never comes down past the lower one still waiting at its layer (one that heard the
+   others late, under loss). Then the formation law takes over (the slots are evenly spaced:
    there is nothing left to converge).
 
 While anyone is still on these legs (taking off, or joining above the curve), drones already
@@ -43,6 +46,10 @@ from companion.link.autopilot.protocol import Vec3
 JOIN_LAYER_GAP_M = 1.5
 #: Near enough to a layer's height or above an entry point, for the others' progress.
 AT_M = 0.4
+#: Entry points closer than this sideways share a column: the lower drone descends first
+#: (the guard's column clearance, :data:`companion.drone.guard.COLUMN_CLEAR_FACTOR` × the
+#: default ``safety.min_separation_m``).
+COLUMN_NEAR_M = 1.5
 #: A wait for the others ends after this long (one never took off): fly on with the guard.
 BARRIER_TIMEOUT_S = 30.0
 #: The legs, as the notes name them.
@@ -192,7 +199,19 @@ class JoinPlan:
         if state != _JOINING:
             return True  # not joining (on the ground, leaving, …): not waited for
         slot = self.slots[i]
-        return at_layer(slot, pos) if self.leg == 0 else over_entry(slot, pos)
+        if self.leg == 0:
+            return at_layer(slot, pos)
+        if self._under(i):  # below in this drone's column: down on its entry point first
+            return math.dist(pos, slot.entry_ned_m) <= AT_M
+        return over_entry(slot, pos)
+
+    def _under(self, i: int) -> bool:
+        """Drone ``i``'s layer is below this drone's and its entry point within
+        :data:`COLUMN_NEAR_M` of this one's sideways."""
+        mine, theirs = self.slots[self.drone_id], self.slots[i]
+        return (theirs.layer_down_m > mine.layer_down_m
+                and math.hypot(theirs.entry_ned_m[0] - mine.entry_ned_m[0],
+                               theirs.entry_ned_m[1] - mine.entry_ned_m[1]) < COLUMN_NEAR_M)
 
 
 class JoinLegs:

@@ -10,6 +10,7 @@ import pytest
 
 from companion.config.load import parse_config
 from companion.drone.joining import (
+    COLUMN_NEAR_M,
     JOIN_LAYER_GAP_M,
     JoinPlan,
     formation_flying,
@@ -159,3 +160,35 @@ def test_a_drone_held_on_its_climb_leaves_the_others_join_deconflicted():
     for i, d in s.drones.items():
         if i > 1:
             assert any("join: climb to its layer" in x for x in d.lines), (i, d.lines[-5:])
+
+
+def test_the_upper_of_two_entry_points_in_one_column_descends_after_the_lower_is_down():
+    cfg = ten_drone_config()
+    ctl = cfg.controller()
+    slots, _ = slots_of(cfg)
+    assert slots is not None
+    near = [(i, j) for i in TEN for j in TEN
+            if slots[j].layer_down_m > slots[i].layer_down_m and math.hypot(
+                slots[i].entry_ned_m[0] - slots[j].entry_ned_m[0],
+                slots[i].entry_ned_m[1] - slots[j].entry_ned_m[1]) < COLUMN_NEAR_M]
+    assert near, "the dumbbell's crossing puts two entry points in one column"
+    upper, lower = near[0]
+    over = {k: (s.entry_ned_m[0], s.entry_ned_m[1], s.layer_down_m) for k, s in slots.items()}
+    zero = (0.0, 0.0, 0.0)
+
+    under = {j for i, j in near if i == upper}
+
+    def after_crossing(down):
+        plan = JoinPlan(upper, slots, 0.0, leg=1)
+        others = {k: (int(State.JOINING), slots[k].entry_ned_m if k in down else p)
+                  for k, p in over.items() if k != upper}
+        plan.step(1.0, over[upper], zero, others, ctl.gains, ctl.limits, zero)
+        return plan
+
+    waiting = after_crossing(under - {lower})  # the lower one still at its layer: wait
+    assert waiting.leg == 1 and any(f"waiting for drone {lower}" in n for n in waiting.notes)
+    assert after_crossing(under).leg == 2  # every one below in its column is down: descend
+    alone = JoinPlan(lower, slots, 0.0, leg=1)  # the lower one waits for nobody above it
+    others = {k: (int(State.JOINING), p) for k, p in over.items() if k != lower}
+    alone.step(1.0, over[lower], zero, others, ctl.gains, ctl.limits, zero)
+    assert alone.leg == 2
