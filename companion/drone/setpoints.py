@@ -8,7 +8,7 @@ pushes (``pushed``), ``pva`` hands PX4 the drone's own position with the command
 (the push in it): the reference would pull it back into the push, PX4's position loop against
 the guard.
 
-:func:`leg_kind`: the kind a go-to leg (the way down from the formation) is flown on.
+:func:`leg_kind`: the kind a go-to leg (the join's legs, the way down) is flown on.
 """
 
 from __future__ import annotations
@@ -29,11 +29,14 @@ def floats(v: Any) -> Vec3:
 
 
 def leg_kind(kind: SetpointKind) -> SetpointKind:
-    """``acceleration`` legs are flown on ``velocity`` setpoints: PX4 adds no feedback to an
-    acceleration setpoint, so a steady push (wind, a hover-thrust estimate off) leaves the
-    companion's PD short of the leg's end by push / k_x — 0.5 m in a 2 m/s wind on the SIH
-    quad, past the leg's 0.4 m tolerance, and the leg waited out its timeout — while PX4's
-    velocity loop integrates it away (docs/airframe.md, "Setpoint kinds")."""
+    """``acceleration`` legs (the join's legs, the way down) are flown on ``velocity``
+    setpoints: PX4 adds no feedback to an acceleration setpoint, so a steady push (wind, a
+    hover-thrust estimate off) leaves the companion's PD short of the leg's end by push / k_x
+    — 0.5 m in a 2 m/s wind on the SIH quad, past the leg's 0.4 m tolerance, and the leg
+    waited out its timeout — while PX4's velocity loop integrates it away (docs/airframe.md,
+    "Setpoint kinds"). On the join's layers, that shortfall took the layers' height apart:
+    two drones 1.5 m apart by design crossed 0.54 m apart in height, 0.75 m in all (SITL
+    truth, the airframe's fidelity flight)."""
     return "velocity" if kind == "acceleration" else kind
 
 

@@ -29,7 +29,7 @@ from companion.drone.orphan_plan import VehicleFacts
 from companion.drone.overload import LoopWatch, stall
 from companion.drone.ring_view import states_of
 from companion.drone.scene import Decision, Scene
-from companion.drone.setpoints import ZERO, floats, shape
+from companion.drone.setpoints import ZERO, floats, leg_kind, shape
 from companion.drone.swarm_clock import SwarmClock
 from companion.drone.transit import Transit
 from companion.drone.watch import JUMP_FAILSAFE_M, FlightWatch, JoinSettle, JumpWatch
@@ -299,8 +299,9 @@ class DroneCore:
                                            self.ctl.gains, self.join_ctl.limits, s.push)
             d.notes.extend(plan.notes)
             plan.notes.clear()
-            return (shape(self.kind, s.pos, target, ZERO, ZERO, vcmd, acmd, any(s.push)), 0.0,
-                    math.dist(s.pos, target))
+            # go-to legs, as the way down: with feedback in PX4 (setpoints.leg_kind)
+            return (shape(leg_kind(self.kind), s.pos, target, ZERO, ZERO, vcmd, acmd,
+                          any(s.push)), 0.0, math.dist(s.pos, target))
         if self.state in FLYING:
             return self._follow_law(obs, s, row, d)
         way_down = self.state in (State.LEAVING, State.HOLDING)

@@ -259,6 +259,21 @@ def test_the_way_down_is_flown_with_feedback_in_px4(kind, leg):
     assert leg_kind(kind) == leg
 
 
+@pytest.mark.parametrize(("kind", "leg"), [("acceleration", "velocity"),
+                                           ("velocity", "velocity"), ("pva", "pva")])
+def test_the_join_legs_are_flown_with_feedback_in_px4(kind, leg):
+    """The deconflicted join's legs are go-to legs as the way down is: on acceleration
+    setpoints the PD's steady shortfall took two layers 1.5 m apart to 0.54 m in height as
+    they crossed (0.75 m in all, SITL truth on the airframe), so they go as velocity ones."""
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "swarm": {"drones": [1, 2, 3]}, "control": {"setpoint": kind}})
+    core = core_in(TO_FORMATION[:-1], cfg)
+    assert core.state is State.JOINING
+    out = core.tick(obs(1.0, (-5.0, 0.0, -2.0)))
+    assert core.join.plan is not None and out.setpoint is not None
+    assert out.setpoint.kind == leg
+
+
 def test_guard_push_is_bounded_under_a_flood_of_fake_neighbours():
     cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
                         "control": {"setpoint": "velocity"}})
