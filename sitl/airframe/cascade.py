@@ -13,7 +13,8 @@ Read from PX4-Autopilot ``src/modules/mc_pos_control/PositionControl/PositionCon
    then the vertical thrust saturated at MPC_THR_MAX keeping a horizontal margin
    MPC_THR_XY_MARG, the horizontal one with what is left;
 4. integral: vertical anti-windup at the thrust limits, horizontal tracking anti-windup
-   (gain 2/P), the vertical integral limited to ±g.
+   (gain 2/P) while the horizontal acceleration is short of the setpoint's, the vertical
+   integral limited to ±g.
 
 An acceleration-only setpoint (position and velocity NaN) therefore has no position or velocity
 feedback at all: it goes through step 3 alone, so a hover-thrust error becomes vertical drift.
@@ -128,7 +129,13 @@ def position_control(pos: Array, vel: Array, accel: Array, sp: PosSetpoint, vel_
     scale = np.where(xy_norm > xy_max, xy_max / np.maximum(xy_norm, 1e-9), 1.0)
     thr[:, :2] *= scale[:, None]
     acc_lim_xy = thr[:, :2] * (GRAVITY_M_S2 / hover)[:, None]
-    err[:, :2] -= (2.0 / g.vel_p[:, :1]) * (np.nan_to_num(acc_sp[:, :2]) - acc_lim_xy)
+    acc_xy = np.nan_to_num(acc_sp[:, :2])
+    # PX4 runs the tracking anti-windup only when saturated (the produced acceleration short of
+    # the setpoint's): unsaturated, a vertical acceleration alone makes them differ, and an
+    # integrator fed that difference in a steady wind held a drone 0.3 m upwind of its point
+    saturated = (acc_xy**2).sum(axis=1) > (acc_lim_xy**2).sum(axis=1)
+    err[:, :2] -= np.where(saturated[:, None], (2.0 / g.vel_p[:, :1]) * (acc_xy - acc_lim_xy),
+                           0.0)
     vel_int += np.nan_to_num(err) * g.vel_i * dt
     vel_int[:, 2] = np.clip(vel_int[:, 2], -GRAVITY_M_S2, GRAVITY_M_S2)
     return thr

@@ -95,6 +95,25 @@ def test_an_acceleration_only_setpoint_has_no_position_or_velocity_feedback() ->
     assert not e.vel_int.any()
 
 
+def test_the_horizontal_anti_windup_runs_only_when_saturated() -> None:
+    """As PX4's PositionControl: unsaturated, the produced horizontal acceleration differs from
+    the setpoint's by the vertical acceleration alone, which the tracking anti-windup must not
+    integrate (it did: in a steady wind, with a hover-thrust estimate off, a drone held 0.3 m
+    upwind of its point)."""
+    e = engine(1)
+    e.vel_int[:] = [[5.0, 0.0, -0.5]]  # holding against 5 m/s² of drag, a vertical integral
+    sp = PosSetpoint(np.zeros((1, 3)), np.zeros((1, 3)), NAN3.copy(), np.full(1, 12.0),
+                     np.full(1, 3.0), np.full(1, 1.5))
+    before = e.vel_int.copy()
+    cascade.position_control(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), sp,
+                             e.vel_int, e.hover, e.pos_gains, 0.02)
+    assert np.allclose(e.vel_int, before)
+    e.vel_int[:] = [[40.0, 0.0, 0.0]]  # past the tilt limit: saturated, the anti-windup runs
+    cascade.position_control(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), sp,
+                             e.vel_int, e.hover, e.pos_gains, 0.02)
+    assert e.vel_int[0, 0] < 40.0
+
+
 def test_attitude_control_turns_towards_the_setpoint_and_respects_rate_limits() -> None:
     g = AttGains(p=np.array([[6.5, 6.5, 7.0]]), yaw_weight=np.array([0.4]),
                  rate_max=np.radians([[220.0, 220.0, 200.0]]))
