@@ -21,7 +21,11 @@ the separation guard. A drone that joins a formation already flying, or a swarm 
 
 The others' progress is read from their positions (the roster carries no leg): a drone is at
 its layer when within :data:`AT_M` of its layer's height (or below it, over its entry point)
-and over its entry point when within :data:`AT_M` of it horizontally.
+and over its entry point when within :data:`AT_M` of it horizontally. Once seen so, it counts
+as having done the leg until the next one (a drone at its layer stays at that height until it
+descends; one over its entry point stays there): in gusts a held drone wanders more than
+:data:`AT_M` about its point, and ten of them were never all within it at one instant (each
+wait ran out its 30 s, the join took more than 150 s; SITL truth, the airframe in 5 m/s).
 """
 
 from __future__ import annotations
@@ -141,6 +145,8 @@ class JoinPlan:
     leg: int = 0  # an index of LEGS; 3: on the curve
     waited_from_s: float | None = None
     climb_to: Vec3 | None = None  # straight above where the climb began
+    #: the others seen having done this drone's current leg (module docstring)
+    done_by: set[int] = field(default_factory=set)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -159,10 +165,13 @@ class JoinPlan:
             self.climb_to = (pos[0], pos[1], slot.layer_down_m)
         target = (self.climb_to, (e[0], e[1], slot.layer_down_m), e)[self.leg]
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
+        self.done_by.update(i for i, (state, p) in others.items()
+                            if i in self.slots and self._ready(i, state, p))
         arrived = (math.dist(pos, target) < AT_M and math.hypot(*vel) < ARRIVED_SPEED_M_S)
         if arrived and self._others_ready(now_s, others):
             self.leg += 1
             self.waited_from_s = None
+            self.done_by = set()
             self.notes.append(f"join: {LEGS[self.leg]}" if self.leg < len(LEGS)
                               else "join: at its slot; the formation law takes over")
         return target, vcmd, acmd
@@ -171,7 +180,8 @@ class JoinPlan:
         if self.leg == 2:
             return True  # descended: nothing to wait for
         late = [i for i, (state, pos) in sorted(others.items())
-                if i in self.slots and i != self.drone_id and not self._ready(i, state, pos)]
+                if i in self.slots and i != self.drone_id and i not in self.done_by
+                and not self._ready(i, state, pos)]
         if not late:
             return True
         if self.waited_from_s is None:

@@ -74,6 +74,32 @@ def test_a_leg_waits_for_the_others_then_gives_up_after_the_timeout():
     assert plan.leg == 1 and any("not ready after" in n for n in plan.notes)
 
 
+def test_a_drone_seen_having_done_the_leg_counts_while_it_wanders_in_gusts():
+    """In 5 m/s of gusty wind a held drone wanders more than AT_M about its point: seen over
+    its entry once, it counts until the next leg (ten were never all within it at once)."""
+    slots, _ = slots_of(ten_drone_config())
+    assert slots is not None
+    cfg = ten_drone_config()
+    ctl = cfg.controller()
+    still = (0.0, 0.0, 0.0)
+    plan = JoinPlan(1, slots, 0.0, leg=1)
+    mine, theirs = slots[1], slots[2]
+    over_mine = (mine.entry_ned_m[0], mine.entry_ned_m[1], mine.layer_down_m)
+    e = theirs.entry_ned_m
+    joining = int(State.JOINING)
+    over = {2: (joining, (e[0] + 0.1, e[1], theirs.layer_down_m))}
+    blown = {2: (joining, (e[0] + 0.6, e[1], theirs.layer_down_m))}  # a gust: 0.6 m off
+    far = (over_mine[0] + 3.0, over_mine[1], over_mine[2])  # this one still crossing
+    plan.step(0.0, far, still, over, ctl.gains, ctl.limits, still)
+    assert plan.leg == 1
+    plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
+    assert plan.leg == 2 and not any("waiting" in n for n in plan.notes)
+    # never seen over it: waited for
+    plan = JoinPlan(1, slots, 0.0, leg=1)
+    plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
+    assert plan.leg == 1 and any("waiting for drone 2" in n for n in plan.notes)
+
+
 def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
     slots, top = slots_of(ten_drone_config())
     assert slots is not None
