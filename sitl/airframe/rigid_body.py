@@ -14,8 +14,10 @@ the four rotor speeds ω (rad/s). Forces and moments (body frame unless said):
   angular damping ``−angular_damping · rates`` (SIH_KDW); gyroscopic ``−ω × Iω``;
 * gravity; ``ext_force_n`` (N, NED) for anything else;
 * the ground D = 0: a body that reaches it stops (velocity and rates zero, attitude levelled
-  with its yaw kept) and stays until its thrust lifts it (as ``sitl.physics`` does for the point
-  model).
+  with its yaw kept) and stays, where it is, until its thrust lifts it (as ``sitl.physics``
+  does for the point model): a landed body does not slide in the wind (it did, by the half
+  step of drag the integration gave it before the ground stopped it: 1 cm/s in 5 m/s, a landed
+  drone 0.3 m nearer the next one down the wind in 40 s).
 
 Integration is at a fixed step, 250 Hz or faster, with the forces and moments held over the
 step: rotor speeds exactly (first-order response, forces from their mean over the step),
@@ -189,6 +191,7 @@ class Model:
         torque -= af.angular_damping_nm_s * r
         b.ang_acc = torque / self.inertia
         half = 0.5 * dt
+        held_ne = b.pos[b.on_ground, :2].copy()  # (the ground holds a landed body in place)
         b.pos += (b.vel + acc * half) * dt  # trapezoidal: exact for a constant acceleration
         b.vel += acc * dt
         h = (r + b.ang_acc * half) * half  # the step's mean rate, halved
@@ -200,14 +203,19 @@ class Model:
                       y + w * qq - x * rr + z * p, z + w * rr + x * qq - y * p), axis=1)
         b.q = q / norm(q)[:, None]
         b.acc = acc
-        self._ground(b)
+        self._ground(b, held_ne)
 
     @staticmethod
-    def _ground(b: Bodies) -> None:
+    def _ground(b: Bodies, held_ne: Array) -> None:
+        """Bodies at or below D = 0 stop there; those that were down already stay where they
+        were (``held_ne``: their North, East before the step)."""
+        was = b.on_ground
         down = b.pos[:, 2] >= 0.0
         b.on_ground = down
         if not down.any():
             return
+        stay = down[was]
+        b.pos[np.flatnonzero(was)[stay], :2] = held_ne[stay]
         down = down.copy()
         b.pos[down, 2] = 0.0
         b.vel[down] = 0.0

@@ -114,6 +114,21 @@ def test_the_horizontal_anti_windup_runs_only_when_saturated() -> None:
     assert e.vel_int[0, 0] < 40.0
 
 
+def test_a_landed_body_stays_where_it_is_in_the_wind_and_lifts_off_under_thrust() -> None:
+    """The ground holds a landed body in place: in a 5 m/s wind it slid 1 cm/s downwind (half
+    a step of drag each step), 0.3 m towards the next drone down the wind in 40 s."""
+    model = rb.Model(AF)
+    b = rb.Bodies.at_rest(np.array([[1.0, 2.0, 0.0]]), np.zeros(1))
+    wind = np.array([[-5.0, 0.0, 0.0]])
+    for _ in range(250 * 40):
+        model.step(b, np.zeros((1, 4)), wind, np.ones(1), None, 1.0 / 250.0)
+    assert b.on_ground[0] and np.allclose(b.pos[0], [1.0, 2.0, 0.0])
+    hover = math.sqrt(AF.mass_kg * 9.80665 / (4 * AF.k_thrust))
+    for _ in range(250):
+        model.step(b, np.full((1, 4), 1.2 * hover), wind, np.ones(1), None, 1.0 / 250.0)
+    assert not b.on_ground[0] and b.pos[0, 2] < -0.1 and b.pos[0, 0] < 1.0  # up, and blown
+
+
 def test_attitude_control_turns_towards_the_setpoint_and_respects_rate_limits() -> None:
     g = AttGains(p=np.array([[6.5, 6.5, 7.0]]), yaw_weight=np.array([0.4]),
                  rate_max=np.radians([[220.0, 220.0, 200.0]]))
