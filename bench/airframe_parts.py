@@ -8,9 +8,11 @@
 * ``setpoints``: field conditions — 5 drones on the dumbbell, RTK, 5 m/s wind with its
   turbulence (σ_w = 0.5 m/s), hover-thrust estimates off by σ = 5 %, 30 s of formation — once
   per ``control.setpoint`` kind.
-* ``safety``: 10 drones (a circle, 2.5 m apart) in the same field conditions on the default
-  setpoint kind: the join, a MAVLink cut (3 s), a telemetry stop (3 s), a killed companion,
-  the landing; the closest approach from the SITL's truth, against 1 m.
+* ``safety``: 10 drones (a circle, 2.5 m apart) in the same field conditions on ``pva``
+  setpoints, the kind for a real airframe (docs/airframe.md; on acceleration ones the SIH
+  quad cannot hold its place in this wind: its drag is more than ``limits.accel_max_m_s2``):
+  the join, a MAVLink cut (3 s), a telemetry stop (3 s), a killed companion, the landing;
+  the closest approach from the SITL's truth, against 1 m.
 
 ``--case NAME`` (repeatable) flies only those cases of a part (one run of a few minutes each).
 """
@@ -55,7 +57,8 @@ def fly_safety() -> dict[str, Any]:
     r = 2.5 * SAFETY_DRONES / 6.283185307179586
     curve = f'[curve]\ntype = "circle"\nradius_m = {r:.3f}\ncentre_ned_m = [0.0, 0.0, -5.0]\n'
     args = [*FIELD_ARGS, *(a for f in SAFETY_FAULTS for a in ("--fault", f))]
-    return fly("safety", SAFETY_DRONES, {}, args, FIELD_AIRFRAME, SAFETY_FORMATION_S, curve,
+    return fly("safety", SAFETY_DRONES, {"setpoint": "pva"}, args, FIELD_AIRFRAME,
+               SAFETY_FORMATION_S, curve,
                actions=((SAFETY_KILL_S, kill_companion(3)),))
 
 
