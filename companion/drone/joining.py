@@ -21,11 +21,14 @@ the separation guard. A drone that joins a formation already flying, or a swarm 
 
 The others' progress is read from their positions (the roster carries no leg): a drone is at
 its layer when within :data:`AT_M` of its layer's height (or below it, over its entry point)
-and over its entry point when within :data:`AT_M` of it horizontally. Once seen so, it counts
-as having done the leg until the next one (a drone at its layer stays at that height until it
-descends; one over its entry point stays there): in gusts a held drone wanders more than
-:data:`AT_M` about its point, and ten of them were never all within it at one instant (each
-wait ran out its 30 s, the join took more than 150 s; SITL truth, the airframe in 5 m/s).
+and over its entry point when within :data:`AT_M` of it horizontally. Once seen so (at any
+leg of this drone's join), it counts as having done that leg (a drone at its layer stays at
+that height until it descends; one over its entry point stays there until it comes down onto
+it): in gusts a held drone wanders more than :data:`AT_M` about its point, and ten of them
+were never all within it at one instant (each wait ran out its 30 s, the join took more than
+150 s; SITL truth, the airframe in 5 m/s). For the same reason a drone counts as descending
+onto its entry point within :data:`DESCENT_NEAR_M` of it sideways: the formation held for a
+drone coming down only while it was within :data:`AT_M`, and flew on into it (0.45 m).
 """
 
 from __future__ import annotations
@@ -47,6 +50,9 @@ from companion.link.autopilot.protocol import Vec3
 JOIN_LAYER_GAP_M = 1.5
 #: Near enough to a layer's height or above an entry point, for the others' progress.
 AT_M = 0.4
+#: A joining drone this close sideways to its entry point, above it, is coming down onto it
+#: (the formation holds): a drone held in 5 m/s of gusts wanders 0.5-0.7 m about its point.
+DESCENT_NEAR_M = 0.8
 #: A wait for the others ends after this long (one never took off): fly on with the guard.
 BARRIER_TIMEOUT_S = 30.0
 #: The legs, as the notes name them.
@@ -131,8 +137,11 @@ def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
 
 
 def descending_onto(slot: Slot, pos: Vec3) -> bool:
-    """Over its entry point and more than :data:`AT_M` above it."""
-    return over_entry(slot, pos) and pos[2] < slot.entry_ned_m[2] - AT_M
+    """Within :data:`DESCENT_NEAR_M` of its entry point sideways and more than :data:`AT_M`
+    above it."""
+    e = slot.entry_ned_m
+    return (math.hypot(pos[0] - e[0], pos[1] - e[1]) <= DESCENT_NEAR_M
+            and pos[2] < e[2] - AT_M)
 
 
 @dataclass
@@ -145,8 +154,9 @@ class JoinPlan:
     leg: int = 0  # an index of LEGS; 3: on the curve
     waited_from_s: float | None = None
     climb_to: Vec3 | None = None  # straight above where the climb began
-    #: the others seen having done this drone's current leg (module docstring)
-    done_by: set[int] = field(default_factory=set)
+    #: the others seen at their layers, and over their entry points (module docstring)
+    layered: set[int] = field(default_factory=set)
+    crossed: set[int] = field(default_factory=set)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -165,13 +175,11 @@ class JoinPlan:
             self.climb_to = (pos[0], pos[1], slot.layer_down_m)
         target = (self.climb_to, (e[0], e[1], slot.layer_down_m), e)[self.leg]
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
-        self.done_by.update(i for i, (state, p) in others.items()
-                            if i in self.slots and self._ready(i, state, p))
+        self._seen(others)
         arrived = (math.dist(pos, target) < AT_M and math.hypot(*vel) < ARRIVED_SPEED_M_S)
         if arrived and self._others_ready(now_s, others):
             self.leg += 1
             self.waited_from_s = None
-            self.done_by = set()
             self.notes.append(f"join: {LEGS[self.leg]}" if self.leg < len(LEGS)
                               else "join: at its slot; the formation law takes over")
         return target, vcmd, acmd
@@ -180,8 +188,7 @@ class JoinPlan:
         if self.leg == 2:
             return True  # descended: nothing to wait for
         late = [i for i, (state, pos) in sorted(others.items())
-                if i in self.slots and i != self.drone_id and i not in self.done_by
-                and not self._ready(i, state, pos)]
+                if i in self.slots and i != self.drone_id and not self._ready(i, state, pos)]
         if not late:
             return True
         if self.waited_from_s is None:
@@ -201,8 +208,18 @@ class JoinPlan:
             return False
         if state != _JOINING:
             return True  # not joining (on the ground, leaving, …): not waited for
-        slot = self.slots[i]
-        return at_layer(slot, pos) if self.leg == 0 else over_entry(slot, pos)
+        if self.leg == 0:
+            return i in self.layered or at_layer(self.slots[i], pos)
+        return i in self.crossed or over_entry(self.slots[i], pos)
+
+    def _seen(self, others: Mapping[int, tuple[int, Vec3]]) -> None:
+        """Note the joining others at their layers and over their entry points."""
+        for i, (state, pos) in others.items():
+            if i in self.slots and state == _JOINING:
+                if at_layer(self.slots[i], pos):
+                    self.layered.add(i)
+                if over_entry(self.slots[i], pos):
+                    self.crossed.add(i)
 
 
 class JoinLegs:

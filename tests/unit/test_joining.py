@@ -98,6 +98,23 @@ def test_a_drone_seen_having_done_the_leg_counts_while_it_wanders_in_gusts():
     plan = JoinPlan(1, slots, 0.0, leg=1)
     plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
     assert plan.leg == 1 and any("waiting for drone 2" in n for n in plan.notes)
+    # seen over it while this one was still climbing: it has crossed, however far it wanders
+    plan = JoinPlan(1, slots, 0.0)
+    climbing = (-5.0, 0.0, mine.layer_down_m + 3.0)
+    plan.step(0.0, climbing, still, over, ctl.gains, ctl.limits, still)
+    plan.leg = 1
+    plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
+    assert plan.leg == 2
+
+
+def test_the_formation_holds_for_a_drone_coming_down_that_a_gust_blew_aside():
+    slots, top = slots_of(ten_drone_config())
+    assert slots is not None
+    e = slots[2].entry_ned_m
+    joining = int(State.JOINING)
+    assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2] - 1.0))}) == 2
+    assert in_layers(slots, top, {2: (joining, (e[0] + 1.5, e[1], e[2] - 1.0))}) is None
+    assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2]))}) is None  # down
 
 
 def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
