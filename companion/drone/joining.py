@@ -26,9 +26,12 @@ leg of this drone's join), it counts as having done that leg (a drone at its lay
 that height until it descends; one over its entry point stays there until it comes down onto
 it): in gusts a held drone wanders more than :data:`AT_M` about its point, and ten of them
 were never all within it at one instant (each wait ran out its 30 s, the join took more than
-150 s; SITL truth, the airframe in 5 m/s). For the same reason a drone counts as descending
-onto its entry point within :data:`DESCENT_NEAR_M` of it sideways: the formation held for a
-drone coming down only while it was within :data:`AT_M`, and flew on into it (0.45 m).
+150 s; SITL truth, the airframe in 5 m/s). For the same reason a drone counts as still
+coming onto its slot while it is within :data:`DESCENT_NEAR_M` of its entry point sideways and
+not below it — down at the curve's height too, until it is in formation: the formation held
+for a drone only while it was over its entry point within :data:`AT_M` and above it, and flew
+on while a gust held it 0.5-0.7 m off, still on its last leg or settling on its slot: a
+neighbour came within 0.45-0.58 m of it (two flights).
 """
 
 from __future__ import annotations
@@ -50,8 +53,8 @@ from companion.link.autopilot.protocol import Vec3
 JOIN_LAYER_GAP_M = 1.5
 #: Near enough to a layer's height or above an entry point, for the others' progress.
 AT_M = 0.4
-#: A joining drone this close sideways to its entry point, above it, is coming down onto it
-#: (the formation holds): a drone held in 5 m/s of gusts wanders 0.5-0.7 m about its point.
+#: A joining drone this close sideways to its entry point, and not below it, is still coming
+#: onto its slot (the formation holds): a drone held in 5 m/s of gusts wanders 0.5-0.7 m.
 DESCENT_NEAR_M = 0.8
 #: A wait for the others ends after this long (one never took off): fly on with the guard.
 BARRIER_TIMEOUT_S = 30.0
@@ -126,9 +129,10 @@ def over_entry(slot: Slot, pos: Vec3) -> bool:
 def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
               others: Mapping[int, tuple[int, Vec3]]) -> int | None:
     """A drone that is still on its join legs (taking off, joining above the curve's top, or
-    still coming down onto its entry point through the altitudes the formation flies at:
-    measured, a formation flying on came 0.69 m from a drone still descending), which drones
-    on the curve hold for; ``others``: id → (flight state, position)."""
+    still coming onto its slot through the altitudes the formation flies at — measured, a
+    formation flying on came 0.69 m from a drone still descending, 0.45 m from one a gust
+    held beside its slot), which drones on the curve hold for; ``others``: id → (flight
+    state, position)."""
     for i, (state, pos) in sorted(others.items()):
         if i in slots and (state == int(State.TAKING_OFF) or (state == _JOINING and (
                 -pos[2] > curve_top_m + AT_M or descending_onto(slots[i], pos)))):
@@ -137,11 +141,11 @@ def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
 
 
 def descending_onto(slot: Slot, pos: Vec3) -> bool:
-    """Within :data:`DESCENT_NEAR_M` of its entry point sideways and more than :data:`AT_M`
-    above it."""
+    """Within :data:`DESCENT_NEAR_M` of its entry point sideways and not more than
+    :data:`AT_M` below it (coming down onto it, or there and not yet in formation)."""
     e = slot.entry_ned_m
     return (math.hypot(pos[0] - e[0], pos[1] - e[1]) <= DESCENT_NEAR_M
-            and pos[2] < e[2] - AT_M)
+            and pos[2] < e[2] + AT_M)
 
 
 @dataclass

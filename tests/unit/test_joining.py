@@ -114,7 +114,8 @@ def test_the_formation_holds_for_a_drone_coming_down_that_a_gust_blew_aside():
     joining = int(State.JOINING)
     assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2] - 1.0))}) == 2
     assert in_layers(slots, top, {2: (joining, (e[0] + 1.5, e[1], e[2] - 1.0))}) is None
-    assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2]))}) is None  # down
+    assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2]))}) == 2  # settling
+    assert in_layers(slots, top, {2: (int(State.FORMATION), (e[0] + 0.7, e[1], e[2]))}) is None
 
 
 def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
@@ -123,7 +124,11 @@ def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
     high = (0.0, 0.0, -(top + 3.0))
     assert in_layers(slots, top, {4: (int(State.JOINING), high)}) == 4
     assert in_layers(slots, top, {4: (int(State.FORMATION), high)}) is None
-    assert in_layers(slots, top, {4: (int(State.JOINING), slots[4].entry_ned_m)}) is None
+    # at its entry point and not yet in formation: still coming onto its slot (gusts held
+    # such a drone 0.5-0.7 m off its slot, and a formation flying on came 0.45 m from it)
+    assert in_layers(slots, top, {4: (int(State.JOINING), slots[4].entry_ned_m)}) == 4
+    below = slots[4].entry_ned_m[:2] + (slots[4].entry_ned_m[2] + 0.5,)
+    assert in_layers(slots, top, {4: (int(State.JOINING), below)}) is None
     assert in_layers(slots, top, {5: (int(State.TAKING_OFF), (0.0, 0.0, -1.0))}) == 5
     e = min((s.entry_ned_m for s in slots.values()), key=lambda p: -p[2])  # the lowest entry
     low = next(i for i, s in slots.items() if s.entry_ned_m == e)
