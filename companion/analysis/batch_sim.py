@@ -77,7 +77,8 @@ def simulate(
 
     def measure() -> NDArray[np.float64]:
         if sim.position_noise_m > 0:
-            return pos + rng.normal(0.0, sim.position_noise_m, pos.shape)
+            noisy: NDArray[np.float64] = pos + rng.normal(0.0, sim.position_noise_m, pos.shape)
+            return noisy
         return pos
 
     meas = measure()

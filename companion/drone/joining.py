@@ -24,7 +24,18 @@ the separation guard. A drone that joins a formation already flying, or a swarm 
 
 The others' progress is read from their positions (the roster carries no leg): a drone is at
 its layer when within :data:`AT_M` of its layer's height (or below it, over its entry point)
-and over its entry point when within :data:`AT_M` of it horizontally.
+and over its entry point when within :data:`AT_M` of it horizontally. Once seen so (at any
+leg of this drone's join), it counts as having done that leg (a drone at its layer stays at
+that height until it descends; one over its entry point stays there until it comes down onto
+it): in gusts a held drone wanders more than :data:`AT_M` about its point, and ten of them
+were never all within it at one instant (each wait ran out its 30 s, the join took more than
+150 s; SITL truth, the airframe in 5 m/s); so does one seen down on its entry point (within
+:data:`AT_M`), for the drone above it in its column. For the same reason a drone counts as still
+coming onto its slot while it is within :data:`DESCENT_NEAR_M` of its entry point sideways and
+not below it — down at the curve's height too, until it is in formation: the formation held
+for a drone only while it was over its entry point within :data:`AT_M` and above it, and flew
+on while a gust held it 0.5-0.7 m off, still on its last leg or settling on its slot: a
+neighbour came within 0.45-0.58 m of it (two flights).
 """
 
 from __future__ import annotations
@@ -50,6 +61,9 @@ AT_M = 0.4
 #: (the guard's column clearance, :data:`companion.drone.guard.COLUMN_CLEAR_FACTOR` × the
 #: default ``safety.min_separation_m``).
 COLUMN_NEAR_M = 1.5
+#: A joining drone this close sideways to its entry point, and not below it, is still coming
+#: onto its slot (the formation holds): a drone held in 5 m/s of gusts wanders 0.5-0.7 m.
+DESCENT_NEAR_M = 0.8
 #: A wait for the others ends after this long (one never took off): fly on with the guard.
 BARRIER_TIMEOUT_S = 30.0
 #: The legs, as the notes name them.
@@ -123,9 +137,10 @@ def over_entry(slot: Slot, pos: Vec3) -> bool:
 def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
               others: Mapping[int, tuple[int, Vec3]]) -> int | None:
     """A drone that is still on its join legs (taking off, joining above the curve's top, or
-    still coming down onto its entry point through the altitudes the formation flies at:
-    measured, a formation flying on came 0.69 m from a drone still descending), which drones
-    on the curve hold for; ``others``: id → (flight state, position)."""
+    still coming onto its slot through the altitudes the formation flies at — measured, a
+    formation flying on came 0.69 m from a drone still descending, 0.45 m from one a gust
+    held beside its slot), which drones on the curve hold for; ``others``: id → (flight
+    state, position)."""
     for i, (state, pos) in sorted(others.items()):
         if i in slots and (state == int(State.TAKING_OFF) or (state == _JOINING and (
                 -pos[2] > curve_top_m + AT_M or descending_onto(slots[i], pos)))):
@@ -134,8 +149,11 @@ def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
 
 
 def descending_onto(slot: Slot, pos: Vec3) -> bool:
-    """Over its entry point and more than :data:`AT_M` above it."""
-    return over_entry(slot, pos) and pos[2] < slot.entry_ned_m[2] - AT_M
+    """Within :data:`DESCENT_NEAR_M` of its entry point sideways and not more than
+    :data:`AT_M` below it (coming down onto it, or there and not yet in formation)."""
+    e = slot.entry_ned_m
+    return (math.hypot(pos[0] - e[0], pos[1] - e[1]) <= DESCENT_NEAR_M
+            and pos[2] < e[2] + AT_M)
 
 
 @dataclass
@@ -148,6 +166,11 @@ class JoinPlan:
     leg: int = 0  # an index of LEGS; 3: on the curve
     waited_from_s: float | None = None
     climb_to: Vec3 | None = None  # straight above where the climb began
+    #: the others seen at their layers, over their entry points and down on them (module
+    #: docstring)
+    layered: set[int] = field(default_factory=set)
+    crossed: set[int] = field(default_factory=set)
+    down: set[int] = field(default_factory=set)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -166,6 +189,7 @@ class JoinPlan:
             self.climb_to = (pos[0], pos[1], slot.layer_down_m)
         target = (self.climb_to, (e[0], e[1], slot.layer_down_m), e)[self.leg]
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
+        self._seen(others)
         arrived = (math.dist(pos, target) < AT_M and math.hypot(*vel) < ARRIVED_SPEED_M_S)
         if arrived and self._others_ready(now_s, others):
             self.leg += 1
@@ -200,10 +224,10 @@ class JoinPlan:
             return True  # not joining (on the ground, leaving, …): not waited for
         slot = self.slots[i]
         if self.leg == 0:
-            return at_layer(slot, pos)
+            return i in self.layered or at_layer(slot, pos)
         if self._under(i):  # below in this drone's column: down on its entry point first
-            return math.dist(pos, slot.entry_ned_m) <= AT_M
-        return over_entry(slot, pos)
+            return i in self.down
+        return i in self.crossed or over_entry(slot, pos)
 
     def _under(self, i: int) -> bool:
         """Drone ``i``'s layer is below this drone's and its entry point within
@@ -212,6 +236,17 @@ class JoinPlan:
         return (theirs.layer_down_m > mine.layer_down_m
                 and math.hypot(theirs.entry_ned_m[0] - mine.entry_ned_m[0],
                                theirs.entry_ned_m[1] - mine.entry_ned_m[1]) < COLUMN_NEAR_M)
+
+    def _seen(self, others: Mapping[int, tuple[int, Vec3]]) -> None:
+        """Note the joining others at their layers, over their entry points and down on them."""
+        for i, (state, pos) in others.items():
+            if i in self.slots and state == _JOINING:
+                if at_layer(self.slots[i], pos):
+                    self.layered.add(i)
+                if over_entry(self.slots[i], pos):
+                    self.crossed.add(i)
+                if math.dist(pos, self.slots[i].entry_ned_m) <= AT_M:
+                    self.down.add(i)
 
 
 class JoinLegs:

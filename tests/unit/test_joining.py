@@ -75,13 +75,61 @@ def test_a_leg_waits_for_the_others_then_gives_up_after_the_timeout():
     assert plan.leg == 1 and any("not ready after" in n for n in plan.notes)
 
 
+def test_a_drone_seen_having_done_the_leg_counts_while_it_wanders_in_gusts():
+    """In 5 m/s of gusty wind a held drone wanders more than AT_M about its point: seen over
+    its entry once, it counts until the next leg (ten were never all within it at once)."""
+    slots, _ = slots_of(ten_drone_config())
+    assert slots is not None
+    cfg = ten_drone_config()
+    ctl = cfg.controller()
+    still = (0.0, 0.0, 0.0)
+    plan = JoinPlan(1, slots, 0.0, leg=1)
+    mine, theirs = slots[1], slots[2]
+    over_mine = (mine.entry_ned_m[0], mine.entry_ned_m[1], mine.layer_down_m)
+    e = theirs.entry_ned_m
+    joining = int(State.JOINING)
+    over = {2: (joining, (e[0] + 0.1, e[1], theirs.layer_down_m))}
+    blown = {2: (joining, (e[0] + 0.6, e[1], theirs.layer_down_m))}  # a gust: 0.6 m off
+    far = (over_mine[0] + 3.0, over_mine[1], over_mine[2])  # this one still crossing
+    plan.step(0.0, far, still, over, ctl.gains, ctl.limits, still)
+    assert plan.leg == 1
+    plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
+    assert plan.leg == 2 and not any("waiting" in n for n in plan.notes)
+    # never seen over it: waited for
+    plan = JoinPlan(1, slots, 0.0, leg=1)
+    plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
+    assert plan.leg == 1 and any("waiting for drone 2" in n for n in plan.notes)
+    # seen over it while this one was still climbing: it has crossed, however far it wanders
+    plan = JoinPlan(1, slots, 0.0)
+    climbing = (-5.0, 0.0, mine.layer_down_m + 3.0)
+    plan.step(0.0, climbing, still, over, ctl.gains, ctl.limits, still)
+    plan.leg = 1
+    plan.step(1.0, over_mine, still, blown, ctl.gains, ctl.limits, still)
+    assert plan.leg == 2
+
+
+def test_the_formation_holds_for_a_drone_coming_down_that_a_gust_blew_aside():
+    slots, top = slots_of(ten_drone_config())
+    assert slots is not None
+    e = slots[2].entry_ned_m
+    joining = int(State.JOINING)
+    assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2] - 1.0))}) == 2
+    assert in_layers(slots, top, {2: (joining, (e[0] + 1.5, e[1], e[2] - 1.0))}) is None
+    assert in_layers(slots, top, {2: (joining, (e[0] + 0.7, e[1], e[2]))}) == 2  # settling
+    assert in_layers(slots, top, {2: (int(State.FORMATION), (e[0] + 0.7, e[1], e[2]))}) is None
+
+
 def test_drones_on_the_curve_hold_for_one_still_in_the_layers():
     slots, top = slots_of(ten_drone_config())
     assert slots is not None
     high = (0.0, 0.0, -(top + 3.0))
     assert in_layers(slots, top, {4: (int(State.JOINING), high)}) == 4
     assert in_layers(slots, top, {4: (int(State.FORMATION), high)}) is None
-    assert in_layers(slots, top, {4: (int(State.JOINING), slots[4].entry_ned_m)}) is None
+    # at its entry point and not yet in formation: still coming onto its slot (gusts held
+    # such a drone 0.5-0.7 m off its slot, and a formation flying on came 0.45 m from it)
+    assert in_layers(slots, top, {4: (int(State.JOINING), slots[4].entry_ned_m)}) == 4
+    below = (*slots[4].entry_ned_m[:2], slots[4].entry_ned_m[2] + 0.5)
+    assert in_layers(slots, top, {4: (int(State.JOINING), below)}) is None
     assert in_layers(slots, top, {5: (int(State.TAKING_OFF), (0.0, 0.0, -1.0))}) == 5
     e = min((s.entry_ned_m for s in slots.values()), key=lambda p: -p[2])  # the lowest entry
     low = next(i for i, s in slots.items() if s.entry_ned_m == e)
