@@ -12,7 +12,8 @@ and no two came closer than ``safety.min_separation_m`` in the air, the whole fl
 10-drone figures are ``python -m bench safety`` (docs/airframe.md). About 2 min.
 
 That flight is marked ``field_wind`` and is not part of ``make test``: it came as close as
-0.93 m in one of four runs (1.04, 1.11, 1.19 m in the others), which is issue 26's open work,
+0.93 m in one of four runs (1.04, 1.11, 1.19 m in the others; 0.85 m later, in its join by
+the formation law: two drones converging from neighbouring spots), which is issue 26's open work,
 not a bound to loosen; run it with
 ``pytest -m field_wind tests/integration/test_airframe_swarm.py``.
 What CI flies on the airframe is the 3-drone formation below, in a 2 m/s wind.
