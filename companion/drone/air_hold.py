@@ -28,6 +28,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from companion.drone.guard import sideways_m
 from companion.flight.machine import Input, State
 from companion.link.autopilot.protocol import Vec3
 from companion.link.swarm.store import LinkSnapshot, Received
@@ -79,10 +80,10 @@ def aside_spot(pos_ned_m: Vec3, others: list[Vec3], clear_m: float) -> Vec3 | No
     if not all(math.isfinite(x) for o in others for x in o):
         return None
     under = [o for o in others if o[2] > pos_ned_m[2]
-             and math.hypot(o[0] - pos_ned_m[0], o[1] - pos_ned_m[1]) < clear_m]
+             and sideways_m(o, pos_ned_m) < clear_m]
     if not under:
         return None
-    b = min(under, key=lambda o: math.hypot(o[0] - pos_ned_m[0], o[1] - pos_ned_m[1]))
+    b = min(under, key=lambda o: sideways_m(o, pos_ned_m))
     best, best_room = None, -math.inf
     for k in range(ASIDE_DIRECTIONS):
         a = 2.0 * math.pi * k / ASIDE_DIRECTIONS
@@ -103,7 +104,7 @@ def nothing_below(pos_ned_m: Vec3, others: Iterable[Vec3], clear_m: float) -> bo
     for o in others:
         if not all(math.isfinite(x) for x in o):
             return False
-        if math.hypot(o[0] - pos_ned_m[0], o[1] - pos_ned_m[1]) < clear_m and o[2] > pos_ned_m[2]:
+        if sideways_m(o, pos_ned_m) < clear_m and o[2] > pos_ned_m[2]:
             return False
     return True
 

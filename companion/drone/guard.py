@@ -135,6 +135,11 @@ def _in_the_way(point_ned_m: Vec3, columns_ned_m: Sequence[Vec3], clear_m: float
     return out
 
 
+def sideways_m(a: Vec3, b: Vec3) -> float:
+    """How far apart ``a`` and ``b`` are horizontally (North, East), m."""
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
 def cap_norm(v: Vec3, limit: float) -> Vec3:
     """``v`` scaled down to length ``limit`` if it is longer."""
     n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])

@@ -10,11 +10,11 @@ point getting the lowest layer). A drone that takes off with the others flies th
    entry point (the layers are apart: no two crossings meet);
 3. once every other one is above its entry point too, **descend** straight onto it. Two entry
    points above one another have their layers in the same order, so the lower drone always
-   stays below the upper one; and where two entry points are less than :data:`COLUMN_NEAR_M`
-   apart sideways, the upper drone waits until the lower one is down on its entry point, so
-   it never comes down past the lower one still waiting at its layer (one that heard the
-   others late, under loss). Then the formation law takes over (the slots are evenly spaced:
-   there is nothing left to converge).
+   stays below the upper one; and where two entry points share a column (closer sideways than
+   the core's column clearance, :data:`COLUMN_NEAR_M` by default), the upper drone waits
+   until the lower one is down on its entry point, so it never comes down past the lower one
+   still waiting at its layer (one that heard the others late, under loss). Then the
+   formation law takes over (the slots are evenly spaced: there is nothing left to converge).
 
 While anyone is still on these legs (taking off, or joining above the curve), drones already
 on the curve hold (φ̇ = 0), so the slots stay where the others are heading. Each wait ends
@@ -44,6 +44,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from companion.drone.guard import COLUMN_CLEAR_FACTOR, sideways_m
 from companion.drone.leaving import ARRIVED_SPEED_M_S, CEILING_MARGIN_M
 from companion.flight.machine import State
 from companion.law.control import Controller, Gains, Limits, goto_step
@@ -57,10 +58,10 @@ from companion.link.autopilot.protocol import Vec3
 JOIN_LAYER_GAP_M = 1.5
 #: Near enough to a layer's height or above an entry point, for the others' progress.
 AT_M = 0.4
-#: Entry points closer than this sideways share a column: the lower drone descends first
-#: (the guard's column clearance, :data:`companion.drone.guard.COLUMN_CLEAR_FACTOR` × the
-#: default ``safety.min_separation_m``).
-COLUMN_NEAR_M = 1.5
+#: Entry points closer than this sideways share a column, the lower drone descending first:
+#: the core's column clearance (:data:`~companion.drone.guard.COLUMN_CLEAR_FACTOR` ×
+#: ``safety.min_separation_m``), this with the default 1 m.
+COLUMN_NEAR_M = COLUMN_CLEAR_FACTOR * 1.0
 #: A joining drone this close sideways to its entry point, and not below it, is still coming
 #: onto its slot (the formation holds): a drone held in 5 m/s of gusts wanders 0.5-0.7 m.
 DESCENT_NEAR_M = 0.8
@@ -131,7 +132,7 @@ def at_layer(slot: Slot, pos: Vec3) -> bool:
 
 
 def over_entry(slot: Slot, pos: Vec3) -> bool:
-    return math.hypot(pos[0] - slot.entry_ned_m[0], pos[1] - slot.entry_ned_m[1]) <= AT_M
+    return sideways_m(pos, slot.entry_ned_m) <= AT_M
 
 
 def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
@@ -152,8 +153,7 @@ def descending_onto(slot: Slot, pos: Vec3) -> bool:
     """Within :data:`DESCENT_NEAR_M` of its entry point sideways and not more than
     :data:`AT_M` below it (coming down onto it, or there and not yet in formation)."""
     e = slot.entry_ned_m
-    return (math.hypot(pos[0] - e[0], pos[1] - e[1]) <= DESCENT_NEAR_M
-            and pos[2] < e[2] + AT_M)
+    return sideways_m(pos, e) <= DESCENT_NEAR_M and pos[2] < e[2] + AT_M
 
 
 @dataclass
@@ -166,6 +166,8 @@ class JoinPlan:
     leg: int = 0  # an index of LEGS; 3: on the curve
     waited_from_s: float | None = None
     climb_to: Vec3 | None = None  # straight above where the climb began
+    #: entry points closer than this sideways share a column (:data:`COLUMN_NEAR_M`)
+    column_m: float = COLUMN_NEAR_M
     #: the others seen at their layers, over their entry points and down on them (module
     #: docstring)
     layered: set[int] = field(default_factory=set)
@@ -231,11 +233,10 @@ class JoinPlan:
 
     def _under(self, i: int) -> bool:
         """Drone ``i``'s layer is below this drone's and its entry point within
-        :data:`COLUMN_NEAR_M` of this one's sideways."""
+        ``column_m`` of this one's sideways."""
         mine, theirs = self.slots[self.drone_id], self.slots[i]
         return (theirs.layer_down_m > mine.layer_down_m
-                and math.hypot(theirs.entry_ned_m[0] - mine.entry_ned_m[0],
-                               theirs.entry_ned_m[1] - mine.entry_ned_m[1]) < COLUMN_NEAR_M)
+                and sideways_m(theirs.entry_ned_m, mine.entry_ned_m) < self.column_m)
 
     def _seen(self, others: Mapping[int, tuple[int, Vec3]]) -> None:
         """Note the joining others at their layers, over their entry points and down on them."""
@@ -253,8 +254,9 @@ class JoinLegs:
     """Whether drone ``drone_id``'s join flies the deconflicted legs (``plan``): decided on its
     first tick — with slots, and no formation flying already — and kept until the join ends."""
 
-    def __init__(self, drone_id: int, slots: dict[int, Slot] | None) -> None:
-        self.id, self.slots = drone_id, slots
+    def __init__(self, drone_id: int, slots: dict[int, Slot] | None,
+                 column_m: float = COLUMN_NEAR_M) -> None:
+        self.id, self.slots, self.column_m = drone_id, slots, column_m
         self.plan: JoinPlan | None = None
         self.decided = False  # whether this join is deconflicted was decided
 
@@ -269,6 +271,6 @@ class JoinLegs:
         if not self.decided:
             self.decided = True
             if self.slots is not None and formation_flying(ctl, others) is None:
-                self.plan = JoinPlan(self.id, self.slots, now_s)
+                self.plan = JoinPlan(self.id, self.slots, now_s, column_m=self.column_m)
                 self.plan.begin()
         return self.plan is not None and not self.plan.entered

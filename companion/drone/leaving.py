@@ -42,7 +42,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from companion.drone.guard import ASIDE_KEEP, clear_of_columns, column_yield_m
+from companion.drone.guard import ASIDE_KEEP, clear_of_columns, column_yield_m, sideways_m
 from companion.law.control import Gains, Limits, goto_step
 from companion.law.ops import SCALAR
 from companion.link.autopilot.protocol import Vec3
@@ -255,7 +255,7 @@ def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float
     each keeping its distance under the one above would walk the lowest down to the ground)."""
     down = target[2]
     for o in others:
-        if (math.hypot(o[0] - pos[0], o[1] - pos[1]) < clear_m
+        if (sideways_m(o, pos) < clear_m
                 and target[2] - CLIMB_KEEP_M < o[2] < pos[2] - LEVEL_M):  # above, under my layer
             down = max(down, o[2] + CLIMB_KEEP_M)
     return (target[0], target[1], min(down, pos[2]))  # (NED: down is positive)

@@ -92,7 +92,7 @@ class DroneCore:
         slots = (join_slots(drones, self.ctl.curve, self.ctl.frame, self.curve_top_m,
                             cfg.limits.geofence_max_altitude_m)
                  if drone_id in drones else None)
-        self.join = JoinLegs(drone_id, slots)
+        self.join = JoinLegs(drone_id, slots, self.clear_m)
         self.transit = Transit(cfg=cfg, drone_id=drone_id, curve_top_m=self.curve_top_m,
                                gains=self.ctl.gains, limits=self.join_ctl.limits,
                                kind=self.kind, ranked=slots is not None)

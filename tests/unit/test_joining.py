@@ -223,7 +223,6 @@ def test_the_upper_of_two_entry_points_in_one_column_descends_after_the_lower_is
     upper, lower = near[0]
     over = {k: (s.entry_ned_m[0], s.entry_ned_m[1], s.layer_down_m) for k, s in slots.items()}
     zero = (0.0, 0.0, 0.0)
-
     under = {j for i, j in near if i == upper}
 
     def after_crossing(down):
@@ -240,3 +239,14 @@ def test_the_upper_of_two_entry_points_in_one_column_descends_after_the_lower_is
     others = {k: (int(State.JOINING), p) for k, p in over.items() if k != lower}
     alone.step(1.0, over[lower], zero, others, ctl.gains, ctl.limits, zero)
     assert alone.leg == 2
+
+
+def test_the_column_is_the_cores_clearance_of_its_configured_separation():
+    from companion.drone import DroneCore
+
+    cfg = parse_config({"curve": {"radius_m": 2.0}, "swarm": {"drones": TEN},
+                        "safety": {"min_separation_m": 0.8}})
+    core = DroneCore(cfg, 1)
+    assert core.join.column_m == core.clear_m == pytest.approx(1.5 * 0.8)
+    assert core.join.flying(cfg.controller(), 0.0, {})
+    assert core.join.plan is not None and core.join.plan.column_m == core.clear_m
