@@ -20,6 +20,18 @@ from swarm_sitl import process
 
 #: The lowest port tests pick (the product's pickers' default too).
 PORTS_LO = 20000
+#: The CPUs this process could use before it kept to its worker's (tests/conftest.py).
+ALL_CPUS: frozenset[int] = frozenset(os.sched_getaffinity(0)) if hasattr(
+    os, "sched_getaffinity") else frozenset()
+
+
+def on_every_cpu() -> None:
+    """A ``preexec_fn``: the child runs on every CPU of :data:`ALL_CPUS`, not its worker's.
+    For what stands in for the operator's own machine beside a flight (the browser driving
+    the console): kept to one CPU with two other workers' flights, its renderer drew a third
+    of the console's frames, a quarter of a second late."""
+    if ALL_CPUS:
+        os.sched_setaffinity(0, ALL_CPUS)
 
 
 def xdist_worker() -> tuple[int, int] | None:

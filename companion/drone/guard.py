@@ -30,13 +30,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from companion.law.control import separation_push
 from companion.link.autopilot.protocol import Vec3
 
 #: Guard distance while joining, as a multiple of ``safety.separation_guard_m``.
 JOIN_GUARD_FACTOR = 1.5
+#: Approach caps reach out to where they would allow this much (m/s): past it, the law's own
+#: speed limits bind first.
+APPROACH_REACH_M_S = 3.0
+#: While joining, the law's approach is capped from no farther than this share of the
+#: formation's own closest spacing.
+SPACING_SHARE = 0.9
 NO_PUSH: Vec3 = (0.0, 0.0, 0.0)
 #: Sideways clearance from a descending drone's column, as a multiple of
 #: ``safety.min_separation_m`` (PX4's land holds its horizontal position only roughly).
@@ -59,17 +65,33 @@ class SeparationGuard:
     nearest_m: float = math.inf
     active: bool = False
     activations: int = 0  # onsets, reported at exit (a deconflicted join needs none)
+    #: While joining by the law, the law closes on a drone outside the guard at no more than
+    #: this (1/s) times the distance left to the guard (its position loop's gain, ``k_x/k_v``:
+    #: it comes to the guard's edge without overshooting into it); 0: no cap outside it.
+    approach_1_s: float = 0.0
+    #: This tick's caps on the law's approach: ``(unit vector towards a drone, the fastest
+    #: the law may close on it, m/s)`` (:func:`companion.law.control.velocity_loop`).
+    approach: list[tuple[Vec3, float]] = field(default_factory=list)
 
     def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool,
-             extra_m: Mapping[Vec3, float] | None = None) -> tuple[Vec3, str | None]:
+             extra_m: Mapping[Vec3, float] | None = None, spacing_m: float = math.inf
+             ) -> tuple[Vec3, str | None]:
         """The push for this tick, and a note when the guard has just become active.
         ``extra_m``: the guard's extra distance from the others at those positions (a drone
-        whose position is uncertain: accuracy.py)."""
+        whose position is uncertain: accuracy.py). ``spacing_m``: how close the formation
+        itself brings two drones; joining, the law's approach is capped from
+        :data:`SPACING_SHARE` of it if that is inside the guard (a formation packed tighter
+        than the guard is the config's design, which preflight names; capped at the guard, its
+        drones could never reach their points)."""
         guard = self.guard_m * (JOIN_GUARD_FACTOR if joining else 1.0)
         extra = extra_m or {}
         plain = [o for o in others_ned_m if o not in extra]
         groups = [(plain, guard)] + [([o], guard + extra[o]) for o in others_ned_m if o in extra]
         total, self.nearest_m = NO_PUSH, math.inf
+        k = self.approach_1_s if joining else 0.0
+        edge = min(guard, SPACING_SHARE * spacing_m) if joining else guard
+        self.approach = [c for group, distance_m in groups
+                         for c in approach_caps(pos_ned_m, group, distance_m - guard + edge, k)]
         for group, distance_m in groups:
             p, nearest = separation_push(pos_ned_m, group, distance_m, self.avoid_speed_m_s,
                                          tie_up=self.drone_id % 2 == 1)
@@ -81,6 +103,23 @@ class SeparationGuard:
         note = (f"separation guard: another drone {self.nearest_m:.2f} m away"
                 if self.active and not was else None)
         return push, note
+
+
+def approach_caps(pos_ned_m: Vec3, others_ned_m: list[Vec3], guard_m: float,
+                  approach_1_s: float, reach_m_s: float = APPROACH_REACH_M_S
+                  ) -> list[tuple[Vec3, float]]:
+    """``(unit vector towards it, fastest approach, m/s)`` for each of ``others_ned_m`` that
+    is inside ``guard_m`` (0: no approach at all) or, with ``approach_1_s``, close enough to
+    the guard that ``approach_1_s`` times the distance left to it is under ``reach_m_s``
+    (none for one at the very same spot, or unknown)."""
+    out = []
+    reach_m = guard_m + (reach_m_s / approach_1_s if approach_1_s > 0.0 else 0.0)
+    for o in others_ned_m:
+        d = math.dist(pos_ned_m, o)
+        if 1e-3 < d < reach_m:
+            u = ((o[0] - pos_ned_m[0]) / d, (o[1] - pos_ned_m[1]) / d, (o[2] - pos_ned_m[2]) / d)
+            out.append((u, max(0.0, approach_1_s * (d - guard_m))))
+    return out
 
 
 def column_yield_m(ref_ned_m: Vec3, columns_ned_m: Sequence[Vec3], clear_m: float,

@@ -21,7 +21,8 @@ airborne drone: while one is above it, less than :data:`CLIMB_CLEAR_SHARE` of th
 clearance (1.2 m) away sideways and below
 its layer, the climb stops :data:`CLIMB_KEEP_M` under it (a drone that left earlier crossing at
 its layer moves on; a formation drone above steps aside, guard.py), so a late leaver never
-climbs through an earlier one's crossing. A crossing never passes under a
+climbs through an earlier one's crossing; level with such a drone it waits too, unless that
+one leaves to a higher layer (:func:`climb_target`'s ``level_first``). A crossing never passes under a
 descending drone (one landing over its take-off spot from a higher layer, or failing safe):
 while its way to above home runs through such a column (guard.py's clearance), it waits where
 it is — or, in the column's clearance already, moves out of it on the side away. It
@@ -169,19 +170,21 @@ class LeavePlan:
 
     def step(self, pos: Vec3, vel: Vec3, gains: Gains, limits: Limits, push: Vec3,
              others: list[Vec3], columns: list[Vec3], clear_m: float,
-             unheard: Sequence[Vec3] = ()) -> tuple[Vec3, Vec3, Vec3, bool]:
+             unheard: Sequence[Vec3] = (), level_first: Sequence[Vec3] = ()
+             ) -> tuple[Vec3, Vec3, Vec3, bool]:
         """``(target, vel_cmd, acc_cmd, done)`` for this tick; ``done`` once above home;
         ``others``: the other airborne drones' positions (a climb waits under them);
         ``columns``: descending drones (a crossing waits for them, ``clear_m`` away);
         ``unheard``: those of ``others`` that may be :data:`UNHEARD_DRIFT_M` off (obstacles.py):
-        a climb keeps that much more room from them."""
+        a climb keeps that much more room from them; ``level_first``: those a climb level with
+        them waits for (:func:`climb_target`)."""
         leg_end = self.legs[0]
         if self.held_at is not None:
             target = self.held_at
         elif self.climbing:
             share = CLIMB_CLEAR_SHARE * clear_m
-            target = climb_target(pos, climb_target(pos, leg_end, others, share), unheard,
-                                  share + UNHEARD_DRIFT_M)
+            target = climb_target(pos, climb_target(pos, leg_end, others, share, level_first),
+                                  unheard, share + UNHEARD_DRIFT_M)
         else:
             target = self._cross_target(pos, leg_end, columns, clear_m, others)
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
@@ -248,14 +251,22 @@ def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> b
     return True
 
 
-def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float) -> Vec3:
+def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float,
+                 level_first: Sequence[Vec3] = ()) -> Vec3:
     """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
     other drone above ``pos`` closer than ``clear_m`` sideways (module docstring) — but never
     below ``pos``: a climb waits, it does not come down (under drones packed closer than that,
-    each keeping its distance under the one above would walk the lowest down to the ground)."""
+    each keeping its distance under the one above would walk the lowest down to the ground).
+    It waits too where it is level with one of ``level_first`` closer than ``clear_m``
+    sideways (a climb that stopped under a drone overshoots to its height; passing it there
+    brings the two as close as they are sideways, which a drone drifting in the wind had made
+    0.69 m; the one of the two that goes first is the other's business: :meth:`Transit.fly`)."""
     down = target[2]
     for o in others:
         if (sideways_m(o, pos) < clear_m
                 and target[2] - CLIMB_KEEP_M < o[2] < pos[2] - LEVEL_M):  # above, under my layer
             down = max(down, o[2] + CLIMB_KEEP_M)
+    for o in level_first:
+        if sideways_m(o, pos) < clear_m and abs(o[2] - pos[2]) <= LEVEL_M:
+            down = max(down, pos[2])
     return (target[0], target[1], min(down, pos[2]))  # (NED: down is positive)

@@ -33,3 +33,5 @@ class Scene:
     pic: Picture
     ring: ring_view.Ring
     push: Vec3
+    #: The separation guard's caps on the law's approach to drones near it (guard.py).
+    approach: list[tuple[Vec3, float]]

@@ -50,7 +50,7 @@ from companion.law.control import Controller, StepOut
 from companion.law.ops import SCALAR
 from companion.law.safety import (
     accuracy_needed_m,
-    formation_min_separation_m,
+    formation_spacing_m,
     highest_altitude_m,
 )
 from companion.link.autopilot.protocol import PositionSample, Vec3
@@ -74,9 +74,10 @@ class DroneCore:
         #: a column's clearance sideways (guard.py): stepping aside, landing where it is
         self.clear_m = COLUMN_CLEAR_FACTOR * cfg.safety.min_separation_m
         self.guard = SeparationGuard(drone_id, cfg.safety.separation_guard_m,
-                                     cfg.safety.avoid_speed_m_s)
+                                     cfg.safety.avoid_speed_m_s,
+                                     approach_1_s=self.ctl.gains.k_x / self.ctl.gains.k_v)
         self.watch = FlightWatch(cfg)
-        self.accuracy = AccuracyWatch(accuracy_needed_m(formation_min_separation_m(
+        self.accuracy = AccuracyWatch(accuracy_needed_m(formation_spacing_m(
             self.ctl.curve, len(cfg.swarm.drones)), cfg.safety.min_separation_m))
         self.failsafe = 0  # the last failsafe's code (flight/checks.py's FAILSAFE_REASONS)
         self.jumps = JumpWatch()
@@ -273,10 +274,11 @@ class DroneCore:
         push = NO_PUSH
         if self.state in STREAMING:
             crowd = [p for _, p in airborne] + pic.positions
-            # joining on paths nobody planned (by the law, not the legs): the guard keeps more
-            crossing = self.state is State.JOINING and self.join.plan is None
+            crossing = self.state is State.JOINING and self.join.plan is None  # by the law
+            n = max(len(airborne) + 1, self.n_live, len(self.cfg.swarm.drones))
             push, note = self.guard.push(pos, crowd, joining=crossing,
-                                         extra_m=clearances(others, self.accuracy.need_m))
+                                         extra_m=clearances(others, self.accuracy.need_m),
+                                         spacing_m=formation_spacing_m(self.ctl.curve, n))
             if note:
                 d.notes.append(note)
             if self.state in FLYING:  # and the step aside from its point of the curve
@@ -286,7 +288,8 @@ class DroneCore:
                                        kp_1_s=g.k_x / g.k_v)
                 d.notes.extend(self.aside.take_notes())
         return Scene(pos=pos, vel=sample.vel_ned_m_s, phase_rad=phase, others=others,
-                      airborne=airborne, pic=pic, ring=ring, push=push)
+                      airborne=airborne, pic=pic, ring=ring, push=push,
+                      approach=self.guard.approach if self.state in STREAMING else [])
 
     def _steer(self, obs: Observation, s: Scene, row: LogRow[float], d: Decision
                ) -> tuple[Setpoint | None, float, float]:
@@ -337,7 +340,7 @@ class DroneCore:
         _, _, lead_ph, lag_ph = s.ring
         step: StepOut = self.laws.pick(self.state, held).step(
             s.pos, s.vel, lead_ph, lag_ph, SCALAR, s.push,
-            phase_rad=self.aside.slot(held, s.phase_rad))
+            phase_rad=self.aside.slot(held, s.phase_rad), approach_ned=s.approach)
         setpoint = shape(self.kind, s.pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
                          step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
                          any(s.push))

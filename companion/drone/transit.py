@@ -61,7 +61,8 @@ class Transit:
         target, vcmd, acmd, done = plan.step(
             pos, vel, self.gains, self.limits, push,
             [p for _, p in airborne] + pic.positions, pic.columns + climbs,
-            COLUMN_CLEAR_FACTOR * self.safety.min_separation_m, pic.unheard)
+            COLUMN_CLEAR_FACTOR * self.safety.min_separation_m, pic.unheard,
+            self._level_first(airborne, others, plan.layer))
         notes.extend(plan.notes)
         plan.notes.clear()
         inp: Input | None = None
@@ -74,6 +75,19 @@ class Transit:
         elif done or (blind_s == 0.0 and now_s - entered_s > LEAVE_TIMEOUT_S):
             inp = Input.LEFT
         return shape(leg_kind(self.kind), pos, target, ZERO, ZERO, vcmd, acmd, any(push)), inp
+
+    def _level_first(self, airborne: list[tuple[int, Vec3]], others: dict[int, Received],
+                     layer: int) -> list[Vec3]:
+        """The airborne drones this one's climb waits for when level with one: all but the
+        leavers bound for a higher layer than its own (by id on a tie), which wait for it."""
+        out = []
+        for i, p in airborne:
+            rx = others.get(i)
+            if (rx is not None and rx.state.flight_state == LEAVING
+                    and (rx.state.layer, i) > (layer, self.id)):
+                continue
+            out.append(p)
+        return out
 
     def _layer(self, pos: Vec3, airborne: list[tuple[int, Vec3]], others: dict[int, Received],
                notes: list[str]) -> int:

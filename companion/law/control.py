@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -169,6 +170,7 @@ class Controller:
         xp: Ops | None = None,
         push_ned_m_s: tuple[Num, Num, Num] | None = None,
         phase_rad: Num | None = None,
+        approach_ned: Sequence[tuple[tuple[float, float, float], float]] = (),
     ) -> StepOut:
         """One tick for one agent (floats) or N agents (arrays of shape ``(N,)``).
 
@@ -176,6 +178,8 @@ class Controller:
         separation guard's way of steering clear of a drone that came too close).
         ``phase_rad``, if given, is the phase to track instead of the position's own (a held
         formation keeps each drone at its point of the curve, wherever it is pushed).
+        ``approach_ned`` (one agent): ``(unit vector towards a drone near it, the fastest the
+        law may close on it)`` (the separation guard's, :func:`velocity_loop`).
         """
         xp = xp or ops_for(pos_ned_m[0])
         g, fr = self.gains, self.frame
@@ -199,9 +203,10 @@ class Controller:
             adx = ady = adz = 0.0 * x
 
         push = None if push_ned_m_s is None else fr.rotate_to_curve(*push_ned_m_s)
+        approach = [(fr.rotate_to_curve(*u), cap) for u, cap in approach_ned]
         (cx, cy, cz), (ux, uy, uz), sat = velocity_loop(
             (jx[0], jy[0], jz[0]), (vdx, vdy, vdz), (adx, ady, adz), (x, y, z), (vx, vy, vz),
-            g, self.limits, xp, push,
+            g, self.limits, xp, push, approach,
         )
         return StepOut(
             phase_rad=phi,
@@ -226,18 +231,27 @@ def velocity_loop(
     limits: Limits,
     xp: Ops,
     push: tuple[Num, Num, Num] | None = None,
+    approach: Sequence[tuple[tuple[Num, Num, Num], float]] = (),
 ) -> tuple[tuple[Num, Num, Num], tuple[Num, Num, Num], Num]:
     """``u = a_d + k_x(x_d − x) + k_v(v_d − v)`` as a speed-limited velocity loop.
 
     ``push`` (the separation guard's) is added to the commanded velocity *after* the speed
-    limit, so the limit cannot squash it. Returns ``(v_cmd, u, saturation)`` in the frame of
-    the inputs.
+    limit, so the limit cannot squash it. ``approach`` (one agent, floats): for drones near
+    this one, ``(unit vector towards it, the fastest the loop may close on it, m/s)``; the
+    loop's own command loses what it has beyond that along each before the push is added
+    (the guard's caps: 0 inside the guard, so the push alone decides there; without them the
+    law's pull towards a reference beyond the other drone outweighs the push, which only
+    grows as they close in). Returns ``(v_cmd, u, saturation)`` in the frame of the inputs.
     """
     kp = gains.k_x / gains.k_v
     cx, cy, cz, speed_sat = soft_limit(
         ref_vel[0] + kp * (ref_pos[0] - pos[0]), ref_vel[1] + kp * (ref_pos[1] - pos[1]),
         ref_vel[2] + kp * (ref_pos[2] - pos[2]), limits.speed_max_m_s, xp,
     )
+    for (tx, ty, tz), cap_m_s in approach:
+        over = cx * tx + cy * ty + cz * tz - cap_m_s
+        if over > 0.0:
+            cx, cy, cz = cx - over * tx, cy - over * ty, cz - over * tz
     if push is not None:
         cx, cy, cz = cx + push[0], cy + push[1], cz + push[2]
     ux, uy, uz, acc_sat = soft_limit(

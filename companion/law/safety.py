@@ -70,6 +70,12 @@ def formation_min_separation_m(curve: Curve, n: int, offsets: int = 64) -> float
     return closest
 
 
+@functools.lru_cache(maxsize=64)
+def formation_spacing_m(curve: Curve, n: int) -> float:
+    """:func:`formation_min_separation_m`, remembered (a drone asks for it every tick)."""
+    return formation_min_separation_m(curve, n)
+
+
 def formation_speeds_m_s(curve: Curve, frame: CurveFrame, phase_rate_rad_s: float,
                          samples: int = 3600) -> tuple[float, float, float, float]:
     """What flying the curve at the nominal phase rate asks of the vehicle, in local NED:

@@ -196,6 +196,26 @@ def _hold(t_s: F64, at_s: F64) -> NDArray[np.int64]:
     return np.searchsorted(t_s, at_s, side="right").astype(np.int64) - 1
 
 
+def setpoints_at_rows(tr: Track) -> F64:
+    """The setpoint in force at each position row (``(n, 9)``: position, velocity,
+    acceleration; NaN where none is fresh, or a group the setpoint does not use)."""
+    sp = np.full((len(tr.t_s), 9), np.nan)
+    if len(tr.sp_t_s):
+        k = _hold(tr.sp_t_s, tr.t_s)
+        fresh = (k >= 0) & (tr.t_s - tr.sp_t_s[np.maximum(k, 0)] <= SETPOINT_MAX_AGE_S)
+        sp[fresh] = tr.sp[k[fresh]]
+    return sp
+
+
+def off_curve_m(tr: Track, ref: F64) -> F64:
+    """How far each row is from the curve reference ``ref``: the drone's own distance, or its
+    setpoint's position's where that is farther (a ``pva`` setpoint's carrot towards a leg's
+    end: a drone that starts to leave is off the curve by its setpoint before it has moved)."""
+    err = np.linalg.norm(tr.pos - ref, axis=-1)
+    sp_off = np.linalg.norm(setpoints_at_rows(tr)[:, 0:3] - ref, axis=-1)
+    return np.asarray(np.where(np.isfinite(sp_off), np.maximum(err, sp_off), err), np.float64)
+
+
 def states(tr: Track, err_m: F64) -> NDArray[Any]:
     """Each row's flight-state label (module docstring), from vehicle_status and ``err_m``,
     the distance to the curve reference."""
@@ -285,7 +305,7 @@ def to_flight_log(tracks: list[Track], cfgs: dict[int, SwarmConfig], clock: str)
         ref = ctl.frame.points_to_ned(ctl.curve.points(phi))  # the companion's x_d
         phases.append(phi)
         refs.append(ref)
-        labels.append(states(tr, np.linalg.norm(tr.pos - ref, axis=-1)))
+        labels.append(states(tr, off_curve_m(tr, ref)))
     in_ring = [np.isin(lab, ("joining", "formation")) for lab in labels]
     rings = ring(tracks, phases, in_ring)
     parts = [_columns(tr, ctls[tr.agent], phases[i], refs[i], labels[i], rings[i])
@@ -304,11 +324,7 @@ def _columns(tr: Track, ctl: Controller, phase: F64, ref: F64, labels: NDArray[A
     out = ctl.step((tr.pos[:, 0], tr.pos[:, 1], tr.pos[:, 2]),
                                 (tr.vel[:, 0], tr.vel[:, 1], tr.vel[:, 2]), lead_ph, lag_ph,
                                 ARRAY)
-    sp = np.full((n, 9), np.nan)
-    if len(tr.sp_t_s):
-        k = _hold(tr.sp_t_s, tr.t_s)
-        fresh = (k >= 0) & (tr.t_s - tr.sp_t_s[np.maximum(k, 0)] <= SETPOINT_MAX_AGE_S)
-        sp[fresh] = tr.sp[k[fresh]]
+    sp = setpoints_at_rows(tr)
     streaming = np.isin(labels, ("joining", "formation", "leaving"))
     vref = np.stack(out.vel_ref_ned_m_s, axis=-1) * np.ones((n, 1))
     xd = np.where(np.isfinite(sp[:, 0:3]), sp[:, 0:3], np.where(streaming[:, None], ref, np.nan))

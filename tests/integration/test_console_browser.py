@@ -33,6 +33,7 @@ import pytest
 from companion.commands.demo import stop_console
 from companion.flight.machine import State
 from tests.swarm_fixtures import swarm_run, write_config
+from tests.workers import on_every_cpu
 
 CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 pytestmark = pytest.mark.skipif(
@@ -45,10 +46,12 @@ FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 
 
 def start_console(*args: str) -> tuple[subprocess.Popen[str], str]:
-    """``companion console ARGS --listen 127.0.0.1:0`` and the address it printed."""
+    """``companion console ARGS --listen 127.0.0.1:0`` and the address it printed; on every
+    CPU, as the browser (:func:`chromium`)."""
     p = subprocess.Popen([sys.executable, "-m", "companion", "console", *args,
                           "--listen", "127.0.0.1:0"], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+                         stderr=subprocess.STDOUT, text=True,
+                         preexec_fn=on_every_cpu)  # the ground station's, like the browser
     assert p.stdout is not None
     line = p.stdout.readline()
     assert line.startswith("console: http://"), line + (p.stdout.read() if p.poll() else "")
@@ -74,7 +77,8 @@ def chromium(tmp_path: Path) -> Iterator[Any]:
     opts.binary_location = CHROMIUM or ""
     for f in (*FLAGS, f"--user-data-dir={tmp_path / 'chromium-profile'}"):
         opts.add_argument(f)
-    service = Service(executable_path=DRIVER or "")
+    # the operator's browser, on a machine of its own in the field: every CPU here
+    service = Service(executable_path=DRIVER or "", popen_kw={"preexec_fn": on_every_cpu})
     driver = webdriver.Chrome(service=service, options=opts)
     try:
         yield driver

@@ -9,9 +9,10 @@ instead of ``tc netem``). The profiles are per-test copies of ``configs/field-me
 the test's ground-station address; the Wi-Fi interface is ``wlan0``, as shipped. Three drones
 take off, join, fly 20 s of formation and land on the operator's ``land``; every companion
 must exit 0, the spacing must converge (5 %) and the SITL's ground truth must keep them more
-than 0.5 m apart in the air. A rehearsal spread over three hosts (the SITL and the router on
-one, companions on two others, 2 % loss + 10 ms) flies four drones. Skipped where namespaces
-cannot be made (not root, no ``ip``).
+than 0.5 m apart in the air; the router profile's flight goes on into an outage of the
+router. A rehearsal spread over three hosts (the SITL and the router on one, companions on
+two others, 2 % loss + 10 ms) flies four drones. Skipped where namespaces cannot be made
+(not root, no ``ip``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import pytest
 from companion.flight.machine import State
 from tests.netns import Lab, unavailable_reason
 from tests.netns_swarm import NetnsSwarmRun, field_swarm, land_everyone
+from tests.swarm_fixtures import spacing_error_pct
 
 pytestmark = pytest.mark.slow
 
@@ -82,19 +84,16 @@ def test_mesh_profile_flies_three_namespaced_drones_over_a_lossy_wifi(lab, tmp_p
 
 
 @pytest.mark.timeout(420)
-def test_router_profile_flies_three_namespaced_drones_through_the_router(lab, tmp_path):
-    run, codes = fly(lab, "field-router", tmp_path)
-    check_and_report(run, codes, "field-router (clients of companion router)")
-
-
-@pytest.mark.timeout(420)
-def test_a_router_outage_then_the_operators_land_ends_with_everyone_on_the_ground(lab, tmp_path):
-    """Router profile, mTLS: the router dies in formation for 25 s (past the 8 s orphan
-    timeout) and comes back. Every drone loses every other at once (a partition): they hold,
-    then leave to land cut off — each comes down where it is once nothing is below it, or
-    waits in the air and, hearing the swarm again, leaves by the layers; the operator's land
-    ends it. Everyone on the ground, nobody closer than 1 m to anyone, landed or not (the
-    drones were left in PX4 Hold, and the operator's land put one 0.077 m from another)."""
+def test_the_router_profile_forms_then_an_outage_and_the_operators_land_end_on_the_ground(
+        lab, tmp_path):
+    """Router profile, mTLS: three drones, clients of ``companion router``, form and fly 20 s
+    of formation (spacing within 5 %, from their flight logs); then the router dies for 25 s
+    (past the 8 s orphan timeout) and comes back. Every drone loses every other at once (a
+    partition): they hold, then leave to land cut off — each comes down where it is once
+    nothing is below it, or waits in the air and, hearing the swarm again, leaves by the
+    layers; the operator's land ends it. Everyone on the ground, nobody closer than 1 m to
+    anyone, landed or not (the drones were left in PX4 Hold, and the operator's land put one
+    0.077 m from another)."""
     from tests.netns import NsProcess
     from tests.netns_swarm import NetnsSwarmRun
 
@@ -103,6 +102,8 @@ def test_a_router_outage_then_the_operators_land_ends_with_everyone_on_the_groun
     try:
         run.start()
         assert run.wait_until(lambda: run.all_in(State.FORMATION), 150.0), run.progress_line()
+        run.wait_until(lambda: False, FORMATION_S)
+        spacing = spacing_error_pct(run, time.time() - 5.0, time.time())
         assert run.router is not None
         t_cut = time.monotonic()
         run.router.stop()
@@ -119,11 +120,18 @@ def test_a_router_outage_then_the_operators_land_ends_with_everyone_on_the_groun
     finally:
         run.stop()
     closest = run.sitl_exit.get("min_separation_flying_m")
+    s = run.summary()
+    print(f"field-router under {lab.loss_pct:g} % loss + {lab.delay_ms:g} ms delay: time to 5 % "
+          f"spacing {s.time_to_spacing_5pct_s} s, spacing error over the 5 s before the cut "
+          f"{spacing} %")
     print(f"router outage 25 s, then land: still flying when it was back: {up}; everyone down "
           f"{took_s:.0f} s after the cut; closest approach {closest} m (SITL truth, ground "
           "included)")
     assert codes == dict.fromkeys(range(1, DRONES + 1), 0), codes
+    assert s.agents == DRONES and s.time_to_spacing_5pct_s is not None, s
+    assert spacing is not None and spacing < 5.0, spacing
     assert closest is not None and float(str(closest)) >= 1.0, run.sitl_exit
+    assert run.router_exit == 0, (run.out / "router.out").read_text()  # the one back
 
 
 @pytest.mark.timeout(300)

@@ -127,6 +127,34 @@ def test_saturation_flags_far_from_the_curve():
     assert math.hypot(*out.vel_cmd_ned_m_s) <= ctl.limits.speed_max_m_s * (1 + 1e-12)
 
 
+def test_the_law_closes_on_a_drone_no_faster_than_the_guards_cap():
+    """A reference beyond a drone near this one: the law's command keeps its sideways part,
+    closes at the cap at most (0 inside the guard: only the push, away, remains along that
+    line), and a drone it is not closing on takes nothing off."""
+    ctl = make()
+    me = (3.0, 2.0, -5.0)
+    ref = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR).pos_ref_ned_m
+    d = math.dist(me, ref)
+    u = tuple((r - m) / d for r, m in zip(ref, me, strict=True))  # the intruder: on the way
+    free = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR).vel_cmd_ned_m_s
+    held = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR, approach_ned=[(u, 0.0)])
+    along = sum(v * k for v, k in zip(held.vel_cmd_ned_m_s, u, strict=True))
+    assert sum(v * k for v, k in zip(free, u, strict=True)) > 0.3  # it would have closed
+    assert along == pytest.approx(0.0, abs=1e-9)
+    slow = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR, approach_ned=[(u, 0.2)])
+    assert sum(v * k for v, k in zip(slow.vel_cmd_ned_m_s, u, strict=True)) == pytest.approx(0.2)
+    push = tuple(-0.5 * k for k in u)
+    pushed = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR, push,
+                      approach_ned=[(u, 0.0)])
+    assert sum(v * k for v, k in zip(pushed.vel_cmd_ned_m_s, u, strict=True)) == pytest.approx(-0.5)
+    side = (u[1], -u[0], 0.0)  # a drone off to the side takes nothing off the way there
+    n = math.hypot(*side)
+    sign = -1.0 if free[0] * side[0] + free[1] * side[1] > 0.0 else 1.0  # the side it leaves
+    side = (sign * side[0] / n, sign * side[1] / n, 0.0)
+    assert ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR,
+                    approach_ned=[(side, 0.0)]).vel_cmd_ned_m_s == pytest.approx(free)
+
+
 def test_separation_push():
     me = (0.0, 0.0, -5.0)
     push, nearest = separation_push(me, [(0.5, 0.0, -5.0), (5.0, 5.0, -5.0)], 1.0, 2.0, True)

@@ -312,15 +312,32 @@ def test_separation_guard_keeps_drones_in_a_column_apart():
     homes = [(-5.0, 5.0, 0.0), (-7.5, 5.0, 0.0), (-5.0, 2.5, 0.0), (-7.5, 2.5, 0.0)]
     s = FakeSwarm(config({"limits": {"join_speed_m_s": 1.0},
                           "curve": {"type": "dumbbell", "radius_m": 1.5}}), 4, homes=homes)
+    assert closest_in_the_air_m(s, land_within_s=60.0) > 0.5
+
+
+def closest_in_the_air_m(s: FakeSwarm, land_within_s: float) -> float:
+    """Fly ``s`` into formation, land it (all exited within ``land_within_s``), and the
+    closest approach of two drones in the air over the whole flight."""
 
     async def scenario(s: FakeSwarm) -> None:
         assert await formation(s)
         s.command("land")
-        assert await s.until(s.all_exited, 60.0)
+        assert await s.until(s.all_exited, land_within_s)
 
     s.play(scenario)
     airborne = ("taking_off", "joining", "formation", "leaving", "landing")
-    assert closest_approach_m(s.rows(), airborne) > 0.5
+    return closest_approach_m(s.rows(), airborne)
+
+
+def test_a_row_joining_by_the_law_never_closes_inside_the_separation():
+    """Six drones 1.3 m apart in a row, no ``swarm.drones`` (the join by the law): the law
+    never closes on a drone inside the guard and comes to its edge without overshooting
+    (guard.py's approach caps), so no two come closer than ``safety.min_separation_m``
+    (without the caps: 0.68 m)."""
+    homes = [(-5.0 + 1.3 * k, 0.0, 0.0) for k in range(6)]
+    cfg = config({"limits": {"join_speed_m_s": 1.0}, "curve": {"radius_m": 2.5}})
+    s = FakeSwarm(cfg, 6, homes=homes)
+    assert closest_in_the_air_m(s, land_within_s=90.0) >= cfg.safety.min_separation_m
 
 
 def test_leaving_the_geofence_is_a_failsafe_landing():

@@ -144,6 +144,9 @@ def test_a_climb_waits_under_another_drone_in_its_way():
     assert climb_target(pos, target, [(0.5, 0.0, math.nan)], 1.2) == target
     assert climb_target(pos, target, [(0.5, 0.0, -5.5)], 1.2) == pos  # just above: wait, not down
     assert climb_target(pos, target, [(0.5, 0.0, -5.002)], 1.2) == target  # level: it climbs
+    level = (0.9, 0.0, -5.05)  # level with it, 0.9 m sideways: passing it there is 0.9 m
+    assert climb_target(pos, target, [level], 1.2, level_first=[level]) == pos  # it goes first
+    assert climb_target(pos, target, [level], 1.2, level_first=[(1.3, 0.0, -5.0)]) == target
     from companion.drone.leaving import LeavePlan
 
     plan = LeavePlan()
@@ -398,3 +401,25 @@ def test_the_last_failsafe_and_the_guard_go_out_in_the_state():
     assert core.state is State.FAILSAFE and out.state_msg is not None
     assert out.state_msg.failsafe == FAILSAFE_CODES[Input.GEOFENCE]
     assert failsafe_text(out.state_msg.failsafe) == "geofence"
+
+
+def test_of_two_level_climbs_the_one_bound_for_the_lower_layer_goes_first():
+    """Drone 5 (layer 5) waits level beside drone 4 (layer 4) and a formation drone; drone 4
+    does not wait for drone 5 (bound above it), so the two never wait for each other."""
+    from companion.drone.transit import Transit
+    from companion.law.control import Gains, Limits
+
+    cfg = parse_config({"swarm": {"drones": [3, 4, 5]}})
+
+    def rx(i: int, state: State, layer: int) -> Received:
+        return Received(AgentState(agent_id=i, seq=1, time_s=1.0, phase_rad=0.0,
+                                   phase_rate_rad_s=0.0, flight_state=int(state), n_live=3,
+                                   pos_ned_m=(0.0, 0.0, -9.0), layer=layer), 1.0)
+
+    p3, p4, p5 = (0.0, 2.0, -9.0), (0.9, 0.0, -9.0), (0.0, 0.0, -9.0)
+    others5 = {3: rx(3, State.FORMATION, 0), 4: rx(4, State.LEAVING, 4)}
+    five = Transit(cfg, 5, 8.0, Gains(), Limits(), "pva", ranked=True)
+    assert five._level_first([(3, p3), (4, p4)], others5, 5) == [p3, p4]
+    four = Transit(cfg, 4, 8.0, Gains(), Limits(), "pva", ranked=True)
+    others4 = {3: rx(3, State.FORMATION, 0), 5: rx(5, State.LEAVING, 5)}
+    assert four._level_first([(3, p3), (5, p5)], others4, 4) == [p3]

@@ -79,3 +79,20 @@ def test_a_climb_is_in_the_way_above_it_never_below_it():
     assert clear_of_columns(spot, [], 1.5 - 1e-9, [climber]) and shift[2] == 0.0
     assert column_yield_m(below, [], 1.5, [], tie_north=True, climbs_ned_m=[climber]) == (
         0.0, 0.0, 0.0)
+
+
+def test_the_guards_approach_caps_stop_a_joining_law_at_the_guards_edge():
+    """Inside the guard the law may not close at all; joining by the law it closes on a drone
+    just outside at its position gain times the distance left to the guard, and on one far
+    enough away it is not capped; in formation only the guard itself caps."""
+    g = SeparationGuard(1, guard_m=0.8, avoid_speed_m_s=2.0, approach_1_s=0.8)
+    pos = (0.0, 0.0, -3.0)
+    inside, edge, far = (0.0, 1.0, -3.0), (1.5, 0.0, -3.0), (0.0, -9.0, -3.0)
+    g.push(pos, [inside, edge, far], joining=True)  # joining: the guard is 1.2 m
+    caps = {round(u[0], 6): cap for u, cap in g.approach}
+    assert len(g.approach) == 2 and caps[0.0] == 0.0  # towards +e, inside
+    assert caps[1.0] == pytest.approx(0.8 * (1.5 - 1.2))  # towards +n, 0.3 m left to go
+    g.push(pos, [inside, edge, far], joining=False)  # in formation: 0.8 m, no caps outside
+    assert g.approach == []
+    g.push(pos, [(0.0, 0.5, -3.0), edge], joining=False)
+    assert g.approach == [((0.0, 1.0, 0.0), 0.0)]

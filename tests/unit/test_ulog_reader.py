@@ -48,9 +48,12 @@ def _flat(fields: list[str], values: dict[str, Any]) -> list[Any]:
 
 
 def write_ulog(path: Path, log: FlightLog, agent: int, boot_shift_s: float = 0.0,
-               sysid: int | None = None, utc_s: float | None = None) -> None:
+               sysid: int | None = None, utc_s: float | None = None,
+               carrot_s: float | None = None) -> None:
     """Agent ``agent`` of a simulated flight as a PX4 ULog: disarmed, takeoff, offboard for
-    the flight, land. Its boot clock starts ``boot_shift_s`` after the others'."""
+    the flight, land. Its boot clock starts ``boot_shift_s`` after the others'. With
+    ``carrot_s``, ``pva`` setpoints (position: the reference) whose position is a carrot 1 m
+    above the reference for the last ``carrot_s`` seconds (the start of a leave's climb)."""
     c = log.columns
     m = c["id"] == agent
     t = c["t_s"][m] + BOOT_S - boot_shift_s
@@ -75,7 +78,11 @@ def write_ulog(path: Path, log: FlightLog, agent: int, boot_shift_s: float = 0.0
             **{f: c[col][k] for f, col in zip(("x", "y", "z", "vx", "vy", "vz"),
                ("x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s"), strict=True)})
         acc = (c["ax_cmd_m_s2"][k], c["ay_cmd_m_s2"][k], c["az_cmd_m_s2"][k])
-        put("trajectory_setpoint", ts, position=nan3, velocity=nan3, acceleration=acc,
+        pos = nan3
+        if carrot_s is not None:
+            up = 1.0 if c["t_s"][k] > c["t_s"][m][-1] - carrot_s else 0.0
+            pos = (c["xd_m"][k], c["yd_m"][k], c["zd_m"][k] - up)
+        put("trajectory_setpoint", ts, position=pos, velocity=nan3, acceleration=acc,
             jerk=nan3, yaw=np.nan, yawspeed=np.nan)
         if utc_s is not None and round(ts * 50) % 50 == 0:
             put("vehicle_gps_position", ts, time_utc_usec=round((utc_s + ts) * 1e6))
@@ -102,6 +109,22 @@ def test_a_flight_as_ulogs_analyses_like_its_csv(tmp_path: Path, sim_log: Flight
     for agent, r in a.rmse_m.items():  # the same order: the ULog's formation starts after the
         for ax in "xyz":                # companion's 1 s settle rule, the simulation's at once
             assert b.rmse_m[agent][ax] == pytest.approx(r[ax], rel=0.5, abs=1e-4)
+
+
+def test_a_pva_setpoints_carrot_ends_the_formation_before_the_drone_moves(
+        tmp_path: Path, sim_log: FlightLog) -> None:
+    """A ``pva`` ULog's setpoint position is the reference in formation and a carrot towards
+    the leg's end as the drone starts to leave: those rows are the leave's, not formation
+    rows measured against a reference a metre off."""
+    for agent in (1, 2, 3):
+        write_ulog(tmp_path / f"vehicle-{agent}.ulg", sim_log, agent, carrot_s=2.0)
+    c = read_ulogs(tmp_path).columns
+    last = c["t_s"] > c["t_s"].max() - 1.9
+    assert set(np.unique(c["state"][last])) == {"leaving"}
+    assert "formation" in set(c["state"])
+    rmse = summarize(sim_log).rmse_m
+    for agent, r in summarize(read_ulogs(tmp_path)).rmse_m.items():
+        assert r["z"] == pytest.approx(rmse[agent]["z"], rel=0.5, abs=1e-3)
 
 
 def test_gps_time_aligns_vehicles_that_booted_apart(tmp_path: Path, sim_log: FlightLog) -> None:
