@@ -18,15 +18,16 @@ join's layers, 1.5 m apart, fit). And a leaving drone says which layer it flies 
 leaving drone has claimed, and of two that claimed one layer at the same time, the higher id
 moves to another while it is still climbing. A climb never passes another
 airborne drone: while one is above it, less than :data:`CLIMB_CLEAR_SHARE` of the step-aside
-clearance (1.2 m) away sideways and below
-its layer, the climb stops :data:`CLIMB_KEEP_M` under it (a drone that left earlier crossing at
-its layer moves on; a formation drone above steps aside, guard.py), so a late leaver never
-climbs through an earlier one's crossing; level with such a drone it waits too, unless that
-one leaves to a higher layer (:func:`climb_target`'s ``level_first``). A crossing never passes under a
-descending drone (one landing over its take-off spot from a higher layer, or failing safe):
-while its way to above home runs through such a column (guard.py's clearance), it waits where
-it is — or, in the column's clearance already, moves out of it on the side away. It
-waits so beside a drone still climbing to its layer (:func:`climb_column`), too.
+clearance (1.2 m) away sideways and below its layer, the climb stops :data:`CLIMB_KEEP_M`
+under it, backing off to that distance if it overshot (never below where the climb began) (a
+drone that left earlier crossing at its layer moves on; a formation drone above steps aside,
+guard.py), so a late leaver never climbs through an earlier one's crossing; level with such a
+drone it keeps that distance too, unless that one leaves to a higher layer
+(:func:`climb_target`'s ``level_first``). A crossing never passes under a descending drone
+(one landing over its take-off spot from a higher layer, or failing safe): while its way to
+above home runs through such a column (guard.py's clearance), it waits where it is — or, in
+the column's clearance already, moves out of it on the side away. It waits so beside a
+drone still climbing to its layer (:func:`climb_column`), too.
 
 A leaving drone cut off from the drones in the air (its Wi-Fi cut: obstacles.py's blind, they
 went quiet together) **holds where it is** (:meth:`LeavePlan.blind`): the others cannot see it
@@ -134,6 +135,7 @@ class LeavePlan:
     legs: list[Vec3] = field(default_factory=list)
     layer: int = 0  # 0 until handed out
     waiting_at: Vec3 | None = None  # where a crossing waits for a column to clear
+    climb_from_m: float = math.nan  # the height (NED down) its climb began at
     #: where it holds while it hears nobody (:meth:`blind`), and since when (monotonic s)
     held_at: Vec3 | None = None
     blind_since_s: float | None = None
@@ -149,6 +151,7 @@ class LeavePlan:
         if not self.legs:
             home = home or pos
             self.legs = [(pos[0], pos[1], 0.0), (home[0], home[1], 0.0)]
+            self.climb_from_m = pos[2]
         self.layer = layer
         self.legs = [(n, e, -altitude_m) for n, e, _ in self.legs]
 
@@ -183,8 +186,9 @@ class LeavePlan:
             target = self.held_at
         elif self.climbing:
             share = CLIMB_CLEAR_SHARE * clear_m
-            target = climb_target(pos, climb_target(pos, leg_end, others, share, level_first),
-                                  unheard, share + UNHEARD_DRIFT_M)
+            target = climb_target(pos, climb_target(pos, leg_end, others, share, level_first,
+                                                    self.climb_from_m),
+                                  unheard, share + UNHEARD_DRIFT_M, floor_m=self.climb_from_m)
         else:
             target = self._cross_target(pos, leg_end, columns, clear_m, others)
         vcmd, acmd, _ = goto_step(pos, vel, target, gains, limits, SCALAR, push)
@@ -252,15 +256,16 @@ def path_clear(start: Vec3, end: Vec3, columns: list[Vec3], clear_m: float) -> b
 
 
 def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float,
-                 level_first: Sequence[Vec3] = ()) -> Vec3:
+                 level_first: Sequence[Vec3] = (), floor_m: float = math.nan) -> Vec3:
     """``target`` (straight above ``pos``), or lower: :data:`CLIMB_KEEP_M` under the lowest
-    other drone above ``pos`` closer than ``clear_m`` sideways (module docstring) — but never
-    below ``pos``: a climb waits, it does not come down (under drones packed closer than that,
-    each keeping its distance under the one above would walk the lowest down to the ground).
-    It waits too where it is level with one of ``level_first`` closer than ``clear_m``
-    sideways (a climb that stopped under a drone overshoots to its height; passing it there
-    brings the two as close as they are sideways, which a drone drifting in the wind had made
-    0.69 m; the one of the two that goes first is the other's business: :meth:`Transit.fly`)."""
+    other drone above ``pos`` closer than ``clear_m`` sideways (module docstring), and under
+    one of ``level_first`` level with it (a climb that stopped under a drone overshoots to
+    its height; passing it there brings the two as close as they are sideways, which a drone
+    drifting in the wind had made 0.69 m; which of the two goes first: :meth:`Transit.fly`).
+    Never below ``floor_m``, the height its climb began at (NED down; none: never below
+    ``pos``): a climb that overshot under a drone backs off to its distance, but a climb is
+    never walked down past its start (under drones packed closer than that, each keeping its
+    distance under the one above walked the lowest to the ground)."""
     down = target[2]
     for o in others:
         if (sideways_m(o, pos) < clear_m
@@ -268,5 +273,6 @@ def climb_target(pos: Vec3, target: Vec3, others: Sequence[Vec3], clear_m: float
             down = max(down, o[2] + CLIMB_KEEP_M)
     for o in level_first:
         if sideways_m(o, pos) < clear_m and abs(o[2] - pos[2]) <= LEVEL_M:
-            down = max(down, pos[2])
-    return (target[0], target[1], min(down, pos[2]))  # (NED: down is positive)
+            down = max(down, o[2] + CLIMB_KEEP_M)
+    lowest = max(pos[2], floor_m) if math.isfinite(floor_m) else pos[2]
+    return (target[0], target[1], min(down, lowest))  # (NED: down is positive)

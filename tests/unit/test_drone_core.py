@@ -147,6 +147,15 @@ def test_a_climb_waits_under_another_drone_in_its_way():
     level = (0.9, 0.0, -5.05)  # level with it, 0.9 m sideways: passing it there is 0.9 m
     assert climb_target(pos, target, [level], 1.2, level_first=[level]) == pos  # it goes first
     assert climb_target(pos, target, [level], 1.2, level_first=[(1.3, 0.0, -5.0)]) == target
+    # begun at 3 m: it backs off to its distance under the one above, never below its start
+    began = -3.0
+    assert climb_target(pos, target, [(0.5, 0.0, -5.5)], 1.2, floor_m=began) == (
+        0.0, 0.0, -5.5 + CLIMB_KEEP_M)
+    assert climb_target(pos, target, [level], 1.2, [level], began)[2] == pytest.approx(
+        -5.05 + CLIMB_KEEP_M)
+    just_up = (0.0, 0.0, -3.5)  # 0.5 m into its climb, one 0.2 m above: down to its start
+    assert climb_target(just_up, target, [(0.5, 0.0, -3.7)], 1.2, floor_m=began) == (
+        0.0, 0.0, began)
     from companion.drone.leaving import LeavePlan
 
     plan = LeavePlan()
