@@ -60,6 +60,9 @@ NAV_OFFBOARD = 14
 ARMING_ARMED = 2
 NAV_LABELS = {4: "holding", 5: "returning", 17: "taking_off", 18: "landing"}
 SETPOINT_MAX_AGE_S = 0.5
+#: A phase step from one row to the next larger than this is a jump (rad): no drone flies its
+#: phase that fast (the law bounds its rate near 1 rad/s; rows come at 30-50 Hz).
+PHASE_JUMP_RAD = 0.5
 DEPART_FACTOR, DEPART_FLOOR_M = 4.0, 0.02
 NEIGHBOUR_MAX_GAP_S = 0.5  # a neighbour's rows further apart than this: not known there
 ID_NAME = re.compile(r"(?:vehicle|agent|drone)[-_]0*(\d+)")
@@ -216,9 +219,9 @@ def off_curve_m(tr: Track, ref: F64) -> F64:
     return np.asarray(np.where(np.isfinite(sp_off), np.maximum(err, sp_off), err), np.float64)
 
 
-def states(tr: Track, err_m: F64) -> NDArray[Any]:
-    """Each row's flight-state label (module docstring), from vehicle_status and ``err_m``,
-    the distance to the curve reference."""
+def states(tr: Track, err_m: F64, phase_rad: F64 | None = None) -> NDArray[Any]:
+    """Each row's flight-state label (module docstring), from vehicle_status, ``err_m``, the
+    distance to the curve reference, and ``phase_rad``, the rows' phases."""
     n = len(tr.t_s)
     k = _hold(tr.status_t_s, tr.t_s)
     known = k >= 0
@@ -235,10 +238,25 @@ def states(tr: Track, err_m: F64) -> NDArray[Any]:
         start = _settled(tr.t_s[run], near)
         if start is None:
             continue
-        last = _departure(err_m[run], start, int(np.flatnonzero(near)[-1]))
+        phase = None if phase_rad is None else phase_rad[run]
+        last = _departure(err_m[run], start, last_near(near, start, phase))
         labels[run[start : last + 1]] = "formation"
         labels[run[last + 1 :]] = "leaving"
     return labels
+
+
+def last_near(near: NDArray[np.bool_], start: int, phase_rad: F64 | None) -> int:
+    """The last row near the curve before the phase first jumps after ``start`` (more than
+    :data:`PHASE_JUMP_RAD` from one row to the next): a drone leaving from the dumbbell's
+    crossing climbs straight up through the curve's upper branch, near the curve again but at
+    a phase π away; flown in formation, the phase never jumps."""
+    rows = np.flatnonzero(near)
+    if phase_rad is not None:
+        jumps = np.flatnonzero(np.abs(_wrap(np.diff(phase_rad))) > PHASE_JUMP_RAD)
+        jumps = jumps[jumps >= start]
+        if len(jumps):
+            rows = rows[rows <= jumps[0]]
+    return int(rows[-1])
 
 
 def _departure(err_m: F64, start: int, last: int) -> int:
@@ -305,7 +323,7 @@ def to_flight_log(tracks: list[Track], cfgs: dict[int, SwarmConfig], clock: str)
         ref = ctl.frame.points_to_ned(ctl.curve.points(phi))  # the companion's x_d
         phases.append(phi)
         refs.append(ref)
-        labels.append(states(tr, off_curve_m(tr, ref)))
+        labels.append(states(tr, off_curve_m(tr, ref), phi))
     in_ring = [np.isin(lab, ("joining", "formation")) for lab in labels]
     rings = ring(tracks, phases, in_ring)
     parts = [_columns(tr, ctls[tr.agent], phases[i], refs[i], labels[i], rings[i])

@@ -218,3 +218,16 @@ def test_the_console_replays_ulogs_like_csvs(tmp_path: Path, sim_log: FlightLog)
     last = r["frames"][-1]
     assert [d["id"] for d in last["drones"]] == [1, 2, 3] and last["figures"]["n_ring"] == 3
     assert r["duration"] == pytest.approx(30.0, abs=0.5)
+
+
+def test_a_climb_through_the_curves_upper_branch_is_not_formation() -> None:
+    """Leaving from the dumbbell's crossing, a drone climbs through the upper branch: near the
+    curve again, but at a phase π away; the formation ended where the phase jumped."""
+    from companion.logs.ulog_reader import last_near
+
+    near = np.array([False, True, True, True, False, False, True, True, False])
+    phase = np.array([0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 3.1, 3.1, 3.1])
+    assert last_near(near, 1, phase) == 3
+    assert last_near(near, 1, None) == 7  # without the phases: the upper branch's row
+    steady = np.linspace(0.0, 0.08, 9)
+    assert last_near(near, 1, steady) == 7  # no jump: formation to the last near row
