@@ -97,6 +97,12 @@ def plan_fence(cfg: SwarmConfig, centre: GlobalOrigin | None,
                     ceiling_m if ceiling_m > 0.0 else None)
 
 
+#: The geofence upload is tried this often before preflight fails it: over a lossy link
+#: MAVSDK's mission transfer gives up after its own retries (2 % loss, 10 ms, a busy machine:
+#: "geofence upload refused by the autopilot: TIMEOUT").
+FENCE_UPLOAD_ATTEMPTS = 3
+
+
 async def upload_fence(cfg: SwarmConfig, ap: Autopilot) -> FenceFacts:
     """Place the fence, upload it; what happened, for the ``px4.geofence`` line."""
     note = None
@@ -111,10 +117,13 @@ async def upload_fence(cfg: SwarmConfig, ap: Autopilot) -> FenceFacts:
         if centre is None:
             note = note or "no GPS global origin"
     fence = plan_fence(cfg, centre, ap.latest())
-    try:
-        await ap.upload_geofence(fence)
-    except LinkError as exc:  # AutopilotRefused, or the link went away
-        return FenceFacts(None, str(exc))
+    for attempt in range(1, FENCE_UPLOAD_ATTEMPTS + 1):
+        try:
+            await ap.upload_geofence(fence)
+            break
+        except LinkError as exc:  # AutopilotRefused, or the link went away
+            if attempt == FENCE_UPLOAD_ATTEMPTS:
+                return FenceFacts(None, f"{exc} ({attempt} attempts)")
     if note is not None:
         return FenceFacts(fence, f"{note}: PX4 can enforce only the ceiling, not the circle")
     return FenceFacts(fence)

@@ -85,7 +85,7 @@ class ControlSection(_Model):
     k_x: Gain = 4.0
     k_v: Gain = 5.0
     feedforward: Literal["exact", "paper"] = "exact"
-    setpoint: Literal["acceleration", "velocity", "pva"] = "acceleration"
+    setpoint: Literal["acceleration", "velocity", "pva"] = "pva"
 
     @property
     def state_every_ticks(self) -> int:

@@ -10,13 +10,20 @@ import math
 import pytest
 
 from companion.checklist import lines as pf
-from companion.checklist.facts import PX4_FENCE_MARGIN_M, log_dir_facts, plan_fence, upload_fence
+from companion.checklist.facts import (
+    FENCE_UPLOAD_ATTEMPTS,
+    PX4_FENCE_MARGIN_M,
+    log_dir_facts,
+    plan_fence,
+    upload_fence,
+)
 from companion.checklist.lines import Verdict
 from companion.checklist.verdicts import evaluate, exit_code, summary
 from companion.config.load import parse_config
 from companion.config.schema import SwarmConfig
 from companion.link.autopilot.protocol import (
     NO_GLOBAL_ORIGIN,
+    AutopilotRefused,
     AutopilotStatus,
     Geofence,
     GlobalOrigin,
@@ -200,6 +207,25 @@ def test_the_fence_centre_is_the_swarm_origin_in_either_frame_mode():
     none = asyncio.run(upload_fence(cfg_of(), ap))
     assert none.uploaded is not None and none.uploaded.centre is None
     assert "only the ceiling" in str(none.error) and len(ap.fences) == 3
+
+
+def test_a_fence_upload_that_times_out_is_tried_again_before_preflight_fails_it():
+    class Flaky(FakeAutopilot):
+        failures = 2
+
+        async def upload_geofence(self, fence) -> None:
+            if self.failures:
+                self.failures -= 1
+                raise AutopilotRefused("geofence upload refused by the autopilot: TIMEOUT")
+            await super().upload_geofence(fence)
+
+    ap = Flaky(origin=ORIGIN)
+    asyncio.run(ap.connect(1.0))
+    got = asyncio.run(upload_fence(cfg_of(), ap))
+    assert got.error is None and len(ap.fences) == 1  # the third attempt
+    ap.failures = FENCE_UPLOAD_ATTEMPTS
+    failed = asyncio.run(upload_fence(cfg_of(), ap))
+    assert failed.uploaded is None and f"({FENCE_UPLOAD_ATTEMPTS} attempts)" in str(failed.error)
 
 
 def test_log_dir_facts_of_a_folder_still_to_be_made(tmp_path):
