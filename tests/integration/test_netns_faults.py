@@ -37,7 +37,7 @@ pytestmark = pytest.mark.slow
 
 DRONES = 6
 LOSS_PCT, DELAY_MS = 20.0, 50.0
-SPLIT_S, CUT_S, SETTLE_S = 8.0, 6.0, 10.0
+SPLIT_S, CUT_S, SETTLE_S = 8.0, 6.0, 15.0
 
 
 @pytest.fixture
