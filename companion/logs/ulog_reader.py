@@ -210,12 +210,13 @@ def setpoints_at_rows(tr: Track) -> F64:
     return sp
 
 
-def off_curve_m(tr: Track, ref: F64) -> F64:
+def off_curve_m(tr: Track, ref: F64, sp: F64) -> F64:
     """How far each row is from the curve reference ``ref``: the drone's own distance, or its
-    setpoint's position's where that is farther (a ``pva`` setpoint's carrot towards a leg's
-    end: a drone that starts to leave is off the curve by its setpoint before it has moved)."""
+    setpoint's position's (``sp``: :func:`setpoints_at_rows`) where that is farther (a ``pva``
+    setpoint's carrot towards a leg's end: a drone that starts to leave is off the curve by
+    its setpoint before it has moved)."""
     err = np.linalg.norm(tr.pos - ref, axis=-1)
-    sp_off = np.linalg.norm(setpoints_at_rows(tr)[:, 0:3] - ref, axis=-1)
+    sp_off = np.linalg.norm(sp[:, 0:3] - ref, axis=-1)
     return np.asarray(np.where(np.isfinite(sp_off), np.maximum(err, sp_off), err), np.float64)
 
 
@@ -315,18 +316,20 @@ def ring(tracks: list[Track], phases: list[F64], in_ring: list[NDArray[np.bool_]
 
 def to_flight_log(tracks: list[Track], cfgs: dict[int, SwarmConfig], clock: str) -> FlightLog:
     """Build the flight-log columns of every track (see the module docstring)."""
-    phases, refs, labels = [], [], []
+    phases, refs, labels, sps = [], [], [], []
     ctls = {agent: cfg.controller() for agent, cfg in cfgs.items()}
     for tr in tracks:
         ctl = ctls[tr.agent]
         phi = np.asarray(ctl.phase(tr.pos[:, 0], tr.pos[:, 1], tr.pos[:, 2], ARRAY), np.float64)
         ref = ctl.frame.points_to_ned(ctl.curve.points(phi))  # the companion's x_d
+        sp = setpoints_at_rows(tr)
         phases.append(phi)
         refs.append(ref)
-        labels.append(states(tr, off_curve_m(tr, ref), phi))
+        sps.append(sp)
+        labels.append(states(tr, off_curve_m(tr, ref, sp), phi))
     in_ring = [np.isin(lab, ("joining", "formation")) for lab in labels]
     rings = ring(tracks, phases, in_ring)
-    parts = [_columns(tr, ctls[tr.agent], phases[i], refs[i], labels[i], rings[i])
+    parts = [_columns(tr, ctls[tr.agent], phases[i], refs[i], labels[i], rings[i], sps[i])
              for i, tr in enumerate(tracks)]
     cols = {c: np.concatenate([p[c] for p in parts]) for c in COLUMNS}
     order = np.lexsort((cols["id"], cols["t_s"]))
@@ -336,13 +339,12 @@ def to_flight_log(tracks: list[Track], cfgs: dict[int, SwarmConfig], clock: str)
 
 
 def _columns(tr: Track, ctl: Controller, phase: F64, ref: F64, labels: NDArray[Any],
-             rng: tuple[F64, F64, F64, F64, F64]) -> dict[str, NDArray[Any]]:
+             rng: tuple[F64, F64, F64, F64, F64], sp: F64) -> dict[str, NDArray[Any]]:
     n = len(tr.t_s)
     lead_id, lead_ph, lag_id, lag_ph, n_live = rng
     out = ctl.step((tr.pos[:, 0], tr.pos[:, 1], tr.pos[:, 2]),
                                 (tr.vel[:, 0], tr.vel[:, 1], tr.vel[:, 2]), lead_ph, lag_ph,
                                 ARRAY)
-    sp = setpoints_at_rows(tr)
     streaming = np.isin(labels, ("joining", "formation", "leaving"))
     vref = np.stack(out.vel_ref_ned_m_s, axis=-1) * np.ones((n, 1))
     xd = np.where(np.isfinite(sp[:, 0:3]), sp[:, 0:3], np.where(streaming[:, None], ref, np.nan))
