@@ -5,8 +5,11 @@ Any airborne drone closer than ``safety.separation_guard_m`` adds a velocity awa
 contact; the push is added after the speed limit so the limit cannot squash it. Joining drones
 cross the swarm on paths nobody planned, so they keep :data:`JOIN_GUARD_FACTOR` times the
 distance, and a drone whose announced position accuracy is past the positioning rule its
-uncertainty more (accuracy.py). Odd ids part upwards from a drone at the very same spot, even
-ids downwards.
+uncertainty more (accuracy.py). Beside the push, the guard caps the formation law's approach
+(:func:`approach_caps`, applied in :func:`companion.law.control.velocity_loop`): never towards
+a drone inside the guard, and while joining by the law at no more than ``k_x/k_v`` times the
+distance left to the guard's edge, so the law's pull cannot outweigh the push. Odd ids part
+upwards from a drone at the very same spot, even ids downwards.
 
 A drone that may be descending — in failsafe (PX4 lands it where it is), landing, or lost in
 the air (its offboard-loss action may land it) — threatens the whole column below it, not just
