@@ -101,7 +101,8 @@ class SitlProcess:
     """``python -m sitl`` as a subprocess, stopped by its PID on exit.
 
     ``gcs_port=None`` picks a free port, ``0`` disables the ground-station link.
-    ``args`` are extra command-line flags (``["--fault", "vehicle=2 at=5 link=cut for=2"]``).
+    ``args`` are extra command-line flags (``["--fault", "vehicle=2 at=5 link=cut for=2"]``);
+    ``preexec_fn`` runs in the child before the SITL starts (``subprocess.Popen``'s).
     """
 
     def __init__(
@@ -112,6 +113,7 @@ class SitlProcess:
         args: Sequence[str] = (),
         ready_timeout_s: float = 15.0,
         cwd: str | Path | None = None,
+        preexec_fn: Callable[[], None] | None = None,
     ) -> None:
         self.count = count
         self.base_port = base_port if base_port is not None else free_udp_base(count)
@@ -119,6 +121,7 @@ class SitlProcess:
         self.args = list(args)
         self.ready_timeout_s = ready_timeout_s
         self.cwd = cwd
+        self.preexec_fn = preexec_fn
         self.proc: subprocess.Popen[str] | None = None
         self.ready_line = ""
         self.ready_monotonic = 0.0  # time.monotonic() when the ready line was read
@@ -143,7 +146,8 @@ class SitlProcess:
                str(self.base_port), "--gcs-port", str(self.gcs_port), *self.args]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, cwd=self.cwd, env=env)
+                                     text=True, cwd=self.cwd, env=env,
+                                     preexec_fn=self.preexec_fn)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         if not self._ready.wait(self.ready_timeout_s):

@@ -51,7 +51,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -107,7 +107,8 @@ def _has_netem(ns: str) -> bool:
 class NsProcess:
     """``ip netns exec NS CMD`` with its output in ``out`` (a file) or kept line by line."""
 
-    def __init__(self, ns: str, cmd: Sequence[str], out: Path | None = None) -> None:
+    def __init__(self, ns: str, cmd: Sequence[str], out: Path | None = None,
+                 preexec_fn: Callable[[], None] | None = None) -> None:
         path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
         env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=path)
         self.lines: list[str] = []
@@ -115,7 +116,7 @@ class NsProcess:
         self._file: IO[bytes] | None = out.open("wb") if out is not None else None
         self.proc = subprocess.Popen(["ip", "netns", "exec", ns, *cmd], env=env,
                                      stdout=self._file or subprocess.PIPE,
-                                     stderr=subprocess.STDOUT)
+                                     stderr=subprocess.STDOUT, preexec_fn=preexec_fn)
         self._reader: threading.Thread | None = None
         if self._file is None:
             self._reader = threading.Thread(target=self._read, daemon=True)

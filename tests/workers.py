@@ -27,9 +27,11 @@ ALL_CPUS: frozenset[int] = frozenset(os.sched_getaffinity(0)) if hasattr(
 
 def on_every_cpu() -> None:
     """A ``preexec_fn``: the child runs on every CPU of :data:`ALL_CPUS`, not its worker's.
-    For what stands in for the operator's own machine beside a flight (the browser driving
-    the console): kept to one CPU with two other workers' flights, its renderer drew a third
-    of the console's frames, a quarter of a second late."""
+    For what stands in for a machine of its own beside the companions: the operator's (the
+    browser driving the console: kept to one CPU with two other workers' flights, its renderer
+    drew a third of the console's frames, a quarter of a second late) and the vehicles'
+    flight controllers (the SITL: the multirotor model kept to one CPU fell behind its
+    position stream, and a companion lost its position while joining)."""
     if ALL_CPUS:
         os.sched_setaffinity(0, ALL_CPUS)
 
@@ -88,4 +90,4 @@ def sitl_process(count: int = 3, gcs_port: int | None = 0, **kwargs: Any) -> pro
     ``None``: a free one of them, ``0``: no ground-station link)."""
     return process.SitlProcess(count=count, base_port=free_udp_base(count),
                                gcs_port=free_udp_base(1) if gcs_port is None else gcs_port,
-                               **kwargs)
+                               **{"preexec_fn": on_every_cpu, **kwargs})

@@ -40,7 +40,8 @@ class SwarmRun:
     def __init__(self, config_path: Path, drones: int, out_dir: Path, *,
                  base_port: int | None = None, autostart: bool = True,
                  sitl_args: Sequence[str] = (), companion_args: Sequence[str] = (),
-                 env: Callable[[int], dict[str, str]] | None = None) -> None:
+                 env: Callable[[int], dict[str, str]] | None = None,
+                 sitl_preexec: Callable[[], None] | None = None) -> None:
         self.config_path = Path(config_path)
         self.cfg: SwarmConfig = load_config(self.config_path)
         self.drones = drones
@@ -52,6 +53,7 @@ class SwarmRun:
         # per drone id: variables added to the companion's environment (libfaketime's…); the
         # companion itself is the process started, so stop() reaches it by its PID
         self.env = env
+        self.sitl_preexec = sitl_preexec  # run in the SITL's child before it starts
         self.sitl: SitlProcess | None = None
         self.procs: dict[int, subprocess.Popen[bytes]] = {}
         self.watcher: RosterWatcher | None = None
@@ -74,7 +76,8 @@ class SwarmRun:
         self.start_routers()
         base = self.base_port or free_udp_base(self.drones)
         sitl = SitlProcess(count=self.drones, base_port=base, gcs_port=0,
-                           args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args])
+                           args=["--truth-log", str(self.out / "truth.csv"), *self.sitl_args],
+                           preexec_fn=self.sitl_preexec)
         self.sitl = sitl.start()
         self.watcher = RosterWatcher(zenoh_json5(self.cfg, None), self.cfg.swarm.name)
         for i in range(1, self.drones + 1):

@@ -201,12 +201,17 @@ def _hold(t_s: F64, at_s: F64) -> NDArray[np.int64]:
 
 def setpoints_at_rows(tr: Track) -> F64:
     """The setpoint in force at each position row (``(n, 9)``: position, velocity,
-    acceleration; NaN where none is fresh, or a group the setpoint does not use)."""
+    acceleration; NaN where none is fresh, or a group the setpoint does not use). A ``pva``
+    setpoint's position is carried along its velocity to the row's time, as the companion's
+    reference moved on meanwhile (a row up to a tick after its setpoint is not behind it)."""
     sp = np.full((len(tr.t_s), 9), np.nan)
     if len(tr.sp_t_s):
         k = _hold(tr.sp_t_s, tr.t_s)
-        fresh = (k >= 0) & (tr.t_s - tr.sp_t_s[np.maximum(k, 0)] <= SETPOINT_MAX_AGE_S)
+        age_s = tr.t_s - tr.sp_t_s[np.maximum(k, 0)]
+        fresh = (k >= 0) & (age_s <= SETPOINT_MAX_AGE_S)
         sp[fresh] = tr.sp[k[fresh]]
+        moved = np.nan_to_num(sp[:, 3:6]) * age_s[:, None]
+        sp[:, 0:3] += np.where(fresh[:, None], moved, 0.0)
     return sp
 
 

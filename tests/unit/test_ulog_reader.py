@@ -231,3 +231,22 @@ def test_a_climb_through_the_curves_upper_branch_is_not_formation() -> None:
     assert last_near(near, 1, None) == 7  # without the phases: the upper branch's row
     steady = np.linspace(0.0, 0.08, 9)
     assert last_near(near, 1, steady) == 7  # no jump: formation to the last near row
+
+
+def test_a_pva_setpoint_is_carried_along_its_velocity_to_each_row() -> None:
+    """Rows logged between two setpoints are compared with where the setpoint's reference had
+    moved by then, not with where it was when it was sent; a stale one is no setpoint."""
+    from companion.logs.ulog_reader import SETPOINT_MAX_AGE_S, Track, setpoints_at_rows
+
+    sp = np.array([[1.0, 2.0, -3.0, 2.0, 0.0, -1.0, np.nan, np.nan, np.nan]])
+    rows = np.array([0.05, 0.1, 0.12, 0.1 + SETPOINT_MAX_AGE_S + 0.01])
+    z3 = np.zeros((len(rows), 3))
+    tr = Track(path=Path("v1.ulg"), agent=1, t_s=rows, pos=z3, vel=z3,
+               status_t_s=np.zeros(0), nav_state=np.zeros(0, np.int64),
+               arming_state=np.zeros(0, np.int64), sp_t_s=np.array([0.1]), sp=sp,
+               utc_offset_s=None)
+    at = setpoints_at_rows(tr)
+    assert np.isnan(at[0]).all() and np.isnan(at[3]).all()  # before the first; stale
+    assert at[1, 0:3] == pytest.approx([1.0, 2.0, -3.0])
+    assert at[2, 0:3] == pytest.approx([1.04, 2.0, -3.02])  # 20 ms along (2, 0, -1) m/s
+    assert np.isnan(at[2, 6:9]).all()
