@@ -8,8 +8,11 @@ distance, and a drone whose announced position accuracy is past the positioning 
 uncertainty more (accuracy.py). Beside the push, the guard caps the formation law's approach
 (:func:`approach_caps`, applied in :func:`companion.law.control.velocity_loop`): never towards
 a drone inside the guard, and while joining by the law at no more than ``k_x/k_v`` times the
-distance left to the guard's edge, so the law's pull cannot outweigh the push. Odd ids part
-upwards from a drone at the very same spot, even ids downwards.
+distance left to the guard's edge, so the law's pull cannot outweigh the push. A drone whose
+position is not sure (last heard more than :data:`UNSURE_AFTER_S` ago, or an obstacle: lost in
+the air where it was heard last) is approached so in every state, and only to the joining
+guard's edge: it may have stopped where the law still pictures it flying on, or flown on. Odd
+ids part upwards from a drone at the very same spot, even ids downwards.
 
 A drone that may be descending — in failsafe (PX4 lands it where it is), landing, or lost in
 the air (its offboard-loss action may land it) — threatens the whole column below it, not just
@@ -46,6 +49,9 @@ APPROACH_REACH_M_S = 3.0
 #: While joining, the law's approach is capped from no farther than this share of the
 #: formation's own closest spacing.
 SPACING_SHARE = 0.9
+#: A drone last heard longer ago than this (s; two roster periods, ten of the state's default
+#: ones) is not where it was heard for sure: the law is capped near it as near an obstacle.
+UNSURE_AFTER_S = 1.0
 NO_PUSH: Vec3 = (0.0, 0.0, 0.0)
 #: Sideways clearance from a descending drone's column, as a multiple of
 #: ``safety.min_separation_m`` (PX4's land holds its horizontal position only roughly).
@@ -77,15 +83,16 @@ class SeparationGuard:
     approach: list[tuple[Vec3, float]] = field(default_factory=list)
 
     def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool,
-             extra_m: Mapping[Vec3, float] | None = None, spacing_m: float = math.inf
-             ) -> tuple[Vec3, str | None]:
+             extra_m: Mapping[Vec3, float] | None = None, spacing_m: float = math.inf,
+             unsure: Sequence[Vec3] = ()) -> tuple[Vec3, str | None]:
         """The push for this tick, and a note when the guard has just become active.
         ``extra_m``: the guard's extra distance from the others at those positions (a drone
         whose position is uncertain: accuracy.py). ``spacing_m``: how close the formation
         itself brings two drones; joining, the law's approach is capped from
         :data:`SPACING_SHARE` of it if that is inside the guard (a formation packed tighter
         than the guard is the config's design, which preflight names; capped at the guard, its
-        drones could never reach their points)."""
+        drones could never reach their points). ``unsure``: those of ``others_ned_m`` not
+        where they are for sure (the module docstring)."""
         guard = self.guard_m * (JOIN_GUARD_FACTOR if joining else 1.0)
         extra = extra_m or {}
         plain = [o for o in others_ned_m if o not in extra]
@@ -93,8 +100,14 @@ class SeparationGuard:
         total, self.nearest_m = NO_PUSH, math.inf
         k = self.approach_1_s if joining else 0.0
         edge = min(guard, SPACING_SHARE * spacing_m) if joining else guard
-        self.approach = [c for group, distance_m in groups
-                         for c in approach_caps(pos_ned_m, group, distance_m - guard + edge, k)]
+        wide = self.guard_m * JOIN_GUARD_FACTOR  # the edge kept from an unsure one
+        self.approach = []
+        for group, distance_m in groups:
+            sure = [o for o in group if o not in unsure]
+            doubt = [o for o in group if o in unsure]
+            self.approach += approach_caps(pos_ned_m, sure, distance_m - guard + edge, k)
+            self.approach += approach_caps(pos_ned_m, doubt, distance_m - guard + wide,
+                                           self.approach_1_s)
         for group, distance_m in groups:
             p, nearest = separation_push(pos_ned_m, group, distance_m, self.avoid_speed_m_s,
                                          tie_up=self.drone_id % 2 == 1)

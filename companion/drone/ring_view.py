@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+from companion.drone.guard import UNSURE_AFTER_S
 from companion.flight.machine import AIRBORNE, IN_RING
 from companion.law.ring import extrapolate_phase, ring_neighbours
 from companion.link.autopilot.protocol import Vec3
@@ -60,6 +61,13 @@ def airborne_positions(others: dict[int, Received]) -> list[tuple[int, Vec3]]:
     """``(id, swarm-frame NED position)`` of the others that are in the air."""
     return [(i, rx.state.pos_ned_m) for i, rx in others.items()
             if rx.state.flight_state in AIRBORNE_CODES]
+
+
+def unsure_positions(others: dict[int, Received], now_s: float) -> list[Vec3]:
+    """The swarm-frame positions of the airborne others last heard longer than
+    :data:`~companion.drone.guard.UNSURE_AFTER_S` ago (guard.py)."""
+    return [rx.state.pos_ned_m for rx in others.values()
+            if rx.state.flight_state in AIRBORNE_CODES and now_s - rx.rx_mono_s > UNSURE_AFTER_S]
 
 
 def fresh_phase(link: LinkSnapshot, agent_id: int, own_id: int, now_s: float,

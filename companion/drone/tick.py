@@ -265,8 +265,7 @@ class DroneCore:
         others = ring_view.newest_others(obs.link, self.id, obs.now_s)
         airborne = ring_view.airborne_positions(others)
         clock_note = self.clock.update(others, obs.now_s, obs.unix_s)
-        if clock_note:
-            d.notes.append(clock_note)
+        d.notes.extend([clock_note] if clock_note else [])
         pic = self._obstacles(obs, others, d)
         self.n_live, ring = ring_view.ring_of(obs.link, others, self.id, phase,
                                               self.state in IN_RING, obs.now_s,
@@ -278,9 +277,10 @@ class DroneCore:
             n = max(len(airborne) + 1, self.n_live, len(self.cfg.swarm.drones))
             push, note = self.guard.push(pos, crowd, joining=crossing,
                                          extra_m=clearances(others, self.accuracy.need_m),
-                                         spacing_m=formation_spacing_m(self.ctl.curve, n))
-            if note:
-                d.notes.append(note)
+                                         spacing_m=formation_spacing_m(self.ctl.curve, n),
+                                         unsure=ring_view.unsure_positions(others, obs.now_s)
+                                         + pic.positions)
+            d.notes.extend([note] if note else [])
             if self.state in FLYING:  # and the step aside from its point of the curve
                 g = self.ctl.gains
                 push = self.aside.push(push, pos, self.ref_ned_m, pic.columns, pic.climbs, crowd,

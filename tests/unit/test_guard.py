@@ -96,3 +96,40 @@ def test_the_guards_approach_caps_stop_a_joining_law_at_the_guards_edge():
     assert g.approach == []
     g.push(pos, [(0.0, 0.5, -3.0), edge], joining=False)
     assert g.approach == [((0.0, 1.0, 0.0), 0.0)]
+
+
+def test_a_drone_not_surely_where_it_was_heard_is_approached_as_while_joining():
+    """In formation, a drone last heard too long ago (or an obstacle) caps the law's approach
+    to it at the joining guard's edge; the same drone heard now does not; its accuracy's extra
+    room counts on top."""
+    g = SeparationGuard(1, guard_m=0.8, avoid_speed_m_s=2.0, approach_1_s=0.8)
+    pos, other = (0.0, 0.0, -3.0), (1.5, 0.0, -3.0)
+    g.push(pos, [other], joining=False)
+    assert g.approach == []
+    g.push(pos, [other], joining=False, unsure=[other])
+    (u, cap), = g.approach
+    assert u == pytest.approx((1.0, 0.0, 0.0)) and cap == pytest.approx(0.8 * (1.5 - 1.2))
+    g.push(pos, [other], joining=False, extra_m={other: 0.2}, unsure=[other])
+    assert g.approach[0][1] == pytest.approx(0.8 * (1.5 - 1.4))
+    g.push(pos, [(0.0, 1.1, -3.0)], joining=False, unsure=[(0.0, 1.1, -3.0)])
+    assert g.approach == [((0.0, 1.0, 0.0), 0.0)]  # inside that edge: no approach at all
+
+
+def test_a_drone_is_unsure_once_unheard_for_longer_than_the_bound():
+    """ring_view.unsure_positions: the airborne others heard more than UNSURE_AFTER_S ago."""
+    from companion.drone.guard import UNSURE_AFTER_S
+    from companion.drone.ring_view import unsure_positions
+    from companion.flight.machine import State
+    from companion.link.swarm.store import Received
+    from companion.link.swarm.wire import AgentState
+
+    def rx(pos: tuple[float, float, float], state: State, at_s: float) -> Received:
+        return Received(AgentState(agent_id=2, seq=1, time_s=at_s, phase_rad=0.0,
+                                   phase_rate_rad_s=0.0, flight_state=int(state), n_live=3,
+                                   pos_ned_m=pos), rx_mono_s=at_s)
+
+    now = 100.0
+    others = {2: rx((1.0, 0.0, -3.0), State.FORMATION, now - UNSURE_AFTER_S - 0.1),
+              3: rx((2.0, 0.0, -3.0), State.FORMATION, now - 0.2),
+              4: rx((3.0, 0.0, 0.0), State.DONE, now - UNSURE_AFTER_S - 0.1)}
+    assert unsure_positions(others, now) == [(1.0, 0.0, -3.0)]
