@@ -94,7 +94,9 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
         whole["partition 3 + 3 for 8 s"] = settle(run, SETTLE_S)
         mark("partition 3 + 3 for 8 s", t)
 
-        t = truth_time_s(run)
+        t = truth_time_s(run)  # (a swarm that landed itself under this loss has nobody to
+        # notice the cut: the safe end the phases are judged on)
+        cut_seen = {run.states().get(i) for i in (1, 2)} == {State.FORMATION}
         lab.split([0, 1, 3, 4, 5, 6], [2])
         time.sleep(CUT_S)
         lab.split()
@@ -132,7 +134,10 @@ def test_loss_delay_a_3_plus_3_partition_and_a_cut_drone_never_bring_two_drones_
     out = {i: (run.out / f"companion-{i}.out").read_text() for i in range(1, DRONES + 1)}
     for i in (1, 4):  # each side of the split held
         assert "formation holds" in out[i], out[i]
-    assert "obstacle: drone 2 silent" in out[1] or "obstacle: drone 2 lost" in out[1], out[1]
+    if cut_seen:
+        assert "obstacle: drone 2 silent" in out[1] or "obstacle: drone 2 lost" in out[1], out[1]
+    else:
+        print("\ndrone 2's Wi-Fi cut: drones 1 and 2 were not both in formation when it began")
     assert any("'s formation holds" in o for o in out.values()), "nobody held for another"
     if leave_cut and blind_while_leaving(out[2]):
         assert "leaving: hears none of the drones in the air; holding here" in out[2], out[2]
