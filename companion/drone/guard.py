@@ -11,8 +11,10 @@ a drone inside the guard, and while joining by the law at no more than ``k_x/k_v
 distance left to the guard's edge, so the law's pull cannot outweigh the push. A drone whose
 position is not sure (last heard more than :data:`UNSURE_AFTER_S` ago, or an obstacle: lost in
 the air where it was heard last) is approached so in every state, and only to the joining
-guard's edge: it may have stopped where the law still pictures it flying on, or flown on. Odd
-ids part upwards from a drone at the very same spot, even ids downwards.
+guard's edge: it may have stopped where the law still pictures it flying on, or flown on. A
+joining drone is approached in every state as the joining approach each other: it is crossing
+to its slot off the curve, where the formation flying on along it would meet it. Odd ids part
+upwards from a drone at the very same spot, even ids downwards.
 
 A drone that may be descending — in failsafe (PX4 lands it where it is), landing, or lost in
 the air (its offboard-loss action may land it) — threatens the whole column below it, not just
@@ -84,7 +86,8 @@ class SeparationGuard:
 
     def push(self, pos_ned_m: Vec3, others_ned_m: list[Vec3], joining: bool,
              extra_m: Mapping[Vec3, float] | None = None, spacing_m: float = math.inf,
-             unsure: Sequence[Vec3] = ()) -> tuple[Vec3, str | None]:
+             unsure: Sequence[Vec3] = (), joiners: Sequence[Vec3] = ()
+             ) -> tuple[Vec3, str | None]:
         """The push for this tick, and a note when the guard has just become active.
         ``extra_m``: the guard's extra distance from the others at those positions (a drone
         whose position is uncertain: accuracy.py). ``spacing_m``: how close the formation
@@ -92,22 +95,13 @@ class SeparationGuard:
         :data:`SPACING_SHARE` of it if that is inside the guard (a formation packed tighter
         than the guard is the config's design, which preflight names; capped at the guard, its
         drones could never reach their points). ``unsure``: those of ``others_ned_m`` not
-        where they are for sure (the module docstring)."""
+        where they are for sure; ``joiners``: those joining (the module docstring)."""
         guard = self.guard_m * (JOIN_GUARD_FACTOR if joining else 1.0)
         extra = extra_m or {}
         plain = [o for o in others_ned_m if o not in extra]
         groups = [(plain, guard)] + [([o], guard + extra[o]) for o in others_ned_m if o in extra]
         total, self.nearest_m = NO_PUSH, math.inf
-        k = self.approach_1_s if joining else 0.0
-        edge = min(guard, SPACING_SHARE * spacing_m) if joining else guard
-        wide = self.guard_m * JOIN_GUARD_FACTOR  # the edge kept from an unsure one
-        self.approach = []
-        for group, distance_m in groups:
-            sure = [o for o in group if o not in unsure]
-            doubt = [o for o in group if o in unsure]
-            self.approach += approach_caps(pos_ned_m, sure, distance_m - guard + edge, k)
-            self.approach += approach_caps(pos_ned_m, doubt, distance_m - guard + wide,
-                                           self.approach_1_s)
+        self.approach = self._caps(pos_ned_m, groups, guard, joining, spacing_m, unsure, joiners)
         for group, distance_m in groups:
             p, nearest = separation_push(pos_ned_m, group, distance_m, self.avoid_speed_m_s,
                                          tie_up=self.drone_id % 2 == 1)
@@ -119,6 +113,23 @@ class SeparationGuard:
         note = (f"separation guard: another drone {self.nearest_m:.2f} m away"
                 if self.active and not was else None)
         return push, note
+
+    def _caps(self, pos_ned_m: Vec3, groups: list[tuple[list[Vec3], float]], guard_m: float,
+              joining: bool, spacing_m: float, unsure: Sequence[Vec3],
+              joiners: Sequence[Vec3]) -> list[tuple[Vec3, float]]:
+        """The approach caps of :meth:`push`: from the joining edge towards every drone while
+        joining and towards a joining one always, from the joining guard's towards an unsure
+        one, from the guard's (inside it only) otherwise; each group's extra distance on top."""
+        wide = self.guard_m * JOIN_GUARD_FACTOR
+        crossing = min(wide, SPACING_SHARE * spacing_m)
+        caps = []
+        for group, distance_m in groups:
+            for o in group:
+                edge, k = ((wide, self.approach_1_s) if o in unsure else
+                           (crossing, self.approach_1_s) if joining or o in joiners else
+                           (guard_m, 0.0))
+                caps += approach_caps(pos_ned_m, [o], distance_m - guard_m + edge, k)
+        return caps
 
 
 def approach_caps(pos_ned_m: Vec3, others_ned_m: list[Vec3], guard_m: float,

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from companion.drone.guard import UNSURE_AFTER_S
-from companion.flight.machine import AIRBORNE, IN_RING
+from companion.flight.machine import AIRBORNE, IN_RING, State
 from companion.law.ring import extrapolate_phase, ring_neighbours
 from companion.link.autopilot.protocol import Vec3
 from companion.link.swarm.store import LinkSnapshot, Received
@@ -24,6 +24,7 @@ from companion.link.swarm.store import LinkSnapshot, Received
 ROSTER_MAX_AGE_S = 3.0
 RING_CODES = frozenset(int(s) for s in IN_RING)
 AIRBORNE_CODES = frozenset(int(s) for s in AIRBORNE)
+JOINING_CODE = int(State.JOINING)
 
 
 def states_of(others: dict[int, Received]) -> dict[int, tuple[int, Vec3]]:
@@ -63,11 +64,19 @@ def airborne_positions(others: dict[int, Received]) -> list[tuple[int, Vec3]]:
             if rx.state.flight_state in AIRBORNE_CODES]
 
 
-def unsure_positions(others: dict[int, Received], now_s: float) -> list[Vec3]:
+def doubtful(others: dict[int, Received], now_s: float) -> tuple[list[Vec3], list[Vec3]]:
     """The swarm-frame positions of the airborne others last heard longer than
-    :data:`~companion.drone.guard.UNSURE_AFTER_S` ago (guard.py)."""
-    return [rx.state.pos_ned_m for rx in others.values()
-            if rx.state.flight_state in AIRBORNE_CODES and now_s - rx.rx_mono_s > UNSURE_AFTER_S]
+    :data:`~companion.drone.guard.UNSURE_AFTER_S` ago, and of the others joining heard since
+    (guard.py)."""
+    unsure, joining = [], []
+    for rx in others.values():
+        if rx.state.flight_state not in AIRBORNE_CODES:
+            continue
+        if now_s - rx.rx_mono_s > UNSURE_AFTER_S:
+            unsure.append(rx.state.pos_ned_m)
+        elif rx.state.flight_state == JOINING_CODE:
+            joining.append(rx.state.pos_ned_m)
+    return unsure, joining
 
 
 def fresh_phase(link: LinkSnapshot, agent_id: int, own_id: int, now_s: float,

@@ -4,9 +4,10 @@
 companion's own loop. ``pva`` hands PX4's position controller the reference itself, or — when
 the reference is more than :data:`CARROT_M` away — a carrot that far along the way with the
 commanded velocity, so PX4 does not rush to a distant point. While the separation guard
-pushes (``pushed``), ``pva`` hands PX4 the drone's own position with the commanded velocity
-(the push in it): the reference would pull it back into the push, PX4's position loop against
-the guard.
+pushes or caps the law's approach to another drone (``pushed``), ``pva`` hands PX4 the drone's
+own position with the commanded velocity (the push and the caps in it): the reference would
+pull it back into the push, or on towards the drone the law was kept from, PX4's position loop
+against the guard.
 
 :func:`leg_kind`: the kind a go-to leg (the join's legs, the way down) is flown on.
 """
@@ -43,7 +44,7 @@ def leg_kind(kind: SetpointKind) -> SetpointKind:
 def shape(kind: SetpointKind, pos: Vec3, ref_pos: Any, ref_vel: Any, ref_acc: Any,
           vel_cmd: Any, acc_cmd: Any, pushed: bool = False) -> Setpoint:
     """The setpoint of ``kind`` for a drone at ``pos`` (all local NED); ``pushed``: the
-    separation guard's push is in ``vel_cmd``."""
+    separation guard's push or approach caps are in ``vel_cmd``."""
     f = floats
     if kind != "pva":
         return Setpoint(kind, f(ref_pos), f(vel_cmd), f(acc_cmd))

@@ -46,7 +46,7 @@ from companion.flight.machine import (
     State,
     TransitionRefused,
 )
-from companion.law.control import Controller, StepOut
+from companion.law.control import SAT_APPROACH, Controller, StepOut
 from companion.law.ops import SCALAR
 from companion.law.safety import (
     accuracy_needed_m,
@@ -275,11 +275,11 @@ class DroneCore:
             crowd = [p for _, p in airborne] + pic.positions
             crossing = self.state is State.JOINING and self.join.plan is None  # by the law
             n = max(len(airborne) + 1, self.n_live, len(self.cfg.swarm.drones))
+            unsure, joiners = ring_view.doubtful(others, obs.now_s)
             push, note = self.guard.push(pos, crowd, joining=crossing,
                                          extra_m=clearances(others, self.accuracy.need_m),
                                          spacing_m=formation_spacing_m(self.ctl.curve, n),
-                                         unsure=ring_view.unsure_positions(others, obs.now_s)
-                                         + pic.positions)
+                                         unsure=unsure + pic.positions, joiners=joiners)
             d.notes.extend([note] if note else [])
             if self.state in FLYING:  # and the step aside from its point of the curve
                 g = self.ctl.gains
@@ -343,7 +343,7 @@ class DroneCore:
             phase_rad=self.aside.slot(held, s.phase_rad), approach_ned=s.approach)
         setpoint = shape(self.kind, s.pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
                          step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
-                         any(s.push))
+                         any(s.push) or bool(int(step.saturation) & SAT_APPROACH))
         reference_cells(row, step)
         self.ref_ned_m = floats(step.pos_ref_ned_m)
         pos_err = math.dist(s.pos, floats(step.pos_ref_ned_m))

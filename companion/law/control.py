@@ -37,6 +37,7 @@ Feedforward = Literal["exact", "paper"]
 SAT_KNEE = 0.8
 SAT_ACCEL = 1
 SAT_SPEED = 2
+SAT_APPROACH = 4  # the guard's approach caps took some of the law's command (one agent)
 
 
 @dataclass(frozen=True)
@@ -241,24 +242,27 @@ def velocity_loop(
     loop's own command loses what it has beyond that along each before the push is added
     (the guard's caps: 0 inside the guard, so the push alone decides there; without them the
     law's pull towards a reference beyond the other drone outweighs the push, which only
-    grows as they close in). Returns ``(v_cmd, u, saturation)`` in the frame of the inputs.
+    grows as they close in; a cap that took some flags :data:`SAT_APPROACH`). Returns
+    ``(v_cmd, u, saturation)`` in the frame of the inputs.
     """
     kp = gains.k_x / gains.k_v
     cx, cy, cz, speed_sat = soft_limit(
         ref_vel[0] + kp * (ref_pos[0] - pos[0]), ref_vel[1] + kp * (ref_pos[1] - pos[1]),
         ref_vel[2] + kp * (ref_pos[2] - pos[2]), limits.speed_max_m_s, xp,
     )
+    capped = 0
     for (tx, ty, tz), cap_m_s in approach:
         over = cx * tx + cy * ty + cz * tz - cap_m_s
         if over > 0.0:
             cx, cy, cz = cx - over * tx, cy - over * ty, cz - over * tz
+            capped = SAT_APPROACH
     if push is not None:
         cx, cy, cz = cx + push[0], cy + push[1], cz + push[2]
     ux, uy, uz, acc_sat = soft_limit(
         ref_acc[0] + gains.k_v * (cx - vel[0]), ref_acc[1] + gains.k_v * (cy - vel[1]),
         ref_acc[2] + gains.k_v * (cz - vel[2]), limits.accel_max_m_s2, xp,
     )
-    return (cx, cy, cz), (ux, uy, uz), SAT_ACCEL * acc_sat + SAT_SPEED * speed_sat
+    return (cx, cy, cz), (ux, uy, uz), SAT_ACCEL * acc_sat + SAT_SPEED * speed_sat + capped
 
 
 def goto_step(

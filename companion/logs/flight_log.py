@@ -9,7 +9,8 @@ Format ``flight-log/1`` (documented in README.md, "Flight log format"):
 * then one row per control tick. Positions are local NED metres, velocities m/s, accelerations
   m/s²; phases radians in (−π, π]; ``lead_id``/``lag_id`` are −1 and their phases empty when the
   agent has no neighbour; ``latency_ms`` (position sample arrival → setpoint sent) is empty in
-  simulation; ``saturated`` has bit 1 for acceleration and bit 2 for speed limiting.
+  simulation; ``saturated`` has bit 1 for acceleration and bit 2 for speed limiting, bit 4
+  for the separation guard's approach caps.
 
 The writer flushes at least once a second, so a crash loses at most about a second. Opening
 it raises ``OSError`` (the caller names the setting); after that :meth:`FlightLogWriter.write`

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 from companion.law.control import (
     SAT_ACCEL,
+    SAT_APPROACH,
     SAT_KNEE,
     SAT_SPEED,
     Controller,
@@ -143,6 +144,9 @@ def test_the_law_closes_on_a_drone_no_faster_than_the_guards_cap():
     assert along == pytest.approx(0.0, abs=1e-9)
     slow = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR, approach_ned=[(u, 0.2)])
     assert sum(v * k for v, k in zip(slow.vel_cmd_ned_m_s, u, strict=True)) == pytest.approx(0.2)
+    assert held.saturation & SAT_APPROACH and slow.saturation & SAT_APPROACH
+    assert not ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR,
+                        approach_ned=[(u, 5.0)]).saturation & SAT_APPROACH  # not binding
     push = tuple(-0.5 * k for k in u)
     pushed = ctl.step(me, (0.0, 0.0, 0.0), math.nan, math.nan, SCALAR, push,
                       approach_ned=[(u, 0.0)])

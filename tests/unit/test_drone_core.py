@@ -93,6 +93,27 @@ def test_guard_pushes_away_from_an_intruder(kind):
     assert any("separation guard" in n for n in out.notes)
 
 
+def test_in_formation_pva_slows_to_the_joining_edge_of_a_joining_drone_ahead():
+    """A joining drone 1.3 m ahead along the formation's way: the law closes on it at 0.8 /s
+    times the 0.1 m left to the joining guard's 1.2 m, and pva hands PX4 its own position (the
+    reference would pull it on into the joiner)."""
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "control": {"setpoint": "pva"}})
+    pos = (2.0, 0.0, -5.0)
+    plain = core_in(TO_FORMATION, cfg).tick(obs(1.0, pos)).setpoint
+    speed = math.hypot(*plain.vel_ned_m_s)
+    u = tuple(v / speed for v in plain.vel_ned_m_s)
+    ahead = tuple(p + 1.3 * k for p, k in zip(pos, u, strict=True))
+    joiner = AgentState(agent_id=2, seq=1, time_s=1.7e9 + 1.0, phase_rad=0.0,
+                        phase_rate_rad_s=0.2, flight_state=int(State.JOINING), n_live=2,
+                        pos_error_m=0.0, pos_ned_m=ahead)
+    out = core_in(TO_FORMATION, cfg).tick(
+        obs(1.0, pos, LinkSnapshot(frozenset({1, 2}), {2: Received(joiner, 1.0)}))).setpoint
+    assert speed > 0.2 and out.kind == "pva" and out.pos_ned_m == pos
+    closing = sum(v * k for v, k in zip(out.vel_ned_m_s, u, strict=True))
+    assert closing == pytest.approx(0.8 * (1.3 - 1.2), abs=1e-6)
+
+
 def test_non_finite_position_fails_safe_with_a_stop_until_px4_takes_the_land():
     from companion.drone.mode_confirm import STOP, STOP_STREAM_S
 

@@ -116,9 +116,10 @@ def test_a_drone_not_surely_where_it_was_heard_is_approached_as_while_joining():
 
 
 def test_a_drone_is_unsure_once_unheard_for_longer_than_the_bound():
-    """ring_view.unsure_positions: the airborne others heard more than UNSURE_AFTER_S ago."""
+    """ring_view.doubtful: the airborne others heard more than UNSURE_AFTER_S ago, and the
+    joining ones heard since."""
     from companion.drone.guard import UNSURE_AFTER_S
-    from companion.drone.ring_view import unsure_positions
+    from companion.drone.ring_view import doubtful
     from companion.flight.machine import State
     from companion.link.swarm.store import Received
     from companion.link.swarm.wire import AgentState
@@ -131,5 +132,18 @@ def test_a_drone_is_unsure_once_unheard_for_longer_than_the_bound():
     now = 100.0
     others = {2: rx((1.0, 0.0, -3.0), State.FORMATION, now - UNSURE_AFTER_S - 0.1),
               3: rx((2.0, 0.0, -3.0), State.FORMATION, now - 0.2),
-              4: rx((3.0, 0.0, 0.0), State.DONE, now - UNSURE_AFTER_S - 0.1)}
-    assert unsure_positions(others, now) == [(1.0, 0.0, -3.0)]
+              4: rx((3.0, 0.0, 0.0), State.DONE, now - UNSURE_AFTER_S - 0.1),
+              5: rx((4.0, 0.0, -3.0), State.JOINING, now - 0.2),
+              6: rx((5.0, 0.0, -3.0), State.JOINING, now - UNSURE_AFTER_S - 0.1)}
+    assert doubtful(others, now) == ([(1.0, 0.0, -3.0), (5.0, 0.0, -3.0)], [(4.0, 0.0, -3.0)])
+
+
+def test_a_joining_drone_is_approached_from_the_formation_as_joiners_approach_each_other():
+    """In formation, the law closes on a joining drone at the position gain times the distance
+    left to the joining edge: the joining guard's, or 90 % of a tighter formation spacing."""
+    g = SeparationGuard(1, guard_m=0.8, avoid_speed_m_s=2.0, approach_1_s=0.8)
+    pos, joiner = (0.0, 0.0, -3.0), (1.5, 0.0, -3.0)
+    g.push(pos, [joiner], joining=False, joiners=[joiner])
+    assert g.approach[0][1] == pytest.approx(0.8 * (1.5 - 1.2))
+    g.push(pos, [joiner], joining=False, spacing_m=1.0, joiners=[joiner])
+    assert g.approach[0][1] == pytest.approx(0.8 * (1.5 - 0.9))
