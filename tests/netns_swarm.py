@@ -107,16 +107,21 @@ class NetnsSwarmRun(SwarmRun):
 
 def land_everyone(run: NetnsSwarmRun, rounds: int = 5) -> None:
     """``land`` to the swarm, then — as an operator would, when ``companion swarm`` reports a
-    drone that did not acknowledge — ``land --id N`` to each drone not leaving yet. (In the
-    mesh under loss the tool's fresh session may put the command before it has linked to every
-    drone, and a per-drone command waits for that drone's subscription.)"""
+    drone that did not acknowledge — ``land --id N`` to each drone still running and not leaving
+    yet, or missing from the roster under the loss. (In the mesh under loss the tool's fresh
+    session may put the command before it has linked to every drone, and a per-drone command
+    waits for that drone's subscription.)"""
     assert run.command("land"), "nobody heard the land command"
+
+    def not_left() -> list[int]:  # flying and not leaving, or missing from the roster now
+        states = run.states()
+        return [i for i, p in run.procs.items() if p.poll() is None and states.get(i) not in LEFT]
+
     for _ in range(rounds):
-        if run.wait_until(lambda: all(s in LEFT for s in run.states().values()), 3.0):
+        if run.wait_until(lambda: not not_left(), 3.0):
             return
-        for i, state in run.states().items():
-            if state not in LEFT:
-                run.command("land", i)
+        for i in not_left():
+            run.command("land", i)
 
 
 def field_swarm(lab: Lab, profile: str, tmp_path: Path,
