@@ -87,7 +87,9 @@ def free_tcp_base(span: int) -> int:
 
 def sitl_process(count: int = 3, gcs_port: int | None = 0, **kwargs: Any) -> process.SitlProcess:
     """A :class:`~swarm_sitl.process.SitlProcess` on ports of this worker's own (``gcs_port``
-    ``None``: a free one of them, ``0``: no ground-station link)."""
+    ``None``: a free one of them, ``0``: no ground-station link), on every CPU unless
+    ``preexec_fn`` is given (:func:`on_every_cpu`)."""
+    kwargs.setdefault("preexec_fn", on_every_cpu)
     return process.SitlProcess(count=count, base_port=free_udp_base(count),
                                gcs_port=free_udp_base(1) if gcs_port is None else gcs_port,
-                               **{"preexec_fn": on_every_cpu, **kwargs})
+                               **kwargs)

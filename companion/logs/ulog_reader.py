@@ -210,8 +210,7 @@ def setpoints_at_rows(tr: Track) -> F64:
         age_s = tr.t_s - tr.sp_t_s[np.maximum(k, 0)]
         fresh = (k >= 0) & (age_s <= SETPOINT_MAX_AGE_S)
         sp[fresh] = tr.sp[k[fresh]]
-        moved = np.nan_to_num(sp[:, 3:6]) * age_s[:, None]
-        sp[:, 0:3] += np.where(fresh[:, None], moved, 0.0)
+        sp[:, 0:3] += np.nan_to_num(sp[:, 3:6]) * age_s[:, None]  # rows not fresh stay NaN
     return sp
 
 
