@@ -145,7 +145,7 @@ class Engine:
     def _air(self, dt: float) -> None:
         """The air at every vehicle until the next control step: wind, gusts, wakes."""
         b = self.bodies
-        wind = self.wind.step(-b.pos[:, 2], dt)
+        wind = self.wind.step(b.pos, dt)
         if self.dist.downwash:
             thrust = self.model.thrusts(b, self.thrust_scale).sum(axis=1)
             wind = wind + wake_velocity(b.pos, thrust, ~b.on_ground, self.af.disc_area_m2)

@@ -47,10 +47,28 @@ def test_dryden_follows_mil_f_8785c_and_the_mean_wind_blows_from_where_it_says()
     assert s_uv[0] == pytest.approx(0.5 / (0.177 + 0.000823 * h_ft) ** 0.4)
     assert l_w[0] == pytest.approx(10.0) and l_uv[0] > l_w[0]
     w = Wind(200, 5.0, from_deg=90.0, seed=3)  # from the East: blows West
-    samples = np.array([w.step(np.full(200, 10.0), 0.02) for _ in range(500)])
+    apart = np.zeros((200, 3))
+    apart[:, 0], apart[:, 2] = np.arange(200) * 1000.0, -10.0  # a kilometre apart: independent
+    samples = np.array([w.step(apart, 0.02) for _ in range(500)])
     mean = samples.reshape(-1, 3).mean(axis=0)
     assert mean[1] == pytest.approx(-5.0, abs=0.3) and abs(mean[0]) < 0.3
     assert samples[:, :, 2].std() == pytest.approx(0.5, rel=0.3)
+
+
+def test_the_gusts_are_one_field_neighbours_feel_nearly_the_same_gust() -> None:
+    pos = np.array([[0.0, 0.0, -3.0], [2.5, 0.0, -3.0], [500.0, 0.0, -3.0]])
+    w = Wind(3, 5.0, from_deg=0.0, seed=4)
+    gusts = np.array([w.step(pos, 0.01) for _ in range(20000)])  # 200 s, ~40 eddies
+    gusts -= gusts.mean(axis=0)
+    horizontal = np.corrcoef(gusts[:, :, 0].T)
+    s_uv, _, l_uv, l_w = dryden_sigma_length(np.array([3.0]), 5.0)
+    assert horizontal[0, 1] == pytest.approx(math.exp(-2.5 / l_uv[0]), abs=0.08)  # ≈ 0.9
+    assert abs(horizontal[0, 2]) < 0.2  # 500 m away: its own air
+    vertical = np.corrcoef(gusts[:, :, 2].T)[0, 1]
+    assert vertical == pytest.approx(math.exp(-2.5 / l_w[0]), abs=0.15)  # small eddies: ≈ 0.45
+    assert gusts[:, 0, 0].std() == pytest.approx(s_uv[0], rel=0.3)  # each still its σ
+    same = Wind(2, 5.0, 0.0, seed=4).step(np.zeros((2, 3)), 0.01)
+    assert same[0] == pytest.approx(same[1], abs=1e-3)  # one place, one air: no NaN, no error
 
 
 def test_the_wake_pushes_down_below_a_vehicle_only() -> None:
