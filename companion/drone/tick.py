@@ -342,7 +342,7 @@ class DroneCore:
             s.pos, s.vel, lead_ph, lag_ph, SCALAR, s.push,
             phase_rad=self.aside.slot(held, s.phase_rad), approach_ned=s.approach)
         setpoint = shape(self.kind, s.pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
-                         step.acc_ref_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
+                         step.acc_cmd_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
                          any(s.push) or bool(int(step.saturation) & SAT_APPROACH))
         reference_cells(row, step)
         self.ref_ned_m = floats(step.pos_ref_ned_m)

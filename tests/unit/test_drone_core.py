@@ -114,6 +114,20 @@ def test_in_formation_pva_slows_to_the_joining_edge_of_a_joining_drone_ahead():
     assert closing == pytest.approx(0.8 * (1.3 - 1.2), abs=1e-6)
 
 
+def test_in_formation_pva_feeds_the_laws_acceleration_forward_to_px4():
+    """Off its point (a gust), the drone's pva setpoint carries the law's command back as
+    PX4's feed-forward, so the law's PD adds to PX4's; the row logs that same command."""
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "control": {"setpoint": "pva"}})
+    core = core_in(TO_FORMATION, cfg)
+    out = core.tick(obs(1.0, (2.0, 0.5, -5.0)))  # half a metre east of its point
+    sp = out.setpoint
+    assert sp.kind == "pva" and sp.pos_ned_m != (2.0, 0.5, -5.0)  # the reference, not itself
+    assert sp.acc_ned_m_s2[1] < -1.0  # back west, k_x = 4 on the 0.5 m (less the damping)
+    logged = (out.row.ax_cmd_m_s2, out.row.ay_cmd_m_s2, out.row.az_cmd_m_s2)
+    assert sp.acc_ned_m_s2 == pytest.approx(logged)
+
+
 def test_non_finite_position_fails_safe_with_a_stop_until_px4_takes_the_land():
     from companion.drone.mode_confirm import STOP, STOP_STREAM_S
 
@@ -274,14 +288,17 @@ def test_pva_far_from_the_reference_gets_a_carrot():
 
 
 def test_pva_under_the_guards_push_flies_the_push_not_the_reference():
-    """Near the reference, pva hands PX4 the reference; pushed, the drone's own position with
-    the commanded velocity (push included), or PX4's position loop would fly it back."""
-    near = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                 (1.4, -0.9, 0.0), (0.0, 0.0, 0.0))
+    """Near the reference, pva hands PX4 the reference's position and velocity with the given
+    feed-forward; pushed, the drone's own position with the commanded velocity (push
+    included), or PX4's position loop would fly it back."""
+    near = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.7, 0.0, -0.2),
+                 (1.4, -0.9, 0.0), (2.1, -0.3, 0.4))
     assert near.pos_ned_m == (0.5, 0.0, 0.0) and near.vel_ned_m_s == (1.0, 0.0, 0.0)
-    pushed = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                   (1.4, -0.9, 0.0), (0.0, 0.0, 0.0), pushed=True)
+    assert near.acc_ned_m_s2 == (0.7, 0.0, -0.2)
+    pushed = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.7, 0.0, -0.2),
+                   (1.4, -0.9, 0.0), (2.1, -0.3, 0.4), pushed=True)
     assert pushed.pos_ned_m == (0.0, 0.0, 0.0) and pushed.vel_ned_m_s == (1.4, -0.9, 0.0)
+    assert pushed.acc_ned_m_s2 == (0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize(("kind", "leg"), [("acceleration", "velocity"),
