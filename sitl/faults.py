@@ -15,9 +15,9 @@ Syntax (CLI ``--fault``, repeatable; TOML ``[[fault]]`` tables use the same keys
   HEARTBEAT, command acks and parameter replies continue),
   ``jump=N,E,D`` (the position estimate jumps by N,E,D metres; the vehicle's own controller
   flies on the estimate, so a holding vehicle physically moves by -N,-E,-D),
-  ``eph=M`` (the receiver's reported accuracy degrades: GPS_RAW_INT and ESTIMATOR_STATUS say
-  eph M metres and epv :data:`EPV_PER_EPH` × M, with a plain 3D fix; the estimate itself is
-  not moved — the fault tests what the companion does with the report).
+  ``eph=M`` (the receiver's accuracy degrades: GPS_RAW_INT and ESTIMATOR_STATUS say eph M
+  metres and epv :data:`EPV_PER_EPH` × M, with a plain 3D fix, and the estimate wanders as
+  much: :func:`accuracy_error`, so a drone flying on it is really off where it thinks it is).
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ EFFECTS = ("drop", "latency", "link", "telemetry", "jump", "eph")
 #: (a GNSS receiver's vertical is the worse: its satellites are all above it).
 EPV_PER_EPH = 1.5
 GPS_FIX_3D = 3
+#: Time constant of the estimate's error under an ``eph`` fault (a receiver's multipath and
+#: satellite geometry change over seconds), and of its fading once the fault ends.
+ACCURACY_ERROR_TAU_S = 5.0
 
 
 class FaultSyntaxError(ValueError):
@@ -189,6 +192,25 @@ def accuracy(active: ActiveFaults, fix_type: int, eph_m: float, epv_m: float
     if active.eph_m is None:
         return fix_type, eph_m, epv_m
     return GPS_FIX_3D, active.eph_m, EPV_PER_EPH * active.eph_m
+
+
+def accuracy_error(err_ned_m: tuple[float, float, float], active: ActiveFaults, dt_s: float,
+                   gauss: Any) -> tuple[float, float, float]:
+    """The estimate's error after ``dt_s`` more seconds: per axis a Gauss–Markov process
+    (:data:`ACCURACY_ERROR_TAU_S`) whose σ is what an ``eph`` fault reports — eph/√2 on each
+    horizontal axis (eph is the horizontal error's σ), epv down — and which fades to zero once
+    no such fault is active. ``gauss(mu, sigma)``: the vehicle's seeded normal draws."""
+    if active.eph_m is None and err_ned_m == (0.0, 0.0, 0.0):
+        return err_ned_m
+    eph = active.eph_m or 0.0
+    sigmas = (eph / math.sqrt(2.0), eph / math.sqrt(2.0), EPV_PER_EPH * eph)
+    a = math.exp(-max(dt_s, 0.0) / ACCURACY_ERROR_TAU_S)
+    k = math.sqrt(1.0 - a * a)
+    n, e, d = (a * x + (gauss(0.0, s * k) if s > 0.0 else 0.0)
+               for x, s in zip(err_ned_m, sigmas, strict=True))
+    if active.eph_m is None and max(abs(n), abs(e), abs(d)) < 1e-3:
+        return (0.0, 0.0, 0.0)  # faded: the estimate is plain again
+    return (n, e, d)
 
 
 def transitions(faults: list[Fault]) -> list[float]:

@@ -39,6 +39,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import modes, physics
+from .faults import accuracy_error
 from .modes import Input, State
 from .params import PX4_OBL_ACT_LAND
 from .state import ZERO, RtlPhase, VehicleState
@@ -95,6 +96,7 @@ class Autopilot:
         self.has_flown = False
         self.armed_at = 0.0
         self._last_estimate_t = 0.0
+        self._accuracy_err: physics.Vec3 = (0.0, 0.0, 0.0)  # an eph fault's (faults.py)
         vs.est_pos = vs.local(vs.body.pos)
         vs.est_vel = ZERO
         self.apply_params()
@@ -255,11 +257,14 @@ class Autopilot:
             g = v.rng.gauss
             s = v.vel_noise_m_s
             vn, ve, vd = vn + g(0, s), ve + g(0, s), vd + g(0, s)
+        dt = v.now - self._last_estimate_t
         if v.sensing is not None:  # the GNSS/EKF error model (sitl.airframe.sensing)
-            (en, ee, ed), (wn, we, wd) = v.sensing.step(v.now - self._last_estimate_t)
+            (en, ee, ed), (wn, we, wd) = v.sensing.step(dt)
             pn, pe, pd, vn, ve, vd = pn + en, pe + ee, pd + ed, vn + wn, ve + we, vd + wd
         self._last_estimate_t = v.now
-        self.vs.est_pos = (pn + jn, pe + je, pd + jd)
+        an, ae, ad = self._accuracy_err = accuracy_error(self._accuracy_err, v.faults, dt,
+                                                         v.rng.gauss)
+        self.vs.est_pos = (pn + jn + an, pe + je + ae, pd + jd + ad)
         self.vs.est_vel = (vn, ve, vd)
 
     def _control(self) -> tuple[physics.Vec3, physics.Limits]:

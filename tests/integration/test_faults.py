@@ -121,8 +121,9 @@ def modes_after(run, sysid: int, t0_s: float) -> list[str]:
 
 @pytest.mark.timeout(200)
 def test_a_degraded_position_accuracy_holds_the_drone_then_it_leaves_and_lands(tmp_path):
-    """Vehicle 2's receiver reports eph 1 m from 40 s (``eph=1``; the positioning rule of three
-    drones on the default dumbbell needs 0.24 m): it holds (PX4 Hold), then leaves by the
+    """Vehicle 2's receiver reports eph 1 m from 40 s and its estimate wanders as much
+    (``eph=1``; the positioning rule of three drones on the default dumbbell needs 0.24 m), so
+    it really is off where it says: it holds (PX4 Hold), then leaves by the
     transit layers and lands, while the other two hold (it is an obstacle) with their guard
     4.5 m wider of it; as it leaves, the operator lands them too. Judged from the SITL's
     truth."""

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import math
+import random
+import statistics
+
 import pytest
 
 from swarm_sitl import faults
@@ -51,6 +55,24 @@ def test_an_eph_fault_degrades_the_reported_accuracy_while_it_lasts() -> None:
     rtk = (6, 0.018, 0.022)
     assert faults.accuracy(faults.combine(fs, 2, 10.0), *rtk) == rtk
     assert faults.accuracy(faults.combine(fs, 2, 25.0), *rtk) == (3, 2.5, 2.5 * faults.EPV_PER_EPH)
+
+
+def test_under_an_eph_fault_the_estimate_wanders_as_much_as_it_reports_then_fades() -> None:
+    rng = random.Random(5)
+    degraded, plain = faults.ActiveFaults(eph_m=2.0), faults.ActiveFaults()
+    zero = (0.0, 0.0, 0.0)
+    assert faults.accuracy_error(zero, plain, 0.02, rng.gauss) == zero  # no fault: no draws
+    err, samples = zero, []
+    for _ in range(100_000):  # 2 000 s, 400 time constants
+        err = faults.accuracy_error(err, degraded, 0.02, rng.gauss)
+        samples.append(err)
+    horizontal = math.sqrt(statistics.fmean(n * n + e * e for n, e, _ in samples))
+    assert horizontal == pytest.approx(2.0, rel=0.15)  # eph: the horizontal error's σ
+    down = math.sqrt(statistics.fmean(d * d for _, _, d in samples))
+    assert down == pytest.approx(2.0 * faults.EPV_PER_EPH, rel=0.15)
+    for _ in range(int(10 * faults.ACCURACY_ERROR_TAU_S / 0.02)):  # the fault over: it fades
+        err = faults.accuracy_error(err, plain, 0.02, rng.gauss)
+    assert err == zero
 
 
 def test_default_spawn_grid_never_overlaps() -> None:
