@@ -2,17 +2,16 @@
 
 ``acceleration`` and ``velocity`` carry the commanded acceleration and velocity of the
 companion's own loop. ``pva`` hands PX4's position controller the reference's position and
-velocity with a feed-forward acceleration ``acc_ff``: in formation the law's commanded
-acceleration, so the law's PD adds to PX4's own (a gust that blows the drone off its point
-meets both: a stiffness of k_x + MPC_XY_P · MPC_XY_VEL_P_ACC, 5.7 /s² with the defaults,
-against PX4's 1.7 alone); on a go-to leg (the join's, the way down) none, so PX4's loop alone
-brings the drone to a stop at the leg's end. When the reference is more than
-:data:`CARROT_M` away, ``pva`` hands PX4 a carrot that far along the way with the commanded
-velocity, so PX4 does not rush to a distant point. While the separation guard pushes or caps
-the law's approach to another drone (``pushed``), ``pva`` hands PX4 the drone's own position
-with the commanded velocity (the push and the caps in it): the reference would pull it back
-into the push, or on towards the drone the law was kept from, PX4's position loop against the
-guard.
+velocity with, in formation, the law's commanded acceleration as feed-forward, so the law's
+PD adds to PX4's own (a gust that blows the drone off its point meets both: a stiffness of
+k_x + MPC_XY_P · MPC_XY_VEL_P_ACC, 5.7 /s² with the defaults, against PX4's 1.7 alone); on a
+go-to leg (``leg``: the join's, the way down) none, so PX4's loop alone brings the drone to a
+stop at the leg's end. When the reference is more than :data:`CARROT_M` away, ``pva`` hands
+PX4 a carrot that far along the way with the commanded velocity, so PX4 does not rush to a
+distant point. While the separation guard pushes or caps the law's approach to another drone
+(``pushed``), ``pva`` hands PX4 the drone's own position with the commanded velocity (the push
+and the caps in it): the reference would pull it back into the push, or on towards the drone
+the law was kept from, PX4's position loop against the guard.
 
 :func:`leg_kind`: the kind a go-to leg (the join's legs, the way down) is flown on.
 """
@@ -46,10 +45,11 @@ def leg_kind(kind: SetpointKind) -> SetpointKind:
     return "velocity" if kind == "acceleration" else kind
 
 
-def shape(kind: SetpointKind, pos: Vec3, ref_pos: Any, ref_vel: Any, acc_ff: Any,
-          vel_cmd: Any, acc_cmd: Any, pushed: bool = False) -> Setpoint:
+def shape(kind: SetpointKind, pos: Vec3, ref_pos: Any, ref_vel: Any, vel_cmd: Any,
+          acc_cmd: Any, pushed: bool = False, leg: bool = False) -> Setpoint:
     """The setpoint of ``kind`` for a drone at ``pos`` (all local NED); ``pushed``: the
-    separation guard's push or approach caps are in ``vel_cmd``."""
+    separation guard's push or approach caps are in ``vel_cmd``; ``leg``: a go-to leg, whose
+    end ``ref_pos`` is handed to PX4 without ``acc_cmd`` as feed-forward."""
     f = floats
     if kind != "pva":
         return Setpoint(kind, f(ref_pos), f(vel_cmd), f(acc_cmd))
@@ -58,7 +58,7 @@ def shape(kind: SetpointKind, pos: Vec3, ref_pos: Any, ref_vel: Any, acc_ff: Any
     rp = f(ref_pos)
     gap = math.dist(pos, rp)
     if gap <= CARROT_M:
-        return Setpoint("pva", rp, f(ref_vel), f(acc_ff))
+        return Setpoint("pva", rp, f(ref_vel), ZERO if leg else f(acc_cmd))
     k = CARROT_M / gap
     carrot = (pos[0] + k * (rp[0] - pos[0]), pos[1] + k * (rp[1] - pos[1]),
               pos[2] + k * (rp[2] - pos[2]))

@@ -303,8 +303,8 @@ class DroneCore:
             d.notes.extend(plan.notes)
             plan.notes.clear()
             # go-to legs, as the way down: with feedback in PX4 (setpoints.leg_kind)
-            return (shape(leg_kind(self.kind), s.pos, target, ZERO, ZERO, vcmd, acmd,
-                          any(s.push)), 0.0, math.dist(s.pos, target))
+            return (shape(leg_kind(self.kind), s.pos, target, ZERO, vcmd, acmd, any(s.push),
+                          leg=True), 0.0, math.dist(s.pos, target))
         if self.state in FLYING:
             return self._follow_law(obs, s, row, d)
         way_down = self.state in (State.LEAVING, State.HOLDING)
@@ -342,7 +342,7 @@ class DroneCore:
             s.pos, s.vel, lead_ph, lag_ph, SCALAR, s.push,
             phase_rad=self.aside.slot(held, s.phase_rad), approach_ned=s.approach)
         setpoint = shape(self.kind, s.pos, step.pos_ref_ned_m, step.vel_ref_ned_m_s,
-                         step.acc_cmd_ned_m_s2, step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
+                         step.vel_cmd_ned_m_s, step.acc_cmd_ned_m_s2,
                          any(s.push) or bool(int(step.saturation) & SAT_APPROACH))
         reference_cells(row, step)
         self.ref_ned_m = floats(step.pos_ref_ned_m)

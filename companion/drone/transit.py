@@ -74,7 +74,7 @@ class Transit:
             inp = Input.LEFT if own_plan.descends else Input.HOLD
         elif done or (blind_s == 0.0 and now_s - entered_s > LEAVE_TIMEOUT_S):
             inp = Input.LEFT
-        return shape(leg_kind(self.kind), pos, target, ZERO, ZERO, vcmd, acmd, any(push)), inp
+        return shape(leg_kind(self.kind), pos, target, ZERO, vcmd, acmd, any(push), leg=True), inp
 
     def _level_first(self, airborne: list[tuple[int, Vec3]], others: dict[int, Received],
                      layer: int) -> list[Vec3]:

@@ -282,21 +282,24 @@ def test_join_settle_needs_the_settle_time_within_tolerance():
 
 
 def test_pva_far_from_the_reference_gets_a_carrot():
-    sp = shape("pva", (0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-               (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    sp = shape("pva", (0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (1.0, 0.0, 0.0), (2.0, 0.0, 0.0),
+               (0.0, 0.0, 0.0))
     assert sp.pos_ned_m == (CARROT_M, 0.0, 0.0) and sp.vel_ned_m_s == (2.0, 0.0, 0.0)
 
 
 def test_pva_under_the_guards_push_flies_the_push_not_the_reference():
-    """Near the reference, pva hands PX4 the reference's position and velocity with the given
-    feed-forward; pushed, the drone's own position with the commanded velocity (push
-    included), or PX4's position loop would fly it back."""
-    near = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.7, 0.0, -0.2),
-                 (1.4, -0.9, 0.0), (2.1, -0.3, 0.4))
+    """Near the reference, pva hands PX4 the reference's position and velocity with the law's
+    command as feed-forward (a go-to leg's end without it); pushed, the drone's own position
+    with the commanded velocity (push included), or PX4's position loop would fly it back."""
+    near = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.4, -0.9, 0.0),
+                 (2.1, -0.3, 0.4))
     assert near.pos_ned_m == (0.5, 0.0, 0.0) and near.vel_ned_m_s == (1.0, 0.0, 0.0)
-    assert near.acc_ned_m_s2 == (0.7, 0.0, -0.2)
-    pushed = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (0.7, 0.0, -0.2),
-                   (1.4, -0.9, 0.0), (2.1, -0.3, 0.4), pushed=True)
+    assert near.acc_ned_m_s2 == (2.1, -0.3, 0.4)
+    leg_end = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 0.0, 0.0), (1.4, -0.9, 0.0),
+                    (2.1, -0.3, 0.4), leg=True)
+    assert leg_end.pos_ned_m == (0.5, 0.0, 0.0) and leg_end.acc_ned_m_s2 == (0.0, 0.0, 0.0)
+    pushed = shape("pva", (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.4, -0.9, 0.0),
+                   (2.1, -0.3, 0.4), pushed=True)
     assert pushed.pos_ned_m == (0.0, 0.0, 0.0) and pushed.vel_ned_m_s == (1.4, -0.9, 0.0)
     assert pushed.acc_ned_m_s2 == (0.0, 0.0, 0.0)
 
