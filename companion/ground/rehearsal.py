@@ -155,9 +155,10 @@ class SwarmRun:
         return out
 
     def progress_line(self) -> str:
-        assert self.watcher is not None
-        rows = swarm_rows(self.watcher.roster_received(), self.watcher.live_ids(),
-                          time.monotonic())
+        """Who is live in which state, and why any companion that failed did (after ``stop``
+        too: then only the exits)."""
+        rows = [] if self.watcher is None else swarm_rows(
+            self.watcher.roster_received(), self.watcher.live_ids(), time.monotonic())
         counts = Counter(r.state for r in rows)
         errs = [r.spacing_error_pct for r in rows if r.spacing_error_pct is not None]
         spacing = f", spacing error {max(errs):.1f} %" if errs else ""
