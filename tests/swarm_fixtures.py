@@ -95,9 +95,15 @@ def spacing_error_pct(run: SwarmRun, from_unix_s: float, to_unix_s: float) -> fl
     return float(np.median(series.error_frac[inside])) * 100.0 if inside.any() else None
 
 
-def assert_ulog_and_csv_agree(csv: dict, px4: dict) -> None:
+def assert_ulog_and_csv_agree(csv: dict, px4: dict, speed_max_m_s: float = 3.0) -> None:
     """``companion analyze --json`` of one flight's companion CSVs (``csv``) and of its PX4
-    ULogs (``px4``) tell the same story: drones, spacing times, separation and RMSE."""
+    ULogs (``px4``) tell the same story: drones, spacing times, separation and RMSE.
+
+    PX4 stamps a setpoint when it arrives, the sample→setpoint latency after the companion's
+    reference, so a ULog's RMSE may exceed the CSV's by as far as a reference moves in that
+    time (``speed_max_m_s``: ``limits.speed_max_m_s``; seen in a loaded pool: 15 ms median
+    latency, 0.8 mm in the CSV against 14.7 mm in the ULog)."""
+    lag_m = speed_max_m_s * (csv["latency_ms_median"] or 0.0) / 1e3
     assert px4["agents"] == csv["agents"] and px4["n_live"] == px4["agents"]
     assert csv["time_to_spacing_5pct_s"] is not None and px4["time_to_spacing_5pct_s"] is not None
     assert abs(px4["time_to_spacing_5pct_s"] - csv["time_to_spacing_5pct_s"]) < 2.0
@@ -107,4 +113,4 @@ def assert_ulog_and_csv_agree(csv: dict, px4: dict) -> None:
     for agent, r in csv["rmse_m"].items():
         for ax, v in r.items():
             u = px4["rmse_m"][agent][ax]
-            assert u < 3 * v + 0.01 and v < 3 * u + 0.01, (agent, ax, v, u)
+            assert u < 3 * v + 0.01 + lag_m and v < 3 * u + 0.01, (agent, ax, v, u, lag_m)

@@ -123,12 +123,27 @@ def _subset(read: tuple[dict[str, Any], Columns], names: tuple[str, ...]
 
 
 def _numpy(chunk: Any) -> NDArray[Any]:
-    """One pyarrow chunk as a numpy array of its own (a copy: pyarrow's memory is freed)."""
+    """One pyarrow chunk as a numpy array of its own (a copy: pyarrow's memory is freed).
+
+    Read off the chunk's buffers: pyarrow's own conversions (``to_numpy``,
+    ``compute.fill_null``) import pandas wherever it is installed, 50 MB of a 180 MB peak."""
     if hasattr(chunk, "dictionary"):  # the labels: one str object per label, not per row
         labels: NDArray[Any] = np.array(chunk.dictionary.to_pylist(), dtype=object)
-        out: NDArray[Any] = labels[chunk.indices.to_numpy()]
+        out: NDArray[Any] = labels[_values(chunk.indices, np.int32)]  # (never null here)
         return out
-    return np.array(chunk.to_numpy(zero_copy_only=False), dtype=np.float64)  # nulls: NaN
+    floats: NDArray[Any] = _values(chunk, np.float64).copy()
+    if chunk.null_count:  # nulls: NaN
+        bits = np.unpackbits(np.frombuffer(chunk.buffers()[0], dtype=np.uint8),
+                             bitorder="little")
+        floats[bits[chunk.offset:chunk.offset + len(chunk)] == 0] = np.nan
+    return floats
+
+
+def _values(array: Any, dtype: type) -> NDArray[Any]:
+    """The values buffer of a pyarrow array of fixed-width ``dtype``: a view, nulls unmasked."""
+    n, offset = len(array), array.offset
+    view: NDArray[Any] = np.frombuffer(array.buffers()[1], dtype=dtype, count=offset + n)
+    return view[offset:]
 
 
 def _skip_torn_row(_row: Any) -> str:

@@ -33,7 +33,8 @@ def test_analyze_of_csv_logs_needs_no_config_controller_or_ulog_reader(tmp_path:
     # it did analyze
     assert "companion.logs.flight_log" in mods and "companion.analysis.summary" in mods
     heavy = {"pydantic", "companion.config.schema", "companion.law.control",
-             "companion.logs.ulog_reader", "companion.checklist.facts", "companion.drone"}
+             "companion.logs.ulog_reader", "companion.checklist.facts", "companion.drone",
+             "pandas"}  # (pyarrow's to_numpy imports it where it is installed: 50 MB)
     assert not heavy & mods, sorted(heavy & mods)
 
 
