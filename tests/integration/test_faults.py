@@ -181,7 +181,9 @@ def test_telemetry_stopped_then_a_position_jump(tmp_path):
     assert "jumped" not in out1 and "LAND not allowed" not in out1  # not after the gap/landing
     out2 = (run.out / "companion-2.out").read_text()
     assert "formation holds: drone 1 is out of formation in the air" in out2, out2
-    assert "position estimate jumped 1.0" in (run.out / "companion-3.out").read_text()
+    out3 = (run.out / "companion-3.out").read_text()
+    jumps = [float(m) for m in re.findall(r"position estimate jumped ([\d.]+) m", out3)]
+    assert len(jumps) == 1 and 0.9 <= jumps[0] <= 1.1, jumps  # (0.99 m: it flew meanwhile)
     want = load_config(run.config_path).safety.min_separation_m
     telemetry = closest_flying_between_m(run, 40.0, 62.0)
     jump = closest_flying_between_m(run, 62.0, 75.0)
