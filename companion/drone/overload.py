@@ -24,7 +24,9 @@ PX4 streamed all along. The tick after it does not judge the position stale by t
 its age counts from the resumption (:func:`stall`), which gives the receive side one position
 timeout to catch up — a position that is really lost still fails safe then. A stalled drone
 that was joining or flying the formation holds in PX4 Hold, as an overloaded one does: it flew
-the gap on its last setpoint. Pure: tick times in, a verdict out.
+the gap on its last setpoint. One that was leaving holds, then leaves on by the transit layers
+(PX4 left offboard in a stall past its offboard-loss timeout: no failsafe landing in place).
+Pure: tick times in, a verdict out.
 """
 
 from __future__ import annotations

@@ -48,11 +48,7 @@ from companion.flight.machine import (
 )
 from companion.law.control import SAT_APPROACH, Controller, StepOut
 from companion.law.ops import SCALAR
-from companion.law.safety import (
-    accuracy_needed_m,
-    formation_spacing_m,
-    highest_altitude_m,
-)
+from companion.law.safety import accuracy_needed_m, formation_spacing_m, highest_altitude_m
 from companion.link.autopilot.protocol import PositionSample, Vec3
 from companion.link.swarm.store import Received
 from companion.logs.flight_log import NAN, LogRow
@@ -225,12 +221,16 @@ class DroneCore:
         stalled = stall(self.loop_watch.gap_s, self.cfg.flight.position_timeout_s)
         if stalled:  # the receive side stopped too: the newest sample's age counts from now
             self.watch.resumed_s, overloaded = now, overloaded or stalled
-        # (overload.py) once offboard runs: a hold queued behind the offboard start would leave
-        # PX4 flying the last join setpoint until its offboard-loss timeout
-        if overloaded and self.state in FLYING and self.offboard_since_s is not None:
-            d.notes.append(f"{overloaded}: holding (PX4 Hold); start resumes, land lands")
-            self._try(Input.HOLD, now, d)
-            self.air_hold.hold(HoldWhy.OVERLOAD)
+        # (overload.py) once offboard runs (a hold queued behind its start leaves PX4 on the last
+        # join setpoint); a stall mid-leave holds, then leaves by the layers, not lands in place
+        leaving = stalled and self.state is State.LEAVING
+        if (leaving or (overloaded and self.state in FLYING)) and self.offboard_since_s is not None:
+            then = "then leaving on" if leaving else "start resumes, land lands"
+            d.notes.append(f"{overloaded}: holding (PX4 Hold); {then}")
+            if self._try(Input.HOLD, now, d) and leaving:
+                self.air_hold.hold_then_leave(HoldWhy.OVERLOAD, now)
+            elif not leaving:
+                self.air_hold.hold(HoldWhy.OVERLOAD)
         inp, note = self.watch.check(self.state, self.entered_s, now, obs.sample, obs.status,
                                      self.home_ned_m, self.offboard_since_s)
         if note:

@@ -140,3 +140,45 @@ def test_an_overload_from_the_start_holds_only_once_offboard_runs():
 
     s.play(scenario)
     assert offboard_when_held and offboard_when_held[0] is not None
+
+
+class StalledClock(StarvedClock):
+    """Drone 2's clock: one control-loop wait lasts ``stall_s`` (SIGSTOP, a frozen VM)."""
+
+    def __init__(self, base) -> None:
+        super().__init__(base)
+        self.stall_s = 0.0
+
+    async def sleep(self, seconds: float, wake: asyncio.Future[None] | None = None) -> None:
+        if self.stall_s and 0.0 < seconds <= 1.5 * PERIOD_S:
+            stall_s, self.stall_s = self.stall_s, 0.0
+            await self.base.sleep(stall_s)
+            return
+        await self.base.sleep(seconds, wake)
+
+
+def test_a_stall_mid_leave_holds_then_leaves_on_by_the_layers_instead_of_landing_in_place():
+    """1.3 s without a tick while leaving: PX4 left offboard for Hold after 1 s without a
+    setpoint (offboard loss). The companion, which knows it stalled, holds and then resumes the
+    leave. It does not take PX4's Hold for a failsafe and land in place onto a drone below."""
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "limits": {"join_speed_m_s": 2.0}})
+    s = FakeSwarm(cfg, 3)
+    stalled = StalledClock(s.clock)
+    s.drones[2].app.clock = stalled
+    seen: set[State] = set()
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        s.command("land")
+        assert await s.until(lambda: s.drones[2].state is State.LEAVING, 10.0)
+        stalled.stall_s = 1.3
+        assert await s.until(lambda: seen.add(s.drones[2].state) or s.all_exited(), 90.0)
+
+    s.play(scenario)
+    assert State.HOLDING in seen and State.FAILSAFE not in seen, seen
+    assert s.exit_codes() == [0, 0, 0]
+    said = "\n".join(s.drones[2].lines)
+    assert "control loop stalled" in said and "holding (PX4 Hold); then leaving on" in said, said
+    assert "resuming offboard to leave by the transit layers" in said, said
+    assert s.min_flying_separation_m > cfg.safety.min_separation_m
