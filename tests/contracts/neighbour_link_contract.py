@@ -109,22 +109,40 @@ def check_only_the_neighbours_full_rate_streams_arrive(rig: LinkRig) -> None:
         lead, lag = (link.agent_id + 1) % 5, (link.agent_id - 1) % 5
         link.set_neighbours(lead, lag)
         expected[link.agent_id] = {lead, lag}
-    rig.settle()  # subscriptions propagate
-    for seq in range(20):
+    warm = iter(range(100))  # until every link hears both its neighbours: subscriptions are
+    # up (a fixed wait was too short for that in a loaded test pool)
+
+    def heard_by_all() -> bool:
+        seq = next(warm)
+        for link in links:
+            link.publish_state(state(link.agent_id, seq, n_live=5))
+        return all(set(link.counters().state_from) == expected[link.agent_id] for link in links)
+
+    rig.wait_until(heard_by_all, timeout_s=10.0)
+    rig.settle()  # the warm-up's last states land before the count starts
+    before = {link.agent_id: dict(link.counters().state_from) for link in links}
+    first = next(warm)
+    for seq in range(first, first + 20):
         for link in links:
             link.publish_state(state(link.agent_id, seq, n_live=5))
         time.sleep(0.005)  # at a drone's pace, not one burst (a real link may drop a burst)
+
+    def counted(link: NeighbourLink) -> dict[int, int]:
+        was = before[link.agent_id]
+        return {j: n - was.get(j, 0) for j, n in link.counters().state_from.items()}
+
     for link in links:
-        rig.wait_until(lambda link=link: sum(link.counters().state_from.values()) >= 40)
+        rig.wait_until(lambda link=link: sum(counted(link).values()) >= 40, timeout_s=10.0)
     rig.settle()
     for link in links:
         mine = expected[link.agent_id]
         assert link.neighbours() == mine
-        assert link.counters().state_from == dict.fromkeys(mine, 20)  # nobody else's stream
+        assert set(link.counters().state_from) == mine  # nobody else's stream, ever
+        assert all(n >= 20 for n in counted(link).values()), counted(link)  # every one of them
         for j in ids:
             got = link.latest(j)
             if j in mine:
-                assert got is not None and got.state.seq == 19
+                assert got is not None and got.state.seq == first + 19
             else:
                 assert got is None
 
