@@ -15,7 +15,7 @@ from typing import Any
 from companion.flight.machine import State
 from companion.ground.rehearsal import SwarmRun
 from tests.netns import GS_WIFI_ADDR, Lab, NsProcess, NsWatcher, cable_addrs, profile_copy
-from tests.workers import as_flight_controller
+from tests.workers import on_every_cpu
 
 LEFT = (State.LEAVING, State.LANDING, State.DONE)
 SITL_BASE_PORT = 14540  # each namespace has its own ports: the defaults are free
@@ -45,7 +45,7 @@ class NetnsSwarmRun(SwarmRun):
         sitl = NsProcess(gs, [py, "-m", "swarm_sitl", "--count", str(self.drones), "--host",
                               GS_WIFI_ADDR, "--base-port", str(SITL_BASE_PORT), "--gcs-port",
                               "0", "--truth-log", str(self.out / "truth.csv")],
-                        preexec_fn=as_flight_controller)  # the vehicles' flight controllers
+                        preexec_fn=on_every_cpu)  # the vehicles' flight controllers
         self.sitl = sitl  # type: ignore[assignment]  # stop() and output, as SitlProcess
         found = re.search(r"vehicle_local_ports=(\S+)", sitl.line("sitl: ready", 20.0))
         sitl.ready_monotonic = time.monotonic()  # (within 50 ms) the truth log's zero

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from companion.ground.rehearsal import SwarmRun
-from tests.workers import as_flight_controller, free_tcp_base, free_udp_base
+from tests.workers import free_tcp_base, free_udp_base, on_every_cpu
 
 
 def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
@@ -31,10 +31,10 @@ def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
 def swarm_run(config_path: Path, drones: int, out_dir: Path, **kwargs: Any) -> SwarmRun:
     """A :class:`SwarmRun` whose SITL is on ports of this test worker's own
     (:func:`tests.workers.free_udp_base`) unless ``base_port`` is given, and on every CPU
-    ahead of the companions (:func:`tests.workers.as_flight_controller`)."""
+    (:func:`tests.workers.on_every_cpu`)."""
     if kwargs.get("base_port") is None:
         kwargs["base_port"] = free_udp_base(drones)
-    kwargs.setdefault("sitl_preexec", as_flight_controller)
+    kwargs.setdefault("sitl_preexec", on_every_cpu)
     return SwarmRun(config_path, drones, out_dir, **kwargs)
 
 

@@ -12,7 +12,6 @@ otherwise pick the same ones. ``tests/conftest.py`` applies
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -35,20 +34,6 @@ def on_every_cpu() -> None:
     position stream, and a companion lost its position while joining)."""
     if ALL_CPUS:
         os.sched_setaffinity(0, ALL_CPUS)
-
-
-#: how much sooner the scheduler runs a test's SITL than the flights' companions (as root)
-FLIGHT_CONTROLLER_NICE = -5
-
-
-def as_flight_controller() -> None:
-    """A ``preexec_fn`` for the SITL: :func:`on_every_cpu`, and ahead of the companions in the
-    scheduler where the tests may ask (as root, as CI runs). A PX4 runs on a board of its own
-    that no companion starves; here six workers' flights share two cores, and the multirotor
-    model (30 % of a core for 3 vehicles) fell behind under them."""
-    on_every_cpu()
-    with contextlib.suppress(PermissionError):  # not root: at the companions' priority
-        os.setpriority(os.PRIO_PROCESS, 0, FLIGHT_CONTROLLER_NICE)
 
 
 def xdist_worker() -> tuple[int, int] | None:
@@ -103,8 +88,8 @@ def free_tcp_base(span: int) -> int:
 def sitl_process(count: int = 3, gcs_port: int | None = 0, **kwargs: Any) -> process.SitlProcess:
     """A :class:`~swarm_sitl.process.SitlProcess` on ports of this worker's own (``gcs_port``
     ``None``: a free one of them, ``0``: no ground-station link), on every CPU unless
-    ``preexec_fn`` is given (:func:`as_flight_controller`)."""
-    kwargs.setdefault("preexec_fn", as_flight_controller)
+    ``preexec_fn`` is given (:func:`on_every_cpu`)."""
+    kwargs.setdefault("preexec_fn", on_every_cpu)
     return process.SitlProcess(count=count, base_port=free_udp_base(count),
                                gcs_port=free_udp_base(1) if gcs_port is None else gcs_port,
                                **kwargs)

@@ -4,7 +4,6 @@ twice, in the range asked for) and the pytest-xdist workers' own ports and CPUs
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys
@@ -88,12 +87,8 @@ def test_each_xdist_worker_keeps_to_cpus_of_its_own(monkeypatch):
     assert worker_cpus([0, 1]) == [1]
 
 
-def test_the_tests_sitl_runs_on_every_cpu_and_as_root_ahead_of_the_companions():
-    probe = "import os; print(sorted(os.sched_getaffinity(0)), os.getpriority(os.PRIO_PROCESS, 0))"
+def test_the_tests_sitl_runs_on_every_cpu_not_its_workers_one():
+    probe = "import os; print(sorted(os.sched_getaffinity(0)))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
-                         check=True, timeout=30, preexec_fn=workers.as_flight_controller)
-    cpus, nice = out.stdout.rsplit(" ", 1)
-    assert cpus == str(sorted(workers.ALL_CPUS))  # not this worker's one CPU
-    own = os.getpriority(os.PRIO_PROCESS, 0)
-    want = workers.FLIGHT_CONTROLLER_NICE if os.geteuid() == 0 else own
-    assert int(nice) == want, (nice, own)
+                         check=True, timeout=30, preexec_fn=workers.on_every_cpu)
+    assert out.stdout.strip() == str(sorted(workers.ALL_CPUS))
