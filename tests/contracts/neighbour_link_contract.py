@@ -14,6 +14,7 @@ loss, leases, subprocesses, config) stays in that one's own tests.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
@@ -109,7 +110,7 @@ def check_only_the_neighbours_full_rate_streams_arrive(rig: LinkRig) -> None:
         lead, lag = (link.agent_id + 1) % 5, (link.agent_id - 1) % 5
         link.set_neighbours(lead, lag)
         expected[link.agent_id] = {lead, lag}
-    warm = iter(range(100))  # until every link hears both its neighbours: subscriptions are
+    warm = itertools.count()  # until every link hears both its neighbours: subscriptions are
     # up (a fixed wait was too short for that in a loaded test pool)
 
     def heard_by_all() -> bool:

@@ -87,7 +87,11 @@ def test_each_xdist_worker_keeps_to_cpus_of_its_own(monkeypatch):
     assert worker_cpus([0, 1]) == [1]
 
 
-def test_the_tests_sitl_runs_on_every_cpu_not_its_workers_one():
+def test_the_tests_sitl_runs_on_every_cpu_not_its_workers_one(tmp_path):
+    from tests.swarm_fixtures import swarm_run, write_config
+
+    run = swarm_run(write_config(tmp_path), 1, tmp_path / "run")  # (nothing started)
+    assert run.sitl_preexec is workers.on_every_cpu
     probe = "import os; print(sorted(os.sched_getaffinity(0)))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          check=True, timeout=30, preexec_fn=workers.on_every_cpu)
