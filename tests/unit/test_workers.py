@@ -96,3 +96,21 @@ def test_the_tests_sitl_runs_on_every_cpu_not_its_workers_one(tmp_path):
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          check=True, timeout=30, preexec_fn=workers.on_every_cpu)
     assert out.stdout.strip() == str(sorted(workers.ALL_CPUS))
+
+
+def test_a_failed_flights_progress_line_names_the_failed_companion_after_stop(tmp_path):
+    """The flight tests' failure message is built after ``stop()``, when the roster watcher is
+    closed: it still says which companion exited and what it said last."""
+    from tests.swarm_fixtures import swarm_run, write_config
+
+    run = swarm_run(write_config(tmp_path), 2, tmp_path / "run")
+    run.out.mkdir(parents=True)
+    (run.out / "companion-2.out").write_text("drone 2 [failsafe] info: offboard_lost: leaving "
+                                             "→ failsafe\n")
+    for i, code in ((1, 0), (2, 1)):
+        run.procs[i] = subprocess.Popen([sys.executable, "-c", f"raise SystemExit({code})"])
+        run.procs[i].wait(30)
+    run.stop()  # (nothing else was started)
+    line = run.progress_line()
+    assert "2 exited" in line and "drone 2 exited 1: drone 2 [failsafe] info: offboard_lost" in line
+    assert "drone 1 exited" not in line
