@@ -1,7 +1,6 @@
 """Real-stack flights for ``python -m bench loop|cost|scale``: the bundled SITL and N companion
 processes (:class:`companion.ground.rehearsal.SwarmRun`), or N bare MAVSDK baselines, on loopback
-ports in
-23000-23999.
+ports in 23000-25999.
 
 A swarm flight: take off, join a circle sized so that neighbours are 2.5 m apart on it, and
 once every drone is in formation sample each companion's CPU (``/proc/<pid>/stat``, % of one
@@ -36,12 +35,21 @@ if TYPE_CHECKING:
 SPACING_M = 2.5  # arc length between neighbours on the circle (1 m apart even at 50 % error)
 SETTLE_S = 3.0  # after everyone is in formation, before sampling
 CENTRE_UP_M = 5.0  # the circle's height, m
+PHASE_RATE_RAD_S = 0.2  # the paper's φ̇_d (configs/sitl.toml)
+#: the drones' speed along a circle of more than 10, m/s: the 10-drone circle's at the paper's
+#: phase rate (0.2 rad/s × 3.98 m), so a larger swarm asks no more of each vehicle
+SPEED_M_S = PHASE_RATE_RAD_S * SPACING_M * 10 / (2.0 * math.pi)
 _cache: dict[tuple[int, float, float, str], dict[str, Any]] = {}
 
 
 
 def circle_radius_m(drones: int) -> float:
     return max(2.0, SPACING_M * drones / (2.0 * math.pi))
+
+
+def phase_rate_rad_s(drones: int) -> float:
+    """The paper's phase rate, slowed on a larger circle to fly it at :data:`SPEED_M_S`."""
+    return min(PHASE_RATE_RAD_S, SPEED_M_S / circle_radius_m(drones))
 
 
 def theory_consensus_s(e0_frac: float, rate_per_s: float | None, within: float = 0.05
@@ -114,7 +122,7 @@ def write_config(path: Path, drones: int, rate_hz: float, zenoh_base: int,
         f'[swarm]\nname = "b{uuid.uuid4().hex[:8]}"\ndrones = {list(range(1, drones + 1))}\n'
         f'[curve]\ntype = "circle"\nradius_m = {r:.3f}\n'
         f"centre_ned_m = [0.0, 0.0, {-CENTRE_UP_M:g}]\n"
-        f"[control]\nrate_hz = {rate_hz:g}\n"
+        f"[control]\nrate_hz = {rate_hz:g}\nphase_rate_rad_s = {phase_rate_rad_s(drones):.4f}\n"
         f"[limits]\ngeofence_max_altitude_m = {ceiling_m(drones):g}\n"
         f'[zenoh]\nport_base = {zenoh_base}\ntopology = "{topology}"\n', encoding="utf-8")
     return path

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 TICKS_S = os.sysconf("SC_CLK_TCK")
-#: Every benchmark port is in here (SITL UDP below TCP_LO, Zenoh TCP from it).
-UDP_LO, TCP_LO, PORTS_HI = 23000, 23500, 24000
+#: Every benchmark port is in here (SITL UDP below TCP_LO, Zenoh TCP from it). A run hands
+#: each port out once (swarm_sitl.process): ``bench all``'s flights take over 500 Zenoh ports.
+UDP_LO, TCP_LO, PORTS_HI = 23000, 24000, 26000
 #: Before each part: wait until the machine is this idle over a second, this long at most.
 QUIET_IDLE, QUIET_TIMEOUT_S = 0.9, 60.0
 

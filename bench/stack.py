@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from typing import Any
 
 from bench.flights import fly_baselines, fly_swarm, median
@@ -19,6 +20,8 @@ TARGET_CPU_RATIO, TARGET_RSS_MB = 1.5, 60.0
 #: issue 28: the companion within 15 % of its floor's CPU, within 15 MB of its memory
 TARGET_FLOOR_CPU_RATIO, TARGET_OVER_FLOOR_MB = 1.15, 15.0
 SCALE_NS = (10, 20, 30)
+#: the loop's rate, then the large-swarm rate: a swarm that misses at one flies at the next
+SCALE_RATES_HZ = (50.0, 20.0)
 TARGET_SCALE_N = 30
 TOPOLOGIES = ("mesh", "router")  # the loopback recipe's zenoh.topology
 TARGET_CONSENSUS_RATIO = 1.5
@@ -175,8 +178,8 @@ def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | Non
     for f in flights:
         router = f.get("router_cpu_pct")
         rows.append(Row(
-            "scale", f"{f.get('topology', 'mesh')} N = {f['drones']} (circle r = "
-            f"{f['radius_m']:.1f} m)",
+            "scale", f"{f.get('topology', 'mesh')} N = {f['drones']} at {f['rate_hz']:g} Hz "
+            f"(circle r = {f['radius_m']:.1f} m)",
             f"{'real time' if real_time(f) else 'NOT real time'}: missed "
             f"{fmt(f.get('missed_pct'), 2, ' %')}, all in formation at "
             f"{fmt(f.get('all_in_formation_s'), 1)} s, from there 5 % in "
@@ -190,31 +193,52 @@ def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | Non
             + (f", router {fmt(router, 0, ' %')}" if router is not None else "")))
     rows += [floor_row(fl) for fl in floors or []]
     best: dict[str, int] = {}
+    by_rate: dict[str, dict[str, int]] = {}
     for topology in TOPOLOGIES:
         mine = [f for f in flights if f.get("topology", "mesh") == topology]
         if not mine:
             continue
-        best[topology] = max((f["drones"] for f in mine if real_time(f)), default=0)
+        by_rate[topology] = {f"{r:g}": max((f["drones"] for f in mine
+                                            if f["rate_hz"] == r and real_time(f)), default=0)
+                             for r in sorted({f["rate_hz"] for f in mine}, reverse=True)}
+        best[topology] = max(by_rate[topology].values())
+        at = ", ".join(f"{n} at {r} Hz" for r, n in by_rate[topology].items())
         rows.append(Row("scale", f"largest N flown in real time ({topology})",
-                        str(best[topology]), f"≥ {TARGET_SCALE_N}",
+                        f"{best[topology]} ({at})", f"≥ {TARGET_SCALE_N}",
                         best[topology] >= TARGET_SCALE_N))
-    return {"largest_real_time_n": best, "flights": flights, "floors": floors}, rows
+    return {"largest_real_time_n": best, "largest_real_time_n_by_rate_hz": by_rate,
+            "flights": flights, "floors": floors}, rows
+
+
+def scale_ladder(fly: Callable[[int, float], dict[str, Any]]) -> list[dict[str, Any]]:
+    """The flights of one topology: each N of :data:`SCALE_NS` at the highest rate of
+    :data:`SCALE_RATES_HZ` not yet given up; a rate whose swarm is not in real time is given up
+    (a larger swarm will not do better at it) and the same N flown at the next; stops when every
+    rate is given up. ``fly(n, rate_hz)`` flies one swarm."""
+    flights, rates = [], list(SCALE_RATES_HZ)
+    for n in SCALE_NS:
+        while rates:
+            flights.append(fly(n, rates[0]))
+            if real_time(flights[-1]):
+                break
+            rates.pop(0)
+        if not rates:
+            break
+    return flights
 
 
 def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
     flights, floors = [], []
     for topology in TOPOLOGIES:
-        for n in SCALE_NS:
-            f = ({**_fake_flight(n, 50.0), "topology": topology} if quick
-                 else fly_swarm(n, 50.0, converge_cap_s=_cap_s(n), topology=topology))
-            flights.append(f)
-            if not f.get("formed") or (f.get("missed_pct") or 0.0) >= TARGET_MISSED_PCT:
-                break  # out of CPU: a larger swarm will not do better
-        floors.append({"processes": TARGET_SCALE_N, "rate_hz": 50.0, "topology": topology,
-                       "cpu_pct": [5.5] * TARGET_SCALE_N, "rss_mb": [50.0] * TARGET_SCALE_N,
-                       "sitl_cpu_pct": 21.0,
-                       "router_cpu_pct": 8.0 if topology == "router" else None} if quick
-                      else fly_baselines(TARGET_SCALE_N, 50.0, floor=True, topology=topology))
+        flights += scale_ladder(
+            lambda n, hz, t=topology: {**_fake_flight(n, hz), "topology": t} if quick
+            else fly_swarm(n, hz, converge_cap_s=_cap_s(n), topology=t))
+        floors += [{"processes": TARGET_SCALE_N, "rate_hz": hz, "topology": topology,
+                    "cpu_pct": [5.5 * hz / 50.0] * TARGET_SCALE_N,
+                    "rss_mb": [50.0] * TARGET_SCALE_N, "sitl_cpu_pct": 21.0,
+                    "router_cpu_pct": 8.0 if topology == "router" else None} if quick
+                   else fly_baselines(TARGET_SCALE_N, hz, floor=True, topology=topology)
+                   for hz in SCALE_RATES_HZ]
     return scale_rows(flights, floors)
 
 

@@ -14,9 +14,10 @@ from bench.flights import (
     circle_radius_m,
     from_all_in_formation,
     missed_deadlines,
+    phase_rate_rad_s,
     theory_consensus_s,
 )
-from bench.stack import cost_rows, floor_row, real_time, router_floor_row
+from bench.stack import cost_rows, floor_row, real_time, router_floor_row, scale_ladder, scale_rows
 from bench.zenoh_bench import crossover_n
 from companion.analysis.summary import SpacingSeries
 from companion.logs.flight_log import FlightLog
@@ -37,7 +38,8 @@ def test_bench_all_quick_writes_every_part_and_its_rows(tmp_path, capsys):
     assert [c["n"] for c in conv] == [3, 10, 25]
     assert doc["parts"]["analysis"]["peak_rss_mb"] > 10
     assert doc["parts"]["cost"]["floor"]["cpu_pct"] and doc["parts"]["cost"]["floor_router"]
-    assert [f["topology"] for f in doc["parts"]["scale"]["floors"]] == ["mesh", "router"]
+    assert [(f["topology"], f["rate_hz"]) for f in doc["parts"]["scale"]["floors"]] == [
+        ("mesh", 50.0), ("mesh", 20.0), ("router", 50.0), ("router", 20.0)]
     assert set(doc["parts"]["scale"]["largest_real_time_n"]) == {"mesh", "router"}
     table = capsys.readouterr().out
     assert "companion / baseline CPU" in table and "floor through a router" in table
@@ -97,6 +99,13 @@ def test_neighbours_on_the_bench_circle_are_far_enough_apart():
         assert chord >= 2.4
 
 
+def test_a_larger_bench_circle_is_flown_at_the_ten_drone_circles_speed():
+    for n in (3, 10):
+        assert phase_rate_rad_s(n) == 0.2  # the paper's
+    for n in (20, 30):
+        assert math.isclose(phase_rate_rad_s(n) * circle_radius_m(n), 0.2 * circle_radius_m(10))
+
+
 def test_real_time_needs_every_criterion():
     good = {"formed": True, "missed_pct": 0.2, "time_to_5pct_after_formation_s": 12.0,
             "theory_time_after_formation_s": 10.0, "min_separation_m": 1.4}
@@ -106,6 +115,30 @@ def test_real_time_needs_every_criterion():
     assert not real_time({**good, "min_separation_m": 0.9})
     assert not real_time({**good, "time_to_5pct_after_formation_s": None})
     assert not real_time({**good, "theory_time_after_formation_s": None})
+
+
+def test_a_swarm_that_misses_at_50_hz_is_flown_at_20_and_the_largest_n_is_per_rate():
+    good = {"formed": True, "missed_pct": 0.2, "time_to_5pct_after_formation_s": 12.0,
+            "theory_time_after_formation_s": 10.0, "min_separation_m": 1.4,
+            "radius_m": 4.0, "topology": "router"}
+    flown = []
+
+    def fly(n: int, hz: float) -> dict:
+        flown.append((n, hz))
+        missed = 3.0 if (hz == 50.0 and n > 10) or n > 30 else 0.2
+        return {**good, "drones": n, "rate_hz": hz, "missed_pct": missed}
+
+    flights = scale_ladder(fly)
+    assert flown == [(10, 50.0), (20, 50.0), (20, 20.0), (30, 20.0)]
+    data, rows = scale_rows(flights)
+    assert data["largest_real_time_n"] == {"router": 30}
+    assert data["largest_real_time_n_by_rate_hz"] == {"router": {"50": 10, "20": 30}}
+    held = {r.what: (r.value, r.met) for r in rows}
+    assert held["largest N flown in real time (router)"] == ("30 (10 at 50 Hz, 30 at 20 Hz)", True)
+    assert "router N = 20 at 20 Hz (circle r = 4.0 m)" in held
+    flown.clear()  # a swarm that misses at every rate ends the ladder
+    assert len(scale_ladder(lambda n, hz: {**fly(n, hz), "missed_pct": 3.0})) == 2
+    assert flown == [(10, 50.0), (10, 20.0)]
 
 
 def test_the_consensus_is_timed_from_when_the_last_drone_reached_formation():
