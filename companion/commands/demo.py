@@ -34,6 +34,18 @@ DEMO_DRONES_MAX = 100  # one SITL process and a companion process each, on one m
 CONSOLE_LISTEN = "127.0.0.1:8080"
 
 
+def join_timeout_s(drones: int) -> float:
+    """How long the demo waits for the formation: the join's layers climb one drone at a time
+    (30 drones on configs/sitl-30.toml: 84 s)."""
+    return max(JOIN_TIMEOUT_S, 60.0 + 3.0 * drones)
+
+
+def land_timeout_s(drones: int) -> float:
+    """How long the demo waits for every drone to land: the leave's layers empty one drone at
+    a time (30 drones: the last one 98 s after the land command)."""
+    return max(LAND_TIMEOUT_S, 30.0 + 4.0 * drones)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drones", type=int_in("--drones", 1, DEMO_DRONES_MAX), default=5,
                    help=f"number of drones (default 5, at most {DEMO_DRONES_MAX})")
@@ -148,7 +160,8 @@ def _fly(run: SwarmRun, drones: int, formation_s: float, say: Callable[[str], No
         say(f"starting the SITL fleet and {drones} companions (logs in {run.out}/)")
         run.start()
         say("taking off and joining the curve")
-        if not run.wait_until(lambda: run.all_in(State.FORMATION), JOIN_TIMEOUT_S, say):
+        if not run.wait_until(lambda: run.all_in(State.FORMATION), join_timeout_s(drones),
+                              say):
             say("not every drone reached the formation: " + run.progress_line())
             ok = False
         else:
@@ -157,7 +170,7 @@ def _fly(run: SwarmRun, drones: int, formation_s: float, say: Callable[[str], No
         say("landing the swarm")
         if not run.command("land"):
             say("no drone heard the land command")
-        codes = run.wait_exit(LAND_TIMEOUT_S)
+        codes = run.wait_exit(land_timeout_s(drones))
         bad = {i: c for i, c in codes.items() if c != 0}
         if bad:
             say(f"drones that did not land normally (exit codes): {bad}")
@@ -190,6 +203,20 @@ def _report(run: SwarmRun, out: Path, say: Callable[[str], None]) -> Summary | N
     return summary
 
 
+def check_listed_drones(config: Path, drones: int) -> None:
+    """A config that lists ``swarm.drones`` is flown with exactly those: ids 1 … ``drones``
+    (the demo's vehicles). Raises :class:`ConfigError` naming the key otherwise."""
+    listed = tuple(load_config(config).swarm.drones)
+    if not listed or listed == tuple(range(1, drones + 1)):
+        return
+    if listed == tuple(range(1, len(listed) + 1)):
+        fix = f"lists drones 1 … {len(listed)}: pass --drones {len(listed)}"
+    else:
+        fix = (f"lists drones {', '.join(str(i) for i in listed)}: the demo flies ids "
+               f"1 … N only")
+    raise ConfigError("swarm.drones", f"{config} {fix} (the demo was asked for 1 … {drones})")
+
+
 def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
              secure: bool = False, console: str | None = None, *,
              sitl: Sequence[str] = ()) -> int:
@@ -206,6 +233,7 @@ def run_demo(config: Path | None, drones: int, formation_s: float, out: Path,
     if secure:
         config = secure_demo_config(config, drones, out)
         say(f"secure profile: mutual TLS with keys in {out / 'keys'}/, config {config}")
+    check_listed_drones(config, drones)
     run = SwarmRun(config, drones, out, sitl_args=sitl)
     page = None
     try:

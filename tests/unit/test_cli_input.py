@@ -11,6 +11,7 @@ from companion.cli import main
 from companion.commands import demo, operate, status
 from companion.commands import run as run_cmd
 from companion.config.load import DEFAULT_CONFIG
+from companion.errors import ConfigError
 from companion.link.autopilot import mavsdk_autopilot
 
 REAL_OPERATE_RUN = operate.run
@@ -129,6 +130,29 @@ def test_status_wait_must_be_finite_seconds_up_to_600(capsys, wait):
 @pytest.mark.parametrize("drones", ["0", "-3", "101", "100000", "many"])
 def test_demo_drones_must_be_1_to_100(capsys, drones):
     one_config_error(capsys, ["demo", "--drones", drones], "--drones")
+
+
+def test_a_demo_of_a_config_that_lists_other_drones_is_refused_before_it_starts(
+        monkeypatch, tmp_path):
+    thirty = Path(__file__).resolve().parents[2] / "configs" / "sitl-30.toml"
+    monkeypatch.setattr(demo, "SwarmRun", never)
+    with pytest.raises(ConfigError) as err:
+        demo.run_demo(thirty, 5, 10.0, tmp_path)
+    assert [key for key, _ in err.value.problems] == ["swarm.drones"]
+    assert "lists drones 1 … 30: pass --drones 30" in str(err.value)
+    odd = tmp_path / "odd.toml"
+    odd.write_text('[swarm]\ndrones = [2, 4]\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match="lists drones 2, 4: the demo flies ids 1 … N only"):
+        demo.check_listed_drones(odd, 2)
+    demo.check_listed_drones(thirty, 30)  # the ids it lists: flown
+    demo.check_listed_drones(DEFAULT_CONFIG, 7)  # none listed: any number
+
+
+def test_the_demo_waits_longer_for_a_larger_swarm_to_join_and_to_land():
+    assert demo.join_timeout_s(5) == 120.0 and demo.land_timeout_s(5) == 90.0
+    # 30 drones on configs/sitl-30.toml: in formation 84 s after the start, the last one
+    # landed 98 s after the land command (2026-12-24)
+    assert demo.join_timeout_s(30) >= 1.5 * 84.0 and demo.land_timeout_s(30) >= 1.5 * 98.0
 
 
 @pytest.mark.parametrize("seconds", ["-1", "nan", "inf", "1e9"])
