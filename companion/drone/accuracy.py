@@ -83,6 +83,8 @@ def clearances(others: dict[int, Received], need_m: float) -> dict[Vec3, float]:
     out: dict[Vec3, float] = {}
     for rx in others.values():
         s = rx.state
+        if not (s.eph_m > need_m or s.epv_m > need_m):  # (NaN, unknown: not past it either)
+            continue
         acc = _accuracy_m(s.eph_m, s.epv_m)
         if acc > need_m:
             out[s.pos_ned_m] = uncertainty_m(acc, acc)

@@ -37,18 +37,27 @@ class SwarmClock:
     offset_s: float | None = None
     warned: bool = False
     peers: dict[int, float] = field(default_factory=dict)
+    #: each peer's message folded in last (its arrival time): one measurement is folded once
+    folded: dict[int, float] = field(default_factory=dict)
+    target_s: float = 0.0
 
     def update(self, others: dict[int, Received], now_s: float, unix_s: float) -> str | None:
         """Fold in this tick's news; a note when this drone's clock is (no longer) far off."""
         unix_minus_mono = unix_s - now_s
+        news = False
         for i, rx in others.items():
+            if self.folded.get(i) == rx.rx_mono_s:
+                continue
+            self.folded[i], news = rx.rx_mono_s, True
             measured = rx.state.time_s - (rx.rx_mono_s + unix_minus_mono)
             old = self.peers.get(i)
             self.peers[i] = measured if old is None or abs(measured - old) > JUMP_S else (
                 old + SMOOTHING * (measured - old))
         if not self.peers:
             return None
-        target = statistics.median([0.0, *self.peers.values()])
+        if news:
+            self.target_s = statistics.median([0.0, *self.peers.values()])
+        target = self.target_s
         if self.offset_s is None or abs(target - self.offset_s) > JUMP_S:
             self.offset_s = target  # first heard, or a new majority: take it at once
         else:

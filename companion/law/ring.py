@@ -65,12 +65,24 @@ def ring_neighbours(
     ``roster`` may or may not contain ``own_id``; ``own_phase_rad`` is used for me either way.
     Returns ``(own_id, own_id)`` when I am alone.
     """
-    phases = dict(roster)
-    phases[own_id] = own_phase_rad
-    order = ring_order(phases)
-    k = order.index(own_id)
-    n = len(order)
-    return order[(k + 1) % n], order[(k - 1) % n]
+    # ring_order's neighbours of mine in one pass (no sort: this runs every control tick)
+    me = (wrap_2pi(own_phase_rad), own_id)
+    after = before = first = last = None  # the keys just after and before mine, lowest, highest
+    for i, phase in roster.items():
+        if i == own_id:
+            continue
+        key = (wrap_2pi(phase), i)
+        if key > me:
+            after = key if after is None or key < after else after
+        else:
+            before = key if before is None or key > before else before
+        first = key if first is None or key < first else first
+        last = key if last is None or key > last else last
+    if first is None or last is None:
+        return own_id, own_id
+    lead = after if after is not None else first  # (past the highest: round to the lowest)
+    lag = before if before is not None else last
+    return lead[1], lag[1]
 
 
 def ring_gap(from_id: int, from_rad: float, to_id: int, to_rad: float) -> float:

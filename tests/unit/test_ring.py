@@ -64,6 +64,16 @@ def test_following_leads_visits_everyone_once(roster: dict[int, float]) -> None:
     assert i == start and sorted(seen) == sorted(roster)
 
 
+@given(st.one_of(rosters, tied_rosters), st.integers(0, 50), st.one_of(phase, st.just(0.0)))
+def test_neighbours_are_ring_orders(roster: dict[int, float], own: int, own_phase: float) -> None:
+    """The one-pass search finds the neighbours of ``own`` in :func:`ring_order` (the
+    definition), whether or not ``own`` is in the roster, ties and wrap-around included."""
+    order = ring_order({**roster, own: own_phase})
+    k = order.index(own)
+    expected = (order[(k + 1) % len(order)], order[(k - 1) % len(order)])
+    assert ring_neighbours(own, own_phase, roster) == expected
+
+
 @given(rosters)
 def test_lead_is_smallest_positive_gap_ahead(roster: dict[int, float]) -> None:
     assume(len(roster) >= 2 and _separated(roster))
