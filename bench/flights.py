@@ -39,7 +39,7 @@ PHASE_RATE_RAD_S = 0.2  # the paper's φ̇_d (configs/sitl.toml)
 #: the drones' speed along a circle of more than 10, m/s: the 10-drone circle's at the paper's
 #: phase rate (0.2 rad/s × 3.98 m), so a larger swarm asks no more of each vehicle
 SPEED_M_S = PHASE_RATE_RAD_S * SPACING_M * 10 / (2.0 * math.pi)
-_cache: dict[tuple[int, float, float, str], dict[str, Any]] = {}
+_cache: dict[tuple[int, float, float, str, str], dict[str, Any]] = {}
 
 
 
@@ -149,13 +149,14 @@ def _sample(pids: list[int], seconds: float) -> tuple[list[float], list[float]]:
 
 
 def fly_swarm(drones: int, rate_hz: float, measure_s: float = 20.0,
-              converge_cap_s: float = 0.0, topology: str = "mesh") -> dict[str, Any]:
+              converge_cap_s: float = 0.0, topology: str = "mesh", model: str = "point"
+              ) -> dict[str, Any]:
     """One swarm flight (cached); ``converge_cap_s`` > 0 waits that long at most for 5 %;
     ``topology``: the loopback recipe's (``router``: the companions are clients of one
-    ``companion router``, whose CPU is sampled too)."""
-    key = (drones, rate_hz, converge_cap_s, topology)
+    ``companion router``, whose CPU is sampled too); ``model``: the SITL's (``sitl --model``)."""
+    key = (drones, rate_hz, converge_cap_s, topology, model)
     if key not in _cache:
-        _cache[key] = _fly_swarm(drones, rate_hz, measure_s, converge_cap_s, topology)
+        _cache[key] = _fly_swarm(drones, rate_hz, measure_s, converge_cap_s, topology, model)
     return _cache[key]
 
 
@@ -187,20 +188,21 @@ def _in_formation(run: SwarmRun, measure_s: float) -> dict[str, Any]:
 
 
 def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
-               converge_cap_s: float, topology: str) -> dict[str, Any]:
+               converge_cap_s: float, topology: str, model: str) -> dict[str, Any]:
     from companion.analysis.summary import min_separation_m, spacing_series, summarize
     from companion.flight.machine import State
     from companion.ground.rehearsal import SwarmRun
     from companion.logs.reading import read_flight_logs
 
     out: dict[str, Any] = {"drones": drones, "rate_hz": rate_hz, "topology": topology,
-                           "radius_m": round(circle_radius_m(drones), 3)}
+                           "model": model, "radius_m": round(circle_radius_m(drones), 3)}
     out["quiet_wait_s"], out["idle_before"] = wait_quiet()  # the last flight's processes gone
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
         work = Path(tmp)
         cfg = write_config(work / "swarm.toml", drones, rate_hz, tcp_base(max(drones, 16) + 1),
                            topology)
-        run = SwarmRun(cfg, drones, work / "run", base_port=udp_base(drones))
+        run = SwarmRun(cfg, drones, work / "run", base_port=udp_base(drones),
+                       sitl_args=["--model", model])
         t_start = time.monotonic()
         try:
             run.start()

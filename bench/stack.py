@@ -24,6 +24,9 @@ SCALE_NS = (10, 20, 30)
 SCALE_RATES_HZ = (50.0, 20.0)
 TARGET_SCALE_N = 30
 TOPOLOGIES = ("mesh", "router")  # the loopback recipe's zenoh.topology
+#: the swarm of TARGET_SCALE_N flown again on the SITL's rigid-body model (the real airframe),
+#: through the router at the large-swarm rate: configs/sitl-30.toml's rehearsal
+AIRFRAME_MODEL, AIRFRAME_TOPOLOGY, AIRFRAME_RATE_HZ = "multirotor", "router", SCALE_RATES_HZ[-1]
 TARGET_CONSENSUS_RATIO = 1.5
 MIN_SEPARATION_M = 1.0
 
@@ -171,15 +174,18 @@ def floor_row(fl: dict[str, Any]) -> Row:
 
 def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | None = None
                ) -> tuple[dict[str, Any], list[Row]]:
-    """``flights`` of either topology (``topology``, default mesh); ``floors``: the floor at
-    the target N per topology (:func:`floor_row`), when measured. The largest N flown in real
-    time, per topology."""
+    """``flights`` of either topology (``topology``, default mesh) and model (``model``,
+    default point); ``floors``: the floor at the target N per topology (:func:`floor_row`),
+    when measured. The largest N flown in real time, per topology, on the point model; a flight
+    on another model is held to real time on its own row."""
     rows = []
     for f in flights:
-        router = f.get("router_cpu_pct")
+        router, model = f.get("router_cpu_pct"), f.get("model", "point")
+        airframe = model != "point"
         rows.append(Row(
             "scale", f"{f.get('topology', 'mesh')} N = {f['drones']} at {f['rate_hz']:g} Hz "
-            f"(circle r = {f['radius_m']:.1f} m)",
+            + (f"on the {model} model " if airframe else "")
+            + f"(circle r = {f['radius_m']:.1f} m)",
             f"{'real time' if real_time(f) else 'NOT real time'}: missed "
             f"{fmt(f.get('missed_pct'), 2, ' %')}, all in formation at "
             f"{fmt(f.get('all_in_formation_s'), 1)} s, from there 5 % in "
@@ -190,12 +196,14 @@ def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | Non
             f"{fmt(f.get('min_separation_flying_m'), 2, ' m')}), companion CPU "
             f"{fmt(median(f.get('companion_cpu_pct')), 1, ' %')}, SITL "
             f"{fmt(f.get('sitl_cpu_pct'), 0, ' %')}"
-            + (f", router {fmt(router, 0, ' %')}" if router is not None else "")))
+            + (f", router {fmt(router, 0, ' %')}" if router is not None else ""),
+            "real time" if airframe else "", real_time(f) if airframe else None))
     rows += [floor_row(fl) for fl in floors or []]
+    point = [f for f in flights if f.get("model", "point") == "point"]
     best: dict[str, int] = {}
     by_rate: dict[str, dict[str, int]] = {}
     for topology in TOPOLOGIES:
-        mine = [f for f in flights if f.get("topology", "mesh") == topology]
+        mine = [f for f in point if f.get("topology", "mesh") == topology]
         if not mine:
             continue
         by_rate[topology] = {f"{r:g}": max((f["drones"] for f in mine
@@ -207,7 +215,8 @@ def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | Non
                         f"{best[topology]} ({at})", f"≥ {TARGET_SCALE_N}",
                         best[topology] >= TARGET_SCALE_N))
     return {"largest_real_time_n": best, "largest_real_time_n_by_rate_hz": by_rate,
-            "flights": flights, "floors": floors}, rows
+            "flights": point, "airframe": [f for f in flights if f not in point],
+            "floors": floors}, rows
 
 
 def scale_ladder(fly: Callable[[int, float], dict[str, Any]]) -> list[dict[str, Any]]:
@@ -239,6 +248,11 @@ def run_scale(quick: bool) -> tuple[dict[str, Any], list[Row]]:
                     "router_cpu_pct": 8.0 if topology == "router" else None} if quick
                    else fly_baselines(TARGET_SCALE_N, hz, floor=True, topology=topology)
                    for hz in SCALE_RATES_HZ]
+    n, hz = TARGET_SCALE_N, AIRFRAME_RATE_HZ
+    flights.append({**_fake_flight(n, hz), "topology": AIRFRAME_TOPOLOGY,
+                    "model": AIRFRAME_MODEL} if quick else
+                   fly_swarm(n, hz, converge_cap_s=_cap_s(n), topology=AIRFRAME_TOPOLOGY,
+                             model=AIRFRAME_MODEL))
     return scale_rows(flights, floors)
 
 

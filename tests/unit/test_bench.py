@@ -141,6 +141,22 @@ def test_a_swarm_that_misses_at_50_hz_is_flown_at_20_and_the_largest_n_is_per_ra
     assert flown == [(10, 50.0), (10, 20.0)]
 
 
+def test_the_airframe_flight_is_held_to_real_time_on_its_own_row_not_in_the_largest_n():
+    good = {"formed": True, "missed_pct": 0.2, "time_to_5pct_after_formation_s": 1.0,
+            "theory_time_after_formation_s": 0.0, "min_separation_m": 2.4, "radius_m": 11.9,
+            "topology": "router", "drones": 30, "rate_hz": 20.0}
+    point = {**good, "drones": 20}
+    for missed, met in ((0.2, True), (1.5, False)):
+        airframe = {**good, "model": "multirotor", "missed_pct": missed}
+        data, rows = scale_rows([point, airframe])
+        held = {r.what: (r.target, r.met) for r in rows}
+        assert held["router N = 30 at 20 Hz on the multirotor model (circle r = 11.9 m)"] == (
+            "real time", met)
+        assert held["router N = 20 at 20 Hz (circle r = 11.9 m)"] == ("", None)
+        assert data["largest_real_time_n"] == {"router": 20}  # the point model's
+        assert data["flights"] == [point] and data["airframe"] == [airframe]
+
+
 def test_the_consensus_is_timed_from_when_the_last_drone_reached_formation():
     # drone 1 in formation from t = 100 s, drone 2 joining until 110 s; the error is 300 %
     # while it joins, 20 % when it arrives, within 5 % from 113 s on
