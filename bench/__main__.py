@@ -8,12 +8,14 @@ pass/fail. ``python -m bench fidelity|setpoints|safety [--case NAME]``: the airf
 Both write JSON (default ``runs/bench/bench.json``). ``--quick`` runs each part's pure code on
 small or made-up inputs (the smoke test). The older commands keep their own options:
 ``core`` (= the batch part's detail), ``zenoh`` (one link measurement), ``sitl`` (SITL CPU per
-vehicle), ``profiles`` (the mtls profile's cost).
+vehicle), ``profiles`` (the mtls profile's cost), ``threads`` and ``tick`` (where a companion's
+CPU goes: bench/threads.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -23,7 +25,7 @@ from typing import Any
 from bench.measure import Row, load_average, machine, now_utc, wait_quiet
 
 PARTS = ("loop", "cost", "link", "scale", "convergence", "analysis", "batch", "airframe")
-OLD = ("core", "sitl", "zenoh", "profiles")
+OLD = ("core", "sitl", "zenoh", "profiles", "threads", "tick")
 PROOF = ("fidelity", "setpoints", "safety")
 
 Part = Callable[[bool], tuple[dict[str, Any], list[Row]]]
@@ -126,10 +128,21 @@ def _old(which: str, rest: list[str]) -> int:
         from swarm_sitl.cpu_bench import main as run  # type: ignore[no-redef]
     elif which == "profiles":
         from bench.profiles import main as run  # type: ignore[no-redef]
+    elif which in ("threads", "tick"):
+        from bench.threads import main as threads
+
+        return threads(rest, which)
     else:
         from bench.zenoh_bench import main as run  # type: ignore[no-redef]
     return run(rest)
 
 
+def _exit_on_sigterm(signum: int, _frame: Any) -> None:
+    """A terminated bench unwinds as an interrupted one does: every flight's ``finally``
+    stops the SITL, the companions and the baselines it started."""
+    raise SystemExit(128 + signum)
+
+
 if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     sys.exit(main())

@@ -257,7 +257,7 @@ def fly_baselines(count: int, rate_hz: float, measure_s: float = 20.0,
     in ``router_cpu_pct``)."""
     from swarm_sitl.process import SitlProcess
 
-    key = (-count, rate_hz, 1.0 if floor else 0.0, topology if floor else "")
+    key = (-count, rate_hz, 1.0 if floor else 0.0, topology if floor else "", "point")
     if key in _cache:
         return _cache[key]
     script = str(Path(__file__).with_name("baseline_mavsdk.py"))
