@@ -47,6 +47,12 @@ def circle_radius_m(drones: int) -> float:
     return max(2.0, SPACING_M * drones / (2.0 * math.pi))
 
 
+def formation_timeout_s(drones: int) -> float:
+    """How long a bench flight waits for every drone to reach formation (the join's layers
+    climb one drone at a time)."""
+    return 60.0 + 3.0 * drones
+
+
 def phase_rate_rad_s(drones: int) -> float:
     """The paper's phase rate, slowed on a larger circle to fly it at :data:`SPEED_M_S`."""
     return min(PHASE_RATE_RAD_S, SPEED_M_S / circle_radius_m(drones))
@@ -206,7 +212,8 @@ def _fly_swarm(drones: int, rate_hz: float, measure_s: float,
         t_start = time.monotonic()
         try:
             run.start()
-            formed = run.wait_until(lambda: run.all_in(State.FORMATION), 60.0 + 3.0 * drones)
+            formed = run.wait_until(lambda: run.all_in(State.FORMATION),
+                                    formation_timeout_s(drones))
             out["formed"] = formed
             if not formed:  # who was where, and the last words of any companion that exited
                 out["progress"] = run.progress_line()

@@ -215,7 +215,8 @@ def scale_rows(flights: list[dict[str, Any]], floors: list[dict[str, Any]] | Non
                         f"{best[topology]} ({at})", f"≥ {TARGET_SCALE_N}",
                         best[topology] >= TARGET_SCALE_N))
     return {"largest_real_time_n": best, "largest_real_time_n_by_rate_hz": by_rate,
-            "flights": point, "airframe": [f for f in flights if f not in point],
+            "flights": point,
+            "airframe": [f for f in flights if f.get("model", "point") != "point"],
             "floors": floors}, rows
 
 

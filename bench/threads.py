@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.flights import circle_radius_m, phase_rate_rad_s, write_config
+from bench.flights import circle_radius_m, formation_timeout_s, phase_rate_rad_s, write_config
 from bench.measure import tcp_base, udp_base
 
 ZENOH_THREADS = ("rx", "tx", "net", "acc", "app")
@@ -119,7 +119,9 @@ def threads(drones: int, rate_hz: float, topology: str, seconds: float,
         spy = None
         try:
             run.start()
-            if not run.wait_until(lambda: run.all_in(State.FORMATION), 60.0 + 3.0 * drones):
+            formed = run.wait_until(lambda: run.all_in(State.FORMATION),
+                                    formation_timeout_s(drones))
+            if not formed:
                 print(f"threads: the swarm did not form: {run.progress_line()}", file=sys.stderr)
                 return 1
             time.sleep(3.0)
