@@ -13,8 +13,14 @@ point getting the lowest layer). A drone that takes off with the others flies th
    stays below the upper one; and where two entry points share a column (closer sideways than
    the core's column clearance, :data:`COLUMN_NEAR_M` by default), the upper drone waits
    until the lower one is down on its entry point, so it never comes down past the lower one
-   still waiting at its layer (one that heard the others late, under loss). Then the
-   formation law takes over (the slots are evenly spaced: there is nothing left to converge).
+   still waiting at its layer (one that heard the others late, under loss). Nor past a drone
+   out of the ring in the air (held in PX4 Hold, overloaded or by the operator; leaving;
+   landing) in its column, between its layer and its entry point, nor before the lower one of
+   its column held anywhere: it waits for that one, however long — the others are not waited
+   for once out of the join, and a drone came down 0.74 m beside one held on its way down,
+   0.69 m past one leaving from there up to its transit layer, and onto the slot the lower
+   one's descent was still to pass, 0.67 m (the fakes). Then the formation law takes over (the
+   slots are evenly spaced: there is nothing left to converge).
 
 While anyone is still on these legs (taking off, or joining above the curve), drones already
 on the curve hold (φ̇ = 0), so the slots stay where the others are heading. Each wait ends
@@ -46,7 +52,7 @@ from dataclasses import dataclass, field
 
 from companion.drone.guard import COLUMN_CLEAR_FACTOR, sideways_m
 from companion.drone.leaving import ARRIVED_SPEED_M_S, CEILING_MARGIN_M
-from companion.flight.machine import State
+from companion.flight.machine import AIRBORNE, IN_RING, State
 from companion.law.control import Controller, Gains, Limits, goto_step
 from companion.law.curves import Curve
 from companion.law.frame import CurveFrame
@@ -74,6 +80,7 @@ LEGS = ("climb to its layer", "cross to above its slot", "descend onto its slot"
 ON_CURVE_M = 1.0
 _WAITING = frozenset(int(s) for s in (State.READY, State.ARMING, State.TAKING_OFF))
 _JOINING, _FORMATION, _HOLDING = int(State.JOINING), int(State.FORMATION), int(State.HOLDING)
+_OUT_OF_RING = frozenset(int(s) for s in AIRBORNE - IN_RING)
 
 
 @dataclass(frozen=True)
@@ -119,6 +126,15 @@ def formation_flying(ctl: Controller, others: Mapping[int, tuple[int, Vec3]]) ->
     return None
 
 
+def at_slots(ctl: Controller, slots: Mapping[int, Slot],
+             others: Mapping[int, tuple[int, Vec3]]) -> bool:
+    """Every drone of a formation (:func:`formation_flying`'s) within :data:`DESCENT_NEAR_M`
+    of its own slot's entry point: the formation has not moved on from the slots."""
+    return not any((state == _FORMATION or (state == _HOLDING and on_curve(ctl, pos)))
+                   and (i not in slots or math.dist(pos, slots[i].entry_ned_m) > DESCENT_NEAR_M)
+                   for i, (state, pos) in others.items())
+
+
 def on_curve(ctl: Controller, pos: Vec3) -> bool:
     """Within :data:`ON_CURVE_M` of the curve's point at the position's own phase."""
     jx, jy, jz, _ = ctl.curve.jets(ctl.phase(*pos, xp=SCALAR), SCALAR)
@@ -143,10 +159,16 @@ def in_layers(slots: Mapping[int, Slot], curve_top_m: float,
     held beside its slot), which drones on the curve hold for; ``others``: id → (flight
     state, position)."""
     for i, (state, pos) in sorted(others.items()):
-        if i in slots and (state == int(State.TAKING_OFF) or (state == _JOINING and (
-                -pos[2] > curve_top_m + AT_M or descending_onto(slots[i], pos)))):
+        if i in slots and (state == int(State.TAKING_OFF) or (
+                state == _JOINING and held_for(slots[i], curve_top_m, pos))):
             return i
     return None
+
+
+def held_for(slot: Slot, curve_top_m: float, pos: Vec3) -> bool:
+    """Whether the formation holds for a drone joining at ``pos`` towards ``slot``: above the
+    curve's top (on its layer legs) or coming onto its slot (:func:`descending_onto`)."""
+    return -pos[2] > curve_top_m + AT_M or descending_onto(slot, pos)
 
 
 def descending_onto(slot: Slot, pos: Vec3) -> bool:
@@ -173,14 +195,19 @@ class JoinPlan:
     layered: set[int] = field(default_factory=set)
     crossed: set[int] = field(default_factory=set)
     down: set[int] = field(default_factory=set)
+    in_way: int | None = None  # the drone in the way of its descent, waited for
     notes: list[str] = field(default_factory=list)
 
     @property
     def entered(self) -> bool:
         return self.leg >= 3
 
-    def begin(self) -> None:
-        self.notes.append(f"join: {LEGS[0]} (deconflicted, swarm.drones known)")
+    def begin(self, resumed: bool = False) -> None:
+        if resumed:  # its waits count from now: the hold was not theirs
+            self.waited_from_s = None
+            self.notes.append(f"join: resumed: {LEGS[self.leg]}")
+        else:
+            self.notes.append(f"join: {LEGS[0]} (deconflicted, swarm.drones known)")
 
     def step(self, now_s: float, pos: Vec3, vel: Vec3, others: Mapping[int, tuple[int, Vec3]],
              gains: Gains, limits: Limits, push: Vec3) -> tuple[Vec3, Vec3, Vec3]:
@@ -203,6 +230,13 @@ class JoinPlan:
     def _others_ready(self, now_s: float, others: Mapping[int, tuple[int, Vec3]]) -> bool:
         if self.leg == 2:
             return True  # descended: nothing to wait for
+        in_way = self._in_the_way(others) if self.leg == 1 else None
+        if in_way != self.in_way and in_way is not None:
+            self.notes.append(f"join: drone {in_way} ({State(others[in_way][0]).label}) is in "
+                              "the way of its descent: waiting for it")
+        self.in_way = in_way
+        if in_way is not None:
+            return False
         late = [i for i, (state, pos) in sorted(others.items())
                 if i in self.slots and i != self.drone_id and not self._ready(i, state, pos)]
         if not late:
@@ -231,6 +265,23 @@ class JoinPlan:
             return i in self.down
         return i in self.crossed or over_entry(slot, pos)
 
+    def _in_the_way(self, others: Mapping[int, tuple[int, Vec3]]) -> int | None:
+        """A drone out of the ring in the air (held, leaving, landing, …) in the way of this
+        drone's descent: within ``column_m`` of its entry point sideways, below its layer and
+        above a column's clearance under its entry point; or the drone below in its column
+        (:meth:`_under`) held and not yet down, whose own descent is still to come through this
+        one's entry point."""
+        slot = self.slots[self.drone_id]
+        e = slot.entry_ned_m
+        for i, (state, pos) in sorted(others.items()):
+            if state in _OUT_OF_RING and (
+                    (sideways_m(pos, e) < self.column_m
+                     and slot.layer_down_m < pos[2] < e[2] + self.column_m)
+                    or (state == _HOLDING and i in self.slots and self._under(i)
+                        and i not in self.down)):
+                return i
+        return None
+
     def _under(self, i: int) -> bool:
         """Drone ``i``'s layer is below this drone's and its entry point within
         ``column_m`` of this one's sideways."""
@@ -252,25 +303,44 @@ class JoinPlan:
 
 class JoinLegs:
     """Whether drone ``drone_id``'s join flies the deconflicted legs (``plan``): decided on its
-    first tick — with slots, and no formation flying already — and kept until the join ends."""
+    first tick — with slots, and no formation flying already — and kept until the join ends.
 
-    def __init__(self, drone_id: int, slots: dict[int, Slot] | None,
+    A join that a hold stopped on its legs (overloaded, the operator's hold) and a ``start``
+    resumed flies on from the leg it was on, not from the first: the others do not wait for a
+    held drone, so a drone above it in its column has come down meanwhile, and climbing back to
+    its layer took it up into that one (0.67 m, SITL truth; 0.69 m on the fakes). It resumes
+    them though others are in formation by then, as long as the formation is still at its
+    slots (:func:`at_slots`): joined by the formation law instead, from a column where the
+    curve's two branches cross, it took the upper branch's point, the slot of the drone coming
+    down onto it (0.53 m, the fakes). Only where the formation holds for it (:func:`held_for`):
+    one held on its climb, below the curve's top, joins afresh — with the formation flying, by
+    the formation law, as any late drone does: the formation would fly on while it climbed
+    back, and its slot became another's place (0.57 m, the fakes)."""
+
+    def __init__(self, drone_id: int, slots: dict[int, Slot] | None, curve_top_m: float,
                  column_m: float = COLUMN_NEAR_M) -> None:
         self.id, self.slots, self.column_m = drone_id, slots, column_m
+        self.curve_top_m = curve_top_m
         self.plan: JoinPlan | None = None
         self.decided = False  # whether this join is deconflicted was decided
 
     def reset(self) -> None:
-        """A new join: decided again on its first tick."""
-        self.plan, self.decided = None, False
+        """A new join: decided again on its first tick (legs not finished are resumed then)."""
+        self.decided = False
 
-    def flying(self, ctl: Controller, now_s: float,
-               others: Mapping[int, tuple[int, Vec3]]) -> bool:
-        """Whether this join flies the legs now (decided on the first call), until entered;
-        ``others``: id → (state, position)."""
+    def flying(self, ctl: Controller, now_s: float, others: Mapping[int, tuple[int, Vec3]],
+               pos: Vec3) -> bool:
+        """Whether this join, of a drone at ``pos``, flies the legs now (decided on the first
+        call), until entered; ``others``: id → (state, position)."""
         if not self.decided:
             self.decided = True
-            if self.slots is not None and formation_flying(ctl, others) is None:
+            plan = self.plan  # stopped on its legs by a hold: resumed where the others wait
+            if (plan is not None and not plan.entered and at_slots(ctl, plan.slots, others)
+                    and held_for(plan.slots[self.id], self.curve_top_m, pos)):
+                plan.begin(resumed=True)
+            elif self.slots is not None and formation_flying(ctl, others) is None:
                 self.plan = JoinPlan(self.id, self.slots, now_s, column_m=self.column_m)
                 self.plan.begin()
+            else:
+                self.plan = None
         return self.plan is not None and not self.plan.entered

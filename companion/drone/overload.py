@@ -16,6 +16,9 @@ position without the companion; the others see a drone out of formation and hold
 hold queued behind the offboard start would leave PX4 flying the last join setpoint until its
 offboard-loss timeout, so the core waits for offboard). It stays held until the operator resumes
 (``start``) or lands it: an overload that comes and goes would otherwise fly the swarm in fits.
+That start judges the loop afresh (:meth:`LoopWatch.restart`): the late ticks before it, still in
+the window, would hold the drone again on its first tick, and another window must pass before
+an overload that goes on holds it again.
 
 A single gap longer than the position timeout (``flight.position_timeout_s``) is a **stall**
 of the companion itself (SIGSTOP, a swap storm, a frozen VM): every thread of the process
@@ -53,6 +56,11 @@ class LoopWatch:
     last_s: float | None = None
     #: the gap before the newest tick, s
     gap_s: float = 0.0
+
+    def restart(self) -> None:
+        """Forget the late ticks so far; the next tick starts a new window."""
+        self.late.clear()
+        self.first_s = None
 
     def tick(self, now_s: float) -> str | None:
         """Record a tick at ``now_s``; why the loop is overloaded, or ``None``."""

@@ -89,7 +89,7 @@ class DroneCore:
         slots = (join_slots(drones, self.ctl.curve, self.ctl.frame, self.curve_top_m,
                             cfg.limits.geofence_max_altitude_m)
                  if drone_id in drones else None)
-        self.join = JoinLegs(drone_id, slots, self.clear_m)
+        self.join = JoinLegs(drone_id, slots, self.curve_top_m, self.clear_m)
         self.transit = Transit(cfg=cfg, drone_id=drone_id, curve_top_m=self.curve_top_m,
                                gains=self.ctl.gains, limits=self.join_ctl.limits,
                                kind=self.kind, ranked=slots is not None)
@@ -100,10 +100,9 @@ class DroneCore:
         self.clock = SwarmClock()
         self.settle = JoinSettle()
         self.aside = StepAside()  # its point of the curve held, and a step aside from it
-        self.entered_s = 0.0
+        self.entered_s, self.n_live = 0.0, 1
         self.home_ned_m: Vec3 | None = None
         self.offboard_since_s: float | None = None
-        self.n_live = 1
         self.exit_code: int | None = None
         self.ref_ned_m: Vec3 = (NAN, NAN, NAN)  # the last tick's reference on the curve
 
@@ -136,6 +135,8 @@ class DroneCore:
             self.failsafe = FAILSAFE_CODES.get(inp, self.failsafe)
         for effect in step.effects:
             self._perform(effect, now_s)
+        if inp is Input.START and step.before is State.HOLDING:
+            self.loop_watch.restart()  # the operator's resume: the loop judged afresh
         if step.after is not step.before:
             self.air_hold.entered(step.after, inp, self.blind)
         return step.actions
@@ -252,8 +253,7 @@ class DroneCore:
             self.failsafe = ACCURACY_FAILSAFE
 
     def _fly(self, obs: Observation, sample: PositionSample, d: Decision) -> TickOut:
-        scene = self._scene(obs, sample, d)
-        row = empty_row()
+        scene, row = self._scene(obs, sample, d), empty_row()
         setpoint, rate, pos_err = self._steer(obs, scene, row, d)
         if self.state not in STREAMING:  # (also one that ended this tick)
             setpoint = stop_setpoint(obs, self.state, self.entered_s)
@@ -295,7 +295,7 @@ class DroneCore:
                ) -> tuple[Setpoint | None, float, float]:
         """This tick's setpoint, phase rate (rad/s) and distance to the reference (m)."""
         if self.state is State.JOINING and self.join.flying(self.ctl, obs.now_s,
-                                                              states_of(s.others)):
+                                                              states_of(s.others), s.pos):
             plan = self.join.plan
             assert plan is not None
             target, vcmd, acmd = plan.step(obs.now_s, s.pos, s.vel, states_of(s.others),

@@ -248,5 +248,5 @@ def test_the_column_is_the_cores_clearance_of_its_configured_separation():
                         "safety": {"min_separation_m": 0.8}})
     core = DroneCore(cfg, 1)
     assert core.join.column_m == core.clear_m == pytest.approx(1.5 * 0.8)
-    assert core.join.flying(cfg.controller(), 0.0, {})
+    assert core.join.flying(cfg.controller(), 0.0, {}, (0.0, 0.0, 0.0))
     assert core.join.plan is not None and core.join.plan.column_m == core.clear_m

@@ -62,6 +62,17 @@ def test_no_verdict_before_the_loop_has_ticked_a_whole_window():
     assert said == []
 
 
+def test_a_restart_forgets_the_late_ticks_and_judges_a_whole_new_window():
+    w = LoopWatch(PERIOD_S)
+    t, said = ticks(w, 0.0, WINDOW_S + 1.0, late_every=2)
+    assert said
+    w.restart()  # the operator's start
+    t, said = ticks(w, t, WINDOW_S - 0.1)  # on time: the old late ticks are gone
+    assert said == [] and not w.late
+    _, said = ticks(w, t, WINDOW_S + 1.0, late_every=2)
+    assert said  # an overload that goes on holds again, a window later
+
+
 class StarvedClock:
     """Drone 2's clock: its control loop's sleeps take ``LATE_FACTOR`` periods longer while
     ``starved`` (another process has the CPU)."""
@@ -113,6 +124,38 @@ def test_an_overloaded_drone_holds_in_px4_hold_the_others_hold_around_it_and_sta
     assert "control loop overloaded" in said and "holding (PX4 Hold)" in said
     assert all("overloaded" not in line for i in (1, 3) for line in s.drones[i].lines)
     assert s.min_flying_separation_m > cfg.safety.min_separation_m
+
+
+def test_a_start_right_after_an_overload_resumes_and_a_new_one_holds_again():
+    """The operator's start as soon as the load is gone: the late ticks still in the window do
+    not hold the drone again at once; a new overload does, once it has lasted a window."""
+    cfg = parse_config({"curve": {"type": "circle", "radius_m": 2.0},
+                        "limits": {"join_speed_m_s": 2.0}})
+    s = FakeSwarm(cfg, 2)
+    starved = StarvedClock(s.clock)
+    s.drones[2].app.clock = starved
+    held_again_after_s: list[float] = []
+
+    async def scenario(s: FakeSwarm) -> None:
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        starved.starved = True
+        assert await s.until(lambda: s.drones[2].state is State.HOLDING, 10.0)
+        starved.starved = False
+        await s.wait(0.5)
+        s.command("start", target=2)
+        assert await s.until(lambda: s.all_in(State.FORMATION), 60.0)
+        await s.wait(WINDOW_S)
+        assert s.drones[2].state is State.FORMATION
+        starved.starved, t0 = True, s.clock.monotonic()
+        assert await s.until(lambda: s.drones[2].state is State.HOLDING, 10.0)
+        held_again_after_s.append(s.clock.monotonic() - t0)
+        starved.starved = False
+        s.command("land")
+        assert await s.until(s.all_exited, 60.0)
+
+    s.play(scenario)
+    assert s.exit_codes() == [0, 0]
+    assert held_again_after_s and held_again_after_s[0] < 2.0 * WINDOW_S
 
 
 def test_an_overload_from_the_start_holds_only_once_offboard_runs():
