@@ -31,7 +31,8 @@ class NetnsSwarmRun(SwarmRun):
 
     def __init__(self, lab: Lab, config_path: Path, out_dir: Path, router: bool,
                  host_of: dict[int, int] | None = None) -> None:
-        super().__init__(config_path, len(host_of) if host_of else lab.drones, out_dir)
+        super().__init__(config_path, len(host_of) if host_of else lab.drones, out_dir,
+                         resume_overloaded=True)  # as tests.swarm_fixtures.swarm_run's
         self.host_of = host_of
         self.lab = lab
         self.with_router = router

@@ -31,10 +31,13 @@ def write_config(tmp_path: Path, extra: str = "", name: str = "swarm.toml",
 def swarm_run(config_path: Path, drones: int, out_dir: Path, **kwargs: Any) -> SwarmRun:
     """A :class:`SwarmRun` whose SITL is on ports of this test worker's own
     (:func:`tests.workers.free_udp_base`) unless ``base_port`` is given, and on every CPU
-    (:func:`tests.workers.on_every_cpu`)."""
+    (:func:`tests.workers.on_every_cpu`); while it waits, it resumes a drone held for an
+    overloaded loop, as the operator would (``SwarmRun.resume_overloaded``: the flights share
+    two cores, and that hold waits for the operator by design)."""
     if kwargs.get("base_port") is None:
         kwargs["base_port"] = free_udp_base(drones)
     kwargs.setdefault("sitl_preexec", on_every_cpu)
+    kwargs.setdefault("resume_overloaded", True)
     return SwarmRun(config_path, drones, out_dir, **kwargs)
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -22,6 +23,7 @@ from typing import TYPE_CHECKING
 from companion.analysis.summary import Summary, summarize
 from companion.config.load import load_config
 from companion.config.schema import SwarmConfig
+from companion.drone.air_hold import HoldWhy
 from companion.flight.machine import State
 from companion.ground.status_table import swarm_rows
 from companion.link.swarm.session import loopback_routers, zenoh_json5
@@ -32,6 +34,10 @@ if TYPE_CHECKING:
     from companion.link.swarm.zenoh_link import RosterWatcher
     from swarm_sitl.process import SitlProcess
 
+#: :meth:`SwarmRun.resume_overloaded` resumes a drone at most this many times in a run…
+MAX_OVERLOAD_RESUMES = 2
+#: …and not again within this long, s.
+RESUME_AGAIN_S = 5.0
 
 
 class SwarmRun:
@@ -41,7 +47,8 @@ class SwarmRun:
                  base_port: int | None = None, autostart: bool = True,
                  sitl_args: Sequence[str] = (), companion_args: Sequence[str] = (),
                  env: Callable[[int], dict[str, str]] | None = None,
-                 sitl_preexec: Callable[[], None] | None = None) -> None:
+                 sitl_preexec: Callable[[], None] | None = None,
+                 resume_overloaded: bool = False) -> None:
         self.config_path = Path(config_path)
         self.cfg: SwarmConfig = load_config(self.config_path)
         self.drones = drones
@@ -61,6 +68,11 @@ class SwarmRun:
         self.routers: dict[int, subprocess.Popen[bytes]] = {}
         self.router_exits: dict[int, int] = {}
         self.sitl_exit: dict[str, object] = {}
+        #: Act as the operator on an overload hold (:meth:`resume_overloaded`), while waiting.
+        self.resume_overloaded_holds = resume_overloaded
+        #: The ``start`` sent to each drone held for an overloaded loop, by drone id.
+        self.overload_resumes: Counter[int] = Counter()
+        self._resumed_at_s: dict[int, float] = {}
 
     @property
     def log_dir(self) -> Path:
@@ -87,7 +99,10 @@ class SwarmRun:
     def spawn(self, i: int) -> subprocess.Popen[bytes]:
         """Start drone ``i``'s companion (again: a restart appends to its output file)."""
         assert self.sitl is not None
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", **(self.env(i) if self.env else {})}
+        tmp = self.out / "tmp"  # a companion killed leaves MAVSDK's directory in its TMPDIR
+        tmp.mkdir(exist_ok=True)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "TMPDIR": str(tmp),
+               **(self.env(i) if self.env else {})}
         cmd = [sys.executable, "-m", "companion", "run", "--config", str(self.config_path),
                "--id", str(i), "--connect", self.sitl.url(i), "--log-dir", str(self.log_dir),
                *(["--autostart"] if self.autostart else []), *self.companion_args]
@@ -165,8 +180,10 @@ class SwarmRun:
         exited = {i: p.poll() for i, p in self.procs.items() if p.poll() is not None}
         why = "".join(f"; drone {i} exited {code}: {self.last_words(i)}"
                       for i, code in sorted(exited.items()) if code != 0)
+        resumed = sum(self.overload_resumes.values())
         return (f"{len(rows)} live ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))})"
-                f"{spacing}" + (f", {len(exited)} exited" if exited else "") + why)
+                f"{spacing}" + (f", {len(exited)} exited" if exited else "") + why
+                + (f", {resumed} overload holds resumed" if resumed else ""))
 
     def last_words(self, i: int) -> str:
         """The last line drone ``i``'s companion printed itself (MAVSDK's own log skipped)."""
@@ -187,11 +204,30 @@ class SwarmRun:
                 return True
             if any(p.poll() not in (None, 0) for p in self.procs.values()):
                 return False  # a companion failed: no point waiting
+            if self.resume_overloaded_holds:
+                self.resume_overloaded()
             if say is not None and time.monotonic() - last >= every_s:
                 say(self.progress_line())
                 last = time.monotonic()
             time.sleep(0.25)
         return done()
+
+    def resume_overloaded(self) -> list[int]:
+        """Send ``start`` to each drone the roster shows holding for an overloaded control loop
+        (``control loop overloaded``: it waits for the operator's start; companion/drone/
+        overload.py), as an operator rehearsing on a shared machine would: at most
+        :data:`MAX_OVERLOAD_RESUMES` times a drone, :data:`RESUME_AGAIN_S` apart (its roster
+        says the hold a while after the start). The drones sent one, by id."""
+        now, sent = time.monotonic(), []
+        for i, s in self.roster().items():
+            if (s.hold_why != HoldWhy.OVERLOAD or self.overload_resumes[i] >= MAX_OVERLOAD_RESUMES
+                    or now - self._resumed_at_s.get(i, -math.inf) < RESUME_AGAIN_S):
+                continue
+            self._resumed_at_s[i] = now
+            self.overload_resumes[i] += 1
+            if self.command("start", i):
+                sent.append(i)
+        return sent
 
     def all_in(self, state: State) -> bool:
         st = self.states()

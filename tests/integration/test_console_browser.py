@@ -246,8 +246,10 @@ def test_console_in_chromium_during_a_3_drone_flight(tmp_path: Path) -> None:
             confirm(driver, "#drone-2 button")
             wait("drone 2 landed (truth)", lambda: truth_now(run)[2]["landed"] == "1"
                  and truth_now(run)[2]["armed"] == "0", 60)
-            wait("1 and 3 re-spaced", lambda: (f := frame(driver)["figures"])["n_ring"] == 2
-                 and f["spacing_err"] is not None and f["spacing_err"] < 10.0, 40)
+            assert run.wait_until(lambda: (f := frame(driver)["figures"])["n_ring"] == 2
+                                  and f["spacing_err"] is not None and f["spacing_err"] < 10.0,
+                                  40.0), ("1 and 3 re-spaced", run.progress_line(),
+                                          frame(driver)["figures"])
             assert airborne(run, (1, 3))
             wait("drone 2 greyed once its companion exited", lambda: "silent" in (
                 driver.find_element("id", "drone-2").get_attribute("class") or ""), 30)
