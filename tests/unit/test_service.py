@@ -57,6 +57,8 @@ def test_the_unit_notifies_restarts_within_a_limit_and_logs_to_the_journal(tmp_p
     assert int(one(unit, "Unit", "StartLimitBurst")) > 0
     assert svc["StandardOutput"] == svc["StandardError"] == "journal"
     assert svc["SyslogIdentifier"] == "companion-3"
+    # a killed companion's mavsdk-component-metadata-* directory goes with the service's /tmp
+    assert svc["PrivateTmp"] == "yes" and svc["NoNewPrivileges"] == "yes"
 
 
 def test_the_timeouts_leave_room_for_connect_preflight_and_the_landing(tmp_path):
