@@ -13,7 +13,8 @@ must never fly a lap through it. The rule, from every drone's own picture:
   ground until it must be down, then forgotten, and the formation flies on around the empty
   slot; one that hovers (Hold, and every other action, and an unknown one) is an obstacle
   where it hovers — after ``safety.orphan_timeout_s`` (time to come back) the swarm lands
-  around it; an orphan that is live again (it rejoins) is forgotten at once;
+  around it; an orphan that is live again (it rejoins) is forgotten once its news says
+  where its vehicle is (:func:`tells_where`): its liveliness alone does not;
 - a **partition** — two or more drones lost within :data:`PARTITION_WINDOW_S` of each other,
   as when the network splits and each side loses the other — may still be flying a formation
   of its own: if it does not heal within the timeout, the swarm lands whatever their PX4s
@@ -59,6 +60,8 @@ LEAVING = int(State.LEAVING)
 #: A live drone in none of the flying states whose autopilot says it is in the air (a
 #: restarted companion whose vehicle kept flying, before it rejoins) is an obstacle too.
 FLYING_STATES = frozenset(int(s) for s in AIRBORNE)
+#: A companion in these states may not know its vehicle's in-air state yet (just started).
+UNSURE_STATES = frozenset(int(s) for s in (State.CONNECTING, State.PREFLIGHT))
 
 
 #: Drones unheard in the air whose last news came within this long of the newest news of
@@ -278,8 +281,9 @@ class ObstacleWatch:
             for o in recent:
                 o.partition = True
         for i in list(self.orphans):
-            back = i not in link.lost or i in link.live
             o = self.orphans[i]
+            back = (i not in link.lost or i in link.live) and tells_where(_newest(link, i),
+                                                                          o.last_news_s)
             landed = (o.down_after_s is not None and not o.partition
                       and now_s - o.last_news_s > o.down_after_s)
             if back:
@@ -299,6 +303,20 @@ class ObstacleWatch:
                     "the partition did not heal" if o.partition else
                     f"drone {i} may still hover there (its PX4 holds an orphan)")
         return notes
+
+
+def tells_where(rx: Received | None, lost_news_s: float) -> bool:
+    """Whether news of a drone lost in the air, newer than its last before it was lost
+    (``lost_news_s``), says whether its vehicle is in the air: from a flying state, or with the
+    in-air flag, or from a state its companion enters only once it knows its vehicle (past
+    :data:`UNSURE_STATES`). A restarted companion is live before it knows its vehicle: taking
+    it back then, the formation flew on towards the vehicle still hovering where it was lost,
+    0.80 m (SITL truth)."""
+    if rx is None or rx.rx_mono_s <= lost_news_s:
+        return False
+    s = rx.state
+    return (s.flight_state in FLYING_STATES or bool(s.autopilot_flags & AP_IN_AIR)
+            or s.flight_state not in UNSURE_STATES)
 
 
 def _newest(link: LinkSnapshot, i: int) -> Received | None:

@@ -143,6 +143,9 @@ class InMemoryBus:
 
     def link(self, swarm: str, agent_id: int, instance: int | None = None
              ) -> FakeNeighbourLink:
+        """A link of a process of ``agent_id``'s, started now: one that crashed before
+        (:meth:`crash`) is heard again from it."""
+        self._crashed.discard(agent_id)
         return FakeNeighbourLink(self, swarm, agent_id, instance)
 
     def watcher(self, swarm: str) -> FakeRosterWatcher:
