@@ -121,16 +121,21 @@ def formation_flying(ctl: Controller, others: Mapping[int, tuple[int, Vec3]]) ->
     on two cores, overloaded drones held during the join, and the drones that took off after
     them joined by the formation law, two of them onto one point (0.14 m, SITL truth)."""
     for i, (state, pos) in sorted(others.items()):
-        if state == _FORMATION or (state == _HOLDING and on_curve(ctl, pos)):
+        if in_formation(ctl, state, pos):
             return i
     return None
 
 
+def in_formation(ctl: Controller, state: int, pos: Vec3) -> bool:
+    """A drone of a formation: in formation, or held in PX4 Hold on the curve."""
+    return state == _FORMATION or (state == _HOLDING and on_curve(ctl, pos))
+
+
 def at_slots(ctl: Controller, slots: Mapping[int, Slot],
              others: Mapping[int, tuple[int, Vec3]]) -> bool:
-    """Every drone of a formation (:func:`formation_flying`'s) within :data:`DESCENT_NEAR_M`
-    of its own slot's entry point: the formation has not moved on from the slots."""
-    return not any((state == _FORMATION or (state == _HOLDING and on_curve(ctl, pos)))
+    """Every drone of a formation (:func:`in_formation`) within :data:`DESCENT_NEAR_M` of its
+    own slot's entry point: the formation has not moved on from the slots."""
+    return not any(in_formation(ctl, state, pos)
                    and (i not in slots or math.dist(pos, slots[i].entry_ned_m) > DESCENT_NEAR_M)
                    for i, (state, pos) in others.items())
 
