@@ -307,16 +307,14 @@ class ObstacleWatch:
 
 def tells_where(rx: Received | None, lost_news_s: float) -> bool:
     """Whether news of a drone lost in the air, newer than its last before it was lost
-    (``lost_news_s``), says whether its vehicle is in the air: from a flying state, or with the
-    in-air flag, or from a state its companion enters only once it knows its vehicle (past
-    :data:`UNSURE_STATES`). A restarted companion is live before it knows its vehicle: taking
+    (``lost_news_s``), says whether its vehicle is in the air: with the in-air flag, or from a
+    state its companion enters only once it knows its vehicle (past :data:`UNSURE_STATES`; the
+    flying states among them). A restarted companion is live before it knows its vehicle: taking
     it back then, the formation flew on towards the vehicle still hovering where it was lost,
     0.80 m (SITL truth)."""
     if rx is None or rx.rx_mono_s <= lost_news_s:
         return False
-    s = rx.state
-    return (s.flight_state in FLYING_STATES or bool(s.autopilot_flags & AP_IN_AIR)
-            or s.flight_state not in UNSURE_STATES)
+    return bool(rx.state.autopilot_flags & AP_IN_AIR) or rx.state.flight_state not in UNSURE_STATES
 
 
 def _newest(link: LinkSnapshot, i: int) -> Received | None:
